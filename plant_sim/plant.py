@@ -1,0 +1,530 @@
+"""The plant: driveline state, fixed-step hybrid integration, truth and sensors.
+
+``Plant.step(clutch_request_nm)`` advances one fixed step ``dt_s``. Inputs
+that the driver or scenario sets (demand torque, grade, brake, gear,
+backlash wear) are set with the ``set_*`` methods between steps. Truth is
+read with :meth:`Plant.truth` (evaluation only: the ECU must never see it),
+sensor readings with :meth:`Plant.measure`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from plant_sim.errors import ConfigError
+from plant_sim.model import (
+    B_FD,
+    B_GB,
+    CAP,
+    CONTACT_NEG,
+    CONTACT_POS,
+    GAP,
+    N_INPUTS,
+    N_STATES,
+    S_D,
+    S_GB,
+    S_P,
+    SLIP_NEG,
+    SLIP_POS,
+    STICK,
+    T_E,
+    TH_OS,
+    TH_W,
+    U_CREQ,
+    U_LOAD,
+    U_TCMD,
+    W_E,
+    W_IN,
+    W_OS,
+    W_P,
+    W_W,
+    DrivelineModel,
+    FloatArray,
+    Mode,
+    interp,
+    smooth_sign,
+)
+from plant_sim.params import TruckParams
+from plant_sim.sensors import Measurement, SensorModel
+
+_RPM = 2.0 * math.pi / 60.0
+_IDLE_GOVERNOR_GAIN_NMS_PER_RAD = 60.0  # assumed proportional idle governor
+_LOCATE_ITERATIONS = 40
+_LOCATE_TOL_S = 1.0e-9
+
+
+@dataclass(frozen=True)
+class Truth:
+    """The plant's true internal state (evaluation only: never fed to the ECU).
+
+    Speeds in rad/s, torques in Nm, angles in rad. Gap positions are half-gap
+    positions in the frame their half-gap is specified in: gearbox at the
+    output shaft, final drive at the pinion (so ``fd_gap_position_rad`` is in
+    [-fd_half_gap_rad, fd_half_gap_rad]). ``size_offset_rad`` is the thesis's
+    offset θ_os/n_fd - θ_w (rad at the wheel) from the integrated angles.
+    """
+
+    t_s: float
+    engine_speed_rad_s: float
+    input_shaft_speed_rad_s: float
+    output_shaft_speed_rad_s: float
+    pinion_speed_rad_s: float
+    wheel_speed_rad_s: float
+    vehicle_speed_m_s: float
+    engine_torque_nm: float
+    clutch_capacity_nm: float
+    clutch_torque_nm: float
+    clutch_slip_rad_s: float
+    mesh_torque_nm: float
+    propshaft_torque_nm: float
+    driveshaft_torque_nm: float
+    gb_gap_position_rad: float
+    gb_half_gap_rad: float
+    fd_gap_position_rad: float
+    fd_half_gap_rad: float
+    size_offset_rad: float
+    load_torque_nm: float
+    gear: int
+    clutch_mode: int
+    gb_mode: int
+    fd_mode: int
+
+
+class Plant:
+    """A truck driveline advanced in fixed steps.
+
+    Parameters
+    ----------
+    truck:
+        The truck (truth).
+    gear:
+        Initial 1-based gear.
+    speed_m_s:
+        Initial vehicle speed.
+    demand_nm:
+        Initial driver demand (engine torque, Nm); the plant starts in the
+        steady motion this demand gives (shafts wound up, gaps in contact on
+        the side the torque sign says).
+    grade_percent:
+        Road grade, positive uphill.
+    seed:
+        Seed of the sensor-noise generator.
+    """
+
+    def __init__(
+        self,
+        truck: TruckParams,
+        *,
+        gear: int,
+        speed_m_s: float,
+        demand_nm: float = 0.0,
+        grade_percent: float = 0.0,
+        brake_nm: float = 0.0,
+        clutch_request_nm: float | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.truck = truck
+        self.dt_s = truck.simulation.dt_s
+        self.cycle = 0
+        self._models: dict[int, DrivelineModel] = {}
+        self._model = self._model_for(gear)
+        self.gear = gear
+        self.gb_half_gap_rad = truck.gearbox.backlash_half_gap_rad
+        self.fd_half_gap_rad = truck.final_drive.backlash_half_gap_rad
+        self.demand_nm = demand_nm
+        self.grade_percent = grade_percent
+        self.brake_nm = brake_nm
+        self.events_located = 0
+        self.event_cap_hits = 0
+        cl = truck.clutch
+        req = cl.max_torque_nm if clutch_request_nm is None else clutch_request_nm
+        self._delay_len = 0 if cl.ideal_actuator else round(cl.actuator_dead_time_s / self.dt_s)
+        self._delay = [req] * self._delay_len
+        self._delay_idx = 0
+        self._u = np.zeros(N_INPUTS)
+        self._z = np.zeros(N_STATES + N_INPUTS)
+        self.sensors = SensorModel(truck.sensors, seed)
+        self.x = np.zeros(N_STATES)
+        self.mode = Mode(STICK, CONTACT_POS, CONTACT_POS)
+        self._init_steady(speed_m_s, demand_nm, req)
+
+    # ------------------------------------------------------------ set-up
+    def _model_for(self, gear: int) -> DrivelineModel:
+        model = self._models.get(gear)
+        if model is None:
+            model = DrivelineModel(self.truck, gear)
+            self._models[gear] = model
+        return model
+
+    @property
+    def alpha_fd_wheel_rad(self) -> float:
+        """Final-drive half-gap referred to the wheel side."""
+        return self.fd_half_gap_rad / self._model.n_fd
+
+    def _init_steady(self, speed_m_s: float, demand_nm: float, capacity_nm: float) -> None:
+        """Start in uniform acceleration under the initial demand, all shafts settled."""
+        m = self._model
+        n_gb, n_fd = m.n_gb, m.n_fd
+        w_w = speed_m_s / self.truck.vehicle.wheel_radius_m
+        w_p = w_w * n_fd
+        w_in = w_p * n_gb
+        t_cmd = self._engine_command(w_in, demand_nm)
+        load = self._load_torque(w_w)
+        # uniform wheel acceleration a: all inertias referred to the wheel (viscous losses at speed)
+        n_tot = n_gb * n_fd
+        j_tot = m.j_v + m.j_p * n_fd**2 + m.j_os * n_fd**2 + (m.j_in + m.j_e) * n_tot**2
+        drive = (t_cmd - (m.b_e + m.b_in) * w_in) * n_tot
+        acc_w = (drive - load) / j_tot
+        t_d = m.j_v * acc_w + load
+        t_p = t_d / n_fd + m.j_p * acc_w * n_fd
+        t_gb = t_p + m.j_os * acc_w * n_fd
+        t_c = t_gb / n_gb + m.j_in * acc_w * n_tot + m.b_in * w_in
+        x = self.x
+        x[W_E] = x[W_IN] = w_in
+        x[W_OS] = x[W_P] = w_p
+        x[W_W] = w_w
+        x[T_E] = t_cmd
+        x[CAP] = capacity_nm
+        x[S_P] = t_p / m.k_p
+        gb_mode = self._joint_init(S_GB, B_GB, t_gb, m.k_g, self.gb_half_gap_rad)
+        fd_mode = self._joint_init(S_D, B_FD, t_d, m.k_d, self.alpha_fd_wheel_rad)
+        clutch = STICK if abs(t_c) <= capacity_nm else (SLIP_POS if t_c > 0 else SLIP_NEG)
+        if clutch != STICK:
+            raise ConfigError(
+                f"initial clutch capacity {capacity_nm:.0f} Nm cannot hold the initial "
+                f"steady torque {t_c:.0f} Nm: start with a larger clutch request"
+            )
+        self.mode = Mode(clutch, gb_mode, fd_mode)
+
+    def _joint_init(self, s_idx: int, b_idx: int, torque: float, k: float, alpha: float) -> int:
+        if alpha == 0.0:
+            self.x[s_idx] = torque / k
+            self.x[b_idx] = 0.0
+            return CONTACT_POS
+        sign = 1 if torque >= 0.0 else -1
+        self.x[s_idx] = torque / k
+        self.x[b_idx] = sign * alpha
+        return sign
+
+    # ------------------------------------------------------- driver inputs
+    def set_demand(self, demand_nm: float) -> None:
+        """Driver demand torque at the engine (Nm); limited by the engine curves."""
+        self.demand_nm = demand_nm
+
+    def set_grade(self, grade_percent: float) -> None:
+        self.grade_percent = grade_percent
+
+    def set_brake(self, brake_nm: float) -> None:
+        """Service-brake torque at the wheels (Nm >= 0), opposing motion."""
+        if brake_nm < 0.0:
+            raise ConfigError(f"brake torque must be >= 0 Nm, got {brake_nm}")
+        self.brake_nm = brake_nm
+
+    def set_gear(self, gear: int) -> None:
+        """Instant, synchronised gear change (scenario convenience, not a shift model).
+
+        The input shaft and, if the clutch sticks, the engine jump to the new
+        synchronous speed; the mesh twist resets. Energy is not conserved.
+        """
+        if gear == self.gear:
+            return
+        self._model = self._model_for(gear)
+        self.gear = gear
+        x = self.x
+        w_in = x[W_OS] * self._model.n_gb
+        x[W_IN] = w_in
+        if self.mode.clutch == STICK:
+            x[W_E] = w_in
+        x[S_GB] = 0.0
+
+    def set_backlash(
+        self, *, gb_half_gap_rad: float | None = None, fd_half_gap_rad: float | None = None
+    ) -> None:
+        """Change a half-gap (wear, temperature). Teeth in contact stay in contact."""
+        if gb_half_gap_rad is not None:
+            if not gb_half_gap_rad >= 0.0:
+                raise ConfigError(f"gearbox half-gap must be >= 0 rad, got {gb_half_gap_rad}")
+            self.gb_half_gap_rad = gb_half_gap_rad
+            self.mode = self.mode._replace(
+                gearbox=self._rebound(B_GB, self.mode.gearbox, gb_half_gap_rad)
+            )
+        if fd_half_gap_rad is not None:
+            if not fd_half_gap_rad >= 0.0:
+                raise ConfigError(f"final-drive half-gap must be >= 0 rad, got {fd_half_gap_rad}")
+            self.fd_half_gap_rad = fd_half_gap_rad
+            self.mode = self.mode._replace(
+                final_drive=self._rebound(B_FD, self.mode.final_drive, self.alpha_fd_wheel_rad)
+            )
+
+    def _rebound(self, b_idx: int, jmode: int, alpha: float) -> int:
+        if alpha == 0.0:
+            self.x[b_idx] = 0.0
+            return jmode if jmode != GAP else CONTACT_POS
+        if jmode != GAP:
+            self.x[b_idx] = jmode * alpha
+        else:
+            self.x[b_idx] = min(alpha, max(-alpha, float(self.x[b_idx])))
+        return jmode
+
+    # ---------------------------------------------------------- externals
+    def _engine_command(self, w_e: float, demand_nm: float) -> float:
+        eng = self.truck.engine
+        rpm = w_e / _RPM
+        hi = interp(rpm, eng.full_load_speed_rpm, eng.full_load_torque_nm)
+        lo = interp(rpm, eng.motoring_speed_rpm, eng.motoring_torque_nm)
+        cmd = min(hi, max(lo, demand_nm))
+        idle = eng.idle_speed_rpm * _RPM
+        if w_e < idle:
+            cmd = max(cmd, min(hi, _IDLE_GOVERNOR_GAIN_NMS_PER_RAD * (idle - w_e)))
+        return cmd
+
+    def _load_torque(self, w_w: float) -> float:
+        veh = self.truck.vehicle
+        v = w_w * veh.wheel_radius_m
+        phi = math.atan(self.grade_percent / 100.0)
+        sgn = smooth_sign(v, veh.low_speed_smoothing_m_per_s)
+        force = (
+            veh.mass_kg
+            * veh.gravity_m_per_s2
+            * (veh.rolling_resistance_coeff * math.cos(phi) * sgn + math.sin(phi))
+        )
+        force += 0.5 * veh.air_density_kg_per_m3 * veh.drag_area_m2 * v * abs(v)
+        return force * veh.wheel_radius_m + self.brake_nm * sgn
+
+    # --------------------------------------------------------------- step
+    def step(self, clutch_request_nm: float) -> None:
+        """Advance one fixed step with the given clutch capacity request (Nm).
+
+        The request is clipped to [0, max clutch torque] (the actuator's own
+        envelope), then delayed by the actuator dead time.
+        """
+        cl = self.truck.clutch
+        req = min(cl.max_torque_nm, max(0.0, clutch_request_nm))
+        if req != req:  # NaN: a real actuator ignores it and keeps the last command
+            req = self._delay[self._delay_idx - 1] if self._delay_len else float(self.x[CAP])
+        if self._delay_len:
+            delayed = self._delay[self._delay_idx]
+            self._delay[self._delay_idx] = req
+            self._delay_idx = (self._delay_idx + 1) % self._delay_len
+        else:
+            delayed = req
+        x = self.x
+        m = self._model
+        u = self._u
+        u[U_TCMD] = self._engine_command(float(x[W_E]), self.demand_nm)
+        u[U_CREQ] = delayed
+        u[U_LOAD] = self._load_torque(float(x[W_W]))
+        if m.tau_e == 0.0:
+            x[T_E] = u[U_TCMD]
+        if m.tau_c == 0.0:
+            x[CAP] = delayed
+        self._advance(m.dt_s)
+        self.cycle += 1
+
+    def _offsets(self, g0_marker: FloatArray) -> FloatArray:
+        """Event offsets: the marker 1 becomes the current half-gap of each joint."""
+        g0 = g0_marker.copy()
+        if g0[0] == 1.0:
+            g0[0] = g0[1] = self.gb_half_gap_rad
+        if g0[2] == 1.0:
+            g0[2] = g0[3] = self.alpha_fd_wheel_rad
+        return g0
+
+    def _advance(self, h: float) -> None:
+        m = self._model
+        z = self._z
+        remaining = h
+        events = 0
+        while True:
+            mode = self.mode
+            phi_gamma = m.flow_matrix(mode, remaining)
+            z[:N_STATES] = self.x
+            z[N_STATES:] = self._u
+            x1 = phi_gamma @ z
+            g_mat, g_mark = m.event_functions(mode)
+            g_off = self._offsets(g_mark)
+            g1 = g_mat @ x1 + g_off
+            if events >= self.truck.simulation.max_events_per_step or not (g1 < 0.0).any():
+                if events >= self.truck.simulation.max_events_per_step:
+                    self.event_cap_hits += 1
+                self.x = x1
+                self._clamp_gaps()
+                return
+            g0 = g_mat @ self.x + g_off
+            # locate the earliest violated event function on the exact flow
+            tau, which = remaining, -1
+            for i in np.flatnonzero(g1 < 0.0):
+                t_i = self._locate(
+                    mode, g_mat[i], float(g_off[i]), float(g0[i]), float(g1[i]), remaining
+                )
+                if t_i < tau or which < 0:
+                    tau, which = t_i, int(i)
+            if tau > 0.0:
+                z[:N_STATES] = self.x
+                self.x = m.flow_matrix(mode, tau) @ z
+            self._switch(which)
+            events += 1
+            self.events_located += 1
+            remaining -= tau
+            if remaining <= _LOCATE_TOL_S:
+                self._clamp_gaps()
+                return
+
+    def _locate(
+        self, mode: Mode, row: FloatArray, off: float, g0: float, g1: float, h: float
+    ) -> float:
+        """Time in [0, h] where row·x(t) + off crosses zero (Illinois regula falsi)."""
+        if g0 <= 0.0:
+            return 0.0
+        m = self._model
+        z = self._z
+        z[:N_STATES] = self.x
+        z[N_STATES:] = self._u
+        a, b, fa, fb = 0.0, h, g0, g1
+        side = 0
+        t = b
+        for _ in range(_LOCATE_ITERATIONS):
+            t = (a * fb - b * fa) / (fb - fa)
+            ft = float(row @ (m.flow_matrix(mode, t) @ z)) + off
+            if ft > 0.0:
+                a, fa = t, ft
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+            else:
+                b, fb = t, ft
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+            if b - a < _LOCATE_TOL_S:
+                break
+        # return the violating side so the switch happens at or just past the crossing
+        return b
+
+    def _switch(self, which: int) -> None:
+        """Apply the mode transition of event-function row ``which``."""
+        mode = self.mode
+        x = self.x
+        if which in (0, 1):
+            self.mode = mode._replace(
+                gearbox=self._joint_switch(mode.gearbox, which, B_GB, self.gb_half_gap_rad)
+            )
+        elif which in (2, 3):
+            self.mode = mode._replace(
+                final_drive=self._joint_switch(
+                    mode.final_drive, which - 2, B_FD, self.alpha_fd_wheel_rad
+                )
+            )
+        elif mode.clutch == STICK:
+            self.mode = mode._replace(clutch=SLIP_POS if which == 4 else SLIP_NEG)
+        else:
+            # slip speed reached zero: lock if the capacity can hold the locked torque
+            m = self._model
+            j_e, j_in = m.j_e, m.j_in
+            w = (j_e * x[W_E] + j_in * x[W_IN]) / (j_e + j_in)
+            x[W_E] = x[W_IN] = w
+            t_c = float(m.stick_clutch_row(mode.gearbox) @ x)
+            cap = float(x[CAP])
+            if abs(t_c) <= cap:
+                self.mode = mode._replace(clutch=STICK)
+            else:
+                self.mode = mode._replace(clutch=SLIP_POS if t_c > 0.0 else SLIP_NEG)
+
+    def _joint_switch(self, jmode: int, which: int, b_idx: int, alpha: float) -> int:
+        if jmode == GAP:
+            sign = CONTACT_POS if which == 0 else CONTACT_NEG
+            self.x[b_idx] = sign * alpha
+            return sign
+        self.x[b_idx] = jmode * alpha
+        return GAP
+
+    def _clamp_gaps(self) -> None:
+        x = self.x
+        a_gb, a_fd = self.gb_half_gap_rad, self.alpha_fd_wheel_rad
+        if self.mode.gearbox == GAP:
+            x[B_GB] = min(a_gb, max(-a_gb, float(x[B_GB])))
+        if self.mode.final_drive == GAP:
+            x[B_FD] = min(a_fd, max(-a_fd, float(x[B_FD])))
+
+    # -------------------------------------------------------------- output
+    def torques(self) -> tuple[float, float, float, float]:
+        """(clutch, mesh, propshaft, drive shaft) torques in Nm from the state."""
+        m = self._model
+        x = self.x
+        r_gb, r_p, r_d = m.joint_rows()
+        t_gb = float(r_gb @ x) if self.mode.gearbox != GAP else 0.0
+        t_p = float(r_p @ x)
+        t_d = float(r_d @ x) if self.mode.final_drive != GAP else 0.0
+        if self.mode.clutch == STICK:
+            t_c = float(m.stick_clutch_row(self.mode.gearbox) @ x)
+        else:
+            t_c = self.mode.clutch * float(x[CAP])
+        return t_c, t_gb, t_p, t_d
+
+    def truth(self) -> Truth:
+        x = self.x
+        m = self._model
+        t_c, t_gb, t_p, t_d = self.torques()
+        return Truth(
+            t_s=self.cycle * self.dt_s,
+            engine_speed_rad_s=float(x[W_E]),
+            input_shaft_speed_rad_s=float(x[W_IN]),
+            output_shaft_speed_rad_s=float(x[W_OS]),
+            pinion_speed_rad_s=float(x[W_P]),
+            wheel_speed_rad_s=float(x[W_W]),
+            vehicle_speed_m_s=float(x[W_W]) * self.truck.vehicle.wheel_radius_m,
+            engine_torque_nm=float(x[T_E]),
+            clutch_capacity_nm=float(x[CAP]),
+            clutch_torque_nm=t_c,
+            clutch_slip_rad_s=float(x[W_E] - x[W_IN]),
+            mesh_torque_nm=t_gb,
+            propshaft_torque_nm=t_p,
+            driveshaft_torque_nm=t_d,
+            gb_gap_position_rad=float(x[B_GB]),
+            gb_half_gap_rad=self.gb_half_gap_rad,
+            fd_gap_position_rad=float(x[B_FD]) * m.n_fd,
+            fd_half_gap_rad=self.fd_half_gap_rad,
+            size_offset_rad=float(x[TH_OS]) / m.n_fd - float(x[TH_W]),
+            load_torque_nm=float(self._u[U_LOAD]),
+            gear=self.gear,
+            clutch_mode=self.mode.clutch,
+            gb_mode=self.mode.gearbox,
+            fd_mode=self.mode.final_drive,
+        )
+
+    def measure(self) -> Measurement:
+        """Sample the sensors now (noise from the seeded generator, then quantisation)."""
+        x = self.x
+        return self.sensors.sample(
+            t_s=self.cycle * self.dt_s,
+            engine_speed_rad_s=float(x[W_E]),
+            output_shaft_speed_rad_s=float(x[W_OS]),
+            wheel_speed_rad_s=float(x[W_W]),
+            engine_torque_nm=float(x[T_E]),
+            demand_nm=self.demand_nm,
+            gear=self.gear,
+            gear_ratio=self._model.n_gb,
+        )
+
+    def energy_j(self) -> float:
+        """Kinetic plus elastic energy stored in the driveline (J), for conservation checks."""
+        m = self._model
+        x = self.x
+        kin = 0.5 * (
+            m.j_e * x[W_E] ** 2
+            + m.j_in * x[W_IN] ** 2
+            + m.j_os * x[W_OS] ** 2
+            + m.j_p * x[W_P] ** 2
+            + m.j_v * x[W_W] ** 2
+        )
+        ela = 0.5 * (m.k_g * x[S_GB] ** 2 + m.k_p * x[S_P] ** 2 + m.k_d * x[S_D] ** 2)
+        return float(kin + ela)
+
+
+def with_overrides(truck: TruckParams, **sections: dict[str, object]) -> TruckParams:
+    """Copy of ``truck`` with fields of named sections replaced (tests, sweeps)."""
+    changes = {name: replace(getattr(truck, name), **vals) for name, vals in sections.items()}
+    return replace(truck, **changes)
