@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# CI's SocketCAN step (called from .ci/run): runs guest-ci.sh (candump/python-can
+# self-test + `pytest -m vcan`) directly when this host has SocketCAN and vcan0,
+# otherwise prepares the QEMU guest (cached) and runs it there. Prints timings.
+# Env: SOCKETCAN_GUEST_TIMEOUT (guest timeout, default 300 s, keeps CI bounded).
+set -euo pipefail
+# shellcheck source=hil/socketcan_guest/lib.sh
+. "$(dirname "$0")/lib.sh"
+cd "$SG_REPO"
+py=$SG_REPO/.venv/bin/python
+[ -x "$py" ] || { sg_log "no $py: run bash scripts/setup first"; exit 1; }
+
+host_has_socketcan() {
+  "$py" -c 'import socket; socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()' \
+    2>/dev/null || return 1
+  ip link show vcan0 >/dev/null 2>&1 && return 0
+  { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; } >/dev/null 2>&1
+}
+
+if host_has_socketcan; then
+  sg_log "host has SocketCAN and vcan0: running the vcan checks directly on the host"
+  exec bash "$SG_DIR/guest-ci.sh"
+fi
+
+sg_log "host kernel has no SocketCAN: running the vcan checks in the QEMU guest"
+t0=$(sg_now)
+bash "$SG_DIR/prepare.sh" >/dev/null
+t1=$(sg_now)
+out=$SG_REPO/out/socketcan-guest
+rc=0
+bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-300}" -- bash "$SG_DIR/guest-ci.sh" || rc=$?
+t2=$(sg_now)
+sg_log "harness timings: prepare $(sg_elapsed "$t0" "$t1")s, guest $(cat "$out/timings" 2>/dev/null || echo n/a), harness total $(sg_elapsed "$t0" "$t2")s"
+if [ "$rc" != 0 ]; then
+  sg_log "FAILED: guest exit code $rc (console: $out/console.log)"
+fi
+# The closing line: the in-guest summary, or a failure line when the guest gave none.
+if [ -f "$out/summary" ]; then
+  cat "$out/summary"
+else
+  echo "socketcan-guest: 0 passed, 1 failed"
+fi
+exit "$rc"
