@@ -70,6 +70,9 @@ U_CREQ = 1  # clutch capacity request after the actuator dead time, Nm
 U_LOAD = 2  # resisting torque at the wheels, Nm
 N_INPUTS = 3
 
+EVENT_LEVELS = 20
+"""Events are located to dt / 2**EVENT_LEVELS (about 1 ns at dt = 1 ms) by dyadic bisection."""
+
 # Clutch modes.
 STICK = 0
 SLIP_POS = 1  # engine faster than input shaft, clutch transmits +capacity
@@ -129,11 +132,16 @@ class DrivelineModel:
         self.tau_c = 0.0 if cl.ideal_actuator else cl.actuator_lag_s
         self.dt_s = truck.simulation.dt_s
         self._linear: dict[Mode, _Linear] = {}
-        self._discrete: dict[Mode, FloatArray] = {}
+        self.rows = self._joint_rows()
+        self._stick_rows = {
+            GAP: self._stick_clutch_row(GAP),
+            CONTACT_POS: self._stick_clutch_row(CONTACT_POS),
+        }
+        self._discrete: dict[Mode, list[FloatArray]] = {}
         self._events: dict[Mode, tuple[FloatArray, FloatArray]] = {}
 
     # ----------------------------------------------------------------- torques
-    def joint_rows(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def _joint_rows(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Rows r with T = r·x for the mesh, propshaft and drive shafts *in contact*."""
         r_gb = np.zeros(N_STATES)
         r_gb[S_GB] = self.k_g
@@ -151,7 +159,10 @@ class DrivelineModel:
 
     def stick_clutch_row(self, gb_mode: int) -> FloatArray:
         """Row r with T_clutch = r·x when the clutch sticks (engine and input locked)."""
-        r_gb, _, _ = self.joint_rows()
+        return self._stick_rows[GAP if gb_mode == GAP else CONTACT_POS]
+
+    def _stick_clutch_row(self, gb_mode: int) -> FloatArray:
+        r_gb, _, _ = self.rows
         if gb_mode == GAP:
             r_gb = np.zeros(N_STATES)
         j_sum = self.j_e + self.j_in
@@ -170,7 +181,7 @@ class DrivelineModel:
             return lin
         a = np.zeros((N_STATES, N_STATES))
         b = np.zeros((N_STATES, N_INPUTS))
-        r_gb, r_p, r_d = self.joint_rows()
+        r_gb, r_p, r_d = self.rows
         t_gb = r_gb if mode.gearbox != GAP else np.zeros(N_STATES)
         t_d = r_d if mode.final_drive != GAP else np.zeros(N_STATES)
 
@@ -214,21 +225,30 @@ class DrivelineModel:
         self._linear[mode] = lin
         return lin
 
-    def flow_matrix(self, mode: Mode, duration_s: float) -> FloatArray:
-        """[Φ Γ] for ``duration_s``: x(t+h) = Φ x + Γ u with u held (exact)."""
-        if duration_s == self.dt_s:
-            cached = self._discrete.get(mode)
-            if cached is not None:
-                return cached
+    def flow_matrices(self, mode: Mode) -> list[FloatArray]:
+        """[Φ Γ] for the dyadic sub-steps dt/2^l, l = 0..EVENT_LEVELS (cached per mode).
+
+        x(t + dt/2^l) = Φ_l x + Γ_l u with u held. One matrix exponential at the
+        finest level, then exact squaring up (E_{l-1} = E_l²), so every level is
+        consistent with the others to rounding.
+        """
+        cached = self._discrete.get(mode)
+        if cached is not None:
+            return cached
         lin = self.linear(mode)
         n = N_STATES + N_INPUTS
         aug = np.zeros((n, n))
         aug[:N_STATES, :N_STATES] = lin.a
         aug[:N_STATES, N_STATES:] = lin.b
-        phi_gamma: FloatArray = np.ascontiguousarray(expm(aug * duration_s)[:N_STATES, :])
-        if duration_s == self.dt_s:
-            self._discrete[mode] = phi_gamma
-        return phi_gamma
+        e = expm(aug * (self.dt_s / 2**EVENT_LEVELS))
+        levels = [e]
+        for _ in range(EVENT_LEVELS):
+            e = e @ e
+            levels.append(e)
+        levels.reverse()
+        out = [np.ascontiguousarray(m[:N_STATES, :]) for m in levels]
+        self._discrete[mode] = out
+        return out
 
     # ------------------------------------------------------------------ events
     def event_functions(self, mode: Mode) -> tuple[FloatArray, FloatArray]:
@@ -244,7 +264,7 @@ class DrivelineModel:
             return cached
         g = np.zeros((6, N_STATES))
         g0 = np.zeros(6)
-        r_gb, _, r_d = self.joint_rows()
+        r_gb, _, r_d = self.rows
         for base, jmode, pos, row in (
             (0, mode.gearbox, B_GB, r_gb),
             (2, mode.final_drive, B_FD, r_d),

@@ -387,7 +387,7 @@ def bundled_trucks() -> list[str]:
 
 def load_truck(name_or_path: str | Path) -> TruckParams:
     """Load a truck by bundled name (e.g. ``default_40t``) or by TOML file path."""
-    text, source = _read_named("trucks", name_or_path, bundled_trucks)
+    text, source = read_named("trucks", name_or_path, bundled_trucks)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -395,7 +395,7 @@ def load_truck(name_or_path: str | Path) -> TruckParams:
     return truck_from_dict(data, source)
 
 
-def _read_named(kind: str, name_or_path: str | Path, bundled: Any) -> tuple[str, str]:
+def read_named(kind: str, name_or_path: str | Path, bundled: Any) -> tuple[str, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         try:

@@ -9,6 +9,7 @@ sensor readings with :meth:`Plant.measure`.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -21,6 +22,7 @@ from plant_sim.model import (
     CAP,
     CONTACT_NEG,
     CONTACT_POS,
+    EVENT_LEVELS,
     GAP,
     N_INPUTS,
     N_STATES,
@@ -52,8 +54,23 @@ from plant_sim.sensors import Measurement, SensorModel
 
 _RPM = 2.0 * math.pi / 60.0
 _IDLE_GOVERNOR_GAIN_NMS_PER_RAD = 60.0  # assumed proportional idle governor
-_LOCATE_ITERATIONS = 40
-_LOCATE_TOL_S = 1.0e-9
+
+
+TRACE_CHANNELS: tuple[str, ...] = (
+    "t_s", "demand_nm", "engine_torque_nm", "clutch_capacity_nm", "clutch_torque_nm",
+    "engine_speed_rad_s", "input_shaft_speed_rad_s", "output_shaft_speed_rad_s",
+    "pinion_speed_rad_s", "wheel_speed_rad_s", "vehicle_speed_m_s", "mesh_torque_nm",
+    "propshaft_torque_nm", "driveshaft_torque_nm", "gb_gap_position_rad", "gb_half_gap_rad",
+    "fd_gap_position_rad", "fd_half_gap_rad", "size_offset_rad", "clutch_mode", "gb_mode",
+    "fd_mode", "gear",
+)  # fmt: skip
+"""Truth channels of :meth:`Plant.fill_trace`, in order (units in the names; modes as ints)."""
+
+
+@functools.lru_cache(maxsize=64)
+def driveline_model(truck: TruckParams, gear: int) -> DrivelineModel:
+    """The (cached) linear-per-mode model of a truck in a gear: plants share its matrices."""
+    return DrivelineModel(truck, gear)
 
 
 @dataclass(frozen=True)
@@ -129,7 +146,7 @@ class Plant:
         self.truck = truck
         self.dt_s = truck.simulation.dt_s
         self.cycle = 0
-        self._models: dict[int, DrivelineModel] = {}
+        self._offset_cache: dict[Mode, FloatArray] = {}
         self._model = self._model_for(gear)
         self.gear = gear
         self.gb_half_gap_rad = truck.gearbox.backlash_half_gap_rad
@@ -138,6 +155,7 @@ class Plant:
         self.grade_percent = grade_percent
         self.brake_nm = brake_nm
         self.events_located = 0
+        self.scenario_events_fired = 0
         self.event_cap_hits = 0
         cl = truck.clutch
         req = cl.max_torque_nm if clutch_request_nm is None else clutch_request_nm
@@ -147,17 +165,14 @@ class Plant:
         self._u = np.zeros(N_INPUTS)
         self._z = np.zeros(N_STATES + N_INPUTS)
         self.sensors = SensorModel(truck.sensors, seed)
+        self.sensors_seed = seed
         self.x = np.zeros(N_STATES)
         self.mode = Mode(STICK, CONTACT_POS, CONTACT_POS)
         self._init_steady(speed_m_s, demand_nm, req)
 
     # ------------------------------------------------------------ set-up
     def _model_for(self, gear: int) -> DrivelineModel:
-        model = self._models.get(gear)
-        if model is None:
-            model = DrivelineModel(self.truck, gear)
-            self._models[gear] = model
-        return model
+        return driveline_model(self.truck, gear)
 
     @property
     def alpha_fd_wheel_rad(self) -> float:
@@ -232,6 +247,7 @@ class Plant:
         if gear == self.gear:
             return
         self._model = self._model_for(gear)
+        self._offset_cache.clear()
         self.gear = gear
         x = self.x
         w_in = x[W_OS] * self._model.n_gb
@@ -244,6 +260,7 @@ class Plant:
         self, *, gb_half_gap_rad: float | None = None, fd_half_gap_rad: float | None = None
     ) -> None:
         """Change a half-gap (wear, temperature). Teeth in contact stay in contact."""
+        self._offset_cache.clear()
         if gb_half_gap_rad is not None:
             if not gb_half_gap_rad >= 0.0:
                 raise ConfigError(f"gearbox half-gap must be >= 0 rad, got {gb_half_gap_rad}")
@@ -321,88 +338,73 @@ class Plant:
             x[T_E] = u[U_TCMD]
         if m.tau_c == 0.0:
             x[CAP] = delayed
-        self._advance(m.dt_s)
+        self._advance()
         self.cycle += 1
 
-    def _offsets(self, g0_marker: FloatArray) -> FloatArray:
-        """Event offsets: the marker 1 becomes the current half-gap of each joint."""
-        g0 = g0_marker.copy()
-        if g0[0] == 1.0:
-            g0[0] = g0[1] = self.gb_half_gap_rad
-        if g0[2] == 1.0:
-            g0[2] = g0[3] = self.alpha_fd_wheel_rad
-        return g0
+    def _event_offsets(self, mode: Mode) -> FloatArray:
+        """Event offsets of ``mode`` with the current half-gaps filled in (cached)."""
+        off = self._offset_cache.get(mode)
+        if off is None:
+            off = self._model.event_functions(mode)[1].copy()
+            if off[0] == 1.0:
+                off[0] = off[1] = self.gb_half_gap_rad
+            if off[2] == 1.0:
+                off[2] = off[3] = self.alpha_fd_wheel_rad
+            self._offset_cache[mode] = off
+        return off
 
-    def _advance(self, h: float) -> None:
+    def _advance(self) -> None:
+        """Integrate one step, splitting it at located mode changes.
+
+        Time inside the step is counted in ticks of dt / 2**EVENT_LEVELS. The
+        step is advanced in the largest aligned dyadic chunks; a chunk whose
+        end violates an event function of the current mode is halved until
+        the violation is bracketed to one tick, then the mode switches there.
+        Every chunk flow is an exact cached matrix, so no accuracy is lost.
+        """
         m = self._model
         z = self._z
-        remaining = h
+        z[N_STATES:] = self._u
+        end = 1 << EVENT_LEVELS
+        pos = 0
+        size = end
         events = 0
-        while True:
-            mode = self.mode
-            phi_gamma = m.flow_matrix(mode, remaining)
+        cap = self.truck.simulation.max_events_per_step
+        mode = self.mode
+        flows = m.flow_matrices(mode)
+        g_mat = m.event_functions(mode)[0]
+        g_off = self._event_offsets(mode)
+        while pos < end:
             z[:N_STATES] = self.x
-            z[N_STATES:] = self._u
-            x1 = phi_gamma @ z
-            g_mat, g_mark = m.event_functions(mode)
-            g_off = self._offsets(g_mark)
-            g1 = g_mat @ x1 + g_off
-            if events >= self.truck.simulation.max_events_per_step or not (g1 < 0.0).any():
-                if events >= self.truck.simulation.max_events_per_step:
-                    self.event_cap_hits += 1
+            x1 = flows[EVENT_LEVELS - size.bit_length() + 1] @ z
+            g1 = g_mat @ x1
+            g1 += g_off
+            if events >= cap or not (g1 < 0.0).any():
                 self.x = x1
-                self._clamp_gaps()
-                return
-            g0 = g_mat @ self.x + g_off
-            # locate the earliest violated event function on the exact flow
-            tau, which = remaining, -1
-            for i in np.flatnonzero(g1 < 0.0):
-                t_i = self._locate(
-                    mode, g_mat[i], float(g_off[i]), float(g0[i]), float(g1[i]), remaining
-                )
-                if t_i < tau or which < 0:
-                    tau, which = t_i, int(i)
-            if tau > 0.0:
-                z[:N_STATES] = self.x
-                self.x = m.flow_matrix(mode, tau) @ z
-            self._switch(which)
+                pos += size
+                size = (pos & -pos) if pos else end
+                while pos + size > end:
+                    size >>= 1
+                continue
+            if size > 1:
+                size >>= 1
+                continue
+            # bracketed to one tick: switch on the most violated event function
+            self.x = x1
+            pos += 1
+            self._switch(int(np.argmin(g1)))
             events += 1
             self.events_located += 1
-            remaining -= tau
-            if remaining <= _LOCATE_TOL_S:
-                self._clamp_gaps()
-                return
-
-    def _locate(
-        self, mode: Mode, row: FloatArray, off: float, g0: float, g1: float, h: float
-    ) -> float:
-        """Time in [0, h] where row·x(t) + off crosses zero (Illinois regula falsi)."""
-        if g0 <= 0.0:
-            return 0.0
-        m = self._model
-        z = self._z
-        z[:N_STATES] = self.x
-        z[N_STATES:] = self._u
-        a, b, fa, fb = 0.0, h, g0, g1
-        side = 0
-        t = b
-        for _ in range(_LOCATE_ITERATIONS):
-            t = (a * fb - b * fa) / (fb - fa)
-            ft = float(row @ (m.flow_matrix(mode, t) @ z)) + off
-            if ft > 0.0:
-                a, fa = t, ft
-                if side == 1:
-                    fb *= 0.5
-                side = 1
-            else:
-                b, fb = t, ft
-                if side == -1:
-                    fa *= 0.5
-                side = -1
-            if b - a < _LOCATE_TOL_S:
-                break
-        # return the violating side so the switch happens at or just past the crossing
-        return b
+            if events >= cap:
+                self.event_cap_hits += 1
+            mode = self.mode
+            flows = m.flow_matrices(mode)
+            g_mat = m.event_functions(mode)[0]
+            g_off = self._event_offsets(mode)
+            size = pos & -pos
+            while pos + size > end:
+                size >>= 1
+        self._clamp_gaps()
 
     def _switch(self, which: int) -> None:
         """Apply the mode transition of event-function row ``which``."""
@@ -454,7 +456,7 @@ class Plant:
         """(clutch, mesh, propshaft, drive shaft) torques in Nm from the state."""
         m = self._model
         x = self.x
-        r_gb, r_p, r_d = m.joint_rows()
+        r_gb, r_p, r_d = m.rows
         t_gb = float(r_gb @ x) if self.mode.gearbox != GAP else 0.0
         t_p = float(r_p @ x)
         t_d = float(r_d @ x) if self.mode.final_drive != GAP else 0.0
@@ -494,6 +496,36 @@ class Plant:
             gb_mode=self.mode.gearbox,
             fd_mode=self.mode.final_drive,
         )
+
+    def fill_trace(self, row: FloatArray) -> None:
+        """Write the plant's truth into ``row`` in :data:`TRACE_CHANNELS` order (no allocation
+        beyond the torque tuple; used for 1 kHz traces)."""
+        x = self.x
+        m = self._model
+        t_c, t_gb, t_p, t_d = self.torques()
+        row[0] = self.cycle * self.dt_s
+        row[1] = self.demand_nm
+        row[2] = x[T_E]
+        row[3] = x[CAP]
+        row[4] = t_c
+        row[5] = x[W_E]
+        row[6] = x[W_IN]
+        row[7] = x[W_OS]
+        row[8] = x[W_P]
+        row[9] = x[W_W]
+        row[10] = x[W_W] * self.truck.vehicle.wheel_radius_m
+        row[11] = t_gb
+        row[12] = t_p
+        row[13] = t_d
+        row[14] = x[B_GB]
+        row[15] = self.gb_half_gap_rad
+        row[16] = x[B_FD] * m.n_fd
+        row[17] = self.fd_half_gap_rad
+        row[18] = x[TH_OS] / m.n_fd - x[TH_W]
+        row[19] = self.mode.clutch
+        row[20] = self.mode.gearbox
+        row[21] = self.mode.final_drive
+        row[22] = self.gear
 
     def measure(self) -> Measurement:
         """Sample the sensors now (noise from the seeded generator, then quantisation)."""

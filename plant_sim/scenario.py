@@ -1,0 +1,293 @@
+"""Scenarios: a TOML timeline of driver inputs and parameter events.
+
+Schema (every key optional unless marked; see docs/scenarios.md)::
+
+    name = "tip_in_coast"
+    description = "..."
+    duration_s = 5.0                 # required, > 0
+    truck = "default_40t"            # bundled truck name or TOML path (relative to this file)
+    gear = 10                        # initial gear, 1-based index into gearbox.ratios
+    initial_speed_kmh = 30.0
+    grade_percent = 0.0              # positive uphill
+    brake_nm = 0.0
+    seed = 0                         # sensor-noise seed (a run may override it)
+    demand_nm = [[0.0, -150.0], [1.0, -150.0], [1.0, 1500.0]]
+        # required: driver demand torque at the engine, piecewise linear in
+        # (t_s, Nm) points; a repeated time is a step; held after the last point
+    clutch_request_nm = [[0.0, 3600.0]]
+        # open-loop clutch capacity request profile, same form; absent = fully closed
+    [[events]]                       # applied once when t >= t_s, in file order
+    t_s = 3.0
+    grade_percent = 2.0              # any of: gear, grade_percent, brake_nm,
+    fd_half_gap_rad = 0.026          #   gb_half_gap_rad, fd_half_gap_rad, demand is not here
+
+Errors name the file and the key in one line.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from plant_sim.errors import ConfigError
+from plant_sim.params import TruckParams, load_truck, read_named
+from plant_sim.plant import Plant
+
+_EVENT_KEYS = ("gear", "grade_percent", "brake_nm", "gb_half_gap_rad", "fd_half_gap_rad")
+_TOP_KEYS = (
+    "name", "description", "duration_s", "truck", "gear", "initial_speed_kmh", "grade_percent",
+    "brake_nm", "seed", "demand_nm", "clutch_request_nm", "events",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Piecewise-linear signal through (t_s, value) points, held outside them.
+
+    A repeated time makes a step: just before it the earlier value holds, from
+    it on the later one.
+    """
+
+    times_s: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def at(self, t_s: float) -> float:
+        ts, vs = self.times_s, self.values
+        if t_s < ts[0]:
+            return vs[0]
+        # last index with ts[i] <= t
+        lo, hi = 0, len(ts) - 1
+        if t_s >= ts[hi]:
+            return vs[hi]
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ts[mid] <= t_s:
+                lo = mid
+            else:
+                hi = mid
+        t0, t1 = ts[lo], ts[hi]
+        if t1 == t0:
+            return vs[hi]
+        return vs[lo] + (vs[hi] - vs[lo]) * (t_s - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class ScenarioEvent:
+    """A one-shot change at ``t_s``: only the fields that are not None apply."""
+
+    t_s: float
+    gear: int | None = None
+    grade_percent: float | None = None
+    brake_nm: float | None = None
+    gb_half_gap_rad: float | None = None
+    fd_half_gap_rad: float | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A driving manoeuvre. Time 0 is the start; the plant starts in steady motion."""
+
+    name: str
+    duration_s: float
+    demand: Timeline
+    description: str = ""
+    truck: str | None = None
+    gear: int = 10
+    initial_speed_kmh: float = 30.0
+    grade_percent: float = 0.0
+    brake_nm: float = 0.0
+    seed: int = 0
+    clutch_request: Timeline | None = None
+    events: tuple[ScenarioEvent, ...] = field(default_factory=tuple)
+    source: str = "<scenario>"
+
+    def load_truck(self) -> TruckParams:
+        """The scenario's truck: its ``truck`` key, else the default 40 t truck."""
+        return load_truck(self.truck) if self.truck else TruckParams()
+
+    def build_plant(self, truck: TruckParams | None = None, seed: int | None = None) -> Plant:
+        """A plant in the scenario's initial state (``truck`` overrides the scenario's)."""
+        truck = truck if truck is not None else self.load_truck()
+        clutch0 = self.clutch_request.at(0.0) if self.clutch_request else None
+        try:
+            truck.gearbox.ratio(self.gear)
+            for ev in self.events:
+                if ev.gear is not None:
+                    truck.gearbox.ratio(ev.gear)
+        except ConfigError as err:
+            raise ConfigError(f"{self.source}: {err}") from None
+        return Plant(
+            truck,
+            gear=self.gear,
+            speed_m_s=self.initial_speed_kmh / 3.6,
+            demand_nm=self.demand.at(0.0),
+            grade_percent=self.grade_percent,
+            brake_nm=self.brake_nm,
+            clutch_request_nm=clutch0,
+            seed=self.seed if seed is None else seed,
+        )
+
+    def apply(self, plant: Plant) -> None:
+        """Set the driver inputs and due events for the plant's current time.
+
+        Call before every ``plant.step``. Events fire once, the first time the
+        plant's time reaches them (tracked on the plant, so a scenario object
+        can drive many plants).
+        """
+        t = plant.cycle * plant.dt_s
+        plant.set_demand(self.demand.at(t))
+        fired = plant.scenario_events_fired
+        while fired < len(self.events) and self.events[fired].t_s <= t + 1e-12:
+            ev = self.events[fired]
+            if ev.gear is not None:
+                plant.set_gear(ev.gear)
+            if ev.grade_percent is not None:
+                plant.set_grade(ev.grade_percent)
+            if ev.brake_nm is not None:
+                plant.set_brake(ev.brake_nm)
+            if ev.gb_half_gap_rad is not None or ev.fd_half_gap_rad is not None:
+                plant.set_backlash(
+                    gb_half_gap_rad=ev.gb_half_gap_rad, fd_half_gap_rad=ev.fd_half_gap_rad
+                )
+            fired += 1
+        plant.scenario_events_fired = fired
+
+    def clutch_request_at(self, t_s: float, fully_closed_nm: float) -> float:
+        """Open-loop clutch request at ``t_s``: the profile, else fully closed."""
+        return self.clutch_request.at(t_s) if self.clutch_request else fully_closed_nm
+
+
+def _number(src: str, key: str, value: Any, *, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"{src}: {key} must be a number, got {value!r}")
+    v = float(value)
+    if v != v or v in (float("inf"), float("-inf")):
+        raise ConfigError(f"{src}: {key} must be finite, got {value!r}")
+    if positive and v <= 0.0:
+        raise ConfigError(f"{src}: {key} must be > 0, got {value!r}")
+    return v
+
+
+def _integer(src: str, key: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{src}: {key} must be an integer, got {value!r}")
+    return value
+
+
+def _timeline(src: str, key: str, value: Any) -> Timeline:
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{src}: {key} must be a non-empty list of [t_s, value] pairs")
+    times: list[float] = []
+    vals: list[float] = []
+    for i, point in enumerate(value):
+        if not isinstance(point, list) or len(point) != 2:
+            raise ConfigError(f"{src}: {key}[{i}] must be a [t_s, value] pair, got {point!r}")
+        t = _number(src, f"{key}[{i}] time", point[0])
+        if times and t < times[-1]:
+            raise ConfigError(f"{src}: {key}[{i}] time {t} goes back before {times[-1]}")
+        if t < 0.0:
+            raise ConfigError(f"{src}: {key}[{i}] time must be >= 0, got {t}")
+        times.append(t)
+        vals.append(_number(src, f"{key}[{i}] value", point[1]))
+    return Timeline(tuple(times), tuple(vals))
+
+
+def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None) -> Scenario:
+    """Validate a parsed scenario document (see the module docstring for the schema)."""
+    src = source
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ConfigError(f"{src}: unknown key {key!r} (known: {', '.join(_TOP_KEYS)})")
+    if "duration_s" not in data:
+        raise ConfigError(f"{src}: missing required key 'duration_s'")
+    if "demand_nm" not in data:
+        raise ConfigError(f"{src}: missing required key 'demand_nm'")
+    truck = data.get("truck")
+    if truck is not None:
+        if not isinstance(truck, str):
+            raise ConfigError(f"{src}: truck must be a bundled name or a file path")
+        if truck.endswith(".toml") and base_dir is not None and not Path(truck).is_absolute():
+            truck = str(base_dir / truck)
+    events: list[ScenarioEvent] = []
+    raw_events = data.get("events", [])
+    if not isinstance(raw_events, list):
+        raise ConfigError(f"{src}: events must be an array of tables ([[events]])")
+    last_t = 0.0
+    for i, ev in enumerate(raw_events):
+        where = f"events[{i}]"
+        if not isinstance(ev, dict):
+            raise ConfigError(f"{src}: {where} must be a table")
+        if "t_s" not in ev:
+            raise ConfigError(f"{src}: {where} needs t_s")
+        for key in ev:
+            if key != "t_s" and key not in _EVENT_KEYS:
+                raise ConfigError(
+                    f"{src}: {where}: unknown key {key!r} (known: t_s, {', '.join(_EVENT_KEYS)})"
+                )
+        t = _number(src, f"{where}.t_s", ev["t_s"])
+        if t < last_t:
+            raise ConfigError(f"{src}: {where}.t_s {t} is before the previous event ({last_t})")
+        last_t = t
+        kw: dict[str, Any] = {}
+        for key in _EVENT_KEYS:
+            if key in ev:
+                if key == "gear":
+                    kw[key] = _integer(src, f"{where}.gear", ev[key])
+                else:
+                    v = _number(src, f"{where}.{key}", ev[key])
+                    if v < 0.0 and key != "grade_percent":
+                        raise ConfigError(f"{src}: {where}.{key} must be >= 0, got {v}")
+                    kw[key] = v
+        events.append(ScenarioEvent(t_s=t, **kw))
+    name = data.get("name", Path(source).stem)
+    if not isinstance(name, str):
+        raise ConfigError(f"{src}: name must be a string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"{src}: description must be a string")
+    speed = _number(src, "initial_speed_kmh", data.get("initial_speed_kmh", 30.0))
+    if speed < 0.0:
+        raise ConfigError(f"{src}: initial_speed_kmh must be >= 0, got {speed}")
+    brake = _number(src, "brake_nm", data.get("brake_nm", 0.0))
+    if brake < 0.0:
+        raise ConfigError(f"{src}: brake_nm must be >= 0, got {brake}")
+    gear = _integer(src, "gear", data.get("gear", 10))
+    if gear < 1:
+        raise ConfigError(f"{src}: gear must be >= 1, got {gear}")
+    clutch = data.get("clutch_request_nm")
+    return Scenario(
+        name=name,
+        description=description,
+        duration_s=_number(src, "duration_s", data["duration_s"], positive=True),
+        demand=_timeline(src, "demand_nm", data["demand_nm"]),
+        truck=truck,
+        gear=gear,
+        initial_speed_kmh=speed,
+        grade_percent=_number(src, "grade_percent", data.get("grade_percent", 0.0)),
+        brake_nm=brake,
+        seed=_integer(src, "seed", data.get("seed", 0)),
+        clutch_request=_timeline(src, "clutch_request_nm", clutch) if clutch is not None else None,
+        events=tuple(events),
+        source=source,
+    )
+
+
+def bundled_scenarios() -> list[str]:
+    """Names of the scenario files shipped with the package."""
+    root = resources.files("plant_sim") / "data" / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a scenario by bundled name (e.g. ``tip_in_coast``) or by TOML file path."""
+    text, source = read_named("scenarios", name_or_path, bundled_scenarios)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    path = Path(name_or_path)
+    base_dir = path.parent if (path.suffix == ".toml" or path.exists()) else None
+    return scenario_from_dict(data, source, base_dir)
