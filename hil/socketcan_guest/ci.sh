@@ -30,7 +30,8 @@ out=$SG_REPO/out/socketcan-guest
 rc=0
 bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-300}" -- bash "$SG_DIR/guest-ci.sh" || rc=$?
 t2=$(sg_now)
-sg_log "harness timings: prepare $(sg_elapsed "$t0" "$t1")s, guest $(cat "$out/timings" 2>/dev/null || echo n/a), harness total $(sg_elapsed "$t0" "$t2")s"
+guest_t=$(sed 's/^prepare=[^ ]* //' "$out/timings" 2>/dev/null || echo "n/a")
+sg_log "harness timings: prepare=$(sg_elapsed "$t0" "$t1")s $guest_t harness_total=$(sg_elapsed "$t0" "$t2")s"
 if [ "$rc" != 0 ]; then
   sg_log "FAILED: guest exit code $rc (console: $out/console.log)"
 fi

@@ -110,11 +110,13 @@ rm -rf "$T/debs" "$T/k" "$R"
 date -u +%FT%TZ >"$T/ready"
 
 rm -rf "$C"
-mv "$T" "$C"
+# A concurrent prepare may have won the race: its entry is as good as ours.
+mv -T "$T" "$C" 2>/dev/null || [ -f "$C/ready" ]
 trap - EXIT
-# Entries under other keys are outdated builds: drop them.
-for old in "$SG_CACHE_ROOT"/*/; do
-  [ "${old%/}" = "$C" ] || rm -rf "${old%/}"
-done
+rm -rf "$T"
+# Entries under other keys (other harness versions) and stale .build.* dirs from
+# interrupted runs, built over a day ago: drop them (a rebuild takes seconds).
+find "$SG_CACHE_ROOT" -mindepth 1 -maxdepth 1 -type d ! -name "$(basename "$C")" \
+  -mmin +1440 -exec rm -rf {} +
 sg_log "prepared $C (kernel $KVER) in $(sg_elapsed "$t0")s"
 printf '%s\n' "$C"

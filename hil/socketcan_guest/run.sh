@@ -123,7 +123,9 @@ if [ -n "$t_vcan" ]; then
   boot=$(sg_elapsed "$t_boot" "$t_vcan")
   run=$(sg_elapsed "$t_vcan" "$t_end")
 fi
-timings="prepare=$(sg_elapsed "$t_start" "$t_prepared")s boot_to_vcan0=${boot}s command_and_poweroff=${run}s total=$(sg_elapsed "$t_start" "$t_end")s"
+# boot_to_vcan0: QEMU start to the guest's "vcan0 up" line; guest_run: from
+# there to QEMU exit (the command plus poweroff); total includes prepare.
+timings="prepare=$(sg_elapsed "$t_start" "$t_prepared")s boot_to_vcan0=${boot}s guest_run=${run}s qemu_wall=$(sg_elapsed "$t_boot" "$t_end")s total=$(sg_elapsed "$t_start" "$t_end")s"
 printf '%s\n' "$timings" >"$out/timings"
 sg_log "timings: $timings"
 sg_log "guest command exit code $rc; outputs in $out"
