@@ -404,6 +404,10 @@ class Plant:
             size = pos & -pos
             while pos + size > end:
                 size >>= 1
+        if self.mode.clutch == STICK:
+            # project onto the lock constraint so rounding cannot open a slip speed
+            x = self.x
+            x[W_E] = x[W_IN] = (m.j_e * x[W_E] + m.j_in * x[W_IN]) / (m.j_e + m.j_in)
         self._clamp_gaps()
 
     def _switch(self, which: int) -> None:

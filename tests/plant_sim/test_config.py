@@ -1,0 +1,125 @@
+"""Truck and scenario files: bundled ones load, user files work the same, bad ones fail clearly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from plant_sim.errors import ConfigError
+from plant_sim.params import TruckParams, bundled_trucks, load_truck
+from plant_sim.scenario import bundled_scenarios, load_scenario
+
+
+def test_default_truck_file_equals_the_built_in_defaults() -> None:
+    assert load_truck("default_40t") == TruckParams()
+
+
+@pytest.mark.parametrize("name", bundled_trucks())
+def test_every_bundled_truck_loads(name: str) -> None:
+    assert load_truck(name).name == name
+
+
+@pytest.mark.parametrize("name", bundled_scenarios())
+def test_every_bundled_scenario_builds_a_plant(name: str) -> None:
+    scenario = load_scenario(name)
+    plant = scenario.build_plant()
+    scenario.apply(plant)
+    plant.step(3600.0)
+    assert plant.cycle == 1
+
+
+def test_user_files_work_like_bundled_ones(tmp_path: Path) -> None:
+    truck_file = tmp_path / "mine.toml"
+    truck_file.write_text('name = "mine"\n[vehicle]\nmass_kg = 22000.0\n')
+    scen = tmp_path / "scen.toml"
+    scen.write_text(
+        'duration_s = 0.5\ntruck = "mine.toml"\ngear = 9\n'
+        "demand_nm = [[0.0, 100.0], [0.2, 100.0], [0.2, -100.0]]\n"
+        "[[events]]\nt_s = 0.3\nfd_half_gap_rad = 0.03\n"
+    )
+    scenario = load_scenario(scen)
+    assert scenario.load_truck().vehicle.mass_kg == 22000.0
+    plant = scenario.build_plant()
+    for _ in range(400):
+        scenario.apply(plant)
+        plant.step(3600.0)
+    assert plant.fd_half_gap_rad == 0.03
+    assert plant.demand_nm == -100.0
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[vehicle]\nmass_kg = -1.0\n", "vehicle.mass_kg must be a finite number > 0"),
+        ("[vehicle]\nmass = 1.0\n", "vehicle: unknown key 'mass'"),
+        ("[wheels]\nx = 1\n", "unknown section 'wheels'"),
+        ('[engine]\ninertia_kgm2 = "big"\n', "engine.inertia_kgm2 must be a number"),
+        ("[clutch]\nideal_actuator = 1\n", "clutch.ideal_actuator must be true or false"),
+        ("[gearbox]\nratios = []\n", "gearbox.ratios must be a non-empty list"),
+        ("[clutch]\nactuator_dead_time_s = 0.0105\n", "whole multiple of dt_s"),
+        (
+            "[engine]\nfull_load_speed_rpm = [1000.0, 900.0]\nfull_load_torque_nm = [1.0, 2.0]\n",
+            "strictly increasing",
+        ),
+        ("[vehicle\n", "not valid TOML"),
+    ],
+)
+def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_truck(path)
+    assert message in str(info.value)
+    assert str(path) in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("demand_nm = [[0.0, 1.0]]\n", "missing required key 'duration_s'"),
+        ("duration_s = 1.0\n", "missing required key 'demand_nm'"),
+        ("duration_s = 0.0\ndemand_nm = [[0.0, 1.0]]\n", "duration_s must be > 0"),
+        ("duration_s = 1.0\ndemand_nm = [[1.0, 1.0], [0.5, 2.0]]\n", "goes back before"),
+        ("duration_s = 1.0\ndemand_nm = [[0.0]]\n", "must be a [t_s, value] pair"),
+        ("duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\nspeed = 3\n", "unknown key 'speed'"),
+        (
+            "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n[[events]]\nt_s = 0.5\nmass = 1\n",
+            "events[0]: unknown key 'mass'",
+        ),
+        ("duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n[[events]]\ngear = 3\n", "needs t_s"),
+        ("duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\ngear = 2.5\n", "gear must be an integer"),
+        (
+            "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n[[events]]\nt_s = 0.1\n"
+            "fd_half_gap_rad = -0.1\n",
+            "fd_half_gap_rad must be >= 0",
+        ),
+    ],
+)
+def test_bad_scenario_files_give_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_unknown_gear_is_reported_at_plant_build(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    path.write_text("duration_s = 1.0\ngear = 40\ndemand_nm = [[0.0, 1.0]]\n")
+    with pytest.raises(ConfigError, match="gear 40 does not exist"):
+        load_scenario(path).build_plant()
+
+
+def test_unknown_bundled_name_lists_what_exists() -> None:
+    with pytest.raises(ConfigError, match=r"bundled: .*tip_in_coast"):
+        load_scenario("no_such_scenario")
+
+
+def test_timeline_steps_and_ramps() -> None:
+    sc = load_scenario("tip_in_coast")
+    assert sc.demand.at(0.999) == -150.0
+    assert sc.demand.at(1.0) == 1500.0
+    assert sc.demand.at(99.0) == 1500.0

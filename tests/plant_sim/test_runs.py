@@ -1,0 +1,123 @@
+"""Whole runs: determinism, sensors, shunt and shuffle, the command line."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_sim.cli import main
+from plant_sim.params import TruckParams
+from plant_sim.plant import Plant, with_overrides
+from plant_sim.runner import crossings, run_open_loop, summary
+from plant_sim.scenario import load_scenario
+
+
+def test_same_scenario_and_seed_give_bit_identical_traces() -> None:
+    sc = load_scenario("load_reversals")
+    a = run_open_loop(sc, seed=7)
+    b = run_open_loop(sc, seed=7)
+    assert a.data.tobytes() == b.data.tobytes()
+    c = run_open_loop(sc, seed=8)
+    assert c.data.tobytes() != a.data.tobytes(), "the seed must reach the sensor noise"
+
+
+def test_sensors_add_noise_and_quantise_to_the_configured_resolution() -> None:
+    rpm = 2 * math.pi / 60
+    truck = with_overrides(TruckParams(), sensors={})
+    plant = Plant(truck, gear=10, speed_m_s=8.0, demand_nm=100.0, seed=3)
+    samples = [plant.measure() for _ in range(400)]
+    eng = np.array([s.engine_speed_rad_s for s in samples])
+    q = 0.125 * rpm
+    assert np.allclose(np.round(eng / q) * q, eng)
+    assert 0.02 < np.std(eng) < 0.1  # default 0.05 rad/s noise, quantised
+    left = np.array([s.wheel_speed_left_rad_s for s in samples])
+    right = np.array([s.wheel_speed_right_rad_s for s in samples])
+    assert not np.array_equal(left, right)
+    assert abs(left.mean() - plant.x[9]) < 1e-3
+
+
+def test_tip_in_from_coast_shows_shunt_and_shuffle() -> None:
+    trace = run_open_loop(load_scenario("tip_in_coast"))
+    cr = crossings(trace)
+    assert len(cr) == 1 and cr[0].direction == 1
+    t = trace["t_s"]
+    tds = trace["driveshaft_torque_nm"]
+    steady = float(np.mean(tds[t > 4.0]))
+    after = (t > cr[0].contact_s) & (t < cr[0].contact_s + 1.5)
+    # shunt: the first torque peak overshoots the steady torque well
+    assert np.max(tds[after]) > 1.3 * steady
+    # shuffle: a decaying oscillation at the first driveline mode (a few Hz in gear 10)
+    osc = tds[after] - steady
+    zc = np.flatnonzero((osc[:-1] < 0) & (osc[1:] >= 0))
+    freq = (len(zc) - 1) / ((zc[-1] - zc[0]) * 1e-3)
+    assert 3.0 < freq < 10.0
+    first = np.ptp(tds[(t > cr[0].contact_s) & (t < cr[0].contact_s + 0.3)])
+    late = np.ptp(tds[(t > cr[0].contact_s + 1.0) & (t < cr[0].contact_s + 1.3)])
+    assert late < 0.3 * first
+
+
+def test_worn_backlash_takes_longer_to_cross() -> None:
+    nominal = crossings(run_open_loop(load_scenario("tip_in_coast")))[0]
+    worn = crossings(run_open_loop(load_scenario("worn_backlash")))[0]
+    assert worn.contact_s - worn.start_s > nominal.contact_s - nominal.start_s
+
+
+def test_wear_event_grows_the_gap_and_the_crossing_time() -> None:
+    sc = load_scenario("wear_step")
+    trace = run_open_loop(sc)
+    cr = [c for c in crossings(trace) if c.direction == 1]
+    before = [c.contact_s - c.start_s for c in cr if 8.0 < c.start_s < 15.5]
+    after = [c.contact_s - c.start_s for c in cr if c.start_s > 20.0]
+    assert before and after
+    assert min(after) > max(before)
+    t = trace["t_s"]
+    late = t >= 15.5 + 1e-9
+    assert np.max(np.abs(trace["fd_gap_position_rad"][late])) == pytest.approx(0.026)
+    assert np.max(np.abs(trace["fd_gap_position_rad"][t < 15.5])) == pytest.approx(0.02)
+
+
+def test_cli_run_writes_trace_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--scenario", "tip_out", "--out", str(tmp_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["crossings"] >= 1
+    assert (tmp_path / "trace.npz").is_file() and (tmp_path / "trace.png").is_file()
+    data = np.load(tmp_path / "trace.npz")
+    assert "driveshaft_torque_nm" in data and len(data["t_s"]) == 5001
+
+
+def test_cli_run_csv(tmp_path: Path) -> None:
+    assert (
+        main(
+            ["run", "--scenario", "tip_out", "--out", str(tmp_path), "--format", "csv", "--no-plot"]
+        )
+        == 0
+    )
+    header = (tmp_path / "trace.csv").read_text().splitlines()[0]
+    assert header.startswith("t_s,demand_nm")
+
+
+def test_cli_reports_bad_input_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration_s = 1\n")
+    assert main(["run", "--scenario", str(bad), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("plant-sim: error:") and "demand_nm" in err and "\n" not in err
+
+
+def test_cli_bench_json_is_the_last_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "--runs", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["realtime_factor_median"] > 0 and res["dt_s"] == 0.001
+    assert {"us_per_step_median", "meets_target", "runs"} <= set(res)
+
+
+def test_summary_has_the_headline_figures() -> None:
+    s = summary(run_open_loop(load_scenario("tip_in_coast")))
+    assert s["crossings"] == 1
+    assert 0.0 < float(s["first_crossing_duration_s"]) < 0.2
