@@ -48,6 +48,9 @@ DEFAULT_TIMEOUT_PERIODS = 10.0
 #: the message is invalid while the score is at this value.
 DEFAULT_MAX_BAD_COUNTER = 5
 
+#: Float time stamps (k * 0.01 s) may miss an exact timeout by rounding; 1 ns decides.
+_TIME_TOLERANCE_S = 1e-9
+
 #: Alive counters run 0..14 and wrap to 0 (AUTOSAR E2E Profile 1); 15 is invalid.
 COUNTER_MODULUS = 15
 
@@ -812,7 +815,10 @@ class InputDecoder:
             state.counter_fail = min(state.counter_fail + 1, self.max_bad_counter)
             return False
         last = state.last_counter
-        silent = state.last_time_s is not None and time_s - state.last_time_s > state.timeout_s
+        silent = (
+            state.last_time_s is not None
+            and time_s - state.last_time_s > state.timeout_s + _TIME_TOLERANCE_S
+        )
         if silent:
             last = None  # the sender was silent: a fresh start, not a fault
         if last is not None:
@@ -843,7 +849,7 @@ class InputDecoder:
             status, age = SignalStatus.NEVER_RECEIVED, None
         else:
             age = max(now_s - state.last_time_s, 0.0)
-            if not age <= state.timeout_s:  # also catches NaN
+            if not age <= state.timeout_s + _TIME_TOLERANCE_S:  # also catches NaN
                 status = SignalStatus.STALE
             elif state.counter_fail >= self.max_bad_counter:
                 status = SignalStatus.COUNTER_FAULT
