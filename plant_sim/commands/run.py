@@ -24,6 +24,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--out", type=Path, default=Path("out/plant"), help="output folder")
     p.add_argument("--format", choices=("npz", "csv"), default="npz", help="trace file format")
     p.add_argument("--no-plot", action="store_true", help="skip the PNG plot")
+    p.add_argument("--no-trace", action="store_true", help="skip the trace file (plot only)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     p.set_defaults(func=_run)
 
@@ -32,9 +33,9 @@ def _run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     truck = load_truck(args.truck) if args.truck else None
     trace = run_open_loop(scenario, truck, args.seed)
-    trace_path = trace.save(args.out / f"trace.{args.format}")
     summ = summary(trace)
-    summ["trace"] = str(trace_path)
+    if not args.no_trace:
+        summ["trace"] = str(trace.save(args.out / f"trace.{args.format}"))
     if not args.no_plot:
         from plant_sim.plot import plot_trace
 
