@@ -1,0 +1,187 @@
+"""Bus opening, loopback rule, default bus choice, broker lifecycle, never-fatal send/recv."""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import socket
+from pathlib import Path
+
+import can
+import pytest
+
+import dbc.bus as bus_module
+from dbc import (
+    Broker,
+    BusChoice,
+    SafeBus,
+    add_bus_arguments,
+    bus_choice_from_args,
+    check_loopback,
+    create_eec1,
+    default_bus,
+    free_port,
+    open_bus,
+    socketcan_up,
+)
+from dbc.errors import BrokerError, BusConfigError, CanInterfaceError
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_bus_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_command_line_arguments_win() -> None:
+    choice = bus_choice_from_args(_parse(["-i", "virtual", "-c", "bench", "--bitrate", "250000"]))
+    assert (choice.interface, choice.channel, choice.bitrate) == ("virtual", "bench", 250000)
+    assert choice.reason == "command line"
+
+
+def test_unset_arguments_stay_none_for_python_can_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    args = _parse([])
+    assert (args.interface, args.channel, args.bitrate) == (None, None, None)
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    choice = bus_choice_from_args(args)
+    assert (choice.interface, choice.channel) == (None, None)
+    assert "configuration" in choice.reason
+    with open_bus(choice) as bus:  # None passed through: python-can reads the environment
+        assert "from-env" in bus.channel_info
+
+
+def test_default_is_the_broker_without_vcan0(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(bus_module, "_python_can_config", lambda: None)
+    monkeypatch.setattr(bus_module, "socketcan_up", lambda name="vcan0": False)
+    choice = bus_choice_from_args(_parse([]))
+    assert (choice.interface, choice.channel) == ("remote", "ws://127.0.0.1:54701/")
+    assert "vcan0" in choice.reason
+    monkeypatch.setattr(bus_module, "socketcan_up", lambda name="vcan0": True)
+    assert default_bus() == BusChoice("socketcan", "vcan0", None, "vcan0 exists and is up")
+
+
+def test_socketcan_up_reads_sysfs(tmp_path: Path) -> None:
+    (tmp_path / "vcan0").mkdir()
+    (tmp_path / "vcan0" / "type").write_text("280\n")
+    (tmp_path / "vcan0" / "flags").write_text("0x40c1\n")
+    assert socketcan_up("vcan0", tmp_path)
+    (tmp_path / "vcan0" / "flags").write_text("0x40c0\n")  # down
+    assert not socketcan_up("vcan0", tmp_path)
+    (tmp_path / "vcan0" / "type").write_text("1\n")  # ethernet, not CAN
+    assert not socketcan_up("vcan0", tmp_path)
+    assert not socketcan_up("vcan9", tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("interface", "channel"),
+    [
+        ("remote", "ws://192.168.1.20:54701/"),
+        ("remote", "ws://example.com:54701/"),
+        ("remote", None),
+        ("udp_multicast", "239.74.163.2"),
+    ],
+)
+def test_frames_never_leave_the_host(interface: str, channel: str | None) -> None:
+    with pytest.raises(BusConfigError):
+        check_loopback(interface, channel)
+    with pytest.raises(CanInterfaceError), open_bus(BusChoice(interface, channel, None, "t")):
+        pass
+
+
+def test_loopback_remote_and_local_interfaces_pass() -> None:
+    for interface, channel in [
+        ("remote", "ws://127.0.0.1:54701/"),
+        ("remote", "ws://localhost:1/"),
+        ("socketcan", "vcan0"),
+        ("virtual", "x"),
+    ]:
+        check_loopback(interface, channel)
+
+
+def test_open_bus_is_a_context_manager_and_shuts_down() -> None:
+    with open_bus(BusChoice("virtual", "ctx-test", None, "test")) as bus:
+        assert isinstance(bus, can.BusABC)
+    with pytest.raises(can.CanOperationError):
+        bus.send(
+            create_eec1(driver_demand_torque_pct=0, actual_engine_torque_pct=0, engine_speed_rpm=0)
+        )
+
+
+def test_no_broker_is_one_clear_error() -> None:
+    port = free_port()
+    choice = BusChoice("remote", f"ws://127.0.0.1:{port}/", None, "test")
+    with pytest.raises(BusConfigError, match="python -m dbc broker"), open_bus(choice):
+        pass
+
+
+def test_broker_starts_on_loopback_serves_and_stops() -> None:
+    with Broker(channel="broker-test") as broker:
+        assert broker.running
+        assert broker.url == f"ws://127.0.0.1:{broker.port}/"
+        with open_bus(broker.choice) as a, open_bus(broker.choice) as b:
+            msg = create_eec1(
+                driver_demand_torque_pct=1, actual_engine_torque_pct=2, engine_speed_rpm=3
+            )
+            assert SafeBus(a).send(msg)
+            got = b.recv(timeout=5.0)
+            assert got is not None and got.arbitration_id == msg.arbitration_id
+            assert bytes(got.data) == bytes(msg.data)
+        with pytest.raises(BrokerError, match="already in use"):
+            Broker(port=broker.port).start()
+    assert not broker.running
+    with socket.socket() as probe:
+        assert probe.connect_ex(("127.0.0.1", broker.port)) != 0
+
+
+class _FailingBus(can.BusABC):
+    def __init__(self, exc: Exception) -> None:
+        self._exc = exc
+        super().__init__(channel="failing")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise self._exc
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise self._exc
+
+
+@pytest.mark.parametrize(
+    ("exc", "counter"),
+    [
+        (
+            can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS),
+            "buffer_full",
+        ),
+        (can.CanOperationError("Transmit buffer full"), "buffer_full"),
+        (can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN), "bus_off"),
+        (can.CanOperationError("controller is bus-off"), "bus_off"),
+        (can.CanOperationError("something else"), None),
+        (ConnectionResetError("broker went away"), None),
+    ],
+)
+def test_send_failures_are_counted_never_raised(exc: Exception, counter: str | None) -> None:
+    bus = _FailingBus(exc)
+    safe = SafeBus(bus)
+    msg = create_eec1(driver_demand_torque_pct=0, actual_engine_torque_pct=0, engine_speed_rpm=0)
+    assert safe.send(msg) is False
+    assert safe.send(msg) is False
+    assert safe.counters.send_failed == 2
+    if counter is not None:
+        assert getattr(safe.counters, counter) == 2
+    assert safe.recv(0.0) is None
+    assert safe.counters.receive_failed == 1
+    assert "send_failed=2" in safe.report() and safe.counters.last_error
+    bus.shutdown()
+
+
+def test_error_frames_are_counted_and_passed_on() -> None:
+    with (
+        open_bus(BusChoice("virtual", "err-test", None, "t")) as tx,
+        open_bus(BusChoice("virtual", "err-test", None, "t")) as rx,
+    ):
+        tx.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8)))
+        safe = SafeBus(rx)
+        got = safe.recv(1.0)
+        assert got is not None and got.is_error_frame
+        assert safe.counters.error_frames == 1

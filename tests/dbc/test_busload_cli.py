@@ -1,0 +1,71 @@
+"""Bus load arithmetic and the `python -m dbc` commands (busload, bench, errors)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dbc import bus_load, frame_bits
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "dbc", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+
+
+def test_frame_bits_match_the_worst_case_formula() -> None:
+    assert frame_bits(8) == 160
+    assert frame_bits(8, worst_case_stuffing=False) == 131
+    assert frame_bits(8, extended=False) == 135
+    assert frame_bits(0) == 80
+    with pytest.raises(ValueError):
+        frame_bits(9)
+
+
+def test_vehicle_bus_load_meets_the_target() -> None:
+    report = bus_load()
+    assert report.vehicle_load <= 0.30
+    assert report.vehicle_load == pytest.approx(
+        sum(r.bits / (r.cycle_time_ms / 1000) for r in report.messages if not r.simulation_only)
+        / 250_000
+    )
+    assert {r.name for r in report.messages if r.simulation_only} == {
+        "SimTruthBacklash",
+        "SimTruthDriveline",
+        "SimTick",
+    }
+
+
+def test_busload_command_prints_table_and_json() -> None:
+    result = _run("busload", "--json")
+    assert result.returncode == 0, result.stderr
+    assert "vehicle bus (without 0xF0): 29.84 %" in result.stdout
+    data = json.loads(result.stdout.strip().splitlines()[-1])
+    assert data["bitrate"] == 250_000 and data["vehicle_load"] <= 0.30
+
+
+def test_bench_command_reports_ns_per_frame_as_json() -> None:
+    result = _run("bench", "--cycles", "20", "--runs", "3", "--json")
+    assert result.returncode == 0, result.stderr
+    data = json.loads(result.stdout.strip().splitlines()[-1])
+    assert data["decoder_ns_per_frame"] > 0 and data["runs"] == 3
+    assert "ns/frame" in result.stdout
+
+
+def test_errors_end_as_one_line() -> None:
+    result = _run("busload", "--dbc", "/nonexistent/truck.dbc")
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0
+    assert result.stderr.startswith("error: cannot load")
