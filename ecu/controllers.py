@@ -1,0 +1,208 @@
+"""Clutch torque controllers behind one interface (openpilot-style: state in, actuator out).
+
+Every controller maps one cycle's :class:`ControlInputs` to a clutch capacity
+request (Nm, before the supervisor's envelope and rate limit) and a phase.
+Shared contact behaviour: the clutch passes the full engine torque with a
+reserve, capacity = gain·max(|engine torque|, |demand|) + offset (it never
+slips in contact, yet can cut the torque within one actuator lag when a
+crossing starts). A crossing starts when the driver demand turns against the
+contact side by more than ``trigger_demand_nm``.
+
+* :class:`ObserverController`: the thesis's switching controller. Crossing:
+  capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side;
+  hand-back at contact: capacity = |engine torque| + K·|slip|, rate-limited,
+  so the clutch locks with zero slip derivative instead of throwing the
+  engine's flare into the driveline; back to contact once slip < lock.
+* :class:`BaselineController`: the production two ramps, slow for a fixed
+  (calibrated) time, then fast, up to the contact capacity.
+
+The oracle is an :class:`ObserverController` fed the plant's true backlash
+state by :mod:`ecu.evaluation`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Protocol
+
+from ecu.params import BaselineParams, EcuParams, ObserverControllerParams
+
+
+class Phase(enum.IntEnum):
+    CONTACT = 0
+    CROSSING = 1  # observer law between the teeth
+    HANDBACK = 2  # observer law: slip-controlled lock-up
+    SLOW_RAMP = 3  # baseline
+    FAST_RAMP = 4  # baseline
+
+
+@dataclass(frozen=True)
+class ControlInputs:
+    """One cycle's view for a controller. Angles at the pinion (rad), torques at the engine (Nm).
+
+    ``contact_side`` is +1/-1 in contact, 0 in the gap (from the position
+    observer, the oracle, or for the baseline the engine-torque sign).
+    """
+
+    demand_nm: float
+    engine_torque_nm: float
+    slip_rad_s: float  # engine minus gearbox input speed
+    position_rad: float
+    half_gap_rad: float
+    contact_side: int
+
+
+class ClutchController(Protocol):
+    """What the supervisor drives: one request per cycle, a phase, a side, a reset."""
+
+    name: str
+    phase: Phase
+    side: int
+    timed_out: bool
+
+    def reset(self, side: int, request_nm: float) -> None: ...
+
+    def step(self, inp: ControlInputs) -> float: ...
+
+
+def contact_capacity_nm(gain: float, offset_nm: float, inp: ControlInputs) -> float:
+    """Capacity that passes the full engine torque with a reserve."""
+    return gain * max(abs(inp.engine_torque_nm), abs(inp.demand_nm)) + offset_nm
+
+
+class ObserverController:
+    """Switching controller on (size, position) estimates."""
+
+    name = "observer"
+
+    def __init__(self, params: EcuParams) -> None:
+        self.p: ObserverControllerParams = params.observer_controller
+        self.dt_s = params.period_s
+        self.max_nm = params.driveline.max_clutch_torque_nm
+        self.phase = Phase.CONTACT
+        self.side = 1
+        self.target = 1
+        self.timed_out = False
+        self._cycles = 0
+        self._timeout = params.cycles(self.p.crossing_timeout_s)
+        self._last_nm = self.max_nm
+        self._locked_cycles = 0
+
+    def reset(self, side: int, request_nm: float) -> None:
+        self.phase = Phase.CONTACT
+        self.side = side if side != 0 else 1
+        self._last_nm = request_nm
+        self.timed_out = False
+
+    def step(self, inp: ControlInputs) -> float:
+        p = self.p
+        if self.phase == Phase.CONTACT:
+            if inp.contact_side != 0:
+                self.side = inp.contact_side
+            if self.side * inp.demand_nm < -p.trigger_demand_nm:
+                self.phase = Phase.CROSSING
+                self.target = -self.side
+                self._cycles = 0
+                self.timed_out = False
+            else:
+                out = contact_capacity_nm(p.reserve_gain, p.reserve_offset_nm, inp)
+                self._last_nm = out
+                return out
+        if self.phase == Phase.CROSSING:
+            self._cycles += 1
+            if inp.contact_side == self.target:
+                self.phase = Phase.HANDBACK
+                self._locked_cycles = 0
+            elif (
+                inp.contact_side == self.side and self.target * inp.demand_nm < -p.trigger_demand_nm
+            ):
+                # driver changed his mind before the gap opened
+                self.phase = Phase.CONTACT
+                out = contact_capacity_nm(p.reserve_gain, p.reserve_offset_nm, inp)
+                self._last_nm = out
+                return out
+            elif self._cycles >= self._timeout:
+                self.timed_out = True
+                self.phase = Phase.HANDBACK
+                self._locked_cycles = 0
+            else:
+                remaining = max(0.0, inp.half_gap_rad - self.target * inp.position_rad)
+                t = p.kp_nm_per_rad * remaining
+                upper = max(p.min_torque_nm, min(p.max_crossing_torque_nm, abs(inp.demand_nm)))
+                t = min(upper, max(p.min_torque_nm, t))
+                self._last_nm = t
+                return t
+        # HANDBACK: lock up with the slip going smoothly to zero
+        slip = self.target * inp.slip_rad_s
+        want = abs(inp.engine_torque_nm) + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
+        step = p.handback_rate_nm_per_s * self.dt_s
+        out = min(want, self._last_nm + step)
+        out = max(out, p.min_torque_nm)
+        self._last_nm = out
+        if abs(inp.slip_rad_s) < p.lock_slip_rad_s:
+            self._locked_cycles += 1
+            if self._locked_cycles >= 2:
+                self.phase = Phase.CONTACT
+                self.side = self.target
+        else:
+            self._locked_cycles = 0
+        return out
+
+
+class BaselineController:
+    """Production two-ramp strategy with calibrated, fixed timing."""
+
+    name = "baseline"
+
+    def __init__(self, params: EcuParams) -> None:
+        self.p: BaselineParams = params.baseline
+        self.c: ObserverControllerParams = params.observer_controller  # shared contact policy
+        self.dt_s = params.period_s
+        self.phase = Phase.CONTACT
+        self.side = 1
+        self.target = 1
+        self.timed_out = False
+        self._cycles = 0
+        self._slow_cycles = 0
+        self._last_nm = params.driveline.max_clutch_torque_nm
+        self._tip_in = params.cycles(self.p.tip_in_slow_time_s)
+        self._tip_out = params.cycles(self.p.tip_out_slow_time_s)
+
+    def reset(self, side: int, request_nm: float) -> None:
+        self.phase = Phase.CONTACT
+        self.side = side if side != 0 else 1
+        self._last_nm = request_nm
+
+    def step(self, inp: ControlInputs) -> float:
+        c, p = self.c, self.p
+        full = contact_capacity_nm(c.reserve_gain, c.reserve_offset_nm, inp)
+        if self.phase == Phase.CONTACT:
+            # production logic has no observer: the side is the engine torque's sign
+            # (settled: engine torque near the demand and of the same sign)
+            te = inp.engine_torque_nm
+            settled = abs(te - inp.demand_nm) < 0.2 * abs(inp.demand_nm) + c.trigger_demand_nm
+            if abs(te) > c.trigger_demand_nm and settled and te * inp.demand_nm > 0:
+                self.side = 1 if te > 0 else -1
+            if self.side * inp.demand_nm < -c.trigger_demand_nm:
+                self.phase = Phase.SLOW_RAMP
+                self.target = -self.side
+                self._cycles = 0
+                self._slow_cycles = self._tip_in if self.target > 0 else self._tip_out
+            else:
+                self._last_nm = full
+                return full
+        self._cycles += 1
+        if self.phase == Phase.SLOW_RAMP:
+            out = p.slow_start_nm + p.slow_rate_nm_per_s * self.dt_s * (self._cycles - 1)
+            if self._cycles >= self._slow_cycles:
+                self.phase = Phase.FAST_RAMP
+            self._last_nm = out
+            return out
+        out = self._last_nm + p.fast_rate_nm_per_s * self.dt_s
+        if out >= full:
+            self.phase = Phase.CONTACT
+            self.side = self.target
+            out = full
+        self._last_nm = out
+        return out

@@ -1,0 +1,292 @@
+"""The pure ECU step: decoded inputs + cycle count -> clutch request + status.
+
+:class:`Ecu` owns the observers, the controllers and the supervisor. Time is
+the cycle count times ``period_s``; nothing reads a clock, a bus or the
+environment, so the same input sequence gives bit-identical outputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ecu.controllers import (
+    BaselineController,
+    ClutchController,
+    ControlInputs,
+    ObserverController,
+    Phase,
+)
+from ecu.evaluation import Evaluation
+from ecu.limits import clip, rate_limit
+from ecu.model import ReducedDriveline
+from ecu.params import EcuParams
+from ecu.position_observer import GAP, BacklashPositionObserver
+from ecu.signals import (
+    ControllerMode,
+    EcuInputs,
+    EcuOutputs,
+    Fault,
+    InputMonitor,
+    RequestMode,
+)
+from ecu.size_observer import BacklashSizeObserver
+from ecu.supervisor import Supervisor
+
+_OBSERVER_SIGNALS = (
+    "engine_speed_rad_s",
+    "output_shaft_speed_rad_s",
+    "engine_torque_nm",
+    "demand_torque_nm",
+    "gear",
+)
+_LOCKED_SLIP_RAD_S = 1.5  # |engine - input shaft speed| below this: clutch locked
+_SLIP_CAPACITY_MARGIN = 1.05
+_SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
+
+
+class ClutchActuatorModel:
+    """The ECU's estimate of the clutch capacity: its own request through dead time + lag."""
+
+    def __init__(self, params: EcuParams) -> None:
+        d = params.driveline
+        self._delay = [d.max_clutch_torque_nm] * max(
+            0, round(d.clutch_dead_time_s / params.period_s)
+        )
+        self._idx = 0
+        lag = d.clutch_actuator_lag_s
+        self._alpha = 1.0 - math.exp(-params.period_s / lag) if lag > 0 else 1.0
+        self.capacity_nm = d.max_clutch_torque_nm
+
+    def step(self, request_nm: float) -> float:
+        if self._delay:
+            delayed = self._delay[self._idx]
+            self._delay[self._idx] = request_nm
+            self._idx = (self._idx + 1) % len(self._delay)
+        else:
+            delayed = request_nm
+        self.capacity_nm += self._alpha * (delayed - self.capacity_nm)
+        return self.capacity_nm
+
+
+class Ecu:
+    """Backlash-aware clutch torque ECU core. Call :meth:`step` once per period."""
+
+    def __init__(self, params: EcuParams, evaluation: Evaluation | None = None) -> None:
+        self.params = params
+        self.evaluation = evaluation or Evaluation()
+        d = params.driveline
+        self.model = ReducedDriveline(d, params.period_s)
+        self.position = BacklashPositionObserver(params, self.model)
+        self.size = BacklashSizeObserver(params, self.model)
+        self.monitor = InputMonitor(params.supervisor, len(d.gear_ratios))
+        self.actuator = ClutchActuatorModel(params)
+        oracle = self.evaluation.oracle is not None
+        preferred = (
+            ControllerMode.ORACLE
+            if oracle
+            else ControllerMode.OBSERVER
+            if params.controller == "observer"
+            else ControllerMode.BASELINE
+        )
+        self.supervisor = Supervisor(preferred, params.supervisor.recovery_cycles)
+        self.observer_ctl = ObserverController(params)
+        self.baseline_ctl = BaselineController(params)
+        self._active: ClutchController | None = None
+        self._mode = ControllerMode.PASS_THROUGH
+        self._last_cycle: int | None = None
+        self._request_nm = d.max_clutch_torque_nm
+        self._prev_source_nm = math.nan
+        self._prev_capacity_nm = d.max_clutch_torque_nm
+        self._observers_running = False
+        self._clutch_locked = True
+        self._nominal_half_gap_wheel = d.fd_half_gap_rad / d.final_drive_ratio
+        self._sn = params.sensors
+        self._rate_step = params.supervisor.rate_limit_nm_per_s * params.period_s
+        self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
+
+    # ------------------------------------------------------------------ api
+    def step(self, inputs: EcuInputs, cycle: int) -> EcuOutputs:
+        """One control period. ``cycle`` counts periods since start (monotonic)."""
+        faults = Fault.NONE
+        elapsed = 1 if self._last_cycle is None else cycle - self._last_cycle
+        if elapsed != 1 and self._last_cycle is not None:
+            faults |= Fault.CYCLE_SKIPPED
+        elapsed = max(1, elapsed)
+        self._last_cycle = cycle
+        mon = self.monitor
+        faults |= mon.update(inputs, elapsed)
+        baseline_ok = mon.valid("demand_torque_nm")
+        wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
+        observer_inputs_ok = wheel_ok and all(mon.valid(n) for n in _OBSERVER_SIGNALS)
+
+        capacity_nm = self.actuator.step(self._request_nm)
+        resets_before = self.position.ekf.resets + self.size.ekf.resets
+        if observer_inputs_ok:
+            self._run_observers(capacity_nm)
+        else:
+            self._observers_running = False
+        if self.position.ekf.resets + self.size.ekf.resets != resets_before:
+            faults |= Fault.FILTER_RESET
+        self._prev_capacity_nm = capacity_nm
+
+        pos_ok = self._observers_running and self.position.valid
+        size_ok = self.size.healthy
+        if self._observers_running and not pos_ok:
+            faults |= Fault.POSITION_OBSERVER_INVALID
+        if self._observers_running and not size_ok:
+            faults |= Fault.SIZE_OBSERVER_INVALID
+        oracle = self.evaluation.oracle
+        observers_ok = oracle is not None or (pos_ok and size_ok)
+        in_contact = self._active is None or self._active.phase == Phase.CONTACT
+        mode = self.supervisor.step(baseline_ok, observer_inputs_ok, observers_ok, in_contact)
+        if mode != self._mode:
+            self._switch_controller(mode)
+        half_gap = self._half_gap_rad()
+        ctl_in = self._control_inputs(half_gap)
+        if self._active is not None and ctl_in is not None:
+            raw = self._active.step(ctl_in)
+            if self._active.timed_out:
+                faults |= Fault.CROSSING_TIMEOUT
+            value, limited_a = clip(raw, 0.0, self.params.driveline.max_clutch_torque_nm)
+            value, limited_b = rate_limit(value, self._request_nm, self._rate_step)
+            if limited_a or limited_b:
+                faults |= Fault.REQUEST_LIMITED
+            request_mode = RequestMode.ACTIVE
+        else:
+            target = self.params.driveline.max_clutch_torque_nm
+            value, _ = rate_limit(target, self._request_nm, self._pass_step)
+            value, _ = clip(value, 0.0, target)
+            request_mode = RequestMode.NO_REQUEST
+        self._request_nm = value
+        phase = self._active.phase if self._active is not None else Phase.CONTACT
+        running = self._observers_running
+        return EcuOutputs(
+            cycle=cycle,
+            clutch_request_nm=value,
+            request_mode=request_mode,
+            controller_mode=mode,
+            phase=int(phase),
+            fd_position_rad=self.position.position_rad if running else math.nan,
+            fd_half_gap_rad=half_gap,
+            fd_half_gap_estimate_rad=self.size.half_gap_rad if running else math.nan,
+            contact_side=self.position.mode if running else 0,
+            position_valid=pos_ok,
+            size_valid=running and self.size.valid,
+            faults=faults,
+        )
+
+    # ------------------------------------------------------------ internals
+    def _gear_ratio(self) -> float:
+        ratios = self.params.driveline.gear_ratios
+        g = round(self.monitor.values["gear"])
+        return ratios[min(len(ratios), max(1, g)) - 1]
+
+    def _mass_kg(self) -> float:
+        if self.monitor.valid("vehicle_mass_kg"):
+            return self.monitor.values["vehicle_mass_kg"]
+        return self.params.driveline.vehicle_mass_kg
+
+    def _half_gap_wheel_rad(self) -> float:
+        nominal = self._nominal_half_gap_wheel
+        est = nominal
+        if self.size.valid:
+            cand = self.size.half_gap_rad / self.params.driveline.final_drive_ratio
+            if _SIZE_SANITY[0] * nominal <= cand <= _SIZE_SANITY[1] * nominal:
+                est = cand
+        return est * self.evaluation.size_scale
+
+    def _half_gap_rad(self) -> float:
+        oracle = self.evaluation.oracle
+        if oracle is not None:
+            return oracle.half_gap_rad
+        return self._half_gap_wheel_rad() * self.params.driveline.final_drive_ratio
+
+    def _wheel(self) -> tuple[float, float]:
+        mon = self.monitor
+        var = self._sn.wheel_speed_noise_rad_s**2
+        left, right = mon.valid("wheel_speed_left_rad_s"), mon.valid("wheel_speed_right_rad_s")
+        if left and right:
+            return 0.5 * (
+                mon.values["wheel_speed_left_rad_s"] + mon.values["wheel_speed_right_rad_s"]
+            ), 0.5 * var
+        name = "wheel_speed_left_rad_s" if left else "wheel_speed_right_rad_s"
+        return mon.values[name], var
+
+    def _run_observers(self, capacity_nm: float) -> None:
+        v = self.monitor.values
+        n_gb = self._gear_ratio()
+        n_fd = self.params.driveline.final_drive_ratio
+        w1 = v["output_shaft_speed_rad_s"] / n_fd
+        w1_var = (self._sn.output_shaft_speed_noise_rad_s / n_fd) ** 2
+        w2, w2_var = self._wheel()
+        slip = v["engine_speed_rad_s"] - n_gb * v["output_shaft_speed_rad_s"]
+        engine = v["engine_torque_nm"]
+        cap = 0.5 * (capacity_nm + self._prev_capacity_nm)
+        # clutch state: slip alone cannot tell a slipping clutch from a gearbox-gap crossing
+        # (no input-shaft speed), so a locked clutch only starts slipping when the estimated
+        # capacity no longer covers the engine torque
+        if self._clutch_locked:
+            if abs(slip) > _LOCKED_SLIP_RAD_S and cap < abs(engine) * _SLIP_CAPACITY_MARGIN:
+                self._clutch_locked = False
+        elif abs(slip) < _LOCKED_SLIP_RAD_S:
+            self._clutch_locked = True
+        locked = self._clutch_locked
+        if locked:
+            # a locked clutch with the engine moving against the output shaft: gearbox gap open
+            source = 0.0 if abs(slip) > _LOCKED_SLIP_RAD_S else engine
+        else:
+            source = math.copysign(cap, slip)
+        alpha = self._half_gap_wheel_rad()
+        mass = self._mass_kg()
+        if not self._observers_running:
+            side = 1 if engine >= 0.0 else -1
+            self.position.initialise(w1, w2, side, alpha)
+            if self.size.initialised:
+                self.size.resync(w1, w2, side)
+            else:
+                self.size.initialise(w1, w2, side, alpha)
+            self._observers_running = True
+            self._prev_source_nm = source
+        u = 0.5 * (source + self._prev_source_nm)
+        self._prev_source_nm = source
+        self.position.step(w1, w2, w1_var, w2_var, u, locked, n_gb, mass, alpha)
+        self.size.step(w1, w2, w1_var, w2_var, u, locked, n_gb, mass, self.position.mode)
+
+    def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:
+        mon = self.monitor
+        if not mon.valid("demand_torque_nm"):
+            return None
+        v = mon.values
+        demand = v["demand_torque_nm"]
+        engine = v["engine_torque_nm"] if mon.valid("engine_torque_nm") else demand
+        slip = 0.0
+        if all(mon.valid(n) for n in ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")):
+            slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
+        oracle = self.evaluation.oracle
+        if oracle is not None and self._mode == ControllerMode.ORACLE:
+            return ControlInputs(
+                demand, engine, slip, oracle.position_rad, half_gap_rad, oracle.contact_side
+            )
+        if self._observers_running:
+            side = self.position.mode
+            pos = self.position.position_rad
+        else:
+            side, pos = (1 if engine >= 0 else -1), 0.0
+        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side)
+
+    def _switch_controller(self, mode: ControllerMode) -> None:
+        self._mode = mode
+        if mode == ControllerMode.PASS_THROUGH:
+            self._active = None
+            return
+        engine = self.monitor.values.get("engine_torque_nm", 0.0)
+        side = (
+            self.position.mode
+            if self._observers_running and self.position.mode != GAP
+            else (1 if not engine < 0 else -1)
+        )
+        new: ClutchController = (
+            self.baseline_ctl if mode == ControllerMode.BASELINE else self.observer_ctl
+        )
+        new.reset(side, self._request_nm)
+        self._active = new

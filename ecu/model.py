@@ -1,0 +1,110 @@
+"""The ECU's reduced driveline model (docs/observer-model.md), exact per-mode discretisation.
+
+Two inertias in the wheel frame joined by one lumped shaft (propeller shaft
+referred through the final drive, in series with the drive shafts) and the
+final-drive gap:
+
+* J1 = everything upstream of the final-drive gap, referred to the wheel:
+  output side (main/output shaft, pinion) plus the gearbox input side, plus
+  the engine when the clutch is locked;
+* J2 = wheels + vehicle, J_w + m r².
+
+States (wheel frame, rad and rad/s; load in Nm at the wheel)::
+
+    0 ω1   output shaft speed / n_fd
+    1 ω2   wheel speed
+    2 s    lumped shaft twist
+    3 θ    gap position θb (position observer) or relative angle θd (size observer)
+    4 T_L  resisting load torque (random walk)
+
+Input: the torque source at the gearbox input, Nm (engine torque when the
+clutch is locked, clutch torque when it slips), multiplied by n_gb · n_fd.
+Contact mode: T = k s + c (ω1 - ω2) acts on both inertias. Gap mode: T = 0,
+the twist relaxes (ṡ = -(k/c) s) and the gap position follows the physical
+backlash law θ̇b = ω1 - ω2 + (k/c) s. The matrices of every mode are exact
+zero-order-hold discretisations (one matrix exponential), cached.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import expm
+
+from ecu.params import DrivelineNominal
+
+FloatArray = npt.NDArray[np.float64]
+
+W1: Final = 0
+W2: Final = 1
+TWIST: Final = 2
+ANGLE: Final = 3
+LOAD: Final = 4
+N_CORE: Final = 5
+
+_MASS_BUCKET_KG: Final = 250.0  # mass estimates are rounded to this before building matrices
+
+
+class ReducedDriveline:
+    """Per-mode discrete matrices ``x⁺ = Φ x + Γ u`` of the reduced model, cached."""
+
+    def __init__(self, nominal: DrivelineNominal, period_s: float) -> None:
+        self.nominal = nominal
+        self.period_s = period_s
+        self.n_fd = nominal.final_drive_ratio
+        self.k = nominal.lumped_stiffness_nm_per_rad
+        self.c = nominal.lumped_damping_nms_per_rad
+        self._cache: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
+
+    def upstream_inertia_kgm2(self, gear_ratio: float, locked: bool) -> float:
+        """J1 at the wheel: output side, gearbox input side, engine if the clutch is locked."""
+        nom = self.nominal
+        n_tot = gear_ratio * self.n_fd
+        j_in = nom.gearbox_input_inertia_kgm2 + (nom.engine_inertia_kgm2 if locked else 0.0)
+        return j_in * n_tot**2 + nom.output_side_inertia_kgm2 * self.n_fd**2
+
+    def matrices(
+        self, gear_ratio: float, locked: bool, in_gap: bool, angle_is_gap: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """(Φ, Γ) of one mode; Γ is a column for the gearbox-input torque (Nm).
+
+        ``angle_is_gap`` selects the meaning of state 3: the gap position θb
+        (position observer) or the relative angle θd = s + θb (size observer).
+        """
+        mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
+        key = (gear_ratio, locked, in_gap, angle_is_gap, mass)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        j1 = self.upstream_inertia_kgm2(gear_ratio, locked)
+        j2 = self.nominal.vehicle_inertia_kgm2(mass)
+        k, c = self.k, self.c
+        a = np.zeros((N_CORE, N_CORE))
+        b = np.zeros((N_CORE, 1))
+        b[W1, 0] = gear_ratio * self.n_fd / j1
+        a[W2, LOAD] = -1.0 / j2
+        if in_gap:
+            a[TWIST, TWIST] = -k / c
+            if angle_is_gap:
+                a[ANGLE, W1], a[ANGLE, W2], a[ANGLE, TWIST] = 1.0, -1.0, k / c
+        else:
+            # shaft torque row T = k s + c (ω1 - ω2)
+            a[W1, TWIST], a[W1, W1], a[W1, W2] = -k / j1, -c / j1, c / j1
+            a[W2, TWIST], a[W2, W1], a[W2, W2] = k / j2, c / j2, -c / j2
+            a[TWIST, W1], a[TWIST, W2] = 1.0, -1.0
+        if not angle_is_gap:
+            a[ANGLE, W1], a[ANGLE, W2] = 1.0, -1.0
+        aug = np.zeros((N_CORE + 1, N_CORE + 1))
+        aug[:N_CORE, :N_CORE] = a
+        aug[:N_CORE, N_CORE:] = b
+        e = expm(aug * self.period_s)
+        phi = np.ascontiguousarray(e[:N_CORE, :N_CORE])
+        gamma = np.ascontiguousarray(e[:N_CORE, N_CORE:])
+        self._cache[key] = (phi, gamma)
+        return phi, gamma
+
+    def shaft_torque_nm(self, x: FloatArray) -> float:
+        """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
+        return float(self.k * x[TWIST] + self.c * (x[W1] - x[W2]))

@@ -1,0 +1,320 @@
+"""ECU parameters: frozen, unit-named, validated, loaded from TOML.
+
+The ECU owns its *nominal* view of the truck (``[driveline]``), which may
+differ from the plant's truth. Conventions (same as the plant):
+
+* positive speed/torque drives the truck forward;
+* backlash sizes are **half-gaps** α (position in [-α, α]); the final-drive
+  half-gap is given at the pinion, as the plant does;
+* the observers work in the wheel frame (final-drive quantities divided by
+  the final-drive ratio), see ``docs/observer-model.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+from ecu.errors import ConfigError
+
+T = TypeVar("T")
+
+CONTROLLERS = ("observer", "baseline")  # "oracle" is deliberately not configurable
+
+
+def _check(owner: str, name: str, value: float, *, positive: bool = True) -> None:
+    ok = math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
+    if not ok:
+        bound = "> 0" if positive else ">= 0"
+        raise ConfigError(f"{owner}.{name} must be a finite number {bound}, got {value!r}")
+
+
+def _check_all(obj: object, owner: str, non_negative: tuple[str, ...] = ()) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if isinstance(value, bool) or not isinstance(value, float | int):
+            continue
+        _check(owner, f.name, float(value), positive=f.name not in non_negative)
+
+
+@dataclass(frozen=True)
+class DrivelineNominal:
+    """The ECU's nominal truck (inertias, stiffness, ratios, actuator)."""
+
+    gear_ratios: tuple[float, ...] = (
+        16.41, 13.28, 11.32, 9.16, 7.19, 5.82, 4.57, 3.70, 2.48, 2.01, 1.58, 1.28, 1.00, 0.81,
+    )  # fmt: skip
+    final_drive_ratio: float = 3.08
+    engine_inertia_kgm2: float = 3.8
+    gearbox_input_inertia_kgm2: float = 0.35  # clutch disc + input shaft + countershaft
+    output_side_inertia_kgm2: float = 0.85  # main + output shaft + pinion, at the output shaft
+    vehicle_mass_kg: float = 40000.0  # used when no mass estimate arrives on the bus
+    wheel_radius_m: float = 0.49
+    wheel_inertia_kgm2: float = 120.0
+    propshaft_stiffness_nm_per_rad: float = 3.0e5
+    driveshaft_stiffness_nm_per_rad: float = 1.82e5
+    driveshaft_damping_nms_per_rad: float = 1500.0
+    fd_half_gap_rad: float = 0.02  # at the pinion
+    max_clutch_torque_nm: float = 3600.0
+    clutch_actuator_lag_s: float = 0.03
+    clutch_dead_time_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        _check_all(self, "driveline", ("clutch_actuator_lag_s", "clutch_dead_time_s"))
+        if not self.gear_ratios or any(not (r > 0 and math.isfinite(r)) for r in self.gear_ratios):
+            raise ConfigError("driveline.gear_ratios must be a non-empty list of numbers > 0")
+
+    @property
+    def lumped_stiffness_nm_per_rad(self) -> float:
+        """Propshaft (referred to the wheel) in series with the drive shafts, Nm/rad at wheel."""
+        k_p_wheel = self.propshaft_stiffness_nm_per_rad * self.final_drive_ratio**2
+        k_d = self.driveshaft_stiffness_nm_per_rad
+        return k_p_wheel * k_d / (k_p_wheel + k_d)
+
+    @property
+    def lumped_damping_nms_per_rad(self) -> float:
+        """Lumped damping with the drive shafts' relaxation time c/k (they dominate compliance)."""
+        tau = self.driveshaft_damping_nms_per_rad / self.driveshaft_stiffness_nm_per_rad
+        return tau * self.lumped_stiffness_nm_per_rad
+
+    def vehicle_inertia_kgm2(self, mass_kg: float) -> float:
+        return self.wheel_inertia_kgm2 + mass_kg * self.wheel_radius_m**2
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Speed-sensor noise the observers assume (std, after quantisation), rad/s."""
+
+    engine_speed_noise_rad_s: float = 0.05
+    output_shaft_speed_noise_rad_s: float = 0.022
+    wheel_speed_noise_rad_s: float = 0.002
+
+    def __post_init__(self) -> None:
+        _check_all(self, "sensors")
+
+
+@dataclass(frozen=True)
+class FilterGuards:
+    """Numerical guards around filterpy's EKF, shared by both observers."""
+
+    gate_chi2: float = 16.0  # NIS gate (2 dof: ~0.03 % false rejects)
+    eigen_floor: float = 1.0e-14  # smallest covariance eigenvalue kept
+    max_consecutive_rejects: int = 10  # then the gate re-opens (P inflated): a real change
+    divergence_nis: float = 400.0  # NIS above this for `divergence_cycles` = diverged
+    divergence_cycles: int = 5
+    recovery_cycles: int = 30  # cycles of sane NIS after a reset before valid again
+
+    def __post_init__(self) -> None:
+        _check_all(self, "guards")
+
+
+@dataclass(frozen=True)
+class PositionObserverParams:
+    """Switching EKF on the final-drive gap position (wheel frame inside)."""
+
+    speed_process_noise_rad_s: float = 0.02  # per cycle, on each speed state
+    twist_process_noise_rad: float = 2.0e-5  # per cycle
+    gap_process_noise_rad: float = 2.0e-5  # per cycle, in the gap
+    gap_speed_process_noise_rad_s: float = 0.3  # per cycle on ω1 in the gap (gearbox gap, clutch)
+    load_process_noise_nm: float = 50.0  # per cycle, random-walk load torque
+    open_torque_nm: float = 150.0  # |contact torque| at the wheel beyond which the gap opens
+    detect_contact_by_likelihood: bool = True
+    likelihood_margin: float = 4.0  # NIS(gap) - NIS(contact) above this = contact
+
+    def __post_init__(self) -> None:
+        _check_all(self, "position_observer")
+
+
+@dataclass(frozen=True)
+class SizeObserverParams:
+    """EKF without the gap; offsets o+ and o- and a waiting mode."""
+
+    speed_process_noise_rad_s: float = 0.02
+    twist_process_noise_rad: float = 2.0e-5
+    load_process_noise_nm: float = 50.0
+    gap_speed_process_noise_rad_s: float = 0.3  # per cycle on ω1 while waiting
+    offset_drift_noise_rad: float = 2.0e-5  # per cycle, common to o+ and o- (integration drift)
+    size_process_noise_rad: float = 1.0e-6  # per cycle, on o+ - o- (wear, temperature)
+    initial_size_std_fraction: float = 0.3  # of the nominal half-gap
+    offset_noise_rad: float = 5.0e-5  # std of the contact constraint θd - s - o = 0
+    stiffness_uncertainty_fraction: float = 0.05  # adds (frac · twist)² to that variance
+    sign_hysteresis_nm: float = 30.0  # input-torque sign change threshold (engine side)
+    wait_time_s: float = 0.1  # minimum time in the waiting mode
+    max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees
+    valid_after_reversals: int = 2
+
+    def __post_init__(self) -> None:
+        _check_all(self, "size_observer")
+
+
+@dataclass(frozen=True)
+class ObserverControllerParams:
+    """The thesis's switching controller, plus the phases around it."""
+
+    trigger_demand_nm: float = 50.0  # demand beyond this, opposite to the contact side: cross
+    reserve_gain: float = 1.3  # in contact: capacity = gain · |torque| + offset
+    reserve_offset_nm: float = 250.0
+    kp_nm_per_rad: float = 12000.0  # per rad (pinion) of remaining travel
+    min_torque_nm: float = 60.0  # keeps the crossing going to the end
+    max_crossing_torque_nm: float = 400.0
+    handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
+    handback_rate_nm_per_s: float = 6000.0
+    lock_slip_rad_s: float = 2.0  # slip below this: clutch locked, back to contact mode
+    crossing_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_all(self, "observer_controller")
+
+
+@dataclass(frozen=True)
+class BaselineParams:
+    """Production two-ramp strategy; calibrated once (docs/ecu.md), then held fixed."""
+
+    slow_start_nm: float = 100.0
+    slow_rate_nm_per_s: float = 1000.0
+    tip_in_slow_time_s: float = 0.2
+    tip_out_slow_time_s: float = 0.2
+    fast_rate_nm_per_s: float = 10000.0
+
+    def __post_init__(self) -> None:
+        _check_all(self, "baseline")
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    """Input validity, degradation, output envelope."""
+
+    hold_cycles: int = 3  # a missing signal keeps its last value this long, then it is stale
+    recovery_cycles: int = 20  # inputs/observers good this long before upgrading the mode
+    rate_limit_nm_per_s: float = 60000.0  # on the final request
+    pass_through_ramp_nm_per_s: float = 6000.0  # safe mode: ramp to fully engaged
+    max_speed_rad_s: float = 500.0  # plausibility of every speed
+    max_torque_nm: float = 5000.0  # plausibility of engine and demand torque
+
+    def __post_init__(self) -> None:
+        _check_all(self, "supervisor")
+
+
+@dataclass(frozen=True)
+class EcuParams:
+    """Everything the ECU needs; ``ecu/data/ecu_default.toml`` is the vehicle calibration."""
+
+    period_s: float = 0.01
+    controller: str = "observer"
+    driveline: DrivelineNominal = field(default_factory=DrivelineNominal)
+    sensors: SensorNoise = field(default_factory=SensorNoise)
+    guards: FilterGuards = field(default_factory=FilterGuards)
+    position_observer: PositionObserverParams = field(default_factory=PositionObserverParams)
+    size_observer: SizeObserverParams = field(default_factory=SizeObserverParams)
+    observer_controller: ObserverControllerParams = field(default_factory=ObserverControllerParams)
+    baseline: BaselineParams = field(default_factory=BaselineParams)
+    supervisor: SupervisorParams = field(default_factory=SupervisorParams)
+
+    def __post_init__(self) -> None:
+        _check("ecu", "period_s", self.period_s)
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(
+                f"ecu.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+                " (the oracle is evaluation-only and cannot be configured)"
+            )
+
+    def cycles(self, duration_s: float) -> int:
+        """A duration in whole ECU cycles (at least 1)."""
+        return max(1, round(duration_s / self.period_s))
+
+
+_SECTIONS: dict[str, type] = {
+    "driveline": DrivelineNominal,
+    "sensors": SensorNoise,
+    "guards": FilterGuards,
+    "position_observer": PositionObserverParams,
+    "size_observer": SizeObserverParams,
+    "observer_controller": ObserverControllerParams,
+    "baseline": BaselineParams,
+    "supervisor": SupervisorParams,
+}
+
+
+def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
+    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    changes: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in known:
+            raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(sorted(known))})")
+        current = getattr(base, key)
+        if isinstance(current, tuple):
+            if not isinstance(value, list) or not all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in value
+            ):
+                raise ConfigError(f"{where}.{key} must be a list of numbers")
+            value = tuple(float(v) for v in value)
+        elif isinstance(current, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{where}.{key} must be true or false, got {value!r}")
+        elif isinstance(current, int | float):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ConfigError(f"{where}.{key} must be a number, got {value!r}")
+            if isinstance(current, int) and not float(value).is_integer():
+                raise ConfigError(f"{where}.{key} must be a whole number, got {value!r}")
+            value = type(current)(value)
+        elif isinstance(current, str) and not isinstance(value, str):
+            raise ConfigError(f"{where}.{key} must be a string, got {value!r}")
+        changes[key] = value
+    try:
+        return replace(base, **changes)  # type: ignore[type-var]
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+
+
+def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
+    """EcuParams from a parsed TOML document (unknown keys are errors)."""
+    base = EcuParams()
+    top: dict[str, Any] = {}
+    sections: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _SECTIONS:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: [{key}] must be a table")
+            sections[key] = _build(_SECTIONS[key], getattr(base, key), value, f"{source}: {key}")
+        elif key == "ecu":
+            if not isinstance(value, dict):
+                raise ConfigError(f"{source}: [ecu] must be a table")
+            top = dict(value)
+        else:
+            raise ConfigError(
+                f"{source}: unknown section {key!r} (known: ecu, {', '.join(sorted(_SECTIONS))})"
+            )
+    for key in top:
+        if key not in ("period_s", "controller"):
+            raise ConfigError(f"{source}: ecu: unknown key {key!r} (known: controller, period_s)")
+    if "period_s" in top:
+        p = top["period_s"]
+        if isinstance(p, bool) or not isinstance(p, int | float):
+            raise ConfigError(f"{source}: ecu.period_s must be a number")
+        top["period_s"] = float(p)
+    try:
+        return replace(base, **top, **sections)
+    except ConfigError as err:
+        raise ConfigError(f"{source}: {err}") from None
+
+
+def load_params(path: str | Path | None = None) -> EcuParams:
+    """Load ECU parameters from a TOML file; ``None`` = the bundled ``ecu_default.toml``."""
+    if path is None:
+        text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
+        source = "ecu/data/ecu_default.toml"
+    else:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as err:
+            raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+        source = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    return params_from_dict(data, source)

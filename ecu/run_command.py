@@ -1,0 +1,173 @@
+"""`ecu run`: the ECU as a bus node (fixed-rate real-time loop, or lockstep with a plant).
+
+Prints one ``ecu: ready ...`` line on stdout once the bus is open (start-up scripts wait
+for it), log lines on stderr, and a one-line JSON summary (loop timing, bus and decoder
+counters) as the last stdout line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from dbc.bus import SafeBus, add_bus_arguments, bus_choice_from_args, open_bus
+from ecu.loop import (
+    LoopConfig,
+    SdNotify,
+    StopFlag,
+    print_summary,
+    run_lockstep,
+    run_realtime,
+    set_realtime_priority,
+)
+from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell
+
+CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
+
+
+def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "run",
+        help="run the ECU on a CAN bus (real time, or lockstep with plant-sim node)",
+        description="Run the ECU as a bus node: decode EEC1/ETC1/ETC2/WheelSpeedHiRes, step "
+        "the pure core once per period, send ClutchTorqueRequest + BacklashEcuStatus. "
+        "SIGINT/SIGTERM stop it cleanly after a final 'no request' frame.",
+    )
+    p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: the bundled calibration)")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLER_CHOICES,
+        help="override the configured controller; 'oracle' reads SimTruth (needs --bench)",
+    )
+    p.add_argument(
+        "--bench",
+        action="store_true",
+        help="evaluation bench: allow the oracle controller to read SimTruth frames",
+    )
+    p.add_argument(
+        "--timing",
+        choices=("realtime", "lockstep"),
+        default="realtime",
+        help="realtime: wall-clock paced; lockstep: one step per SimTick from the plant",
+    )
+    p.add_argument("--period-ms", type=float, help="control period (default: the config's)")
+    p.add_argument(
+        "--reference-torque-nm",
+        type=float,
+        default=DEFAULT_REFERENCE_TORQUE_NM,
+        help="engine reference torque for EEC1 percent torques (EC1 SPN 544)",
+    )
+    p.add_argument("--duration-s", type=float, help="real time: stop after this long")
+    p.add_argument("--idle-exit-s", type=float, help="lockstep: stop after this long without ticks")
+    p.add_argument(
+        "--keep-running",
+        action="store_true",
+        help="lockstep: keep serving after EndOfRun (default: stop)",
+    )
+    p.add_argument("--rt-priority", type=int, help="try SCHED_FIFO at this priority (1-99)")
+    p.add_argument("--log-every-s", type=float, default=10.0, help="status line period, s")
+    p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
+    add_bus_arguments(p)
+    p.set_defaults(func=run)
+
+
+def build_shell(
+    ecu_config: Path | None,
+    controller: str | None,
+    *,
+    period_s: float | None = None,
+    reference_torque_nm: float = DEFAULT_REFERENCE_TORQUE_NM,
+    bench: bool = False,
+) -> EcuShell:
+    """The shell around a fresh core; ``controller='oracle'`` only with ``bench=True``."""
+    from ecu.core import Ecu
+    from ecu.errors import ConfigError
+    from ecu.evaluation import Evaluation, OracleFeed
+    from ecu.params import load_params
+
+    params = load_params(ecu_config)
+    if period_s is not None:
+        params = replace(params, period_s=period_s)
+    feed: OracleFeed | None = None
+    if controller == "oracle":
+        if not bench:
+            raise ConfigError("the oracle controller reads simulation truth: only with --bench")
+        feed = OracleFeed()  # EVALUATION ONLY: fed from SimTruthBacklash by the shell
+    elif controller is not None:
+        params = replace(params, controller=controller)
+    evaluation = Evaluation(oracle=feed)
+    return EcuShell(
+        lambda: Ecu(params, evaluation),
+        period_s=params.period_s,
+        final_drive_ratio=params.driveline.final_drive_ratio,
+        reference_torque_nm=reference_torque_nm,
+        oracle_feed=feed,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    period_s = args.period_ms / 1e3 if args.period_ms else None
+    shell = build_shell(
+        args.ecu_config,
+        args.controller,
+        period_s=period_s,
+        reference_torque_nm=args.reference_torque_nm,
+        bench=args.bench,
+    )
+    period = shell.period_s
+    config = LoopConfig(
+        period_s=period,
+        log_every_s=args.log_every_s,
+        max_cycles=round(args.duration_s / period) if args.duration_s else None,
+        exit_on_end_of_run=not args.keep_running,
+        idle_exit_s=args.idle_exit_s,
+    )
+    log = sys.stderr
+    if args.rt_priority:
+        print(f"ecu: {set_realtime_priority(args.rt_priority)}", file=log, flush=True)
+    choice = bus_choice_from_args(args)
+    stop = StopFlag()
+    stop.install()
+    notifier = SdNotify()
+    started = time.monotonic()
+    with open_bus(choice) as raw_bus:
+        bus = SafeBus(raw_bus)
+        print(
+            f"ecu: ready on {choice.describe()} timing={args.timing} "
+            f"period={period * 1e3:g} ms controller={args.controller or 'configured'}",
+            flush=True,
+        )
+        notifier.notify("READY=1")
+        try:
+            if args.timing == "lockstep":
+                timing = run_lockstep(bus, shell, config, stop, log=log)
+            else:
+                timing = run_realtime(bus, shell, config, stop, notifier=notifier, log=log)
+        finally:
+            notifier.notify("STOPPING=1")
+            for frame in shell.final_frames():
+                bus.send(frame)
+            # give a network bus a moment to flush the last frame before the socket closes
+            time.sleep(0.05)
+        summary: dict[str, Any] = {
+            "node": "ecu",
+            "bus": choice.describe(),
+            "stopped_by": stop.signal_name or "end",
+            "wall_s": round(time.monotonic() - started, 3),
+            "last_cycle": shell.last_cycle,
+            **timing.summary(),
+            "bus_counters": asdict(bus.counters),
+            "decoder_counters": asdict(shell.decoder.counters),
+        }
+    notifier.close()
+    print(f"ecu: stopped ({summary['stopped_by']}) after {timing.cycles} cycles", file=log)
+    print_summary(summary)
+    if args.summary:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return 0

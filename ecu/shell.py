@@ -1,0 +1,307 @@
+"""The ECU's CAN shell: frames -> :class:`ecu.signals.EcuInputs`, outputs -> frames. Thin.
+
+Parse / decide / pack, as in opendbc: :class:`InputParser` turns the decoder's state into
+``EcuInputs`` (SI units, None = missing), the pure core (:class:`ecu.core.Ecu`) decides,
+and :func:`pack_outputs` builds the ClutchTorqueRequest and BacklashEcuStatus frames.
+No clock is read here: every time is ``cycle x period`` and is passed in by the loop
+(:mod:`ecu.loop`), so the same frames give the same outputs.
+
+Evaluation only: with ``oracle=True`` the shell also subscribes to ``SimTruthBacklash``
+and feeds the plant's true backlash state to the core's oracle hook. That is the one
+place any ECU code reads simulation truth, and it is unreachable from a vehicle
+configuration (``ecu run --controller oracle`` refuses to start without ``--bench``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import can
+
+from dbc.codec import (
+    ECU_INPUT_MESSAGES,
+    ClutchRequestMode,
+    Eec1Record,
+    Etc1Record,
+    Etc2Record,
+    InputDecoder,
+    SimTruthBacklashRecord,
+    WheelSpeedRecord,
+    create_backlash_ecu_status,
+    create_clutch_torque_request,
+    load_database,
+    next_counter,
+)
+from dbc.codec import ControllerMode as BusControllerMode
+from ecu.signals import EcuInputs, EcuOutputs, Fault, RequestMode
+
+_RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+#: Engine reference torque (J1939 EC1 SPN 544): percent torque basis, Nm. EC1 is
+#: multi-packet; a configured value is used (DESIGN.md section 4).
+DEFAULT_REFERENCE_TORQUE_NM = 2400.0
+
+_INPUT_FAULTS = Fault.MISSING_INPUT | Fault.STALE_INPUT | Fault.NAN_INPUT | Fault.RANGE_INPUT
+_OBSERVER_FAULTS = (
+    Fault.POSITION_OBSERVER_INVALID | Fault.SIZE_OBSERVER_INVALID | Fault.FILTER_RESET
+)
+_MAX_OVERRUN_COUNT = 250
+_MAX_LAG_MS = 25.0
+#: Oracle contact detection on the 1e-5 rad truth resolution (rad at the wheel side).
+_ORACLE_CONTACT_TOLERANCE_RAD = 3e-5
+
+_DB = load_database()
+_TICK = _DB.message("SimTick")
+_TICK_MASKED_ID = _TICK.frame_id & 0x03FFFFFF
+
+
+class EcuCore(Protocol):
+    """The pure step the shell drives (``ecu.core.Ecu`` satisfies it)."""
+
+    def step(self, inputs: EcuInputs, cycle: int) -> EcuOutputs: ...
+
+
+@dataclass(frozen=True, slots=True)
+class SimTick:
+    cycle: int
+    running: bool
+    end_of_run: bool
+    reset: bool
+
+
+def is_sim_tick(msg: can.Message) -> bool:
+    return msg.is_extended_id and (msg.arbitration_id & 0x03FFFFFF) == _TICK_MASKED_ID
+
+
+def parse_sim_tick(msg: can.Message) -> SimTick | None:
+    """The tick's cycle and flags, or None if the frame is not a well-formed SimTick."""
+    if not is_sim_tick(msg) or len(msg.data) != _TICK.length:
+        return None
+    word = int.from_bytes(msg.data, "little")
+    fields = {s.name: (word >> s.start) & s.mask for s in _TICK.signals}
+    return SimTick(
+        cycle=fields["SimTickCycle"],
+        running=bool(fields["SimTickRunning"]),
+        end_of_run=bool(fields["SimTickEndOfRun"]),
+        reset=bool(fields["SimTickReset"]),
+    )
+
+
+class InputParser:
+    """Decoder state at ``now_s`` -> EcuInputs (carstate.py's job). Stale/invalid -> None."""
+
+    def __init__(self, decoder: InputDecoder, reference_torque_nm: float) -> None:
+        self.decoder = decoder
+        self.reference_torque_nm = reference_torque_nm
+
+    def inputs(self, now_s: float) -> EcuInputs:
+        d = self.decoder
+        eec1 = d.read(Eec1Record, now_s)
+        etc1 = d.read(Etc1Record, now_s)
+        etc2 = d.read(Etc2Record, now_s)
+        wheel = d.read(WheelSpeedRecord, now_s)
+        ref = self.reference_torque_nm
+        return EcuInputs(
+            engine_speed_rad_s=_scaled(eec1.engine_speed_rpm.value, _RPM_TO_RAD_S),
+            output_shaft_speed_rad_s=_scaled(etc1.output_shaft_speed_rpm.value, _RPM_TO_RAD_S),
+            wheel_speed_left_rad_s=wheel.wheel_speed_left_radps.value,
+            wheel_speed_right_rad_s=wheel.wheel_speed_right_radps.value,
+            engine_torque_nm=_scaled(eec1.actual_engine_torque_pct.value, ref / 100.0),
+            demand_torque_nm=_scaled(eec1.driver_demand_torque_pct.value, ref / 100.0),
+            gear=etc2.current_gear.value,
+            vehicle_mass_kg=None,
+        )
+
+
+def _scaled(value: float | None, factor: float) -> float | None:
+    return None if value is None else value * factor
+
+
+def bus_controller_mode(outputs: EcuOutputs) -> BusControllerMode:
+    """The status frame's coarse mode: fallback / pass-through / contact / crossing."""
+    if outputs.request_mode == RequestMode.NO_REQUEST:
+        if outputs.faults & (Fault.STALE_INPUT | Fault.NAN_INPUT | Fault.RANGE_INPUT):
+            return BusControllerMode.FALLBACK
+        return BusControllerMode.PASS_THROUGH
+    return BusControllerMode.CONTACT if outputs.phase == 0 else BusControllerMode.CROSSING
+
+
+def _finite_or_none(value: float, scale: float) -> float | None:
+    return value * scale if math.isfinite(value) else None
+
+
+def pack_outputs(
+    outputs: EcuOutputs,
+    *,
+    counter: int,
+    final_drive_ratio: float,
+    lag_s: float,
+    overruns: int,
+    input_fault: bool = False,
+) -> tuple[can.Message, can.Message]:
+    """(ClutchTorqueRequest, BacklashEcuStatus) for one cycle.
+
+    The core's estimates are at the pinion; the status frame carries them at the wheel
+    side (divided by the final-drive ratio), as the DBC says.
+    """
+    mode = (
+        ClutchRequestMode.CONTROLLED
+        if outputs.request_mode == RequestMode.ACTIVE
+        else ClutchRequestMode.PASS_THROUGH
+    )
+    torque = outputs.clutch_request_nm if math.isfinite(outputs.clutch_request_nm) else None
+    if torque is None and mode is ClutchRequestMode.CONTROLLED:
+        mode = ClutchRequestMode.PASS_THROUGH  # never send a controlled request without torque
+    request = create_clutch_torque_request(torque_nm=torque, mode=mode, counter=counter)
+    to_wheel = 1.0 / final_drive_ratio
+    status = create_backlash_ecu_status(
+        controller_mode=bus_controller_mode(outputs),
+        backlash_position_rad=_finite_or_none(outputs.fd_position_rad, to_wheel),
+        backlash_half_gap_rad=_finite_or_none(outputs.fd_half_gap_estimate_rad, to_wheel),
+        position_estimate_valid=bool(outputs.position_valid),
+        size_estimate_valid=bool(outputs.size_valid),
+        input_fault=input_fault or bool(outputs.faults & _INPUT_FAULTS),
+        observer_fault=bool(outputs.faults & _OBSERVER_FAULTS),
+        overrun_count=min(overruns, _MAX_OVERRUN_COUNT),
+        lag_ms=min(max(lag_s * 1e3, 0.0), _MAX_LAG_MS),
+    )
+    return request, status
+
+
+def no_request_frame(counter: int) -> can.Message:
+    """The final "no request" (mode 0) frame sent on shutdown: the actuator takes over."""
+    return create_clutch_torque_request(
+        torque_nm=None, mode=ClutchRequestMode.PASS_THROUGH, counter=counter
+    )
+
+
+class OracleTruth:
+    """Evaluation only: SimTruthBacklash -> the core's oracle feed (pinion frame)."""
+
+    def __init__(self, feed: Any, final_drive_ratio: float) -> None:
+        self.feed = feed
+        self.final_drive_ratio = final_drive_ratio
+
+    def update(self, decoder: InputDecoder, now_s: float) -> None:
+        truth = decoder.read(SimTruthBacklashRecord, now_s)
+        pos = truth.true_final_drive_position_rad.value
+        gap = truth.true_final_drive_half_gap_rad.value
+        if pos is None or gap is None:
+            return  # keep the last truth; the run is broken anyway
+        if pos >= gap - _ORACLE_CONTACT_TOLERANCE_RAD:
+            side = 1
+        elif pos <= -gap + _ORACLE_CONTACT_TOLERANCE_RAD:
+            side = -1
+        else:
+            side = 0
+        n = self.final_drive_ratio
+        self.feed.set(pos * n, gap * n, side)
+
+
+class EcuShell:
+    """Decoder + core + packer; the loop feeds it frames and cycle numbers.
+
+    ``core_factory()`` builds a fresh core (also on a SimTick reset). With
+    ``oracle_feed`` (evaluation only) SimTruthBacklash frames are decoded and written to
+    that feed before every step.
+    """
+
+    def __init__(
+        self,
+        core_factory: Callable[[], EcuCore],
+        *,
+        period_s: float,
+        final_drive_ratio: float,
+        reference_torque_nm: float = DEFAULT_REFERENCE_TORQUE_NM,
+        oracle_feed: Any | None = None,
+    ) -> None:
+        self.core_factory = core_factory
+        self.period_s = period_s
+        self.final_drive_ratio = final_drive_ratio
+        messages: tuple[str, ...] = ECU_INPUT_MESSAGES
+        self.oracle: OracleTruth | None = None
+        if oracle_feed is not None:
+            # EVALUATION ONLY: the oracle controller reads the plant's truth from the bus.
+            messages = (*ECU_INPUT_MESSAGES, "SimTruthBacklash")
+            self.oracle = OracleTruth(oracle_feed, final_drive_ratio)
+        self._messages = messages
+        self.reference_torque_nm = reference_torque_nm
+        self.decoder = InputDecoder(messages, allow_sim_truth=oracle_feed is not None)
+        self.parser = InputParser(self.decoder, reference_torque_nm)
+        self.core = core_factory()
+        self.counter = 0
+        self.last_cycle: int | None = None
+        self.last_outputs: EcuOutputs | None = None
+        self._pending: list[can.Message] = []
+        # the loop's health for the watchdog: False only if a step failed (it raised)
+        self.healthy = True
+
+    # ------------------------------------------------------------ frames
+    def ingest(self, msg: can.Message, time_s: float) -> None:
+        """Feed one received frame, stamped with the loop's time (cycle x period, s)."""
+        self.decoder.update_message(msg, time_s)
+
+    def buffer(self, msg: can.Message) -> None:
+        """Lockstep: keep a frame until the next SimTick says which cycle it belongs to."""
+        self._pending.append(msg)
+
+    def reset(self) -> None:
+        self.decoder = InputDecoder(self._messages, allow_sim_truth=self.oracle is not None)
+        self.parser = InputParser(self.decoder, self.reference_torque_nm)
+        self.core = self.core_factory()
+        self.last_cycle = None
+
+    def on_tick(self, msg: can.Message) -> tuple[list[can.Message], bool]:
+        """Lockstep: run the cycle a SimTick names. Returns (frames to send, end of run).
+
+        A tick for a cycle already run (a repeated start-up tick) is ignored.
+        """
+        tick = parse_sim_tick(msg)
+        if tick is None:
+            return [], False
+        if tick.reset:
+            self.reset()
+            self._pending.clear()
+        if self.last_cycle is not None and tick.cycle <= self.last_cycle:
+            self._pending.clear()
+            return [], tick.end_of_run
+        now = tick.cycle * self.period_s
+        for pending in self._pending:
+            self.decoder.update_message(pending, now)
+        self._pending.clear()
+        return self.step(tick.cycle, lag_s=0.0, overruns=0), tick.end_of_run
+
+    # -------------------------------------------------------------- step
+    def step(self, cycle: int, *, lag_s: float, overruns: int) -> list[can.Message]:
+        """Run the core for ``cycle`` on the freshest inputs; the two frames to send."""
+        now = cycle * self.period_s
+        inputs = self.parser.inputs(now)
+        if self.oracle is not None:
+            self.oracle.update(self.decoder, now)
+        outputs = self.core.step(inputs, cycle)
+        self.last_cycle = cycle
+        self.last_outputs = outputs
+        request, status = pack_outputs(
+            outputs,
+            counter=self.counter,
+            final_drive_ratio=self.final_drive_ratio,
+            lag_s=lag_s,
+            overruns=overruns,
+        )
+        self.counter = next_counter(self.counter)
+        return [request, status]
+
+    def final_frames(self) -> list[can.Message]:
+        """Shutdown: one "no request" frame so the actuator falls back at once."""
+        frame = no_request_frame(self.counter)
+        self.counter = next_counter(self.counter)
+        return [frame]
+
+    @property
+    def last_mode_name(self) -> str:
+        if self.last_outputs is None:
+            return "none"
+        return bus_controller_mode(self.last_outputs).name.lower()

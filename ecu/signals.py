@@ -1,0 +1,132 @@
+"""The pure step's inputs and outputs, and the input monitor (missing / stale / NaN / range).
+
+:class:`EcuInputs` is what the CAN decoder fills: one Optional float per
+signal, ``None`` meaning missing or flagged not-available/error on the bus.
+Units are SI (rad/s, Nm); the decoder converts from J1939 scalings.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, fields
+from typing import Final
+
+from ecu.params import SupervisorParams
+
+
+@dataclass(frozen=True)
+class EcuInputs:
+    """Decoded inputs of one cycle (None = missing/invalid this cycle)."""
+
+    engine_speed_rad_s: float | None = None  # EEC1 SPN 190
+    output_shaft_speed_rad_s: float | None = None  # ETC1 SPN 191
+    wheel_speed_left_rad_s: float | None = None  # proprietary high-resolution wheel speeds
+    wheel_speed_right_rad_s: float | None = None
+    engine_torque_nm: float | None = None  # EEC1 SPN 513 x reference torque
+    demand_torque_nm: float | None = None  # EEC1 SPN 512 x reference torque
+    gear: float | None = None  # ETC2 SPN 523, 1-based index into the nominal gear table
+    vehicle_mass_kg: float | None = None  # optional mass estimate (CVW); None = nominal
+
+
+SIGNALS: Final = tuple(f.name for f in fields(EcuInputs))
+
+
+class RequestMode(enum.IntEnum):
+    """How the actuator should treat the request."""
+
+    NO_REQUEST = 0  # safe pass-through: actuator's own behaviour (ramp to fully engaged)
+    ACTIVE = 1
+
+
+class ControllerMode(enum.IntEnum):
+    OBSERVER = 1
+    BASELINE = 2
+    PASS_THROUGH = 3
+    ORACLE = 4  # evaluation builds only
+
+
+class Fault(enum.IntFlag):
+    NONE = 0
+    MISSING_INPUT = 1  # some signal absent this cycle (held)
+    STALE_INPUT = 2  # some signal absent longer than the hold time
+    NAN_INPUT = 4  # some signal non-finite
+    RANGE_INPUT = 8  # some signal out of its plausible range
+    POSITION_OBSERVER_INVALID = 16
+    SIZE_OBSERVER_INVALID = 32
+    FILTER_RESET = 64  # a filter reset this cycle
+    REQUEST_LIMITED = 128  # envelope or rate limit acted on the request
+    CROSSING_TIMEOUT = 256
+    CYCLE_SKIPPED = 512  # the cycle counter jumped
+
+
+@dataclass(frozen=True)
+class EcuOutputs:
+    """Result of one step: clutch request and status."""
+
+    cycle: int
+    clutch_request_nm: float
+    request_mode: RequestMode
+    controller_mode: ControllerMode
+    phase: int  # ecu.controllers.Phase
+    fd_position_rad: float  # estimated final-drive gap position at the pinion (nan = none)
+    fd_half_gap_rad: float  # half-gap in use at the pinion
+    fd_half_gap_estimate_rad: float  # size observer's estimate at the pinion
+    contact_side: int  # +1 / -1 contact, 0 gap (position observer)
+    position_valid: bool
+    size_valid: bool
+    faults: Fault
+
+
+class InputMonitor:
+    """Holds each signal's last valid value for ``hold_cycles``; flags missing/stale/NaN/range."""
+
+    def __init__(self, params: SupervisorParams, gear_count: int) -> None:
+        self.params = params
+        self._ranges: dict[str, tuple[float, float]] = {}
+        v, t = params.max_speed_rad_s, params.max_torque_nm
+        for name in SIGNALS:
+            if name.endswith("_rad_s"):
+                self._ranges[name] = (-v, v)
+            elif name.endswith("_nm"):
+                self._ranges[name] = (-t, t)
+        self._ranges["gear"] = (1.0, float(gear_count))
+        self._ranges["vehicle_mass_kg"] = (1000.0, 100000.0)
+        self.values: dict[str, float] = dict.fromkeys(SIGNALS, math.nan)
+        self.age: dict[str, int] = dict.fromkeys(SIGNALS, 1 << 30)
+        self.faults = Fault.NONE
+
+    def update(self, inputs: EcuInputs, elapsed_cycles: int) -> Fault:
+        """Take one cycle's inputs; ``elapsed_cycles`` since the previous update (>= 1)."""
+        faults = Fault.NONE
+        hold = self.params.hold_cycles
+        for name in SIGNALS:
+            raw = getattr(inputs, name)
+            if raw is None:
+                ok = False
+                if name != "vehicle_mass_kg":
+                    faults |= Fault.MISSING_INPUT
+            else:
+                value = float(raw)
+                lo, hi = self._ranges[name]
+                if not math.isfinite(value):
+                    ok = False
+                    faults |= Fault.NAN_INPUT
+                elif not lo <= value <= hi:
+                    ok = False
+                    faults |= Fault.RANGE_INPUT
+                else:
+                    ok = True
+            if ok:
+                self.values[name] = float(raw)
+                self.age[name] = 0
+            else:
+                self.age[name] += elapsed_cycles
+                if self.age[name] > hold and name != "vehicle_mass_kg":
+                    faults |= Fault.STALE_INPUT
+        self.faults = faults
+        return faults
+
+    def valid(self, name: str) -> bool:
+        """Signal usable (fresh or held within the hold time)."""
+        return self.age[name] <= self.params.hold_cycles

@@ -1,0 +1,200 @@
+"""Backlash size observer: EKF on the model *without* the gap, offsets o+ and o-.
+
+States: the reduced model's core (ω1, ω2, s, θd, T_L; θd = relative angle
+θ_os/n_fd - θ_w integrated by the model) plus the two offsets o+ and o-
+(wheel frame). In positive contact the constraint θd - s - o+ = 0 is applied
+as a measurement, in negative contact θd - s - o- = 0; in the waiting mode
+neither offset is touched and the speeds follow the torque-free model.
+Its variance grows with the twist, (κ s)², so offsets are learned mostly
+where a stiffness error matters least (near zero torque).
+
+Modes follow the sign of the gearbox-input torque (engine torque when the
+clutch is locked, clutch torque when it slips): contact σ -> WAITING when
+σ·T < -hysteresis; WAITING -> contact τ (τ = sign of T) after
+``wait_time_s`` once the position observer also reports contact on τ, or
+after ``max_wait_time_s`` regardless. Size (half-gap) = (o+ - o-)/2.
+
+Outliers: the gate of :class:`ecu.kalman.GuardedEkf` rejects them; a run of
+rejections re-opens it so slow or stepwise changes (wear) are followed.
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import numpy as np
+
+from ecu.kalman import GuardedEkf
+from ecu.model import ANGLE, LOAD, N_CORE, TWIST, W1, W2, FloatArray, ReducedDriveline
+from ecu.params import EcuParams
+
+O_POS: Final = 5
+O_NEG: Final = 6
+N_SIZE: Final = 7
+
+POSITIVE: Final = 1
+NEGATIVE: Final = -1
+WAITING: Final = 0
+
+
+class BacklashSizeObserver:
+    """Estimates the final-drive half-gap from offsets learned in both contacts."""
+
+    def __init__(self, params: EcuParams, model: ReducedDriveline) -> None:
+        self.params = params
+        self.p = params.size_observer
+        self.model = model
+        self.n_fd = model.n_fd
+        self.ekf = GuardedEkf(N_SIZE, params.guards)
+        self.mode = POSITIVE
+        self.target = POSITIVE
+        self.reversals = 0
+        self._wait_cycles = 0
+        self._min_wait = params.cycles(self.p.wait_time_s)
+        self._max_wait = params.cycles(self.p.max_wait_time_s)
+        self._phi = np.eye(N_SIZE)
+        self._gamma = np.zeros((N_SIZE, 1))
+        self._q_contact = np.zeros((N_SIZE, N_SIZE))
+        p = self.p
+        q = self._q_contact
+        q[W1, W1] = q[W2, W2] = p.speed_process_noise_rad_s**2
+        q[TWIST, TWIST] = p.twist_process_noise_rad**2
+        q[LOAD, LOAD] = p.load_process_noise_nm**2
+        qs = p.size_process_noise_rad**2
+        q[O_POS, O_POS] = q[O_NEG, O_NEG] = qs
+        q[O_POS, O_NEG] = q[O_NEG, O_POS] = -qs
+        self._q_wait = q.copy()
+        self._q_wait[ANGLE, ANGLE] = p.offset_drift_noise_rad**2
+        self._q_wait[W1, W1] = p.gap_speed_process_noise_rad_s**2
+        self._h_speed = np.zeros((2, N_SIZE))
+        self._h_speed[0, W1] = 1.0
+        self._h_speed[1, W2] = 1.0
+        self._h_pos = np.zeros((1, N_SIZE))
+        self._h_pos[0, ANGLE], self._h_pos[0, TWIST], self._h_pos[0, O_POS] = 1.0, -1.0, -1.0
+        self._h_neg = np.zeros((1, N_SIZE))
+        self._h_neg[0, ANGLE], self._h_neg[0, TWIST], self._h_neg[0, O_NEG] = 1.0, -1.0, -1.0
+        self._z2 = np.zeros(2)
+        self._r2 = np.zeros((2, 2))
+        self._z1 = np.zeros(1)
+        self._r1 = np.zeros((1, 1))
+        self._initialised = False
+
+    def initialise(self, w1: float, w2: float, torque_sign: int, half_gap_wheel_rad: float) -> None:
+        side = POSITIVE if torque_sign >= 0 else NEGATIVE
+        a = half_gap_wheel_rad
+        x0 = np.zeros(N_SIZE)
+        x0[W1], x0[W2] = w1, w2
+        x0[ANGLE] = side * a
+        x0[O_POS], x0[O_NEG] = a, -a
+        sn = self.params.sensors
+        p0 = np.zeros((N_SIZE, N_SIZE))
+        p0[W1, W1] = (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0
+        p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
+        p0[TWIST, TWIST] = 0.05**2
+        p0[ANGLE, ANGLE] = 0.05**2
+        p0[TWIST, ANGLE] = p0[ANGLE, TWIST] = 0.05**2 * 0.999  # θd - s known: the offset
+        p0[LOAD, LOAD] = 3000.0**2
+        sd = (self.p.initial_size_std_fraction * a) ** 2
+        p0[O_POS, O_POS] = p0[O_NEG, O_NEG] = sd
+        p0[O_POS, O_NEG] = p0[O_NEG, O_POS] = -sd * 0.9
+        self.ekf.initialise(x0, p0)
+        self.mode = side
+        self.target = side
+        self._initialised = True
+
+    def resync(self, w1: float, w2: float, torque_sign: int) -> None:
+        """Inputs came back after an outage: restart the dynamics, keep the learned offsets."""
+        kf = self.ekf.kf
+        side = POSITIVE if torque_sign >= 0 else NEGATIVE
+        kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, 0.0
+        kf.x[ANGLE] = kf.x[O_POS] if side == POSITIVE else kf.x[O_NEG]
+        self.mode = self.target = side
+        self._open_twist()
+
+    @property
+    def initialised(self) -> bool:
+        return self._initialised
+
+    @property
+    def valid(self) -> bool:
+        return self.ekf.valid and self.reversals >= self.p.valid_after_reversals
+
+    @property
+    def healthy(self) -> bool:
+        return self.ekf.valid
+
+    @property
+    def half_gap_rad(self) -> float:
+        """Estimated final-drive half-gap at the pinion, rad."""
+        x = self.ekf.kf.x
+        return 0.5 * float(x[O_POS] - x[O_NEG]) * self.n_fd
+
+    @property
+    def offsets_rad(self) -> tuple[float, float]:
+        """(o+, o-) at the wheel, rad."""
+        x = self.ekf.kf.x
+        return float(x[O_POS]), float(x[O_NEG])
+
+    def step(
+        self,
+        w1: float,
+        w2: float,
+        w1_var: float,
+        w2_var: float,
+        source_torque_nm: float,
+        locked: bool,
+        gear_ratio: float,
+        mass_kg: float,
+        position_contact_side: int,
+    ) -> None:
+        """One cycle. ``position_contact_side``: the position observer's mode (+1, -1, 0 gap)."""
+        ekf = self.ekf
+        kf = ekf.kf
+        if not ekf.check():
+            kf.x[W1], kf.x[W2] = w1, w2
+        self._mode_logic(source_torque_nm, position_contact_side)
+        waiting = self.mode == WAITING
+        phi5, gamma5 = self.model.matrices(gear_ratio, locked, waiting, False, mass_kg)
+        self._phi[:N_CORE, :N_CORE] = phi5
+        self._gamma[:N_CORE] = gamma5
+        ekf.predict(
+            self._phi, self._gamma, source_torque_nm, self._q_wait if waiting else self._q_contact
+        )
+        self._z2[0], self._z2[1] = w1, w2
+        self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
+        ekf.update(self._z2, self._h_speed, self._r2)
+        if waiting:
+            return
+        twist = float(kf.x[TWIST])
+        self._r1[0, 0] = (
+            self.p.offset_noise_rad**2 + (self.p.stiffness_uncertainty_fraction * twist) ** 2
+        )
+        self._z1[0] = 0.0
+        ekf.update(self._z1, self._h_pos if self.mode == POSITIVE else self._h_neg, self._r1)
+
+    def _mode_logic(self, torque: float, position_side: int) -> None:
+        hyst = self.p.sign_hysteresis_nm
+        if self.mode != WAITING:
+            if self.mode * torque < -hyst:
+                self.mode = WAITING
+                self.target = 1 if torque > 0 else -1
+                self._wait_cycles = 0
+            return
+        self._wait_cycles += 1
+        if self.target * torque < -hyst:
+            # torque turned back before the new contact: wait for the other side again
+            self.target = -self.target
+            self._wait_cycles = 0
+            return
+        done = self._wait_cycles >= self._min_wait and position_side == self.target
+        if done or self._wait_cycles >= self._max_wait:
+            self.mode = self.target
+            self.reversals += 1
+            self._open_twist()
+
+    def _open_twist(self) -> None:
+        """At a new contact the twist is re-learned from the dynamics: widen its variance."""
+        p: FloatArray = self.ekf.kf.P
+        p[TWIST, :] = 0.0
+        p[:, TWIST] = 0.0
+        p[TWIST, TWIST] = 0.01**2

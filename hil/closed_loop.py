@@ -1,0 +1,168 @@
+"""In-process closed loop: plant at 1 ms, ECU core at its period, sensor noise on.
+
+Reused by ``hil bench`` and the acceptance tests (and later by the bus
+benchmarks): :func:`run_closed_loop` returns the plant's 1 kHz truth
+:class:`plant_sim.runner.Trace` plus the ECU's per-cycle outputs.
+
+The ECU sees only what a bus would carry: measured speeds, engine and demand
+torque, gear, and the truck's mass (as a CVW mass estimate would report it).
+Truth reaches it only through the explicit evaluation hooks (oracle).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from ecu.core import Ecu
+from ecu.evaluation import Evaluation, OracleFeed
+from ecu.params import EcuParams, load_params
+from ecu.signals import EcuInputs, EcuOutputs
+from plant_sim.params import TruckParams
+from plant_sim.plant import TRACE_CHANNELS, Plant
+from plant_sim.runner import Trace
+from plant_sim.scenario import Scenario, Timeline
+
+FloatArray = npt.NDArray[np.float64]
+_POS = TRACE_CHANNELS.index("fd_gap_position_rad")
+_HALF = TRACE_CHANNELS.index("fd_half_gap_rad")
+_MODE = TRACE_CHANNELS.index("fd_mode")
+ControllerName = Literal["observer", "baseline", "oracle"]
+
+ECU_CHANNELS: tuple[str, ...] = (
+    "ecu_t_s",
+    "ecu_request_nm",
+    "ecu_mode",
+    "ecu_phase",
+    "ecu_position_rad",
+    "ecu_half_gap_rad",
+    "ecu_half_gap_estimate_rad",
+    "ecu_contact_side",
+    "ecu_position_valid",
+    "ecu_size_valid",
+    "ecu_faults",
+    "true_position_rad",
+    "true_half_gap_rad",
+    "true_fd_mode",
+)
+
+
+@dataclass
+class ClosedLoopRun:
+    """One closed-loop run: plant truth at 1 kHz, ECU outputs per ECU cycle."""
+
+    scenario: str
+    controller: str
+    trace: Trace
+    ecu: dict[str, FloatArray]
+    ecu_period_s: float
+    truck: TruckParams
+
+
+def ecu_inputs_from(plant: Plant, mass_kg: float | None) -> EcuInputs:
+    """What the CAN decoder would hand the ECU for the plant's current measurement."""
+    m = plant.measure()
+    return EcuInputs(
+        engine_speed_rad_s=m.engine_speed_rad_s,
+        output_shaft_speed_rad_s=m.output_shaft_speed_rad_s,
+        wheel_speed_left_rad_s=m.wheel_speed_left_rad_s,
+        wheel_speed_right_rad_s=m.wheel_speed_right_rad_s,
+        engine_torque_nm=m.engine_torque_nm,
+        demand_torque_nm=m.demand_nm,
+        gear=float(m.gear),
+        vehicle_mass_kg=mass_kg,
+    )
+
+
+def build_ecu(
+    controller: ControllerName, params: EcuParams | None = None, size_scale: float = 1.0
+) -> tuple[Ecu, OracleFeed | None]:
+    """An ECU with the named controller (the oracle through the evaluation hook)."""
+    params = params or load_params()
+    if controller == "oracle":
+        feed = OracleFeed()
+        return Ecu(params, Evaluation(oracle=feed, size_scale=size_scale)), feed
+    params = replace(params, controller=controller)
+    return Ecu(params, Evaluation(size_scale=size_scale)), None
+
+
+def run_closed_loop(
+    scenario: Scenario,
+    controller: ControllerName = "observer",
+    *,
+    params: EcuParams | None = None,
+    truck: TruckParams | None = None,
+    seed: int | None = None,
+    size_scale: float = 1.0,
+    send_mass: bool = True,
+    fault: object | None = None,
+) -> ClosedLoopRun:
+    """Run ``scenario`` with the ECU closing the clutch loop.
+
+    ``fault`` is an optional callable ``(cycle, EcuInputs) -> EcuInputs`` that
+    corrupts the bus view (fault-injection tests).
+    """
+    ecu, feed = build_ecu(controller, params, size_scale)
+    plant = scenario.build_plant(truck, seed)
+    truck_used = plant.truck
+    period = ecu.params.period_s
+    every = round(period / plant.dt_s)
+    n = round(scenario.duration_s / plant.dt_s)
+    data = np.empty((n + 1, len(TRACE_CHANNELS)))
+    n_ecu = n // every + 1
+    out = np.full((n_ecu, len(ECU_CHANNELS)), np.nan)
+    mass = truck_used.vehicle.mass_kg if send_mass else None
+    request = truck_used.clutch.max_torque_nm
+    row_truth = np.empty(len(TRACE_CHANNELS))
+    j = 0
+    for k in range(n + 1):
+        plant.fill_trace(data[k])
+        if k % every == 0 and j < n_ecu:
+            inputs = ecu_inputs_from(plant, mass)
+            if fault is not None:
+                inputs = fault(j, inputs)  # type: ignore[operator]
+            plant.fill_trace(row_truth)
+            side = int(row_truth[_MODE])
+            if feed is not None:
+                feed.set(float(row_truth[_POS]), float(row_truth[_HALF]), side)
+            o = ecu.step(inputs, j)
+            request = o.clutch_request_nm
+            _record(out[j], o, row_truth, j * period)
+            j += 1
+        if k == n:
+            break
+        scenario.apply(plant)
+        plant.step(request)
+    trace = Trace(TRACE_CHANNELS, data, scenario.name, truck_used.name, seed or scenario.seed)
+    ecu_ch = {name: out[:j, i].copy() for i, name in enumerate(ECU_CHANNELS)}
+    return ClosedLoopRun(scenario.name, controller, trace, ecu_ch, period, truck_used)
+
+
+def _record(row: FloatArray, o: EcuOutputs, truth: FloatArray, t_s: float) -> None:
+    row[0] = t_s
+    row[1] = o.clutch_request_nm
+    row[2] = int(o.controller_mode)
+    row[3] = o.phase
+    row[4] = o.fd_position_rad
+    row[5] = o.fd_half_gap_rad
+    row[6] = o.fd_half_gap_estimate_rad
+    row[7] = o.contact_side
+    row[8] = float(o.position_valid)
+    row[9] = float(o.size_valid)
+    row[10] = int(o.faults)
+    row[11] = truth[_POS]
+    row[12] = truth[_HALF]
+    row[13] = truth[_MODE]
+
+
+def tip_out_variant(scenario: Scenario, drive_nm: float = 1200.0) -> Scenario:
+    """The tip-in scenario's mirror: driving at ``drive_nm``, lifting off at the same time."""
+    ts = scenario.demand.times_s
+    vs = scenario.demand.values
+    coast = vs[0]
+    step_t = next(t for t, v in zip(ts, vs, strict=True) if v != coast)
+    demand = Timeline((0.0, step_t, step_t), (drive_nm, drive_nm, coast))
+    return replace(scenario, name=scenario.name.replace("tip_in", "tip_out"), demand=demand)

@@ -1,0 +1,205 @@
+"""Control-quality and observer metrics of a closed-loop run (DESIGN.md section 7).
+
+All figures come from the plant's truth (1 kHz) and the ECU's per-cycle
+outputs. Definitions (units in the key names):
+
+* ``time_to_contact_s``: demand change -> first true final-drive contact on
+  the side the new demand drives towards.
+* ``impact_speed_rad_s``: gap closing speed at that contact, at the pinion.
+* ``pp_torque_nm``: peak-to-peak post-contact drive-shaft torque
+  *oscillation*: over ``window_s`` after contact, the drive-shaft torque minus
+  its centred moving average over one period of the first driveline mode
+  (locked-clutch two-mass estimate from the truck's own parameters). A moving
+  average over exactly one period removes that oscillation and keeps ramps.
+* ``pp_wheel_speed_rad_s``: the same on the wheel speed.
+* ``t90_s``: demand change -> vehicle acceleration first covering 90 % of the
+  way from its value before the change to the requested steady acceleration
+  (engine torque at the end of the window through the whole driveline,
+  minus the load), acceleration from the wheel speed smoothed over 20 ms.
+* ``max_jerk_m_s3``: largest |da/dt| after the change (a smoothed over 50 ms).
+* ``position_rms_fraction``: RMS position error during true crossings at ECU
+  cycles, as a fraction of the whole gap (2α).
+* ``contact_delay_cycles``: per true contact, (ECU contact flag time - true
+  contact time) / ECU period; within one cycle means |delay| <= 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil.closed_loop import ClosedLoopRun, FloatArray
+from plant_sim.params import TruckParams
+
+GAP = 0
+
+
+def first_mode_period_s(truck: TruckParams, gear: int) -> float:
+    """Period of the first driveline mode, locked clutch, two-mass estimate at the wheel."""
+    n_gb = truck.gearbox.ratio(gear)
+    n_fd = truck.final_drive.ratio
+    gb = truck.gearbox
+    j1 = (truck.engine.inertia_kgm2 + gb.input_inertia_kgm2) * (n_gb * n_fd) ** 2 + (
+        gb.output_inertia_kgm2 + truck.final_drive.pinion_inertia_kgm2
+    ) * n_fd**2
+    j2 = truck.vehicle.equivalent_inertia_kgm2
+    k_p = truck.propshaft.stiffness_nm_per_rad * n_fd**2
+    k_d = truck.driveshafts.stiffness_nm_per_rad
+    k = k_p * k_d / (k_p + k_d)
+    omega = math.sqrt(k * (1.0 / j1 + 1.0 / j2))
+    return 2.0 * math.pi / omega
+
+
+def centred_moving_average(x: FloatArray, n: int) -> FloatArray:
+    """Centred moving average over ``n`` samples (edges: shrinking window)."""
+    n = max(1, n)
+    c = np.concatenate(([0.0], np.cumsum(x)))
+    half = n // 2
+    idx = np.arange(len(x))
+    lo = np.clip(idx - half, 0, len(x))
+    hi = np.clip(idx - half + n, 0, len(x))
+    out: FloatArray = (c[hi] - c[lo]) / (hi - lo)
+    return out
+
+
+@dataclass(frozen=True)
+class ManoeuvreMetrics:
+    time_to_contact_s: float
+    impact_speed_rad_s: float
+    pp_torque_nm: float
+    pp_wheel_speed_rad_s: float
+    t90_s: float
+    max_jerk_m_s3: float
+    position_rms_fraction: float
+    contact_delay_cycles: float  # worst |delay| over the run's contacts
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in self.__dict__.items()}
+
+
+def demand_step_time_s(run: ClosedLoopRun) -> tuple[float, int]:
+    """Time of the first demand sign change and the new demand's sign."""
+    t = run.trace["t_s"]
+    d = run.trace["demand_nm"]
+    s0 = np.sign(d[0])
+    k = int(np.argmax(np.sign(d) != s0))
+    return float(t[k]), int(np.sign(d[k]))
+
+
+def contacts(run: ClosedLoopRun) -> list[tuple[float, int, float]]:
+    """True final-drive contacts: (time s, side, closing speed rad/s at the pinion)."""
+    tr = run.trace
+    mode = tr["fd_mode"]
+    pos = tr["fd_gap_position_rad"]
+    t = tr["t_s"]
+    dt = float(t[1] - t[0])
+    out = []
+    for k in np.flatnonzero((mode[1:] != GAP) & (mode[:-1] == GAP)) + 1:
+        speed = float(pos[k - 1] - pos[k - 2]) / dt if k >= 2 else math.nan
+        out.append((float(t[k]), int(mode[k]), speed))
+    return out
+
+
+def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
+    """(RMS position error in crossings / whole gap, worst |contact delay| in ECU cycles)."""
+    e = run.ecu
+    in_gap = e["true_fd_mode"] == GAP
+    est = e["ecu_position_rad"]
+    ok = in_gap & np.isfinite(est)
+    if ok.any():
+        err = est[ok] - e["true_position_rad"][ok]
+        rms = float(np.sqrt(np.mean(err**2)) / (2.0 * np.mean(e["true_half_gap_rad"][ok])))
+    else:
+        rms = math.nan
+    t_e = e["ecu_t_s"]
+    side = e["ecu_contact_side"]
+    flags = np.flatnonzero((side[1:] != 0) & (side[:-1] == 0)) + 1
+    worst = 0.0
+    for t_c, s, _ in contacts(run):
+        cands = [k for k in flags if side[k] == s and abs(t_e[k] - t_c) < 0.2]
+        if not cands:
+            return rms, math.inf
+        k = min(cands, key=lambda i: abs(t_e[i] - t_c))
+        worst = max(worst, abs(t_e[k] - t_c) / run.ecu_period_s)
+    return rms, worst
+
+
+def manoeuvre_metrics(run: ClosedLoopRun, window_s: float = 1.5) -> ManoeuvreMetrics:
+    """Figures of a single tip-in or tip-out run."""
+    tr = run.trace
+    t = tr["t_s"]
+    dt = float(t[1] - t[0])
+    t_step, sign = demand_step_time_s(run)
+    cs = [c for c in contacts(run) if c[0] > t_step and c[1] == sign]
+    gear = int(tr["gear"][0])
+    period = first_mode_period_s(run.truck, gear)
+    n_ma = max(1, round(period / dt))
+    radius = run.truck.vehicle.wheel_radius_m
+    if cs:
+        t_c, _, impact = cs[0]
+        win = (t >= t_c) & (t <= t_c + window_s)
+        tds = tr["driveshaft_torque_nm"]
+        w = tr["wheel_speed_rad_s"]
+        pp_t = float(np.ptp((tds - centred_moving_average(tds, n_ma))[win]))
+        pp_w = float(np.ptp((w - centred_moving_average(w, n_ma))[win]))
+    else:
+        t_c, impact, pp_t, pp_w = math.nan, math.nan, math.nan, math.nan
+    # acceleration and t90
+    w = tr["wheel_speed_rad_s"]
+    lag = max(1, round(0.02 / dt))
+    acc = np.zeros_like(w)
+    acc[lag:-lag] = (w[2 * lag :] - w[: -2 * lag]) / (2 * lag * dt) * radius
+    k0 = int(np.searchsorted(t, t_step))
+    a0 = float(np.mean(acc[max(lag, k0 - 100) : k0]))
+    k_end = min(len(t) - 1 - lag, int(np.searchsorted(t, t_step + window_s + 0.5)))
+    truck = run.truck
+    n_tot = truck.gearbox.ratio(gear) * truck.final_drive.ratio
+    gb, fd = truck.gearbox, truck.final_drive
+    j_tot = (
+        truck.vehicle.equivalent_inertia_kgm2
+        + (gb.output_inertia_kgm2 + fd.pinion_inertia_kgm2) * fd.ratio**2
+        + (gb.input_inertia_kgm2 + truck.engine.inertia_kgm2) * n_tot**2
+    )
+    te_end = float(tr["engine_torque_nm"][k_end])
+    v = tr["vehicle_speed_m_s"]
+    veh = truck.vehicle
+    a_req = np.empty_like(w)
+    load = veh.mass_kg * veh.gravity_m_per_s2 * veh.rolling_resistance_coeff + (
+        0.5 * veh.air_density_kg_per_m3 * veh.drag_area_m2 * v * np.abs(v)
+    )
+    a_req[:] = radius * (te_end * n_tot - load * radius) / j_tot
+    frac = sign * (acc - a0) - 0.9 * sign * (a_req - a0)
+    after = np.flatnonzero((t > t_step) & (frac >= 0.0) & (np.arange(len(t)) < k_end))
+    t90 = float(t[after[0]] - t_step) if len(after) else math.nan
+    n_j = max(1, round(0.05 / dt))
+    a_s = centred_moving_average(acc, n_j)
+    jerk = np.abs(np.diff(a_s)) / dt
+    jwin = (t[1:] > t_step) & (t[1:] <= t_step + window_s)
+    max_jerk = float(np.max(jerk[jwin])) if jwin.any() else math.nan
+    rms, delay = observer_errors(run)
+    return ManoeuvreMetrics(
+        time_to_contact_s=t_c - t_step,
+        impact_speed_rad_s=abs(impact),
+        pp_torque_nm=pp_t,
+        pp_wheel_speed_rad_s=pp_w,
+        t90_s=t90,
+        max_jerk_m_s3=max_jerk,
+        position_rms_fraction=rms,
+        contact_delay_cycles=delay,
+    )
+
+
+def size_errors_after_reversals(run: ClosedLoopRun, settle_s: float = 0.4) -> list[float]:
+    """|size estimate - true| / true, sampled ``settle_s`` after each true contact."""
+    e = run.ecu
+    t_e = e["ecu_t_s"]
+    out = []
+    for t_c, _, _ in contacts(run):
+        k = int(np.searchsorted(t_e, t_c + settle_s))
+        if k >= len(t_e):
+            break
+        est, true = e["ecu_half_gap_estimate_rad"][k], e["true_half_gap_rad"][k]
+        out.append(abs(est - true) / true)
+    return out
