@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from plant_sim.commands import bench, listing, run
+from plant_sim.commands import bench, listing, node, run
 from plant_sim.errors import PlantError
 
-SUBCOMMANDS = [run, bench, listing]
+SUBCOMMANDS = [run, bench, listing, node]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,135 @@
+"""`plant-sim node`: the plant answering on a CAN bus (lockstep clock master or real time).
+
+Prints ``plant: ready ...`` once the bus is open, a one-line JSON summary last.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+from dataclasses import asdict
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from plant_sim.errors import PlantError
+from plant_sim.node import NodeConfig, PlantNode
+from plant_sim.params import load_truck
+from plant_sim.scenario import load_scenario
+
+
+def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from dbc.bus import add_bus_arguments
+
+    p = subparsers.add_parser(
+        "node",
+        help="run a scenario as a bus node for the ECU (lockstep or real time)",
+        description="Send EEC1/ETC1/ETC2/WheelSpeedHiRes (+ SimTruth*, SimTick) every 10 ms "
+        "from the integrated plant and apply the ClutchTorqueRequest it receives; the "
+        "simulated actuator falls back to fully engaged when requests stop or go invalid.",
+    )
+    p.add_argument("--scenario", default="tip_in_coast", help="bundled name or TOML file")
+    p.add_argument("--truck", help="bundled truck name or TOML file (default: the scenario's)")
+    p.add_argument("--seed", type=int, help="sensor-noise seed (default: the scenario's)")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument(
+        "--reply-timeout-s",
+        type=float,
+        default=1.0,
+        help="lockstep: wall time to wait for the ECU's answer per cycle",
+    )
+    p.add_argument(
+        "--start-timeout-s",
+        type=float,
+        default=10.0,
+        help="lockstep: wall time to wait for the ECU's first answer",
+    )
+    p.add_argument("--no-truth", action="store_true", help="do not send SimTruth* frames")
+    p.add_argument("--trace", type=Path, help="write the 1 kHz trace here (.npz or .csv)")
+    p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
+    g = p.add_argument_group("fault injection (hil.faults)")
+    g.add_argument("--drop", type=float, default=0.0, help="probability a frame is dropped")
+    g.add_argument("--corrupt", type=float, default=0.0, help="probability of one flipped bit")
+    g.add_argument("--delay", type=float, default=0.0, help="probability a frame is delayed")
+    g.add_argument("--delay-cycles", type=int, default=3, help="delay in 10 ms cycles")
+    g.add_argument("--fault-start-s", type=float, default=0.0, help="faults from this time")
+    g.add_argument("--fault-end-s", type=float, default=float("inf"), help="... until this one")
+    g.add_argument("--fault-seed", type=int, default=0)
+    add_bus_arguments(p)
+    p.set_defaults(func=_node)
+
+
+def _node(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from dbc.bus import SafeBus, bus_choice_from_args, open_bus
+    from dbc.errors import CanInterfaceError
+
+    scenario = load_scenario(args.scenario)
+    if args.duration_s:
+        scenario = replace(scenario, duration_s=args.duration_s)
+    truck = load_truck(args.truck) if args.truck else None
+    plant = scenario.build_plant(truck, args.seed)
+    config = NodeConfig(
+        timing=args.timing,
+        reply_timeout_s=args.reply_timeout_s,
+        start_timeout_s=args.start_timeout_s,
+        send_truth=not args.no_truth,
+    )
+    faults = None
+    if args.drop or args.corrupt or args.delay:
+        from hil.faults import FaultSpec, FrameFaultInjector
+
+        faults = FrameFaultInjector(
+            FaultSpec(
+                drop=args.drop,
+                corrupt=args.corrupt,
+                delay=args.delay,
+                delay_cycles=args.delay_cycles,
+                start_s=args.fault_start_s,
+                end_s=args.fault_end_s,
+                seed=args.fault_seed,
+            )
+        )
+    stop = {"signal": ""}
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop["signal"] = signal.Signals(signum).name
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    choice = bus_choice_from_args(args)
+    started = time.monotonic()
+    try:
+        with open_bus(choice) as raw:
+            bus = SafeBus(raw)
+            node = PlantNode(scenario, plant, bus, config, faults=faults)
+            print(
+                f"plant: ready on {choice.describe()} scenario={scenario.name} "
+                f"timing={args.timing} cycles={node.cycles}",
+                flush=True,
+            )
+            stats = node.run(lambda: bool(stop["signal"]))
+    except CanInterfaceError as err:
+        raise PlantError(str(err)) from err
+    summary: dict[str, Any] = {
+        "node": "plant",
+        "scenario": scenario.name,
+        "timing": args.timing,
+        "stopped_by": stop["signal"] or "end",
+        "wall_s": round(time.monotonic() - started, 3),
+        **asdict(stats),
+        "bus_counters": asdict(bus.counters),
+    }
+    if faults is not None:
+        summary["faults"] = asdict(faults.counts)
+    if args.trace:
+        summary["trace"] = str(node.trace().save(args.trace))
+    print(json.dumps(summary, sort_keys=True), flush=True)
+    if args.summary:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    return 0

@@ -1,0 +1,395 @@
+"""The plant as a bus node: sensor frames out, clutch requests in, the scenario's driver.
+
+Each 10 ms cycle k (cycle boundary = plant time k x 10 ms):
+
+1. send the sensor frames of the state at k: EEC1, ETC1, WheelSpeedHiRes every cycle,
+   ETC2 every 10th cycle; then SimTruthBacklash and SimTruthDriveline (evaluation only;
+   ``send_truth=False`` leaves them out); then ``SimTick(cycle=k)`` (EndOfRun on the
+   last one);
+2. get the ECU's answer: in **lockstep** wait for its ClutchTorqueRequest and
+   BacklashEcuStatus (up to ``reply_timeout_s`` of wall time; on timeout go on without
+   it); in **real time** keep receiving until the next absolute deadline;
+3. integrate 10 x 1 ms (``scenario.apply`` before each step) with the clutch request the
+   actuator model below makes of the received stream.
+
+Simulated clutch actuator (what a real one must do when its master goes quiet):
+
+* a fresh, valid ClutchTorqueRequest in mode 1 (controlled) sets the capacity request;
+* frames failing the checks (CRC, alive counter, reserved mode, missing torque) are
+  rejected whole and the last valid request is held, as any J1939 receiver does;
+* when there is no valid controlled request - the stream is stale (no valid frame for
+  more than 10 periods = 100 ms), the counter check is faulted (debounced, 5 frames), or
+  the request is mode 0 "no request" - the actuator falls back on its own: the capacity
+  request ramps from where it is to fully engaged (``clutch.max_torque_nm``) at
+  ``clutch.fallback_ramp_nm_per_s``;
+* the first valid controlled request after a fallback takes control again at once.
+
+The node never reads a wall clock to decide anything in lockstep: frames received for
+cycle k are stamped k x period for the decoder, so staleness is counted in cycles. Real
+time paces with absolute deadlines (``next += period``), like the ECU loop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import can
+import numpy as np
+
+from dbc.codec import (
+    ClutchRequestMode,
+    ClutchTorqueRequestRecord,
+    create_eec1,
+    create_etc1,
+    create_etc2,
+    create_sim_tick,
+    create_sim_truth_backlash,
+    create_sim_truth_driveline,
+    create_wheel_speed_hi_res,
+    load_database,
+    next_counter,
+    plant_decoder,
+)
+from plant_sim.model import STICK
+from plant_sim.plant import TRACE_CHANNELS, Plant
+from plant_sim.runner import SENSOR_CHANNELS, Trace
+from plant_sim.scenario import Scenario
+
+_RPM = 2.0 * math.pi / 60.0
+_MASK = 0x03FFFFFF
+_DB = load_database()
+_REQUEST_KEY = _DB.message("ClutchTorqueRequest").frame_id & _MASK
+_STATUS_KEY = _DB.message("BacklashEcuStatus").frame_id & _MASK
+ETC2_EVERY_CYCLES = 10  # ETC2 runs at 100 ms
+
+NODE_CHANNELS: tuple[str, ...] = (
+    "applied_request_nm",
+    "request_controlled",
+    "actuator_fallback",
+)
+"""Actuator channels added to the plant trace: the capacity request the plant stepped
+with, 1 when it came from a valid controlled ECU request, 1 while falling back."""
+
+TRACE_COLUMNS: tuple[str, ...] = TRACE_CHANNELS + SENSOR_CHANNELS + NODE_CHANNELS
+
+
+class FrameFaults(Protocol):
+    """Optional fault injection (see ``hil.faults``): outgoing and incoming frames."""
+
+    def outgoing(self, frames: list[can.Message], cycle: int) -> list[can.Message]: ...
+
+    def incoming(self, msg: can.Message) -> can.Message | None: ...
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """How the node runs; times in s."""
+
+    timing: str = "lockstep"  # "lockstep" or "realtime"
+    period_s: float = 0.01
+    reply_timeout_s: float = 1.0  # lockstep: wall time to wait for the ECU each cycle
+    start_timeout_s: float = 10.0  # lockstep: wall time to wait for the first answer
+    send_truth: bool = True
+    reference_torque_nm: float | None = None  # default: the truck's engine reference
+
+    def __post_init__(self) -> None:
+        if self.timing not in ("lockstep", "realtime"):
+            raise ValueError(f"timing must be lockstep or realtime, got {self.timing!r}")
+        if not self.period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {self.period_s}")
+
+
+class ClutchActuator:
+    """The actuator's own logic between the request stream and the plant (docstring above)."""
+
+    def __init__(self, max_torque_nm: float, fallback_ramp_nm_per_s: float, dt_s: float) -> None:
+        self.max_torque_nm = max_torque_nm
+        self.ramp_step_nm = fallback_ramp_nm_per_s * dt_s
+        self.applied_nm = max_torque_nm
+        self.controlled_nm: float | None = None
+        self.fallback_cycles = 0
+        self.controlled_cycles = 0
+
+    def command(self, record: ClutchTorqueRequestRecord) -> None:
+        """Take the request stream's state for the coming cycle."""
+        torque = record.clutch_torque_req_nm.value
+        if (
+            record.health.fresh
+            and record.mode is ClutchRequestMode.CONTROLLED
+            and torque is not None
+        ):
+            self.controlled_nm = min(max(torque, 0.0), self.max_torque_nm)
+            self.controlled_cycles += 1
+        else:
+            self.controlled_nm = None
+            self.fallback_cycles += 1
+
+    @property
+    def falling_back(self) -> bool:
+        return self.controlled_nm is None
+
+    def next_step_nm(self) -> float:
+        """The capacity request for the next 1 ms plant step."""
+        if self.controlled_nm is not None:
+            self.applied_nm = self.controlled_nm
+        else:
+            self.applied_nm = min(self.max_torque_nm, self.applied_nm + self.ramp_step_nm)
+        return self.applied_nm
+
+
+@dataclass
+class NodeStats:
+    cycles: int = 0
+    reply_timeouts: int = 0
+    replies: int = 0
+    frames_sent: int = 0
+    send_failed: int = 0
+    late_cycles: int = 0  # real time: started > 5 ms behind the deadline
+    max_lag_ms: float = 0.0
+    fallback_cycles: int = 0
+    controlled_cycles: int = 0
+    decoder: dict[str, int] = field(default_factory=dict)
+
+
+class PlantNode:
+    """Drives a plant through a scenario on a bus; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        plant: Plant,
+        bus: Any,
+        config: NodeConfig,
+        *,
+        faults: FrameFaults | None = None,
+        record_trace: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.scenario = scenario
+        self.plant = plant
+        self.bus = bus
+        self.config = config
+        self.faults = faults
+        self.clock = clock
+        truck = plant.truck
+        self.steps_per_cycle = round(config.period_s / plant.dt_s)
+        if abs(self.steps_per_cycle * plant.dt_s - config.period_s) > 1e-12:
+            raise ValueError("the node period must be a whole number of plant steps")
+        self.cycles = round(scenario.duration_s / config.period_s)
+        self.reference_torque_nm = config.reference_torque_nm or truck.engine.reference_torque_nm
+        self.n_fd = truck.final_drive.ratio
+        self.decoder = plant_decoder()
+        self.actuator = ClutchActuator(
+            truck.clutch.max_torque_nm, truck.clutch.fallback_ramp_nm_per_s, plant.dt_s
+        )
+        self.wheel_counter = 0
+        self.stats = NodeStats()
+        self._meas = (0.0, 0.0, 0.0, 0.0)
+        self._row = 0
+        self.trace_data: np.ndarray | None = None
+        if record_trace:
+            rows = self.cycles * self.steps_per_cycle + 1
+            self.trace_data = np.full((rows, len(TRACE_COLUMNS)), np.nan)
+
+    # ------------------------------------------------------------ frames
+    def frames(self, cycle: int) -> list[can.Message]:
+        """The frames of the state at the cycle boundary (sensors first, tick last)."""
+        plant = self.plant
+        m = plant.measure()
+        self._meas = (
+            m.engine_speed_rad_s,
+            m.output_shaft_speed_rad_s,
+            m.wheel_speed_left_rad_s,
+            m.wheel_speed_right_rad_s,
+        )
+        t = plant.truth()
+        pct = 100.0 / self.reference_torque_nm
+        w_e = abs(m.engine_speed_rad_s)
+        # input shaft speed and slip come from the truth quantised by the codec: the sensor
+        # model has no input-shaft sensor (documented in docs/runtime.md)
+        w_in = abs(t.input_shaft_speed_rad_s)
+        slip_pct = 100.0 * (t.engine_speed_rad_s - w_in) / w_e if w_e > 1e-6 else 0.0
+        out = [
+            create_eec1(
+                driver_demand_torque_pct=m.demand_nm * pct,
+                actual_engine_torque_pct=m.engine_torque_nm * pct,
+                engine_speed_rpm=w_e / _RPM,
+            ),
+            create_etc1(
+                output_shaft_speed_rpm=abs(m.output_shaft_speed_rad_s) / _RPM,
+                percent_clutch_slip=min(max(slip_pct, 0.0), 100.0),
+                input_shaft_speed_rpm=w_in / _RPM,
+            ),
+        ]
+        if cycle % ETC2_EVERY_CYCLES == 0:
+            out.append(create_etc2(actual_gear_ratio=m.gear_ratio, current_gear=m.gear))
+        out.append(
+            create_wheel_speed_hi_res(
+                left_radps=m.wheel_speed_left_rad_s,
+                right_radps=m.wheel_speed_right_rad_s,
+                counter=self.wheel_counter,
+            )
+        )
+        self.wheel_counter = next_counter(self.wheel_counter)
+        if self.faults is not None:
+            out = self.faults.outgoing(out, cycle)
+        if self.config.send_truth:
+            out.append(
+                create_sim_truth_backlash(
+                    final_drive_position_rad=t.fd_gap_position_rad / self.n_fd,
+                    final_drive_half_gap_rad=t.fd_half_gap_rad / self.n_fd,
+                    gearbox_position_rad=t.gb_gap_position_rad,
+                    gearbox_half_gap_rad=t.gb_half_gap_rad,
+                )
+            )
+            out.append(
+                create_sim_truth_driveline(
+                    drive_shaft_torque_nm=t.driveshaft_torque_nm,
+                    clutch_slip_radps=t.clutch_slip_rad_s,
+                    clutch_slipping=t.clutch_mode != STICK,
+                )
+            )
+        out.append(create_sim_tick(cycle=cycle, end_of_run=cycle >= self.cycles))
+        return out
+
+    def _send(self, frames: list[can.Message]) -> None:
+        for frame in frames:
+            if self.bus.send(frame) is False:
+                self.stats.send_failed += 1
+            else:
+                self.stats.frames_sent += 1
+
+    def _receive(self, msg: can.Message, cycle: int) -> int:
+        """Feed one received frame; returns the masked ID (0 when dropped or not ours)."""
+        if self.faults is not None:
+            faulted = self.faults.incoming(msg)
+            key = msg.arbitration_id & _MASK if msg.is_extended_id else 0
+            if faulted is None:
+                return key  # it arrived (lockstep sync) but the actuator never sees it
+            msg = faulted
+        self.decoder.update_message(msg, cycle * self.config.period_s)
+        return msg.arbitration_id & _MASK if msg.is_extended_id else 0
+
+    # ------------------------------------------------------------- steps
+    def integrate(self, cycle: int) -> None:
+        """Plant time k -> k+1 with the actuator's view of the request stream."""
+        now = cycle * self.config.period_s
+        self.actuator.command(self.decoder.read(ClutchTorqueRequestRecord, now))
+        plant, scenario, data = self.plant, self.scenario, self.trace_data
+        controlled = 0.0 if self.actuator.falling_back else 1.0
+        for _ in range(self.steps_per_cycle):
+            request = self.actuator.next_step_nm()
+            if data is not None:
+                self._fill(request, controlled)
+            scenario.apply(plant)
+            plant.step(request)
+
+    def _fill(self, request: float, controlled: float) -> None:
+        data = self.trace_data
+        if data is None or self._row >= data.shape[0]:
+            return
+        row = data[self._row]
+        n = len(TRACE_CHANNELS)
+        self.plant.fill_trace(row)
+        row[n : n + 4] = self._meas
+        row[n + 4] = request
+        row[n + 5] = controlled
+        row[n + 6] = 1.0 - controlled
+        self._row += 1
+
+    def _wait_reply(self, cycle: int, timeout_s: float) -> bool:
+        """Lockstep: receive until the ECU's status frame (it follows the request)."""
+        deadline = self.clock() + timeout_s
+        got_request = False
+        while True:
+            remaining = deadline - self.clock()
+            if remaining <= 0.0:
+                return got_request
+            msg = self.bus.recv(remaining)
+            if msg is None:
+                continue
+            key = self._receive(msg, cycle)
+            if key == _REQUEST_KEY:
+                got_request = True
+            elif key == _STATUS_KEY and got_request:
+                return True
+
+    # --------------------------------------------------------------- run
+    def run(self, should_stop: Callable[[], bool] = lambda: False) -> NodeStats:
+        if self.config.timing == "lockstep":
+            self._run_lockstep(should_stop)
+        else:
+            self._run_realtime(should_stop)
+        stats = self.stats
+        stats.fallback_cycles = self.actuator.fallback_cycles
+        stats.controlled_cycles = self.actuator.controlled_cycles
+        stats.decoder = asdict(self.decoder.counters)
+        return stats
+
+    def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
+        cfg = self.config
+        for cycle in range(self.cycles + 1):
+            if should_stop():
+                break
+            frames = self.frames(cycle)
+            self._send(frames)
+            if cycle == 0:
+                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                started = self.clock()
+                while not replied and self.clock() - started < cfg.start_timeout_s:
+                    if should_stop():
+                        return
+                    self._send(frames[-1:])  # the tick again, for an ECU that came late
+                    replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+            else:
+                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+            if replied:
+                self.stats.replies += 1
+            else:
+                self.stats.reply_timeouts += 1
+            if cycle == self.cycles:
+                break
+            self.integrate(cycle)
+            self.stats.cycles += 1
+        self._finish_trace()
+
+    def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
+        period = self.config.period_s
+        deadline = self.clock()
+        for cycle in range(self.cycles + 1):
+            if should_stop():
+                break
+            now = self.clock()
+            lag = now - deadline
+            self.stats.max_lag_ms = max(self.stats.max_lag_ms, lag * 1e3)
+            if lag > 0.005:
+                self.stats.late_cycles += 1
+            if cycle > 0:
+                self.integrate(cycle - 1)
+                self.stats.cycles += 1
+            self._send(self.frames(cycle))
+            deadline += period
+            while (remaining := deadline - self.clock()) > 0.0:
+                msg = self.bus.recv(remaining)
+                if msg is not None:
+                    self._receive(msg, cycle)
+            if self.clock() - deadline > period:
+                # far behind (machine stalled): keep the phase, do not burst to catch up
+                deadline = self.clock()
+        self._finish_trace()
+
+    def _finish_trace(self) -> None:
+        if self.trace_data is not None and self._row < self.trace_data.shape[0]:
+            self._fill(self.actuator.applied_nm, 0.0 if self.actuator.falling_back else 1.0)
+
+    def trace(self) -> Trace:
+        """The 1 kHz trace (truth, held sensor readings, actuator channels)."""
+        data = self.trace_data if self.trace_data is not None else np.empty((0, len(TRACE_COLUMNS)))
+        data = data[: max(self._row, 0)]
+        return Trace(
+            TRACE_COLUMNS, data, self.scenario.name, self.plant.truck.name, self.plant.sensors_seed
+        )
