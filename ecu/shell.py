@@ -145,7 +145,9 @@ def pack_outputs(
     """(ClutchTorqueRequest, BacklashEcuStatus) for one cycle.
 
     The core's estimates are at the pinion; the status frame carries them at the wheel
-    side (divided by the final-drive ratio), as the DBC says.
+    side (divided by the final-drive ratio), as the DBC says. The half gap sent is the
+    one the ECU uses (the size estimate once valid and sane, else the nominal), so a
+    receiver can tell contact (position = +/- half gap) from the frame alone.
     """
     mode = (
         ClutchRequestMode.CONTROLLED
@@ -160,7 +162,7 @@ def pack_outputs(
     status = create_backlash_ecu_status(
         controller_mode=bus_controller_mode(outputs),
         backlash_position_rad=_finite_or_none(outputs.fd_position_rad, to_wheel),
-        backlash_half_gap_rad=_finite_or_none(outputs.fd_half_gap_estimate_rad, to_wheel),
+        backlash_half_gap_rad=_finite_or_none(outputs.fd_half_gap_rad, to_wheel),
         position_estimate_valid=bool(outputs.position_valid),
         size_estimate_valid=bool(outputs.size_valid),
         input_fault=input_fault or bool(outputs.faults & _INPUT_FAULTS),

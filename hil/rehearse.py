@@ -1,0 +1,728 @@
+"""`hil rehearse`: plant and ECU as separate processes on a bus, recorded and judged.
+
+What a rehearsal does:
+
+1. picks the bus: ``-i/-c`` if given, else SocketCAN ``vcan0`` when it is up, else a
+   local python-can-remote broker on 127.0.0.1 on a free port (started here, stopped at
+   the end) - and says which;
+2. records the whole bus to ``candump.log`` (``candump -L`` format) from a listener in
+   this process;
+3. starts the ECU (``python -m ecu.cli run``) and waits for its ``ready`` line, then the
+   plant (``python -m plant_sim.cli node``), as separate processes;
+4. waits for the plant to finish the scenario; the ECU stops at EndOfRun (lockstep) or
+   on SIGTERM (real time), sending its final "no request" frame;
+5. writes the output folder (schema in docs/runtime.md): ``candump.log``,
+   ``plant_trace.npz``, ``ecu_outputs.csv`` (the ECU's request and status frames decoded
+   per cycle), ``metrics.json``, ``plots.png``, and both nodes' JSON summaries.
+
+Oracle runs (``--controller oracle``) start the ECU with ``--bench``: only then may it read
+the SimTruth frames (evaluation only).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import can
+import numpy as np
+
+from dbc.bus import Broker, BusChoice, default_bus, open_bus
+from dbc.candump import CandumpLog
+from dbc.codec import J1939_ID_MASK, load_database
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SCENARIO = "tip_in_coast"
+METRICS_SCHEMA_VERSION = 1
+
+_DB = load_database()
+_KEY = {name: m.frame_id & J1939_ID_MASK for name, m in _DB.messages.items()}
+_NAME_BY_KEY = {v: k for k, v in _KEY.items()}
+
+
+# ---------------------------------------------------------------------------------------
+# Processes
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    root = str(REPO_ROOT)
+    path = env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = root if not path else f"{root}{os.pathsep}{path}"
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def bus_args(choice: BusChoice) -> list[str]:
+    out: list[str] = []
+    if choice.interface:
+        out += ["-i", choice.interface]
+    if choice.channel:
+        out += ["-c", choice.channel]
+    if choice.bitrate:
+        out += ["--bitrate", str(choice.bitrate)]
+    return out
+
+
+class Node:
+    """A child process whose stdout is read by a thread (lines kept, 'ready' awaited)."""
+
+    def __init__(self, name: str, cmd: list[str], stderr_path: Path | None = None) -> None:
+        self.name = name
+        self.cmd = cmd
+        self.lines: list[str] = []
+        self._ready: queue.Queue[str] = queue.Queue()
+        self._stderr: IO[bytes] | int = subprocess.DEVNULL
+        if stderr_path is not None:
+            stderr_path.parent.mkdir(parents=True, exist_ok=True)
+            self._stderr = stderr_path.open("ab")
+        self.proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            env=_child_env(),
+            cwd=str(REPO_ROOT),
+            text=True,
+        )
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            line = line.rstrip("\n")
+            self.lines.append(line)
+            if line.startswith(f"{self.name}: ready"):
+                self._ready.put(line)
+
+    def wait_ready(self, timeout_s: float = 30.0) -> str:
+        try:
+            return self._ready.get(timeout=timeout_s)
+        except queue.Empty:
+            code = self.proc.poll()
+            raise RuntimeError(
+                f"{self.name} not ready within {timeout_s} s (exit code {code}): {self.cmd}"
+            ) from None
+
+    def wait(self, timeout_s: float) -> int | None:
+        try:
+            code = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+        self._reader.join(timeout=2.0)
+        return code
+
+    def stop(self, timeout_s: float = 10.0, sig: int = signal.SIGTERM) -> int:
+        """Signal the process (default SIGTERM: clean stop) and wait; SIGKILL if it hangs."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            if self.wait(timeout_s) is None:
+                self.proc.kill()
+                self.proc.wait(timeout=timeout_s)
+        self._reader.join(timeout=2.0)
+        if not isinstance(self._stderr, int):
+            self._stderr.close()
+        return int(self.proc.returncode)
+
+    def kill(self) -> None:
+        """SIGKILL: the process gets no chance to send anything (a crash)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=10.0)
+
+    def summary(self) -> dict[str, Any] | None:
+        """The node's final JSON summary line, if it printed one."""
+        for line in reversed(self.lines):
+            if line.startswith("{"):
+                try:
+                    value = json.loads(line)
+                except json.JSONDecodeError:
+                    continue
+                return value if isinstance(value, dict) else None
+        return None
+
+
+def start_ecu(
+    choice: BusChoice,
+    *,
+    timing: str = "lockstep",
+    controller: str | None = None,
+    ecu_config: Path | None = None,
+    extra: Sequence[str] = (),
+    stderr_path: Path | None = None,
+) -> Node:
+    cmd = [sys.executable, "-m", "ecu.cli", "run", "--timing", timing, *bus_args(choice)]
+    if controller:
+        cmd += ["--controller", controller]
+        if controller == "oracle":
+            cmd.append("--bench")  # evaluation only: lets the oracle read SimTruth frames
+    if ecu_config:
+        cmd += ["--ecu-config", str(ecu_config)]
+    cmd += list(extra)
+    return Node("ecu", cmd, stderr_path)
+
+
+def start_plant(
+    choice: BusChoice,
+    *,
+    scenario: str = DEFAULT_SCENARIO,
+    timing: str = "lockstep",
+    truck: str | None = None,
+    seed: int | None = None,
+    trace: Path | None = None,
+    extra: Sequence[str] = (),
+    stderr_path: Path | None = None,
+) -> Node:
+    cmd = [
+        sys.executable,
+        "-m",
+        "plant_sim.cli",
+        "node",
+        "--scenario",
+        scenario,
+        "--timing",
+        timing,
+        *bus_args(choice),
+    ]
+    if truck:
+        cmd += ["--truck", truck]
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    if trace is not None:
+        cmd += ["--trace", str(trace)]
+    cmd += list(extra)
+    return Node("plant", cmd, stderr_path)
+
+
+@contextmanager
+def bus_for_rehearsal(
+    interface: str | None = None, channel: str | None = None
+) -> Iterator[BusChoice]:
+    """The bus to use: the given one, vcan0 if up, else a broker started here."""
+    if interface or channel:
+        yield BusChoice(interface, channel, None, "command line")
+        return
+    choice = default_bus()
+    if choice.interface == "socketcan":
+        yield choice
+        return
+    with Broker() as broker:
+        yield BusChoice(
+            "remote",
+            broker.url,
+            None,
+            f"no vcan0 here: local python-can-remote broker started on port {broker.port}",
+        )
+
+
+class Recorder:
+    """Records every frame on the bus to a candump -L log (a Notifier thread)."""
+
+    def __init__(self, choice: BusChoice, path: Path) -> None:
+        self.path = path
+        self._cm = open_bus(choice)
+        self.bus = self._cm.__enter__()
+        self.log = CandumpLog(path, channel="vcan0")
+        # CandumpLog is not a can.Listener subclass (not callable): pass its bound method
+        self.notifier = can.Notifier(self.bus, [self.log.record], timeout=0.05)
+
+    def stop(self, drain_s: float = 0.3) -> int:
+        time.sleep(drain_s)
+        self.notifier.stop()
+        self.log.close()
+        self._cm.__exit__(None, None, None)
+        return self.log.frames
+
+
+# ---------------------------------------------------------------------------------------
+# Reading a log back
+
+
+def read_log(path: Path) -> list[can.Message]:
+    return list(can.CanutilsLogReader(str(path)))
+
+
+@dataclass
+class DecodedLog:
+    """The ECU's frames per cycle (by the last SimTick seen before them), and counts."""
+
+    cycles: list[int] = field(default_factory=list)
+    request: list[dict[str, float]] = field(default_factory=list)
+    status: list[dict[str, float]] = field(default_factory=list)
+    truth: list[dict[str, float]] = field(default_factory=list)
+    counts: dict[str, int] = field(default_factory=dict)
+    final_request: dict[str, float] | None = None
+
+
+def _decode(name: str, data: bytes) -> dict[str, float]:
+    """Raw-level decode: physical values, NaN where J1939 says not-available/error."""
+    layout = _DB.message(name)
+    word = int.from_bytes(data, "little")
+    out: dict[str, float] = {}
+    for s in layout.signals:
+        raw = (word >> s.start) & s.mask
+        out[s.name] = raw * s.scale + s.offset if s.raw_min <= raw <= s.raw_max else math.nan
+    return out
+
+
+def decode_log(messages: Sequence[can.Message]) -> DecodedLog:
+    out = DecodedLog()
+    cycle = -1
+    current: dict[str, Any] = {}
+    truth: dict[str, float] = {}
+    for msg in messages:
+        if not msg.is_extended_id:
+            out.counts["other"] = out.counts.get("other", 0) + 1
+            continue
+        name = _NAME_BY_KEY.get(msg.arbitration_id & J1939_ID_MASK, "other")
+        out.counts[name] = out.counts.get(name, 0) + 1
+        if name == "SimTick":
+            cycle = int(_decode(name, msg.data)["SimTickCycle"])
+            current = {}
+        elif name == "SimTruthBacklash":
+            truth = _decode(name, msg.data)
+        elif name == "ClutchTorqueRequest":
+            req = _decode(name, msg.data)
+            current["request"] = req
+            out.final_request = req
+        elif name == "BacklashEcuStatus" and "request" in current and cycle >= 0:
+            out.cycles.append(cycle)
+            out.request.append(current.pop("request"))
+            out.status.append(_decode(name, msg.data))
+            out.truth.append(dict(truth))
+    return out
+
+
+ECU_CSV_COLUMNS = (
+    "cycle",
+    "t_s",
+    "request_nm",
+    "request_mode",
+    "controller_mode",
+    "position_rad",
+    "half_gap_rad",
+    "position_valid",
+    "size_valid",
+    "input_fault",
+    "observer_fault",
+    "overrun_count",
+    "lag_ms",
+    "true_position_rad",
+    "true_half_gap_rad",
+)
+
+
+def ecu_table(decoded: DecodedLog, period_s: float = 0.01) -> dict[str, np.ndarray]:
+    """Per-cycle columns (wheel-side angles, as on the bus)."""
+    rows = []
+    for cycle, req, st, tr in zip(
+        decoded.cycles, decoded.request, decoded.status, decoded.truth, strict=True
+    ):
+        rows.append(
+            (
+                cycle,
+                cycle * period_s,
+                req["ClutchTorqueReq_Nm"],
+                req["ClutchTorqueReqMode"],
+                st["ControllerMode"],
+                st["BacklashPosition_rad"],
+                st["BacklashHalfGap_rad"],
+                st["PositionEstimateValid"],
+                st["SizeEstimateValid"],
+                st["InputFault"],
+                st["ObserverFault"],
+                st["OverrunCount"],
+                st["Lag_ms"],
+                tr.get("TrueFinalDrivePosition_rad", math.nan),
+                tr.get("TrueFinalDriveHalfGap_rad", math.nan),
+            )
+        )
+    arr = np.array(rows, dtype=float).reshape(-1, len(ECU_CSV_COLUMNS))
+    return {name: arr[:, i] for i, name in enumerate(ECU_CSV_COLUMNS)}
+
+
+def write_csv(table: dict[str, np.ndarray], path: Path) -> Path:
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(table.keys())
+        for row in zip(*table.values(), strict=True):
+            w.writerow([f"{v:.10g}" for v in row])
+    return path
+
+
+# ---------------------------------------------------------------------------------------
+# Metrics
+
+
+def _closed_loop_run(
+    scenario_name: str,
+    controller: str,
+    trace_path: Path,
+    table: dict[str, np.ndarray],
+    truck_name: str | None,
+) -> Any:
+    """A hil.closed_loop.ClosedLoopRun from the rehearsal's files (for hil.metrics)."""
+    from hil.closed_loop import ClosedLoopRun
+    from plant_sim.params import TruckParams, load_truck
+    from plant_sim.runner import Trace
+    from plant_sim.scenario import load_scenario
+
+    npz = np.load(trace_path)
+    channels = tuple(k for k in npz.files if k != "meta")
+    data = np.column_stack([npz[c] for c in channels])
+    scenario = load_scenario(scenario_name)
+    truck = load_truck(truck_name) if truck_name else scenario.load_truck()
+    if not isinstance(truck, TruckParams):  # pragma: no cover - defensive
+        raise TypeError("truck")
+    trace = Trace(channels, data, scenario.name, truck.name, 0)
+    n_fd = truck.final_drive.ratio
+    cycles = table["cycle"].astype(int)
+    idx = np.clip(cycles * 10, 0, len(data) - 1)
+    pos = table["position_rad"] * n_fd
+    gap = table["half_gap_rad"] * n_fd
+    tol = 3e-5 * n_fd
+    side = np.where(pos >= gap - tol, 1.0, np.where(pos <= -gap + tol, -1.0, 0.0))
+    side[~np.isfinite(pos)] = 0.0
+    ecu = {
+        "ecu_t_s": table["t_s"],
+        "ecu_request_nm": table["request_nm"],
+        "ecu_mode": table["controller_mode"],
+        "ecu_phase": np.full(len(cycles), np.nan),
+        "ecu_position_rad": pos,
+        "ecu_half_gap_rad": gap,
+        "ecu_half_gap_estimate_rad": gap,
+        "ecu_contact_side": side,
+        "ecu_position_valid": table["position_valid"],
+        "ecu_size_valid": table["size_valid"],
+        "ecu_faults": np.full(len(cycles), np.nan),
+        "true_position_rad": trace["fd_gap_position_rad"][idx],
+        "true_half_gap_rad": trace["fd_half_gap_rad"][idx],
+        "true_fd_mode": trace["fd_mode"][idx],
+    }
+    return ClosedLoopRun(scenario.name, controller, trace, ecu, 0.01, truck)
+
+
+def _clean(value: Any) -> Any:
+    if isinstance(value, float):
+        return None if not math.isfinite(value) else round(value, 6)
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_clean(v) for v in value]
+    return value
+
+
+def compute_metrics(
+    *,
+    scenario: str,
+    controller: str,
+    timing: str,
+    bus: str,
+    trace_path: Path,
+    table: dict[str, np.ndarray],
+    truck: str | None,
+    ecu_summary: dict[str, Any] | None,
+    plant_summary: dict[str, Any] | None,
+    decoded: DecodedLog,
+) -> dict[str, Any]:
+    from hil.metrics import manoeuvre_metrics, size_errors_after_reversals
+
+    run = _closed_loop_run(scenario, controller, trace_path, table, truck)
+    m = manoeuvre_metrics(run).as_dict()
+    size_err = size_errors_after_reversals(run)
+    valid = table["position_valid"] > 0.5
+    loop = {}
+    if ecu_summary:
+        loop = {
+            k: ecu_summary.get(k)
+            for k in (
+                "timing_mode",
+                "period_ms",
+                "cycles",
+                "overruns",
+                "skipped_deadlines",
+                "late_cycles",
+                "late_threshold_ms",
+                "lag",
+                "interval_jitter",
+                "work",
+            )
+        }
+    return _clean(
+        {
+            "schema_version": METRICS_SCHEMA_VERSION,
+            "scenario": scenario,
+            "controller": controller,
+            "timing": timing,
+            "bus": bus,
+            "control": {
+                "time_to_contact_s": m["time_to_contact_s"],
+                "impact_speed_rad_s": m["impact_speed_rad_s"],
+                "post_contact_pp_torque_nm": m["pp_torque_nm"],
+                "post_contact_pp_wheel_speed_rad_s": m["pp_wheel_speed_rad_s"],
+                "t90_s": m["t90_s"],
+                "max_jerk_m_s3": m["max_jerk_m_s3"],
+            },
+            "observer": {
+                "position_rms_fraction_of_gap": m["position_rms_fraction"],
+                "contact_delay_cycles": m["contact_delay_cycles"],
+                "size_error_fraction_after_contacts": size_err,
+                "position_valid_fraction": float(np.mean(valid)) if len(valid) else None,
+            },
+            "loop_timing": loop,
+            "plant": {
+                k: (plant_summary or {}).get(k)
+                for k in (
+                    "cycles",
+                    "replies",
+                    "reply_timeouts",
+                    "fallback_cycles",
+                    "controlled_cycles",
+                    "late_cycles",
+                    "max_lag_ms",
+                )
+            },
+            "frames": dict(sorted(decoded.counts.items())),
+            "ecu_cycles_logged": len(decoded.cycles),
+        }
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# The rehearsal
+
+
+@dataclass
+class RehearsalConfig:
+    out: Path
+    scenario: str = DEFAULT_SCENARIO
+    truck: str | None = None
+    ecu_config: Path | None = None
+    controller: str = "observer"
+    timing: str = "lockstep"
+    interface: str | None = None
+    channel: str | None = None
+    seed: int | None = None
+    duration_s: float | None = None
+    plots: bool = True
+    plant_extra: tuple[str, ...] = ()
+    ecu_extra: tuple[str, ...] = ()
+
+
+@dataclass
+class RehearsalResult:
+    out: Path
+    bus: str
+    metrics: dict[str, Any]
+    ecu_summary: dict[str, Any] | None
+    plant_summary: dict[str, Any] | None
+    frames_logged: int
+
+
+def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
+    out = cfg.out
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "candump.log"
+    trace_path = out / "plant_trace.npz"
+    with bus_for_rehearsal(cfg.interface, cfg.channel) as choice:
+        say(f"bus: {choice.describe()}")
+        recorder = Recorder(choice, log_path)
+        ecu = plant = None
+        try:
+            ecu = start_ecu(
+                choice,
+                timing=cfg.timing,
+                controller=cfg.controller,
+                ecu_config=cfg.ecu_config,
+                extra=(*cfg.ecu_extra, "--summary", str(out / "ecu_summary.json")),
+                stderr_path=out / "ecu.log",
+            )
+            ecu.wait_ready()
+            plant_extra = list(cfg.plant_extra)
+            if cfg.duration_s:
+                plant_extra += ["--duration-s", str(cfg.duration_s)]
+            plant = start_plant(
+                choice,
+                scenario=cfg.scenario,
+                timing=cfg.timing,
+                truck=cfg.truck,
+                seed=cfg.seed,
+                trace=trace_path,
+                extra=(*plant_extra, "--summary", str(out / "plant_summary.json")),
+                stderr_path=out / "plant.log",
+            )
+            plant.wait_ready()
+            code = plant.wait(timeout_s=3600.0)
+            if code != 0:
+                raise RuntimeError(f"plant node failed (exit {code}); see {out / 'plant.log'}")
+            if cfg.timing == "lockstep" and ecu.wait(timeout_s=10.0) is not None:
+                pass
+            ecu.stop()
+        finally:
+            for node in (plant, ecu):
+                if node is not None:
+                    node.stop()
+            frames = recorder.stop()
+        bus_text = choice.describe()
+    ecu_summary = ecu.summary() if ecu else None
+    plant_summary = plant.summary() if plant else None
+    decoded = decode_log(read_log(log_path))
+    table = ecu_table(decoded)
+    write_csv(table, out / "ecu_outputs.csv")
+    metrics = compute_metrics(
+        scenario=cfg.scenario,
+        controller=cfg.controller,
+        timing=cfg.timing,
+        bus=bus_text,
+        trace_path=trace_path,
+        table=table,
+        truck=cfg.truck,
+        ecu_summary=ecu_summary,
+        plant_summary=plant_summary,
+        decoded=decoded,
+    )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    if cfg.plots:
+        from hil.plots import plot_rehearsal
+
+        plot_rehearsal(
+            trace_path, table, out / "plots.png", title=f"{cfg.scenario} / {cfg.controller}"
+        )
+    return RehearsalResult(out, bus_text, metrics, ecu_summary, plant_summary, frames)
+
+
+COMPARE_ROWS = (
+    ("control", "time_to_contact_s", "time to contact", "s"),
+    ("control", "impact_speed_rad_s", "impact speed", "rad/s"),
+    ("control", "post_contact_pp_torque_nm", "post-contact p-p torque", "Nm"),
+    ("control", "post_contact_pp_wheel_speed_rad_s", "post-contact p-p wheel speed", "rad/s"),
+    ("control", "t90_s", "t90", "s"),
+    ("observer", "position_rms_fraction_of_gap", "position RMS error / gap", ""),
+)
+
+
+def comparison_table(results: dict[str, dict[str, Any]]) -> str:
+    names = list(results)
+    head = f"{'metric':<34}" + "".join(f"{n:>12}" for n in names)
+    lines = [head, "-" * len(head)]
+    for section, key, label, unit in COMPARE_ROWS:
+        cells = []
+        for n in names:
+            v = results[n].get(section, {}).get(key)
+            cells.append(f"{v:>12.4g}" if isinstance(v, int | float) else f"{'-':>12}")
+        text = f"{label} [{unit}]" if unit else label
+        lines.append(f"{text:<34}" + "".join(cells))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------
+# CLI: `hil rehearse` and `hil demo`
+
+
+def _add_common(p: Any) -> None:
+    from dbc.bus import add_bus_arguments
+
+    p.add_argument("--scenario", default=DEFAULT_SCENARIO, help="bundled name or TOML file")
+    p.add_argument("--truck", help="bundled truck name or TOML file (default: the scenario's)")
+    p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: bundled calibration)")
+    p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--seed", type=int, help="sensor-noise seed (default: the scenario's)")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    add_bus_arguments(p)
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "rehearse",
+        help="plant and ECU as separate processes on a bus; log, metrics, plots",
+        description=__doc__,
+        formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
+    )
+    _add_common(p)
+    p.add_argument("--controller", choices=("observer", "baseline", "oracle"), default="observer")
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="run observer and baseline on the same scenario and print a comparison",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/rehearsal"), help="output folder")
+    p.set_defaults(func=_rehearse_cmd)
+    d = subparsers.add_parser(
+        "demo",
+        help="the README's main command: observer vs baseline on the default scenario",
+    )
+    _add_common(d)
+    d.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    d.set_defaults(func=_demo_cmd, compare=True, controller="observer")
+
+
+def _config(args: Any, controller: str, out: Path) -> RehearsalConfig:
+    return RehearsalConfig(
+        out=out,
+        scenario=args.scenario,
+        truck=args.truck,
+        ecu_config=args.ecu_config,
+        controller=controller,
+        timing=args.timing,
+        interface=args.interface,
+        channel=args.channel,
+        seed=args.seed,
+        duration_s=args.duration_s,
+        plots=not args.no_plots,
+    )
+
+
+def _print_result(result: RehearsalResult) -> None:
+    m = result.metrics
+    loop = m.get("loop_timing", {})
+    print(f"wrote {result.out}/ ({result.frames_logged} frames in candump.log)")
+    c = m["control"]
+    print(
+        f"  time to contact {c['time_to_contact_s']} s, impact {c['impact_speed_rad_s']} rad/s, "
+        f"p-p torque {c['post_contact_pp_torque_nm']} Nm, t90 {c['t90_s']} s"
+    )
+    if loop.get("timing_mode") == "realtime":
+        print(
+            f"  loop: lag p99 {loop['lag']['p99_ms']} ms, max {loop['lag']['max_ms']} ms, "
+            f"overruns {loop['overruns']}"
+        )
+
+
+def _rehearse_cmd(args: Any) -> int:
+    if not args.compare:
+        result = rehearse(_config(args, args.controller, args.out))
+        _print_result(result)
+        return 0
+    return _compare(args)
+
+
+def _compare(args: Any) -> int:
+    results: dict[str, dict[str, Any]] = {}
+    for controller in ("observer", "baseline"):
+        print(f"--- {controller}")
+        result = rehearse(_config(args, controller, args.out / controller))
+        _print_result(result)
+        results[controller] = result.metrics
+    print()
+    print(f"{args.scenario}, {args.timing}: observer-based vs production two-ramp baseline")
+    print(comparison_table(results))
+    (args.out / "comparison.json").write_text(json.dumps(results, indent=2, sort_keys=True))
+    return 0
+
+
+def _demo_cmd(args: Any) -> int:
+    return _compare(args)

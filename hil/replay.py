@@ -1,0 +1,197 @@
+"""`hil replay LOG`: run a recorded lockstep log through the ECU offline and diff its outputs.
+
+openpilot process-replay style: the log's input frames (everything the ECU did not send)
+are fed to a fresh ECU shell + core exactly as ``ecu run --timing lockstep`` would see
+them - buffered until each SimTick, then stepped at cycle x period - and the two frames
+the ECU produces per tick are compared byte for byte with the ClutchTorqueRequest and
+BacklashEcuStatus the recorded ECU sent after that tick. Any difference is reported per
+cycle and signal; the exit status is 1 if there is one.
+
+A golden log lives in ``tests/hil/golden/`` with a JSON sidecar (scenario, controller,
+seed, duration). After an intended behaviour change, regenerate it with::
+
+    python -m hil.cli replay tests/hil/golden/tip_in_coast_observer.log --regenerate
+
+which re-runs the rehearsal the sidecar describes and overwrites the log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc.codec import J1939_ID_MASK, load_database
+from ecu.shell import is_sim_tick
+
+_DB = load_database()
+_REQUEST_KEY = _DB.message("ClutchTorqueRequest").frame_id & J1939_ID_MASK
+_STATUS_KEY = _DB.message("BacklashEcuStatus").frame_id & J1939_ID_MASK
+_ECU_KEYS = frozenset({_REQUEST_KEY, _STATUS_KEY})
+_NAMES = {_REQUEST_KEY: "ClutchTorqueRequest", _STATUS_KEY: "BacklashEcuStatus"}
+
+
+@dataclass
+class Mismatch:
+    cycle: int
+    message: str
+    signals: dict[str, tuple[float, float]]  # name -> (logged, replayed)
+
+    def describe(self) -> str:
+        diffs = ", ".join(
+            f"{k}: log {a:.6g} vs replay {b:.6g}" for k, (a, b) in self.signals.items()
+        )
+        return f"cycle {self.cycle} {self.message}: {diffs or 'bytes differ'}"
+
+
+@dataclass
+class ReplayReport:
+    cycles: int = 0
+    compared_frames: int = 0
+    missing_in_log: int = 0
+    mismatches: list[Mismatch] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.mismatches and self.missing_in_log == 0 and self.cycles > 0
+
+    def summary(self, limit: int = 10) -> str:
+        head = (
+            f"replayed {self.cycles} cycles, compared {self.compared_frames} frames: "
+            f"{len(self.mismatches)} mismatching, {self.missing_in_log} missing in the log"
+        )
+        lines = [head] + [m.describe() for m in self.mismatches[:limit]]
+        if len(self.mismatches) > limit:
+            lines.append(f"... and {len(self.mismatches) - limit} more")
+        return "\n".join(lines)
+
+
+def _signals(name: str, data: bytes) -> dict[str, float]:
+    layout = _DB.message(name)
+    word = int.from_bytes(data, "little")
+    return {s.name: ((word >> s.start) & s.mask) * s.scale + s.offset for s in layout.signals}
+
+
+def _diff(cycle: int, logged: can.Message, replayed: can.Message) -> Mismatch | None:
+    key = logged.arbitration_id & J1939_ID_MASK
+    if (replayed.arbitration_id & J1939_ID_MASK) != key:
+        return Mismatch(cycle, "frame order", {})
+    if bytes(logged.data) == bytes(replayed.data):
+        return None
+    name = _NAMES[key]
+    a, b = _signals(name, bytes(logged.data)), _signals(name, bytes(replayed.data))
+    diffs = {
+        k: (a[k], b[k]) for k in a if not (a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k])))
+    }
+    return Mismatch(cycle, name, diffs)
+
+
+def replay_messages(
+    messages: Sequence[can.Message],
+    *,
+    ecu_config: Path | None = None,
+    controller: str | None = None,
+) -> ReplayReport:
+    """Replay a lockstep log's frames through a fresh ECU; compare with its recorded outputs."""
+    from ecu.run_command import build_shell
+
+    shell = build_shell(ecu_config, controller, bench=controller == "oracle")
+    report = ReplayReport()
+    expected: list[can.Message] = []  # replayed frames still waiting for their logged twin
+    cycle = -1
+    for msg in messages:
+        key = msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
+        if key in _ECU_KEYS:
+            if not expected:
+                continue  # e.g. the final "no request" frame on shutdown
+            replayed = expected.pop(0)
+            report.compared_frames += 1
+            mismatch = _diff(cycle, msg, replayed)
+            if mismatch is not None:
+                report.mismatches.append(mismatch)
+            continue
+        if is_sim_tick(msg):
+            report.missing_in_log += len(expected)
+            expected = []
+            frames, _end = shell.on_tick(msg)
+            if frames:
+                cycle = shell.last_cycle if shell.last_cycle is not None else cycle
+                report.cycles += 1
+                expected = list(frames)
+            continue
+        shell.buffer(msg)
+    report.missing_in_log += len(expected)
+    return report
+
+
+def replay_log(
+    path: Path, *, ecu_config: Path | None = None, controller: str | None = None
+) -> ReplayReport:
+    return replay_messages(
+        list(can.CanutilsLogReader(str(path))), ecu_config=ecu_config, controller=controller
+    )
+
+
+def sidecar(path: Path) -> dict[str, Any]:
+    meta = path.with_suffix(".json")
+    return json.loads(meta.read_text()) if meta.exists() else {}
+
+
+def regenerate(path: Path) -> Path:
+    """Re-run the rehearsal the log's sidecar describes and overwrite the log."""
+    from hil.rehearse import RehearsalConfig, rehearse
+
+    meta = sidecar(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = RehearsalConfig(
+            out=Path(tmp),
+            scenario=meta.get("scenario", "tip_in_coast"),
+            controller=meta.get("controller", "observer"),
+            seed=meta.get("seed"),
+            duration_s=meta.get("duration_s"),
+            timing="lockstep",
+            plots=False,
+        )
+        rehearse(cfg)
+        shutil.copyfile(Path(tmp) / "candump.log", path)
+    return path
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "replay",
+        help="replay a recorded lockstep candump log through the ECU and diff its outputs",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("log", type=Path, help="candump -L log recorded by `hil rehearse`")
+    p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: the sidecar's or bundled)")
+    p.add_argument(
+        "--controller",
+        choices=("observer", "baseline", "oracle"),
+        help="controller the log was recorded with (default: the sidecar's, else configured)",
+    )
+    p.add_argument(
+        "--regenerate",
+        action="store_true",
+        help="re-record the log from its JSON sidecar (after an intended behaviour change)",
+    )
+    p.set_defaults(func=_replay_cmd)
+
+
+def _replay_cmd(args: argparse.Namespace) -> int:
+    if args.regenerate:
+        print(f"regenerated {regenerate(args.log)}")
+    meta = sidecar(args.log)
+    controller = args.controller or meta.get("controller")
+    report = replay_log(args.log, ecu_config=args.ecu_config, controller=controller)
+    print(report.summary())
+    return 0 if report.ok else 1
