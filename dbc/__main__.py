@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -38,7 +39,12 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stop_on_sigterm(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # leave the with-block so the broker subprocess is stopped
+
+
 def _broker(args: argparse.Namespace) -> int:
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
     with Broker(channel=args.channel, port=args.port) as broker:
         print(f"python-can-remote broker on {broker.url} (virtual channel {args.channel!r});")
         print(f"nodes connect with: -i remote -c {broker.url}   (Ctrl-C stops)", flush=True)

@@ -188,6 +188,7 @@ class MessageLayout:
     counter_index: int | None  # index into signals of the alive counter
     checksum_index: int | None  # index into signals of the E2E checksum
     fill: int  # the frame as an integer with every bit set that no signal uses
+    signal_index: Mapping[str, int] = field(compare=False, hash=False)  # name -> index
 
     @property
     def pgn(self) -> int:
@@ -208,10 +209,10 @@ class MessageLayout:
         return self.name.startswith(SIM_TRUTH_PREFIX)
 
     def signal(self, name: str) -> SignalLayout:
-        for sig in self.signals:
-            if sig.name == name:
-                return sig
-        raise SubscriptionError(f"message {self.name} has no signal {name!r}")
+        try:
+            return self.signals[self.signal_index[name]]
+        except KeyError:
+            raise SubscriptionError(f"message {self.name} has no signal {name!r}") from None
 
 
 def _snake(name: str) -> str:
@@ -289,6 +290,7 @@ def _compile_message(msg: Any) -> MessageLayout:
         counter_index=counter[0] if counter else None,
         checksum_index=checksum[0] if checksum else None,
         fill=((1 << (8 * msg.length)) - 1) & ~used,
+        signal_index={s.name: i for i, s in enumerate(signals)},
     )
 
 
@@ -318,9 +320,11 @@ def load_database(path: str | Path = DBC_PATH) -> TruckDatabase:
     path = Path(path)
     try:
         db = cantools.database.load_file(str(path), frame_id_mask=J1939_ID_MASK)
-    except (OSError, cantools.database.UnsupportedDatabaseFormatError) as exc:
+    except (OSError, cantools.database.errors.Error) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DbcError(f"cannot load {path}: {first}") from exc
+    if not isinstance(db, cantools.database.can.Database):
+        raise DbcError(f"{path} is not a CAN database")
     messages = {m.name: _compile_message(m) for m in db.messages}
     by_id: dict[int, MessageLayout] = {}
     for layout in messages.values():
@@ -667,13 +671,13 @@ class MessageRecord:
 
 def _reject_invalid_request(layout: MessageLayout, raws: list[int]) -> bool:
     """ClutchTorqueRequest content rule: mode must be known, CONTROLLED needs a torque."""
-    mode_sig = layout.signal("ClutchTorqueReqMode")
-    torque_sig = layout.signal("ClutchTorqueReq_Nm")
-    mode = raws[layout.signals.index(mode_sig)]
+    mode_i = layout.signal_index["ClutchTorqueReqMode"]
+    torque_i = layout.signal_index["ClutchTorqueReq_Nm"]
+    mode_sig, torque_sig = layout.signals[mode_i], layout.signals[torque_i]
+    mode = raws[mode_i]
     if not mode_sig.raw_min <= mode <= mode_sig.raw_max:
         return True
-    torque = raws[layout.signals.index(torque_sig)]
-    valid_torque = torque_sig.raw_min <= torque <= torque_sig.raw_max
+    valid_torque = torque_sig.raw_min <= raws[torque_i] <= torque_sig.raw_max
     return mode == ClutchRequestMode.CONTROLLED and not valid_torque
 
 

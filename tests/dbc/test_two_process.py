@@ -74,19 +74,21 @@ def test_frames_cross_process_boundary_and_decode(kind: str, tmp_path: Path) -> 
         )
         decoder = InputDecoder(["EEC1", "WheelSpeedHiRes", "ClutchTorqueRequest"])
         safe = SafeBus(bus)
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 180.0  # generous: emulated CI guests are slow
+        last_rx_s = 0.0
         try:
             while decoder.counters.frames < 3 * CYCLES and time.monotonic() < deadline:
                 msg = safe.recv(timeout_s=0.2)
                 if msg is not None:
                     log.record(msg)
-                    decoder.update_message(msg, time.monotonic())
-            out, _ = sender.communicate(timeout=30)
+                    last_rx_s = time.monotonic()
+                    decoder.update_message(msg, last_rx_s)
+            out, _ = sender.communicate(timeout=180)
         finally:
             if sender.poll() is None:
                 sender.kill()
                 sender.wait()
-        now = time.monotonic()
+        now = last_rx_s  # read as the ECU loop would, right after the last frame
     assert sender.returncode == 0, out
     c = decoder.counters
     assert c.accepted == 3 * CYCLES, (c, out)
@@ -103,7 +105,7 @@ def test_frames_cross_process_boundary_and_decode(kind: str, tmp_path: Path) -> 
         stdin=log_path.open(),
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,
         check=True,
     )
     assert result.stdout.count(" ::") == 3 * CYCLES
