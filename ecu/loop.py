@@ -287,17 +287,19 @@ def run_realtime(
         end = clock()
         timing.cycle_done(now, end)
         next_deadline = deadline + period
-        if end > next_deadline:
-            # missed: skip the deadlines that are already gone, keep the phase
-            missed = int((end - deadline) / period)
+        overran = end > next_deadline
+        if overran:
+            # missed: go to the first deadline still ahead (no catch-up burst), keep the phase
+            advance = int((end - deadline) / period) + 1
             timing.overruns += 1
-            timing.skipped_deadlines += missed - 1 if missed > 1 else 0
-            cycle += missed
-            deadline += missed * period
+            timing.skipped_deadlines += advance - 1
+            cycle += advance
+            deadline += advance * period
         else:
             cycle += 1
             deadline = next_deadline
-        healthy = shell.healthy and timing.last_lag_s < period
+        # the watchdog is fed only by cycles that met their deadline
+        healthy = shell.healthy and not overran and timing.last_lag_s < period
         if watchdog is not None and notifier is not None and healthy and end >= next_watchdog:
             notifier.notify("WATCHDOG=1")
             next_watchdog = end + watchdog

@@ -43,6 +43,7 @@ import numpy as np
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
 from dbc.codec import J1939_ID_MASK, load_database
+from ecu.shell import is_sim_tick
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = "tip_in_coast"
@@ -236,8 +237,22 @@ class Recorder:
         self._cm = open_bus(choice)
         self.bus = self._cm.__enter__()
         self.log = CandumpLog(path, channel="vcan0")
-        # CandumpLog is not a can.Listener subclass (not callable): pass its bound method
-        self.notifier = can.Notifier(self.bus, [self.log.record], timeout=0.05)
+        self.last_tick_cycle = -1  # the latest SimTick seen (tests time their faults by it)
+        # CandumpLog is not a can.Listener subclass (not callable): pass a plain callable
+        self.notifier = can.Notifier(self.bus, [self._on_frame], timeout=0.05)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        self.log.record(msg)
+        if is_sim_tick(msg) and len(msg.data) >= 4:
+            self.last_tick_cycle = int.from_bytes(msg.data[:4], "little")
+
+    def wait_for_cycle(self, cycle: int, timeout_s: float = 60.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while self.last_tick_cycle < cycle:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.002)
+        return True
 
     def stop(self, drain_s: float = 0.3) -> int:
         time.sleep(drain_s)

@@ -1,0 +1,209 @@
+"""The ECU loop with a fake clock and bus: absolute deadlines, overruns, lag, sd_notify."""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+from dbc.codec import create_sim_tick
+from ecu.loop import (
+    Histogram,
+    LoopConfig,
+    LoopTiming,
+    SdNotify,
+    StopFlag,
+    run_lockstep,
+    run_realtime,
+    set_realtime_priority,
+)
+from ecu.run_command import build_shell
+
+
+class FakeClock:
+    """Monotonic time that only moves when the loop waits or works."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class FakeBus:
+    """recv(timeout) advances the fake clock by the timeout; the step 'costs' work_s."""
+
+    def __init__(self, clock: FakeClock, work_s: dict[int, float] | None = None) -> None:
+        self.clock = clock
+        self.sent: list[tuple[float, int]] = []
+        self.work_s = work_s or {}
+        self.inbox: list = []
+
+    def recv(self, timeout: float | None):
+        if self.inbox:
+            return self.inbox.pop(0)
+        self.clock.now += max(timeout or 0.0, 0.0)
+        return None
+
+    def send(self, msg) -> bool:
+        n = len(self.sent) // 2
+        if len(self.sent) % 2 == 1:  # after the status frame of cycle n, the step's cost
+            self.clock.now += self.work_s.get(n, 0.0)
+        self.sent.append((self.clock.now, msg.arbitration_id))
+        return True
+
+
+@pytest.fixture(scope="module")
+def shell_factory():
+    return lambda: build_shell(None, "observer")
+
+
+def test_histogram_quantiles_to_one_bin():
+    h = Histogram()
+    for v in [0.001] * 98 + [0.004, 0.009]:
+        h.add(v)
+    assert h.count == 100
+    assert h.quantile_s(0.5) == pytest.approx(0.001, abs=1e-4)
+    assert h.quantile_s(0.99) == pytest.approx(0.004, abs=1e-4)
+    assert h.max_s == pytest.approx(0.009)
+    assert Histogram().quantile_s(0.99) == 0.0
+
+
+def test_realtime_keeps_absolute_deadlines_without_drift(shell_factory):
+    clock = FakeClock()
+    bus = FakeBus(clock, work_s={k: 0.003 for k in range(50)})
+    timing = run_realtime(
+        bus,
+        shell_factory(),
+        LoopConfig(max_cycles=50, log_every_s=0, freeze_gc=False),
+        StopFlag(),
+        clock=clock,
+    )
+    assert timing.cycles == 50
+    assert timing.overruns == 0
+    requests = [t for t, arb in bus.sent[::2]]
+    # every cycle starts on its own deadline k x 10 ms, whatever the work took
+    for k, t in enumerate(requests):
+        assert t == pytest.approx(100.0 + k * 0.01, abs=1e-9)
+
+
+def test_realtime_counts_an_overrun_and_skips_missed_deadlines(shell_factory):
+    clock = FakeClock()
+    bus = FakeBus(clock, work_s={5: 0.025})  # cycle 5 ends at 75 ms: deadlines 6, 7 are gone
+    shell = shell_factory()
+    timing = run_realtime(
+        bus,
+        shell,
+        LoopConfig(max_cycles=20, log_every_s=0, freeze_gc=False),
+        StopFlag(),
+        clock=clock,
+    )
+    assert timing.overruns == 1
+    assert timing.skipped_deadlines == 2
+    # the phase is kept: cycle numbers jump, time = cycle x period stays true
+    assert shell.last_cycle >= 19
+    starts = [t for t, _ in bus.sent[::2]]
+    assert starts[6] == pytest.approx(100.0 + 8 * 0.01, abs=1e-9)
+
+
+def test_stop_flag_ends_the_loop_before_the_next_cycle(shell_factory):
+    clock = FakeClock()
+    stop = StopFlag()
+    bus = FakeBus(clock)
+    original = bus.send
+
+    def send_then_stop(msg):
+        if len(bus.sent) >= 5:
+            stop.requested = True
+        return original(msg)
+
+    bus.send = send_then_stop
+    timing = run_realtime(
+        bus, shell_factory(), LoopConfig(log_every_s=0, freeze_gc=False), stop, clock=clock
+    )
+    assert timing.cycles == 3
+
+
+def test_lockstep_steps_once_per_tick_and_ignores_repeated_ticks(shell_factory):
+    clock = FakeClock()
+    bus = FakeBus(clock)
+    bus.inbox = [
+        create_sim_tick(cycle=0),
+        create_sim_tick(cycle=0),  # a start-up tick sent again: ignored
+        create_sim_tick(cycle=1),
+        create_sim_tick(cycle=2, end_of_run=True),
+    ]
+    timing = run_lockstep(
+        bus, shell_factory(), LoopConfig(freeze_gc=False), StopFlag(), clock=clock
+    )
+    assert timing.cycles == 3
+    assert len(bus.sent) == 6  # request + status per tick
+
+
+def test_sd_notify_sends_datagrams(tmp_path: Path):
+    path = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    try:
+        notifier = SdNotify(path)
+        assert notifier.enabled
+        assert notifier.notify("READY=1")
+        assert notifier.notify("WATCHDOG=1")
+        assert server.recv(64) == b"READY=1"
+        assert server.recv(64) == b"WATCHDOG=1"
+        notifier.close()
+    finally:
+        server.close()
+    assert not SdNotify("").enabled
+    assert SdNotify("").notify("READY=1") is False
+
+
+def test_watchdog_is_fed_only_from_a_healthy_loop(tmp_path: Path, monkeypatch, shell_factory):
+    path = str(tmp_path / "wd.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(path)
+    server.setblocking(False)
+    monkeypatch.setenv("WATCHDOG_USEC", "40000")  # 40 ms -> notify every 20 ms
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+    clock = FakeClock()
+    bus = FakeBus(clock, work_s={k: 0.025 for k in range(5, 100)})  # late from cycle 5 on
+    shell = shell_factory()
+    try:
+        run_realtime(
+            bus,
+            shell,
+            LoopConfig(max_cycles=60, log_every_s=0, freeze_gc=False),
+            StopFlag(),
+            clock=clock,
+            notifier=SdNotify(path),
+        )
+        got = []
+        while True:
+            try:
+                got.append(server.recv(64))
+            except BlockingIOError:
+                break
+    finally:
+        server.close()
+    assert got and set(got) == {b"WATCHDOG=1"}
+    assert len(got) <= 3  # only the first, healthy cycles fed it; the overrunning loop never did
+
+
+def test_realtime_priority_message_is_one_clear_line():
+    text = set_realtime_priority(10)
+    assert text.startswith("real-time scheduling:")
+    assert "\n" not in text
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) == os.SCHED_FIFO:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def test_timing_summary_has_the_documented_keys():
+    t = LoopTiming(0.01, "realtime")
+    t.cycle_started(1.0, 1.0002)
+    t.cycle_done(1.0002, 1.0010)
+    s = t.summary()
+    for key in ("cycles", "overruns", "late_cycles", "lag", "interval_jitter", "work"):
+        assert key in s
+    assert set(s["lag"]) == {"p50_ms", "p99_ms", "max_ms", "mean_ms"}

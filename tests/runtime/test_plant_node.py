@@ -1,0 +1,158 @@
+"""The plant node: actuator fallback over every request state, frames, in-process lockstep."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from dataclasses import replace
+
+import can
+import numpy as np
+import pytest
+
+from dbc.bus import BusChoice, SafeBus, open_bus
+from dbc.codec import (
+    ClutchRequestMode,
+    ClutchTorqueRequestRecord,
+    create_clutch_torque_request,
+    plant_decoder,
+)
+from ecu.loop import LoopConfig, StopFlag, run_lockstep
+from ecu.run_command import build_shell
+from plant_sim.node import TRACE_COLUMNS, ClutchActuator, NodeConfig, PlantNode
+from plant_sim.scenario import load_scenario
+
+DT = 0.001
+MAX = 3600.0
+RAMP = 6000.0
+
+
+def _record(frames: list[tuple[float, can.Message]], now: float) -> ClutchTorqueRequestRecord:
+    dec = plant_decoder()
+    for t, f in frames:
+        dec.update_message(f, t)
+    return dec.read(ClutchTorqueRequestRecord, now)
+
+
+def _req(torque, mode=ClutchRequestMode.CONTROLLED, counter=0):
+    return create_clutch_torque_request(torque_nm=torque, mode=mode, counter=counter)
+
+
+def _corrupted(msg: can.Message) -> can.Message:
+    data = bytearray(msg.data)
+    data[2] ^= 0x01
+    return can.Message(arbitration_id=msg.arbitration_id, data=bytes(data), is_extended_id=True)
+
+
+def test_controlled_request_is_applied():
+    act = ClutchActuator(MAX, RAMP, DT)
+    act.command(_record([(0.0, _req(500.0))], 0.0))
+    assert not act.falling_back
+    assert [act.next_step_nm() for _ in range(3)] == [500.0] * 3
+
+
+@pytest.mark.parametrize(
+    ("name", "frames", "now"),
+    [
+        ("never received", [], 0.0),
+        ("mode 0 no request", [(0.0, _req(None, ClutchRequestMode.PASS_THROUGH))], 0.0),
+        ("stale after 10 periods", [(0.0, _req(500.0))], 0.101),
+        ("bad CRC only", [(0.0, _corrupted(_req(500.0)))], 0.0),
+    ],
+)
+def test_no_valid_request_ramps_to_fully_engaged(name, frames, now):
+    act = ClutchActuator(MAX, RAMP, DT)
+    act.applied_nm = 300.0
+    act.command(_record(frames, now))
+    assert act.falling_back, name
+    steps = [act.next_step_nm() for _ in range(10)]
+    assert steps[0] == pytest.approx(300.0 + RAMP * DT)
+    assert steps[-1] == pytest.approx(300.0 + 10 * RAMP * DT)
+    for _ in range(1000):
+        act.next_step_nm()
+    assert act.applied_nm == MAX
+
+
+def test_bad_crc_keeps_the_last_valid_request_until_stale():
+    frames = [(0.0, _req(500.0, counter=0)), (0.01, _corrupted(_req(900.0, counter=1)))]
+    act = ClutchActuator(MAX, RAMP, DT)
+    act.command(_record(frames, 0.05))
+    assert act.next_step_nm() == 500.0
+
+
+def test_counter_fault_debounced_then_fallback_and_valid_request_resumes():
+    frames = [(k * 0.01, _req(500.0, counter=0)) for k in range(8)]  # frozen counter
+    act = ClutchActuator(MAX, RAMP, DT)
+    act.command(_record(frames, 0.08))
+    assert act.falling_back
+    act.command(_record([(0.0, _req(700.0))], 0.0))
+    assert act.next_step_nm() == 700.0
+
+
+def _virtual_choice() -> BusChoice:
+    return BusChoice("virtual", f"node-test-{uuid.uuid4().hex[:8]}", None, "test")
+
+
+def test_lockstep_in_process_closed_loop_on_a_virtual_bus():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=1.5)
+    choice = _virtual_choice()
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        shell = build_shell(None, "observer")
+        stop = StopFlag()
+        ecu = threading.Thread(
+            target=run_lockstep,
+            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
+            daemon=True,
+        )
+        ecu.start()
+        node = PlantNode(scenario, scenario.build_plant(), SafeBus(plant_raw), NodeConfig())
+        stats = node.run()
+        ecu.join(timeout=10)
+    assert not ecu.is_alive()
+    assert stats.cycles == 150
+    assert stats.reply_timeouts == 0
+    assert stats.controlled_cycles > 100  # the ECU took control after its start-up
+    tr = node.trace()
+    assert tr.data.shape == (1501, len(TRACE_COLUMNS))
+    assert np.isfinite(tr["applied_request_nm"]).all()
+    assert tr["request_controlled"][-1] == 1.0
+
+
+def test_plant_without_ecu_falls_back_and_finishes():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    with open_bus(_virtual_choice()) as raw:
+        cfg = NodeConfig(reply_timeout_s=0.002, start_timeout_s=0.01)
+        node = PlantNode(scenario, scenario.build_plant(), SafeBus(raw), cfg)
+        stats = node.run()
+    assert stats.cycles == 30
+    assert stats.reply_timeouts == 31
+    assert stats.controlled_cycles == 0
+    tr = node.trace()
+    assert (tr["applied_request_nm"] == MAX).all()  # starts closed, stays closed
+    assert (tr["actuator_fallback"] == 1.0).all()
+
+
+def test_frames_follow_the_documented_order_and_rates():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.2)
+    with open_bus(_virtual_choice()) as raw:
+        node = PlantNode(scenario, scenario.build_plant(), raw, NodeConfig(), record_trace=False)
+        names0 = [_name(f) for f in node.frames(0)]
+        names1 = [_name(f) for f in node.frames(1)]
+    assert names0 == [
+        "EEC1",
+        "ETC1",
+        "ETC2",
+        "WheelSpeedHiRes",
+        "SimTruthBacklash",
+        "SimTruthDriveline",
+        "SimTick",
+    ]
+    assert "ETC2" not in names1  # 100 ms message
+
+
+def _name(msg: can.Message) -> str:
+    from dbc.codec import load_database
+
+    layout = load_database().lookup(msg.arbitration_id)
+    assert layout is not None
+    return layout.name

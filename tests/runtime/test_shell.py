@@ -1,0 +1,220 @@
+"""The ECU's CAN shell: frames -> EcuInputs (units, staleness), outputs -> frames."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from dbc.codec import (
+    BacklashEcuStatusRecord,
+    ClutchRequestMode,
+    ClutchTorqueRequestRecord,
+    ControllerMode,
+    InputDecoder,
+    create_eec1,
+    create_etc1,
+    create_etc2,
+    create_sim_tick,
+    create_sim_truth_backlash,
+    create_wheel_speed_hi_res,
+    plant_decoder,
+)
+from ecu.errors import ConfigError
+from ecu.run_command import build_shell
+from ecu.shell import pack_outputs, parse_sim_tick
+from ecu.signals import ControllerMode as CoreMode
+from ecu.signals import EcuOutputs, Fault, RequestMode
+
+RPM = 2 * math.pi / 60
+
+
+def _sensor_frames(cycle: int, *, wheel: float = 16.0, counter: int = 0):
+    frames = [
+        create_eec1(
+            driver_demand_torque_pct=50.0, actual_engine_torque_pct=25.0, engine_speed_rpm=1200.0
+        ),
+        create_etc1(
+            output_shaft_speed_rpm=600.0, percent_clutch_slip=0.0, input_shaft_speed_rpm=1200.0
+        ),
+        create_wheel_speed_hi_res(left_radps=wheel, right_radps=wheel + 0.01, counter=counter),
+    ]
+    if cycle % 10 == 0:
+        frames.append(create_etc2(actual_gear_ratio=2.01, current_gear=10))
+    return frames
+
+
+def test_inputs_are_in_si_units_with_the_reference_torque():
+    shell = build_shell(None, "observer", reference_torque_nm=2400.0)
+    for f in _sensor_frames(0):
+        shell.ingest(f, 0.0)
+    inputs = shell.parser.inputs(0.0)
+    assert inputs.engine_speed_rad_s == pytest.approx(1200.0 * RPM)
+    assert inputs.output_shaft_speed_rad_s == pytest.approx(600.0 * RPM)
+    assert inputs.wheel_speed_left_rad_s == pytest.approx(16.0)
+    assert inputs.wheel_speed_right_rad_s == pytest.approx(16.01)
+    assert inputs.engine_torque_nm == pytest.approx(600.0)
+    assert inputs.demand_torque_nm == pytest.approx(1200.0)
+    assert inputs.gear == 10
+    assert inputs.vehicle_mass_kg is None
+
+
+def test_stale_messages_become_none_after_ten_periods():
+    shell = build_shell(None, "observer")
+    for f in _sensor_frames(0):
+        shell.ingest(f, 0.0)
+    assert shell.parser.inputs(0.10).engine_speed_rad_s is not None  # 10 periods: still fresh
+    late = shell.parser.inputs(0.11)
+    assert late.engine_speed_rad_s is None
+    assert late.wheel_speed_left_rad_s is None
+    assert late.gear is not None  # ETC2 runs at 100 ms: stale only after 1 s
+
+
+def _outputs(**kw) -> EcuOutputs:
+    base = dict(
+        cycle=7,
+        clutch_request_nm=812.25,
+        request_mode=RequestMode.ACTIVE,
+        controller_mode=CoreMode.OBSERVER,
+        phase=1,
+        fd_position_rad=0.0308,
+        fd_half_gap_rad=0.0616,
+        fd_half_gap_estimate_rad=0.05,
+        contact_side=0,
+        position_valid=True,
+        size_valid=False,
+        faults=Fault.NONE,
+    )
+    base.update(kw)
+    return EcuOutputs(**base)
+
+
+def _decode_pair(request, status):
+    dec = plant_decoder()
+    dec.update_message(request, 0.0)
+    dec.update_message(status, 0.0)
+    return dec.read(ClutchTorqueRequestRecord, 0.0), dec.read(BacklashEcuStatusRecord, 0.0)
+
+
+def test_outputs_pack_to_wheel_side_frames():
+    req, st = _decode_pair(
+        *pack_outputs(_outputs(), counter=3, final_drive_ratio=3.08, lag_s=0.0012, overruns=300)
+    )
+    assert req.mode is ClutchRequestMode.CONTROLLED
+    assert req.clutch_torque_req_nm.value == pytest.approx(812.25)
+    assert st.controller_mode.value == ControllerMode.CROSSING
+    assert st.backlash_position_rad.value == pytest.approx(0.0308 / 3.08, abs=1e-5)
+    assert st.backlash_half_gap_rad.value == pytest.approx(0.0616 / 3.08, abs=1e-5)
+    assert st.position_estimate_valid.value == 1
+    assert st.size_estimate_valid.value == 0
+    assert st.overrun_count.value == 250  # saturates
+    assert st.lag_ms.value == pytest.approx(1.2)
+
+
+@pytest.mark.parametrize(
+    ("request_mode", "phase", "faults", "expected"),
+    [
+        (RequestMode.ACTIVE, 0, Fault.NONE, ControllerMode.CONTACT),
+        (RequestMode.ACTIVE, 2, Fault.NONE, ControllerMode.CROSSING),
+        (RequestMode.NO_REQUEST, 0, Fault.NONE, ControllerMode.PASS_THROUGH),
+        (RequestMode.NO_REQUEST, 0, Fault.STALE_INPUT, ControllerMode.FALLBACK),
+    ],
+)
+def test_bus_controller_mode(request_mode, phase, faults, expected):
+    frames = pack_outputs(
+        _outputs(request_mode=request_mode, phase=phase, faults=faults),
+        counter=0,
+        final_drive_ratio=3.08,
+        lag_s=0.0,
+        overruns=0,
+    )
+    _, st = _decode_pair(*frames)
+    assert st.controller_mode.value == expected
+    assert st.input_fault.value == (1 if faults & Fault.STALE_INPUT else 0)
+
+
+def test_missing_estimates_are_sent_as_not_available():
+    frames = pack_outputs(
+        _outputs(fd_position_rad=math.nan, fd_half_gap_rad=math.nan),
+        counter=0,
+        final_drive_ratio=3.08,
+        lag_s=0.0,
+        overruns=0,
+    )
+    _, st = _decode_pair(*frames)
+    assert st.backlash_position_rad.value is None
+    assert st.backlash_half_gap_rad.value is None
+
+
+def test_final_frame_is_a_valid_no_request():
+    shell = build_shell(None, "observer")
+    (frame,) = shell.final_frames()
+    dec = plant_decoder()
+    assert dec.update_message(frame, 0.0) == "ClutchTorqueRequest"
+    assert dec.read(ClutchTorqueRequestRecord, 0.0).mode is ClutchRequestMode.PASS_THROUGH
+
+
+def test_lockstep_frames_count_from_their_tick_and_counters_advance():
+    shell = build_shell(None, "observer")
+    dec = plant_decoder()
+    for cycle in range(30):
+        for f in _sensor_frames(cycle, counter=cycle % 15):
+            shell.buffer(f)
+        frames, end = shell.on_tick(create_sim_tick(cycle=cycle))
+        assert not end
+        assert len(frames) == 2
+        for f in frames:
+            assert dec.update_message(f, cycle * 0.01) is not None  # CRC + counter accepted
+    assert shell.last_cycle == 29
+    assert dec.counters.counter_jumps == 0
+
+
+def test_same_frames_give_bit_identical_outputs():
+    def run() -> list[bytes]:
+        shell = build_shell(None, "observer")
+        out = []
+        for cycle in range(60):
+            for f in _sensor_frames(cycle, wheel=16.0 + 0.001 * cycle, counter=cycle % 15):
+                shell.buffer(f)
+            frames, _ = shell.on_tick(create_sim_tick(cycle=cycle))
+            out += [bytes(f.data) for f in frames]
+        return out
+
+    assert run() == run()
+
+
+def test_sim_truth_is_read_only_by_the_bench_oracle():
+    shell = build_shell(None, "observer")
+    assert "SimTruthBacklash" not in shell.decoder.subscribed
+    with pytest.raises(ConfigError):
+        build_shell(None, "oracle")  # a vehicle build refuses
+    oracle = build_shell(None, "oracle", bench=True)
+    assert "SimTruthBacklash" in oracle.decoder.subscribed
+    oracle.ingest(
+        create_sim_truth_backlash(
+            final_drive_position_rad=-0.002,
+            final_drive_half_gap_rad=0.0065,
+            gearbox_position_rad=0.0,
+            gearbox_half_gap_rad=0.01,
+        ),
+        0.0,
+    )
+    for f in _sensor_frames(0):
+        oracle.ingest(f, 0.0)
+    oracle.step(0, lag_s=0.0, overruns=0)
+    feed = oracle.oracle.feed
+    assert feed.position_rad == pytest.approx(-0.002 * 3.08, abs=1e-4)
+    assert feed.half_gap_rad == pytest.approx(0.0065 * 3.08, abs=1e-4)
+    assert feed.contact_side == 0
+
+
+def test_sim_tick_parse():
+    tick = parse_sim_tick(create_sim_tick(cycle=123456, end_of_run=True, reset=True))
+    assert tick is not None
+    assert (tick.cycle, tick.end_of_run, tick.reset) == (123456, True, True)
+    assert parse_sim_tick(_sensor_frames(1)[0]) is None
+
+
+def test_decoder_is_the_dbc_one():
+    shell = build_shell(None, "baseline")
+    assert isinstance(shell.decoder, InputDecoder)
