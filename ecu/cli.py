@@ -1,16 +1,17 @@
-"""`ecu` command line: one module per subcommand, each with ``add_subparser()``."""
+"""`ecu` command line. Subcommands live in ``ecu/commands`` (one module each, with
+``add_subparser``); add a module to :data:`SUBCOMMANDS` to extend it (e.g. ``run``)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from collections.abc import Sequence
+from types import ModuleType
 
-from dbc.errors import CanInterfaceError
-from ecu import run_command
+from ecu.commands import bench
 from ecu.errors import EcuError
 
-SUBCOMMANDS = [run_command]
+SUBCOMMANDS: list[ModuleType] = [bench]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,10 +24,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except (EcuError, CanInterfaceError) as err:
+    except EcuError as err:
         if args.debug:
             raise
         print(f"ecu: error: {err}", file=sys.stderr)

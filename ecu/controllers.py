@@ -3,10 +3,10 @@
 Every controller maps one cycle's :class:`ControlInputs` to a clutch capacity
 request (Nm, before the supervisor's envelope and rate limit) and a phase.
 Shared contact behaviour: the clutch passes the full engine torque with a
-reserve, capacity = gain·max(|engine torque|, |demand|) + offset (it never
-slips in contact, yet can cut the torque within one actuator lag when a
-crossing starts). A crossing starts when the driver demand turns against the
-contact side by more than ``trigger_demand_nm``.
+reserve, capacity = gain·max(|engine torque|, |demand|) + offset + K·|slip|
+(it never slips in contact, locks a slipping clutch, yet can cut the torque
+within one actuator lag when a crossing starts). A crossing starts when the
+driver demand turns against the contact side by more than ``trigger_demand_nm``.
 
 * :class:`ObserverController`: the thesis's switching controller. Crossing:
   capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side;
@@ -14,7 +14,8 @@ contact side by more than ``trigger_demand_nm``.
   so the clutch locks with zero slip derivative instead of throwing the
   engine's flare into the driveline; back to contact once slip < lock.
 * :class:`BaselineController`: the production two ramps, slow for a fixed
-  (calibrated) time, then fast, up to the contact capacity.
+  (calibrated) time, then fast, up to the fully engaged clutch; then the
+  shared contact capacity.
 
 The oracle is an :class:`ObserverController` fed the plant's true backlash
 state by :mod:`ecu.evaluation`.
@@ -51,6 +52,7 @@ class ControlInputs:
     position_rad: float
     half_gap_rad: float
     contact_side: int
+    total_ratio: float = 1.0  # gearbox x final drive, for rates referred to the wheel
 
 
 class ClutchController(Protocol):
@@ -66,9 +68,14 @@ class ClutchController(Protocol):
     def step(self, inp: ControlInputs) -> float: ...
 
 
-def contact_capacity_nm(gain: float, offset_nm: float, inp: ControlInputs) -> float:
-    """Capacity that passes the full engine torque with a reserve."""
-    return gain * max(abs(inp.engine_torque_nm), abs(inp.demand_nm)) + offset_nm
+def contact_capacity_nm(p: ObserverControllerParams, inp: ControlInputs) -> float:
+    """Capacity passing the full engine torque with a reserve (plus a lock-up term if slipping)."""
+    torque = max(abs(inp.engine_torque_nm), abs(inp.demand_nm))
+    return (
+        p.reserve_gain * torque
+        + p.reserve_offset_nm
+        + p.lock_slip_gain_nms_per_rad * abs(inp.slip_rad_s)
+    )
 
 
 class ObserverController:
@@ -106,7 +113,7 @@ class ObserverController:
                 self._cycles = 0
                 self.timed_out = False
             else:
-                out = contact_capacity_nm(p.reserve_gain, p.reserve_offset_nm, inp)
+                out = contact_capacity_nm(p, inp)
                 self._last_nm = out
                 return out
         if self.phase == Phase.CROSSING:
@@ -119,7 +126,7 @@ class ObserverController:
             ):
                 # driver changed his mind before the gap opened
                 self.phase = Phase.CONTACT
-                out = contact_capacity_nm(p.reserve_gain, p.reserve_offset_nm, inp)
+                out = contact_capacity_nm(p, inp)
                 self._last_nm = out
                 return out
             elif self._cycles >= self._timeout:
@@ -136,7 +143,8 @@ class ObserverController:
         # HANDBACK: lock up with the slip going smoothly to zero
         slip = self.target * inp.slip_rad_s
         want = abs(inp.engine_torque_nm) + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
-        step = p.handback_rate_nm_per_s * self.dt_s
+        # the same drive-shaft torque rate in every gear: slower at the clutch in low gears
+        step = p.handback_rate_wheel_nm_per_s * self.dt_s / inp.total_ratio
         out = min(want, self._last_nm + step)
         out = max(out, p.min_torque_nm)
         self._last_nm = out
@@ -165,7 +173,8 @@ class BaselineController:
         self.timed_out = False
         self._cycles = 0
         self._slow_cycles = 0
-        self._last_nm = params.driveline.max_clutch_torque_nm
+        self.max_nm = params.driveline.max_clutch_torque_nm
+        self._last_nm = self.max_nm
         self._tip_in = params.cycles(self.p.tip_in_slow_time_s)
         self._tip_out = params.cycles(self.p.tip_out_slow_time_s)
 
@@ -176,7 +185,7 @@ class BaselineController:
 
     def step(self, inp: ControlInputs) -> float:
         c, p = self.c, self.p
-        full = contact_capacity_nm(c.reserve_gain, c.reserve_offset_nm, inp)
+        full = contact_capacity_nm(c, inp)
         if self.phase == Phase.CONTACT:
             # production logic has no observer: the side is the engine torque's sign
             # (settled: engine torque near the demand and of the same sign)
@@ -199,10 +208,11 @@ class BaselineController:
                 self.phase = Phase.FAST_RAMP
             self._last_nm = out
             return out
+        # production: the fast ramp runs up to the fully engaged clutch
         out = self._last_nm + p.fast_rate_nm_per_s * self.dt_s
-        if out >= full:
+        if out >= self.max_nm:
             self.phase = Phase.CONTACT
             self.side = self.target
-            out = full
+            out = self.max_nm
         self._last_nm = out
         return out

@@ -18,7 +18,7 @@ from ecu.controllers import (
 )
 from ecu.evaluation import Evaluation
 from ecu.limits import clip, rate_limit
-from ecu.model import ReducedDriveline
+from ecu.model import TWIST, ReducedDriveline
 from ecu.params import EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
@@ -76,6 +76,7 @@ class Ecu:
         self.evaluation = evaluation or Evaluation()
         d = params.driveline
         self.model = ReducedDriveline(d, params.period_s)
+        self.model.prewarm(d.gear_ratios, d.vehicle_mass_kg)
         self.position = BacklashPositionObserver(params, self.model)
         self.size = BacklashSizeObserver(params, self.model)
         self.monitor = InputMonitor(params.supervisor, len(d.gear_ratios))
@@ -99,6 +100,7 @@ class Ecu:
         self._prev_capacity_nm = d.max_clutch_torque_nm
         self._observers_running = False
         self._clutch_locked = True
+        self._prev_rel_speed = 0.0
         self._nominal_half_gap_wheel = d.fd_half_gap_rad / d.final_drive_ratio
         self._sn = params.sensors
         self._rate_step = params.supervisor.rate_limit_nm_per_s * params.period_s
@@ -230,6 +232,7 @@ class Ecu:
                 self._clutch_locked = False
         elif abs(slip) < _LOCKED_SLIP_RAD_S:
             self._clutch_locked = True
+        self._prev_rel_speed = 0.0
         locked = self._clutch_locked
         if locked:
             # a locked clutch with the engine moving against the output shaft: gearbox gap open
@@ -247,10 +250,28 @@ class Ecu:
                 self.size.initialise(w1, w2, side, alpha)
             self._observers_running = True
             self._prev_source_nm = source
+            self._prev_rel_speed = w1 - w2
         u = 0.5 * (source + self._prev_source_nm)
         self._prev_source_nm = source
         self.position.step(w1, w2, w1_var, w2_var, u, locked, n_gb, mass, alpha)
-        self.size.step(w1, w2, w1_var, w2_var, u, locked, n_gb, mass, self.position.mode)
+        twist = float(self.position.ekf.kf.x[TWIST]) if self.position.mode != GAP else 0.0
+        rel = w1 - w2
+        increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
+        self._prev_rel_speed = rel
+        self.size.step(
+            w1,
+            w2,
+            w1_var,
+            w2_var,
+            u,
+            locked,
+            n_gb,
+            mass,
+            self.position.mode,
+            twist,
+            engine,
+            increment,
+        )
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:
         mon = self.monitor
@@ -262,17 +283,20 @@ class Ecu:
         slip = 0.0
         if all(mon.valid(n) for n in ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")):
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
+        n_tot = self.params.driveline.final_drive_ratio * (
+            self._gear_ratio() if mon.valid("gear") else 1.0
+        )
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
-                demand, engine, slip, oracle.position_rad, half_gap_rad, oracle.contact_side
+                demand, engine, slip, oracle.position_rad, half_gap_rad, oracle.contact_side, n_tot
             )
         if self._observers_running:
             side = self.position.mode
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
-        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side)
+        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot)
 
     def _switch_controller(self, mode: ControllerMode) -> None:
         self._mode = mode

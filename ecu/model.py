@@ -105,6 +105,14 @@ class ReducedDriveline:
         self._cache[key] = (phi, gamma)
         return phi, gamma
 
+    def prewarm(self, gear_ratios: tuple[float, ...], mass_kg: float) -> None:
+        """Build every mode's matrices for these gears now, not inside a control step."""
+        for ratio in gear_ratios:
+            for locked in (False, True):
+                for in_gap in (False, True):
+                    for angle_is_gap in (False, True):
+                        self.matrices(ratio, locked, in_gap, angle_is_gap, mass_kg)
+
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
         return float(self.k * x[TWIST] + self.c * (x[W1] - x[W2]))

@@ -101,7 +101,7 @@ class SensorNoise:
 class FilterGuards:
     """Numerical guards around filterpy's EKF, shared by both observers."""
 
-    gate_chi2: float = 16.0  # NIS gate (2 dof: ~0.03 % false rejects)
+    gate_probability: float = 3.0e-4  # false-reject probability of the NIS gate (chi-square)
     eigen_floor: float = 1.0e-14  # smallest covariance eigenvalue kept
     max_consecutive_rejects: int = 10  # then the gate re-opens (P inflated): a real change
     divergence_nis: float = 400.0  # NIS above this for `divergence_cycles` = diverged
@@ -141,7 +141,7 @@ class SizeObserverParams:
     size_process_noise_rad: float = 1.0e-6  # per cycle, on o+ - o- (wear, temperature)
     initial_size_std_fraction: float = 0.3  # of the nominal half-gap
     offset_noise_rad: float = 5.0e-5  # std of the contact constraint θd - s - o = 0
-    stiffness_uncertainty_fraction: float = 0.05  # adds (frac · twist)² to that variance
+    stiffness_uncertainty_fraction: float = 0.2  # adds (frac · twist)² to that variance
     sign_hysteresis_nm: float = 30.0  # input-torque sign change threshold (engine side)
     wait_time_s: float = 0.1  # minimum time in the waiting mode
     max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees
@@ -156,13 +156,14 @@ class ObserverControllerParams:
     """The thesis's switching controller, plus the phases around it."""
 
     trigger_demand_nm: float = 50.0  # demand beyond this, opposite to the contact side: cross
-    reserve_gain: float = 1.3  # in contact: capacity = gain · |torque| + offset
-    reserve_offset_nm: float = 250.0
-    kp_nm_per_rad: float = 12000.0  # per rad (pinion) of remaining travel
-    min_torque_nm: float = 60.0  # keeps the crossing going to the end
-    max_crossing_torque_nm: float = 400.0
+    reserve_gain: float = 1.15  # in contact: capacity = gain · |torque| + offset
+    reserve_offset_nm: float = 60.0
+    lock_slip_gain_nms_per_rad: float = 20.0  # in contact: + gain · |slip| locks a slipping clutch
+    kp_nm_per_rad: float = 4000.0  # per rad (pinion) of remaining travel
+    min_torque_nm: float = 30.0  # keeps the crossing going to the end
+    max_crossing_torque_nm: float = 150.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
-    handback_rate_nm_per_s: float = 6000.0
+    handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     lock_slip_rad_s: float = 2.0  # slip below this: clutch locked, back to contact mode
     crossing_timeout_s: float = 1.0
 
@@ -176,8 +177,8 @@ class BaselineParams:
 
     slow_start_nm: float = 100.0
     slow_rate_nm_per_s: float = 1000.0
-    tip_in_slow_time_s: float = 0.2
-    tip_out_slow_time_s: float = 0.2
+    tip_in_slow_time_s: float = 0.06
+    tip_out_slow_time_s: float = 0.13
     fast_rate_nm_per_s: float = 10000.0
 
     def __post_init__(self) -> None:

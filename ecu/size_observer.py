@@ -35,6 +35,7 @@ N_SIZE: Final = 7
 POSITIVE: Final = 1
 NEGATIVE: Final = -1
 WAITING: Final = 0
+_UNGATED_CYCLES: Final = 3
 
 
 class BacklashSizeObserver:
@@ -69,15 +70,18 @@ class BacklashSizeObserver:
         self._h_speed = np.zeros((2, N_SIZE))
         self._h_speed[0, W1] = 1.0
         self._h_speed[1, W2] = 1.0
-        self._h_pos = np.zeros((1, N_SIZE))
-        self._h_pos[0, ANGLE], self._h_pos[0, TWIST], self._h_pos[0, O_POS] = 1.0, -1.0, -1.0
-        self._h_neg = np.zeros((1, N_SIZE))
-        self._h_neg[0, ANGLE], self._h_neg[0, TWIST], self._h_neg[0, O_NEG] = 1.0, -1.0, -1.0
+        self._h_pos = np.zeros((3, N_SIZE))
+        self._h_pos[:2] = self._h_speed
+        self._h_pos[2, ANGLE], self._h_pos[2, TWIST], self._h_pos[2, O_POS] = 1.0, -1.0, -1.0
+        self._h_neg = np.zeros((3, N_SIZE))
+        self._h_neg[:2] = self._h_speed
+        self._h_neg[2, ANGLE], self._h_neg[2, TWIST], self._h_neg[2, O_NEG] = 1.0, -1.0, -1.0
         self._z2 = np.zeros(2)
         self._r2 = np.zeros((2, 2))
-        self._z1 = np.zeros(1)
-        self._r1 = np.zeros((1, 1))
+        self._z3 = np.zeros(3)
+        self._r3 = np.zeros((3, 3))
         self._initialised = False
+        self._fresh_cycles = 0
 
     def initialise(self, w1: float, w2: float, torque_sign: int, half_gap_wheel_rad: float) -> None:
         side = POSITIVE if torque_sign >= 0 else NEGATIVE
@@ -146,13 +150,17 @@ class BacklashSizeObserver:
         gear_ratio: float,
         mass_kg: float,
         position_contact_side: int,
+        position_twist_rad: float = 0.0,
+        engine_torque_nm: float | None = None,
+        angle_increment_rad: float | None = None,
     ) -> None:
         """One cycle. ``position_contact_side``: the position observer's mode (+1, -1, 0 gap)."""
         ekf = self.ekf
         kf = ekf.kf
         if not ekf.check():
             kf.x[W1], kf.x[W2] = w1, w2
-        self._mode_logic(source_torque_nm, position_contact_side)
+        sign_torque = source_torque_nm if engine_torque_nm is None else engine_torque_nm
+        self._mode_logic(sign_torque, position_contact_side, position_twist_rad)
         waiting = self.mode == WAITING
         phi5, gamma5 = self.model.matrices(gear_ratio, locked, waiting, False, mass_kg)
         self._phi[:N_CORE, :N_CORE] = phi5
@@ -160,19 +168,24 @@ class BacklashSizeObserver:
         ekf.predict(
             self._phi, self._gamma, source_torque_nm, self._q_wait if waiting else self._q_contact
         )
-        self._z2[0], self._z2[1] = w1, w2
-        self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
-        ekf.update(self._z2, self._h_speed, self._r2)
         if waiting:
+            self._z2[0], self._z2[1] = w1, w2
+            self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
+            ekf.update(self._z2, self._h_speed, self._r2)
             return
+        # contact: speeds and the offset constraint θd - s - o_σ = 0 in one update
         twist = float(kf.x[TWIST])
-        self._r1[0, 0] = (
-            self.p.offset_noise_rad**2 + (self.p.stiffness_uncertainty_fraction * twist) ** 2
-        )
-        self._z1[0] = 0.0
-        ekf.update(self._z1, self._h_pos if self.mode == POSITIVE else self._h_neg, self._r1)
+        z, r = self._z3, self._r3
+        z[0], z[1] = w1, w2
+        r[0, 0], r[1, 1] = w1_var, w2_var
+        p = self.p
+        r[2, 2] = p.offset_noise_rad**2 + (p.stiffness_uncertainty_fraction * twist) ** 2
+        # the first constraint after a crossing carries the news (the crossing): never gate it
+        gated = self._fresh_cycles == 0
+        self._fresh_cycles = max(0, self._fresh_cycles - 1)
+        ekf.update(z, self._h_pos if self.mode == POSITIVE else self._h_neg, r, gated)
 
-    def _mode_logic(self, torque: float, position_side: int) -> None:
+    def _mode_logic(self, torque: float, position_side: int, twist: float) -> None:
         hyst = self.p.sign_hysteresis_nm
         if self.mode != WAITING:
             if self.mode * torque < -hyst:
@@ -190,11 +203,14 @@ class BacklashSizeObserver:
         if done or self._wait_cycles >= self._max_wait:
             self.mode = self.target
             self.reversals += 1
-            self._open_twist()
+            self._open_twist(twist)
+            self._fresh_cycles = _UNGATED_CYCLES
 
-    def _open_twist(self) -> None:
-        """At a new contact the twist is re-learned from the dynamics: widen its variance."""
-        p: FloatArray = self.ekf.kf.P
+    def _open_twist(self, twist: float = 0.0) -> None:
+        """At a new contact, restart the twist from the position observer's contact model."""
+        kf = self.ekf.kf
+        kf.x[TWIST] = twist
+        p: FloatArray = kf.P
         p[TWIST, :] = 0.0
         p[:, TWIST] = 0.0
-        p[TWIST, TWIST] = 0.01**2
+        p[TWIST, TWIST] = (0.1 * abs(twist) + 2.0e-4) ** 2

@@ -166,3 +166,73 @@ def tip_out_variant(scenario: Scenario, drive_nm: float = 1200.0) -> Scenario:
     step_t = next(t for t, v in zip(ts, vs, strict=True) if v != coast)
     demand = Timeline((0.0, step_t, step_t), (drive_nm, drive_nm, coast))
     return replace(scenario, name=scenario.name.replace("tip_in", "tip_out"), demand=demand)
+
+
+CALIBRATION_SCENARIO = "tip_in_coast"  # nominal truck (default 40 t), nominal gear 10
+CALIBRATION_MARGIN = 1.25  # slow ramp lasts 25 % longer than the measured time to contact
+
+
+def calibrate_baseline(params: EcuParams | None = None) -> tuple[float, float]:
+    """The baseline's calibration procedure (docs/ecu.md), run once; returns slow times (s).
+
+    On the nominal truck in the nominal gear, for tip-in (``tip_in_coast``) and
+    its tip-out mirror: run the baseline with the slow ramp never ending, take
+    the time from the ECU's crossing trigger to the plant's true final-drive
+    contact, multiply by :data:`CALIBRATION_MARGIN` and round up to a whole
+    ECU cycle. The results are written into ``ecu_default.toml`` by hand and
+    then held fixed, as in production.
+    """
+    from hil.metrics import contacts
+    from plant_sim.scenario import load_scenario
+
+    base = params or load_params()
+    endless = replace(
+        base, baseline=replace(base.baseline, tip_in_slow_time_s=60.0, tip_out_slow_time_s=60.0)
+    )
+    nominal = load_scenario(CALIBRATION_SCENARIO)
+    out = []
+    for sc in (nominal, tip_out_variant(nominal)):
+        run = run_closed_loop(sc, "baseline", params=endless)
+        phase = run.ecu["ecu_phase"]
+        k = int(np.argmax(phase == 3))  # first SLOW_RAMP cycle
+        t_trigger = float(run.ecu["ecu_t_s"][k])
+        sign = 1 if sc.demand.values[-1] > 0 else -1
+        t_contact = next(t for t, s, _ in contacts(run) if t > t_trigger and s == sign)
+        period = endless.period_s
+        cycles = int(np.ceil((t_contact - t_trigger) * CALIBRATION_MARGIN / period - 1e-9))
+        out.append(cycles * period)
+    return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class AcceptanceCase:
+    """One manoeuvre of the controller acceptance matrix."""
+
+    label: str
+    scenario: Scenario
+    truck: TruckParams
+
+
+ACCEPTANCE_GEARS = ("low_gear_tip_in", "tip_in_coast", "high_gear_tip_in")  # gears 4, 10, 13
+ACCEPTANCE_TRUCKS = ("default_40t", "light_15t")
+
+
+def acceptance_cases(quick: bool = False) -> list[AcceptanceCase]:
+    """Tip-in and tip-out across three gears and two masses (12 manoeuvres).
+
+    ``quick`` keeps the same matrix: every case runs in well under a second.
+    """
+    from plant_sim.params import load_truck
+    from plant_sim.scenario import load_scenario
+
+    cases = []
+    for truck_name in ACCEPTANCE_TRUCKS:
+        truck = load_truck(truck_name)
+        for name in ACCEPTANCE_GEARS:
+            sc = load_scenario(name)
+            sc = replace(sc, truck=None)
+            gear = f"g{sc.gear}"
+            mass = f"{round(truck.vehicle.mass_kg / 1000)}t"
+            cases.append(AcceptanceCase(f"tip_in {gear} {mass}", sc, truck))
+            cases.append(AcceptanceCase(f"tip_out {gear} {mass}", tip_out_variant(sc), truck))
+    return cases

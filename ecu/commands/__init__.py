@@ -1,0 +1,1 @@
+"""`ecu` subcommands: one module each, with ``add_subparser(subparsers)``."""
