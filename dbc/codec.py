@@ -109,17 +109,26 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 _CRC8_J1850_TABLE = _crc8_table(0x1D)
 
 
-def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
-    """CRC-8 SAE J1850: poly 0x1D, init 0xFF, final xor 0xFF (check("123456789") = 0x4B)."""
+def _crc8_state(data: bytes | bytearray, crc: int = 0xFF) -> int:
+    """The running CRC-8 J1850 register after ``data`` (before the final xor)."""
     table = _CRC8_J1850_TABLE
     for byte in data:
         crc = table[crc ^ byte]
-    return crc ^ 0xFF
+    return crc
+
+
+def crc8_j1850(data: bytes | bytearray) -> int:
+    """CRC-8 SAE J1850: poly 0x1D, init 0xFF, final xor 0xFF (check("123456789") = 0x4B)."""
+    return _crc8_state(data) ^ 0xFF
+
+
+def _data_id_bytes(data_id: int) -> bytes:
+    return bytes((data_id & 0xFF, (data_id >> 8) & 0xFF))
 
 
 def e2e_checksum(data_id: int, payload_without_crc: bytes | bytearray) -> int:
     """E2E Profile 1 style checksum: CRC-8 J1850 over data ID (low, high byte), then data."""
-    return crc8_j1850(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)) + bytes(payload_without_crc))
+    return crc8_j1850(_data_id_bytes(data_id) + bytes(payload_without_crc))
 
 
 def next_counter(counter: int) -> int:
@@ -634,11 +643,13 @@ class _MessageState:
     __slots__ = (
         "accepted",
         "counter_fail",
+        "crc_seed",
         "last_counter",
         "last_time_s",
         "layout",
-        "raw_ok",
         "rejected",
+        "rule",
+        "spec",
         "statuses",
         "timeout_s",
         "values",
@@ -650,12 +661,18 @@ class _MessageState:
         n = len(layout.signals)
         self.values: list[float | None] = [None] * n
         self.statuses: list[SignalStatus] = [SignalStatus.NEVER_RECEIVED] * n
-        self.raw_ok = False
         self.last_time_s: float | None = None
         self.last_counter: int | None = None
         self.counter_fail = 0
         self.accepted = 0
         self.rejected = 0
+        # hot-path copies: (start, mask, raw_min, raw_max, scale, offset) per signal
+        self.spec = tuple(
+            (s.start, s.mask, s.raw_min, s.raw_max, s.scale, s.offset) for s in layout.signals
+        )
+        data_id = E2E_DATA_IDS.get(layout.name)
+        self.crc_seed = None if data_id is None else _crc8_state(_data_id_bytes(data_id))
+        self.rule = _CONTENT_RULES.get(layout.name)
 
 
 R = TypeVar("R", bound="MessageRecord")
@@ -777,15 +794,18 @@ class InputDecoder:
             counters.wrong_length += 1
             state.rejected += 1
             return None
-        if layout.checksum_index is not None:
-            want = e2e_checksum(E2E_DATA_IDS[layout.name], data[1:])
-            if data[0] != want:
+        if state.crc_seed is not None:
+            crc = state.crc_seed
+            for byte in data[1:]:
+                crc = _CRC8_J1850_TABLE[crc ^ byte]
+            if data[0] != crc ^ 0xFF:
                 counters.checksum_errors += 1
                 state.rejected += 1
                 return None
         word = int.from_bytes(data, "little")
-        raws = [(word >> s.start) & ((1 << s.length) - 1) for s in layout.signals]
-        rule = _CONTENT_RULES.get(layout.name)
+        spec = state.spec
+        raws = [(word >> start) & mask for start, mask, _, _, _, _ in spec]
+        rule = state.rule
         if rule is not None and rule(layout, raws):
             counters.invalid_content += 1
             state.rejected += 1
@@ -798,14 +818,15 @@ class InputDecoder:
             return None
         values = state.values
         statuses = state.statuses
-        for i, sig in enumerate(layout.signals):
+        ok = SignalStatus.OK
+        for i, (_, _, raw_min, raw_max, scale, offset) in enumerate(spec):
             raw = raws[i]
-            if sig.raw_min <= raw <= sig.raw_max:
-                values[i] = raw * sig.scale + sig.offset
-                statuses[i] = SignalStatus.OK
+            if raw_min <= raw <= raw_max:
+                values[i] = raw * scale + offset
+                statuses[i] = ok
             else:
                 values[i] = None
-                statuses[i] = sig.invalid_status(raw)
+                statuses[i] = layout.signals[i].invalid_status(raw)
         state.last_time_s = time_s
         state.accepted += 1
         counters.accepted += 1
