@@ -8,10 +8,11 @@ import sys
 from collections.abc import Sequence
 from types import ModuleType
 
+from ecu import run_command
 from ecu.commands import bench
 from ecu.errors import EcuError
 
-SUBCOMMANDS: list[ModuleType] = [bench]
+SUBCOMMANDS: list[ModuleType] = [bench, run_command]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -111,6 +111,18 @@ def build_shell(
 
 
 def run(args: argparse.Namespace) -> int:
+    from dbc.errors import CanInterfaceError
+
+    try:
+        return _run(args)
+    except CanInterfaceError as err:
+        if getattr(args, "debug", False):
+            raise
+        print(f"ecu: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     period_s = args.period_ms / 1e3 if args.period_ms else None
     shell = build_shell(
         args.ecu_config,
