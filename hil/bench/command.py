@@ -1,0 +1,82 @@
+"""`hil bench` command line: the full bench (default) or the ECU core's quick comparison.
+
+``hil bench`` runs the suite, the sweeps, the Monte Carlo and the system
+figures and (re)writes docs/results.md with docs/img/results/*.png;
+``--json`` prints one JSON object as the last stdout line (keys documented on
+the page). ``hil bench --quick`` runs the ECU core's quick in-process
+controller comparison instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.bench.full import DEFAULT_IMG, DEFAULT_PAGE, BenchConfig, default_workers, run_full_bench
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "bench",
+        help="benchmark suite and results page (docs/results.md); --quick: quick comparison",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--quick", action="store_true", help="only the quick controller comparison")
+    p.add_argument("--json", action="store_true", help="end with one JSON object on stdout")
+    p.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
+    p.add_argument("--monte-carlo", type=int, default=40, help="random trucks (x 3 controllers)")
+    p.add_argument("--seed", type=int, default=2017, help="Monte Carlo seed")
+    p.add_argument("--no-bus", action="store_true", help="skip the lockstep rehearsal timing")
+    p.add_argument("--small", action="store_true", help="a tiny suite (development only)")
+    p.add_argument("--page", type=Path, default=DEFAULT_PAGE, help="results page to write")
+    p.add_argument("--img-dir", type=Path, default=DEFAULT_IMG, help="where the PNGs go")
+    p.set_defaults(func=run)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _quick(args: argparse.Namespace) -> int:
+    from hil import quick
+
+    return int(quick.run(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.quick:
+        return _quick(args)
+    argv = ["hil", "bench", *sys.argv[2:]] if len(sys.argv) > 1 else ["hil", "bench"]
+    cfg = BenchConfig(
+        page=args.page,
+        img_dir=args.img_dir,
+        workers=max(1, args.workers),
+        monte_carlo=args.monte_carlo,
+        monte_carlo_seed=args.seed,
+        include_bus=not args.no_bus,
+        small=args.small,
+        command=shlex.join(argv),
+    )
+    summary = run_full_bench(cfg)
+    for t in summary["targets"]:
+        mark = {True: "met   ", False: "MISSED", None: "  -   "}[t["met"]]
+        print(f"{mark} {t['target']}: {t['measured']}")
+    print(
+        f"hil bench: {summary['runs']} runs in {summary['wall_s'] / 60:.1f} min; "
+        f"wrote {cfg.page} and {cfg.img_dir}/"
+    )
+    if args.json:
+        print(json.dumps(_jsonable(summary), sort_keys=True))
+    return 0

@@ -1,0 +1,305 @@
+"""`hil bench` (full): suite + sweeps + Monte Carlo + system figures -> docs/results.md.
+
+:func:`run_full_bench` is the one entry point: it builds the case list (a pure
+function of the configuration), runs it through the given executor, draws the
+figures, writes the page and returns the JSON summary (keys documented on the
+page and in :data:`JSON_KEYS`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hil.bench import aggregate, plots, sweep, system, targets
+from hil.bench.progress import Progress
+from hil.bench.runner import RunResult, fingerprint, run_case, run_cases, simulate
+from hil.bench.suite import Case, Manoeuvre, full_suite, quick_suite
+from plant_sim.params import load_truck
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_PAGE = REPO_ROOT / "docs" / "results.md"
+DEFAULT_IMG = REPO_ROOT / "docs" / "img" / "results"
+NOMINAL_SITUATIONS = ("tip_in g10 (2.01) 40t", "tip_out g10 (2.01) 40t")
+
+JSON_KEYS: dict[str, str] = {
+    "command": "the command line that produced the page",
+    "commit": "git commit of the tree (with -dirty when it had local changes)",
+    "runs": "closed-loop runs executed (suite + sweeps + Monte Carlo)",
+    "wall_s": "wall time of the whole bench, s",
+    "workers": "executor workers (ProcessPoolExecutor) used",
+    "headline": "{controller: {metric: {median, worst}}} over the acceptance groups "
+    "(gears, mass), SI units as in hil/metrics.py",
+    "suite": "the same over every suite group",
+    "ratios": "{pp_observer_over_baseline, t90_observer_over_baseline, "
+    "pp_observer_over_oracle}: {median, worst} of per-situation ratios (acceptance groups)",
+    "bound": "{controller: {median, worst, n} of time in the gap / bound at full clutch "
+    "capacity over commanded crossings}",
+    "rebounds": "{controller: {rebounds, manoeuvres}}: crossings that were not commanded "
+    "(teeth bouncing apart after a contact)",
+    "targets": "[{key, source, target, measured, met, diagnosis}] for every target on the page",
+    "monte_carlo": "{trucks, observer_wins_pp: trucks where observer p-p < baseline p-p}",
+    "system": "{figure name: {values..., target, meets, source, error}}",
+    "deterministic_recheck": "true when re-running sample cases in this process gave "
+    "results identical to the executor's",
+}
+
+
+@dataclass
+class BenchConfig:
+    page: Path = DEFAULT_PAGE
+    img_dir: Path = DEFAULT_IMG
+    workers: int = 2
+    monte_carlo: int = 40
+    monte_carlo_seed: int = 2017
+    include_bus: bool = True
+    small: bool = False  # tiny suite (development): quick_suite, short sweeps, 4 MC trucks
+    command: str = "hil bench"
+    executor: Executor | None = None  # None: ProcessPoolExecutor(workers)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _commit() -> str:
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=REPO_ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        return rev + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def build_cases(cfg: BenchConfig) -> tuple[list[Case], list[Case], list[Case]]:
+    if cfg.small:
+        return (
+            quick_suite(),
+            sweep.sweep_cases(
+                gears=(10,), size_errors=(-0.3, 0.0, 0.3), factors=(0.9, 1.1), noise_scales=(0, 4)
+            ),
+            sweep.monte_carlo_cases(4, cfg.monte_carlo_seed),
+        )
+    return (
+        full_suite(),
+        sweep.sweep_cases(),
+        sweep.monte_carlo_cases(cfg.monte_carlo, cfg.monte_carlo_seed),
+    )
+
+
+def _stat_dict(s: aggregate.Stat) -> dict[str, float | None]:
+    def clean(v: float) -> float | None:
+        return v if math.isfinite(v) else None
+
+    return {"median": clean(s.median), "worst": clean(s.worst), "n": s.n}
+
+
+def _per_controller_json(results: list[RunResult], groups: Any) -> dict[str, Any]:
+    agg = aggregate.per_controller(results, groups)
+    return {c: {k: _stat_dict(s) for k, s in m.items()} for c, m in agg.items()}
+
+
+def is_nominal(r: RunResult) -> bool:
+    """The nominal situation: default 40 t truck, gear 10, tip-in or tip-out, nothing varied."""
+    c = r.case
+    return (
+        c.truck == "default_40t"
+        and not c.manoeuvre.bundled
+        and c.manoeuvre.gear == 10
+        and c.manoeuvre.grade_percent == 0.0
+        and not c.truck_scale
+        and not c.truck_set
+        and c.noise_scale == 1.0
+        and c.size_scale == 1.0
+        and c.group == "gears"
+    )
+
+
+def bound_stats(results: list[RunResult]) -> dict[str, aggregate.Stat]:
+    """Per controller: time in the gap / bound at full capacity over commanded crossings."""
+    out = {}
+    for c in ("baseline", "observer", "oracle"):
+        vals = [
+            x.duration_s / x.bound_full_s
+            for r in results
+            if r.case.controller == c
+            for x in r.crossings
+            if x.commanded and math.isfinite(x.bound_full_s) and x.bound_full_s > 0
+        ]
+        out[c] = aggregate.stat(vals)
+    return out
+
+
+def rebounds(results: list[RunResult]) -> dict[str, tuple[int, int]]:
+    """Per controller: (rebound crossings, manoeuvres) — the teeth bouncing apart again."""
+    return {
+        c: (
+            sum(
+                1 for r in results if r.case.controller == c for x in r.crossings if not x.commanded
+            ),
+            sum(len(r.manoeuvres) for r in results if r.case.controller == c),
+        )
+        for c in ("baseline", "observer", "oracle")
+    }
+
+
+def _recheck(results: list[RunResult], every: int = 50) -> bool:
+    """Re-run a sample of cases in this process; their results must equal the executor's."""
+    return all(fingerprint(run_case(r.case)) == fingerprint(r) for r in results[::every])
+
+
+def representative_traces(img_dir: Path) -> list[tuple[str, Path, str]]:
+    """Re-simulate a few situations (cheap) and draw thesis-style trace figures."""
+    out = []
+    specs = (
+        ("tip_in_g10", "gears", NOMINAL_SITUATIONS[0], Manoeuvre("tip_in", 10), (0.8, 2.8)),
+        (
+            "tip_out_g10",
+            "gears",
+            NOMINAL_SITUATIONS[1],
+            Manoeuvre("tip_out", 10, drive_nm=1200.0),
+            (0.8, 2.8),
+        ),
+    )
+    for name, group, situation, m, window in specs:
+        runs = [simulate(Case(group, situation, m, c)) for c in ("baseline", "observer", "oracle")]
+        path = plots.plot_traces(runs, img_dir / f"trace_{name}.png", window, situation)
+        out.append((name, path, situation))
+    for name, scenario, window in (
+        ("load_reversals", "load_reversals", (0.0, 16.0)),
+        ("wear_step", "wear_step", (0.0, 34.0)),
+    ):
+        runs = [simulate(Case("reversals", scenario, Manoeuvre(scenario), "observer"))]
+        path = plots.plot_traces(
+            runs, img_dir / f"trace_{name}.png", window, f"{scenario} (observer)"
+        )
+        out.append((name, path, scenario))
+    return out
+
+
+def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
+    """Run everything, write the page and its figures, return the JSON summary."""
+    from hil.bench import page
+
+    t_start = time.perf_counter()
+    suite_cases, sweep_cases, mc_cases = build_cases(cfg)
+    cases = suite_cases + sweep_cases + mc_cases
+    progress = Progress(len(cases), "hil bench")
+    own = cfg.executor is None
+    executor = cfg.executor or ProcessPoolExecutor(max_workers=cfg.workers)
+    try:
+        results = run_cases(cases, executor, progress=progress)
+    finally:
+        progress.close()
+        if own:
+            executor.shutdown()
+    n_suite, n_sweep = len(suite_cases), len(sweep_cases)
+    suite_res = results[:n_suite]
+    sweep_res = results[n_suite : n_suite + n_sweep]
+    mc_res = results[n_suite + n_sweep :]
+    sim_s = sum(_sim_seconds(r) for r in results)
+    worker_wall = sum(r.wall_s for r in results)
+    print("hil bench: re-checking determinism, system figures, plots", file=sys.stderr)
+    deterministic = _recheck(results)
+    figures = system.system_figures(include_bus=cfg.include_bus)
+    figures.insert(3, system.in_process_speed(sim_s, worker_wall, len(results)))
+    cfg.img_dir.mkdir(parents=True, exist_ok=True)
+    truck = load_truck("default_40t")
+    plots.plot_bound(
+        suite_res,
+        truck,
+        10,
+        (400.0, 1500.0, truck.clutch.max_torque_nm),
+        cfg.img_dir / "bound.png",
+        is_nominal,
+    )
+    plots.plot_sweeps(sweep_res, cfg.img_dir / "sweeps.png")
+    plots.plot_monte_carlo(mc_res, cfg.img_dir / "monte_carlo.png")
+    traces = representative_traces(cfg.img_dir)
+    tgs = (
+        targets.control_targets(suite_res + sweep_res)
+        + targets.observer_targets(suite_res)
+        + targets.system_targets(figures)
+    )
+    wall = time.perf_counter() - t_start
+    tgs.append(targets.runtime_target(wall))
+    wins = sweep.monte_carlo_wins(mc_res)
+    summary: dict[str, Any] = {
+        "command": cfg.command,
+        "commit": _commit(),
+        "runs": len(results),
+        "wall_s": wall,
+        "workers": cfg.workers if own else None,
+        "headline": _per_controller_json(suite_res, targets.ACCEPTANCE_GROUPS),
+        "suite": _per_controller_json(suite_res, None),
+        "ratios": {
+            name: _stat_dict(
+                aggregate.stat(
+                    aggregate.paired_ratios(suite_res, key, a, b, targets.ACCEPTANCE_GROUPS)
+                )
+            )
+            for name, key, a, b in (
+                ("pp_observer_over_baseline", "pp_torque_nm", "observer", "baseline"),
+                ("t90_observer_over_baseline", "t90_s", "observer", "baseline"),
+                ("pp_observer_over_oracle", "pp_torque_nm", "observer", "oracle"),
+            )
+        },
+        "bound": {c: _stat_dict(s) for c, s in bound_stats(suite_res).items()},
+        "rebounds": {
+            c: {"rebounds": a, "manoeuvres": b} for c, (a, b) in rebounds(suite_res).items()
+        },
+        "targets": [t.__dict__ for t in tgs],
+        "monte_carlo": {"trucks": wins[1], "observer_wins_pp": wins[0]},
+        "system": {f.name: _figure_json(f) for f in figures},
+        "deterministic_recheck": deterministic,
+    }
+    text = page.render(
+        cfg=cfg,
+        summary=summary,
+        suite=suite_res,
+        sweeps=sweep_res,
+        monte_carlo=mc_res,
+        figures=figures,
+        targets=tgs,
+        traces=traces,
+        sim_s=sim_s,
+        worker_wall_s=worker_wall,
+    )
+    cfg.page.parent.mkdir(parents=True, exist_ok=True)
+    cfg.page.write_text(text, encoding="utf-8")
+    return summary
+
+
+def _figure_json(f: system.Figure) -> dict[str, Any]:
+    extra = {"target": f.target, "meets": f.meets, "source": f.source, "error": f.error}
+    return {**f.values, **extra}
+
+
+def _sim_seconds(r: RunResult) -> float:
+    from hil.bench.suite import MANOEUVRE_DURATION_S
+
+    if r.case.manoeuvre.bundled:
+        from plant_sim.scenario import load_scenario
+
+        return load_scenario(r.case.manoeuvre.kind).duration_s
+    return MANOEUVRE_DURATION_S
+
+
+def default_workers() -> int:
+    return min(2, os.cpu_count() or 1)

@@ -1,0 +1,220 @@
+"""System figures: ECU step cost, decoder cost, plant speed, closed-loop speeds, bus load, jitter.
+
+Each figure comes from the owning package's own measuring function when it
+exists (``ecu bench``, ``python -m dbc bench``/``busload``, ``plant-sim
+bench``, ``hil rehearse``); where one does not exist yet the fallback is
+named in the figure's ``source``. Timing figures are reported, never
+asserted (these machines are noisy); targets are stated next to them.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import re
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Figure:
+    """One system figure: value(s), unit, target text, where it came from, error if any."""
+
+    name: str
+    values: dict[str, float | int | str | None]
+    target: str
+    meets: bool | None
+    source: str
+    error: str | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _safe(name: str, target: str, fn: Callable[[], Figure]) -> Figure:
+    try:
+        return fn()
+    except Exception as err:  # a missing or broken figure must not stop the page
+        return Figure(name, {}, target, None, "not measured", f"{type(err).__name__}: {err}")
+
+
+# ------------------------------------------------------------------ ECU step cost
+ECU_STEP_TARGET = "median <= 100 us, p99 <= 300 us (issue 4)"
+
+
+def ecu_step_cost() -> Figure:
+    from ecu.commands.bench import TARGET_MEDIAN_US, TARGET_P99_US, measure
+
+    res = measure()
+    med, p99 = float(res["median_us"]), float(res["p99_us"])
+    return Figure(
+        "ECU step cost",
+        {"median_us": med, "p99_us": p99, "max_us": float(res["max_us"]), "steps": res["steps"]},
+        ECU_STEP_TARGET,
+        med <= TARGET_MEDIAN_US and p99 <= TARGET_P99_US,
+        f"`ecu bench` (ecu.commands.bench.measure, {res['scenario']} inputs replayed, gc frozen)",
+    )
+
+
+# ------------------------------------------------------------------ decoder, bus load
+def decoder_cost() -> Figure:
+    from dbc.bench import result_dict, run_bench
+
+    res = result_dict(run_bench(cycles=1000, runs=5))
+    return Figure(
+        "CAN decoder cost per frame",
+        {k: float(v) for k, v in res.items()},
+        "none set (reported)",
+        None,
+        "`python -m dbc bench` (dbc.bench.run_bench)",
+    )
+
+
+def bus_load() -> Figure:
+    from dbc.busload import bus_load as _bus_load
+
+    rep = _bus_load()
+    return Figure(
+        "bus load at 250 kbit/s (worst-case stuffing)",
+        {
+            "vehicle_load_percent": 100 * rep.vehicle_load,
+            "bench_load_percent": 100 * rep.bench_load,
+        },
+        f"vehicle bus <= {100 * rep.target_load:.0f} % (issue 3)",
+        rep.vehicle_load <= rep.target_load,
+        "`python -m dbc busload` (dbc.busload.bus_load)",
+    )
+
+
+# ------------------------------------------------------------------ plant, closed loops
+def plant_speed() -> Figure:
+    from plant_sim.commands.bench import TARGET_REALTIME_FACTOR, measure
+
+    res = measure("tip_in_coast", None, 5)
+    return Figure(
+        "plant speed (open loop, 1 ms steps)",
+        {
+            "realtime_factor_median": float(res["realtime_factor_median"]),  # type: ignore[arg-type]
+            "us_per_step_median": float(res["us_per_step_median"]),  # type: ignore[arg-type]
+        },
+        f">= {TARGET_REALTIME_FACTOR:.0f}x real time (issue 2)",
+        bool(res["meets_target"]),
+        "`plant-sim bench` (plant_sim.commands.bench.measure)",
+    )
+
+
+def in_process_speed(sim_s: float, wall_s: float, runs: int) -> Figure:
+    """From the suite's own runs: simulated seconds per worker wall second."""
+    return Figure(
+        "in-process closed loop speed (plant 1 ms + ECU 10 ms, one worker)",
+        {"realtime_factor": sim_s / wall_s if wall_s > 0 else math.nan, "runs": runs},
+        "none set (reported)",
+        None,
+        "this bench's runs (simulated time / summed worker wall time)",
+    )
+
+
+def lockstep_bus_speed() -> Figure:
+    """One lockstep rehearsal through the bus (separate processes), timed end to end."""
+    rehearse = importlib.import_module("hil.rehearse")
+    from plant_sim.scenario import load_scenario
+
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as tmp:
+        cfg = rehearse.RehearsalConfig(out=Path(tmp), timing="lockstep", plots=False)
+        t0 = time.perf_counter()
+        res = rehearse.rehearse(cfg, say=lambda *_: None)
+        wall = time.perf_counter() - t0
+        sim = load_scenario(cfg.scenario).duration_s
+        frames = res.frames_logged
+    return Figure(
+        "lockstep closed loop through the bus (separate processes)",
+        {
+            "realtime_factor": sim / wall,
+            "wall_s": wall,
+            "sim_s": sim,
+            "frames_logged": frames,
+            "bus": res.bus,
+        },
+        "faster than real time (issue 5)",
+        sim / wall > 1.0,
+        "`hil rehearse --timing lockstep` (hil.rehearse.rehearse, default scenario, "
+        "incl. process start-up)",
+    )
+
+
+# ------------------------------------------------------------------ real-time jitter
+JITTER_TARGET = "p99 period jitter <= 2 ms, zero overruns at 10 ms (issue 5)"
+
+
+def realtime_jitter(runtime_doc: Path = REPO_ROOT / "docs" / "runtime.md") -> Figure:
+    """The 10-minute real-time rehearsal's figures, read from docs/runtime.md.
+
+    A 10-minute run does not fit in this bench's budget, so the page quotes
+    the runtime documentation (machine-readable line or table row) and says so.
+    """
+    if not runtime_doc.exists():
+        return Figure(
+            "real-time loop jitter",
+            {},
+            JITTER_TARGET,
+            None,
+            "docs/runtime.md (not written yet)",
+            "docs/runtime.md does not exist",
+        )
+    text = runtime_doc.read_text(encoding="utf-8")
+    values: dict[str, Any] = {}
+    # a JSON object on a line of its own mentioning jitter, if the doc carries one
+    for line in text.splitlines():
+        s = line.strip().strip("`")
+        if s.startswith("{") and "jitter" in s:
+            try:
+                values = json.loads(s)
+                break
+            except json.JSONDecodeError:
+                continue
+    if not values:
+        for key, pat in (
+            ("p50_ms", r"p50[^0-9|]*?([0-9]+(?:\.[0-9]+)?)\s*ms"),
+            ("p99_ms", r"p99[^0-9|]*?([0-9]+(?:\.[0-9]+)?)\s*ms"),
+            ("max_ms", r"max[^0-9|]*?([0-9]+(?:\.[0-9]+)?)\s*ms"),
+            ("overruns", r"overruns?[^0-9|]*?([0-9]+)"),
+        ):
+            m = re.search(pat, text, flags=re.IGNORECASE)
+            if m:
+                values[key] = float(m.group(1))
+    p99 = values.get("p99_ms")
+    over = values.get("overruns")
+    meets = None
+    if isinstance(p99, int | float) and isinstance(over, int | float):
+        meets = p99 <= 2.0 and over == 0
+    return Figure(
+        "real-time loop jitter",
+        values,
+        JITTER_TARGET,
+        meets,
+        "quoted from docs/runtime.md (the runtime's 10-minute real-time rehearsal)",
+        None if values else "no jitter figures found in docs/runtime.md",
+    )
+
+
+def system_figures(*, include_bus: bool = True) -> list[Figure]:
+    """All system figures except the in-process speed (that one comes from the suite)."""
+    figs = [
+        _safe("ECU step cost", ECU_STEP_TARGET, ecu_step_cost),
+        _safe("CAN decoder cost per frame", "none set", decoder_cost),
+        _safe("plant speed", ">= 50x real time", plant_speed),
+        _safe("bus load", "<= 30 %", bus_load),
+    ]
+    if include_bus:
+        figs.append(
+            _safe(
+                "lockstep closed loop through the bus", "faster than real time", lockstep_bus_speed
+            )
+        )
+    figs.append(_safe("real-time loop jitter", JITTER_TARGET, realtime_jitter))
+    return figs
