@@ -535,6 +535,7 @@ class RehearsalConfig:
     plots: bool = True
     plant_extra: tuple[str, ...] = ()
     ecu_extra: tuple[str, ...] = ()
+    rt_priority: int = 10  # real time only: SCHED_FIFO for the ECU when permitted (0: off)
 
 
 @dataclass
@@ -557,12 +558,15 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         recorder = Recorder(choice, log_path)
         ecu = plant = None
         try:
+            ecu_extra = [*cfg.ecu_extra, "--summary", str(out / "ecu_summary.json")]
+            if cfg.timing == "realtime" and cfg.rt_priority:
+                ecu_extra += ["--rt-priority", str(cfg.rt_priority), "--log-every-s", "1"]
             ecu = start_ecu(
                 choice,
                 timing=cfg.timing,
                 controller=cfg.controller,
                 ecu_config=cfg.ecu_config,
-                extra=(*cfg.ecu_extra, "--summary", str(out / "ecu_summary.json")),
+                extra=ecu_extra,
                 stderr_path=out / "ecu.log",
             )
             ecu.wait_ready()
@@ -657,6 +661,12 @@ def _add_common(p: Any) -> None:
     p.add_argument("--seed", type=int, help="sensor-noise seed (default: the scenario's)")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=10,
+        help="real time: run the ECU SCHED_FIFO at this priority when permitted (0: off)",
+    )
     add_bus_arguments(p)
 
 
@@ -698,6 +708,7 @@ def _config(args: Any, controller: str, out: Path) -> RehearsalConfig:
         seed=args.seed,
         duration_s=args.duration_s,
         plots=not args.no_plots,
+        rt_priority=args.rt_priority,
     )
 
 

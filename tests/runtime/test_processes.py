@@ -1,0 +1,235 @@
+"""Plant and ECU as separate processes on the python-can-remote broker (acceptance, slow).
+
+Scenarios are cut to 2-3 s of simulated time so the whole file stays around a minute.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dbc.bus import Broker, BusChoice
+from hil.rehearse import (
+    Node,
+    Recorder,
+    RehearsalConfig,
+    decode_log,
+    ecu_table,
+    read_log,
+    rehearse,
+    start_ecu,
+    start_plant,
+)
+
+pytestmark = pytest.mark.slow
+
+#: Real-time acceptance (docs/runtime.md): no overrun (a cycle whose frames left after
+#: the next deadline) in a short run. The ECU asks for SCHED_FIFO (granted to root and
+#: with LimitRTPRIO; without it a loaded 2-core machine can stall any process > 10 ms).
+MAX_OVERRUNS = 0
+RT = ["--rt-priority", "10"]
+
+
+@contextlib.contextmanager
+def _broker() -> Iterator[BusChoice]:
+    with Broker(channel="runtime-test") as broker:
+        yield broker.choice
+
+
+def _payloads(path: Path) -> list[tuple[int, bytes]]:
+    return [(m.arbitration_id, bytes(m.data)) for m in read_log(path)]
+
+
+def test_lockstep_two_runs_give_identical_candump_payloads(tmp_path: Path):
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        rehearse(RehearsalConfig(out=out, duration_s=2.0, plots=False), say=lambda _s: None)
+        runs.append(_payloads(out / "candump.log"))
+    assert len(runs[0]) > 1500
+    assert runs[0] == runs[1]
+
+
+def _summary(node: Node) -> dict:
+    s = node.summary()
+    assert s is not None, f"{node.name} printed no summary: {node.lines[-3:]}"
+    return s
+
+
+def test_realtime_short_scenario_meets_its_deadlines(tmp_path: Path):
+    with _broker() as choice:
+        rec = Recorder(choice, tmp_path / "candump.log")
+        ecu = start_ecu(choice, timing="realtime", extra=RT, stderr_path=tmp_path / "ecu.log")
+        try:
+            ecu.wait_ready()
+            plant = start_plant(choice, timing="realtime", extra=["--duration-s", "2.5"])
+            plant.wait_ready()
+            assert plant.wait(60) == 0
+            assert ecu.stop() == 0
+        finally:
+            ecu.kill()
+            rec.stop()
+    s = _summary(ecu)
+    assert s["stopped_by"] == "SIGTERM"
+    assert s["cycles"] >= 250
+    assert s["overruns"] <= MAX_OVERRUNS, json.dumps(s["lag"])
+    ps = _summary(plant)
+    assert ps["cycles"] == 250
+    assert ps["controlled_cycles"] > 200
+    # the ECU's last frame is the shutdown "no request"
+    decoded = decode_log(read_log(tmp_path / "candump.log"))
+    assert decoded.final_request is not None
+    assert decoded.final_request["ClutchTorqueReqMode"] == 0
+
+
+def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
+    """SIGKILL the ECU at the start of the crossing: the plant falls back, nothing crashes;
+    a new ECU process re-converges and takes control again."""
+    trace = tmp_path / "trace.npz"
+    with _broker() as choice:
+        rec = Recorder(choice, tmp_path / "candump.log")
+        ecu = start_ecu(choice, timing="realtime", extra=RT, stderr_path=tmp_path / "ecu1.log")
+        ecu2 = None
+        try:
+            ecu.wait_ready()
+            plant = start_plant(
+                choice,
+                timing="realtime",
+                trace=trace,
+                extra=["--duration-s", "6.0"],
+                stderr_path=tmp_path / "plant.log",
+            )
+            plant.wait_ready()
+            assert rec.wait_for_cycle(102), "plant did not reach the tip-in"
+            ecu.kill()  # a crash: no final frame
+            killed_at = rec.last_tick_cycle
+            assert rec.wait_for_cycle(killed_at + 30)
+            ecu2 = start_ecu(choice, timing="realtime", extra=RT, stderr_path=tmp_path / "ecu2.log")
+            ecu2.wait_ready()
+            restarted_at = rec.last_tick_cycle
+            assert restarted_at < 450, "the new ECU took too long to start"
+            assert plant.wait(60) == 0, "the plant crashed"
+            assert ecu2.stop() == 0
+        finally:
+            for n in (ecu, ecu2):
+                if n is not None:
+                    n.kill()
+            rec.stop()
+    tr = np.load(trace)
+    t = tr["t_s"]
+    fallback = tr["actuator_fallback"]
+    applied = tr["applied_request_nm"]
+    # within 10 missed periods (+ one for the cycle in flight) the actuator falls back...
+    k_fb = int(np.argmax((t > killed_at * 0.01) & (fallback == 1.0)))
+    assert t[k_fb] - killed_at * 0.01 <= 0.12
+    # ...and ramps towards fully engaged until the new ECU answers
+    before_restart = (t > t[k_fb]) & (t < restarted_at * 0.01)
+    assert np.all(np.diff(applied[before_restart]) >= 0)
+    assert applied[before_restart][-1] > applied[k_fb]
+    # the restarted ECU takes control again and its observer is valid at the end
+    assert np.all(tr["request_controlled"][t > restarted_at * 0.01 + 1.0] == 1.0)
+    decoded = decode_log(read_log(tmp_path / "candump.log"))
+    table = ecu_table(decoded)
+    late = (table["cycle"] > restarted_at + 100) & (table["cycle"] < 595)  # before the end
+    assert late.any()
+    assert np.all(table["position_valid"][late] == 1)
+    assert np.all(table["request_mode"][late] == 1)
+
+
+def test_dropped_delayed_corrupted_frames_degrade_then_recover(tmp_path: Path):
+    """Lockstep with 20 % drop, 10 % corrupt, 10 % delay between 0.2 s and 0.8 s."""
+    out = tmp_path / "faults"
+    result = rehearse(
+        RehearsalConfig(
+            out=out,
+            duration_s=2.0,
+            plots=False,
+            plant_extra=(
+                "--drop",
+                "0.2",
+                "--corrupt",
+                "0.1",
+                "--delay",
+                "0.1",
+                "--fault-start-s",
+                "0.2",
+                "--fault-end-s",
+                "0.8",
+                "--fault-seed",
+                "3",
+            ),
+        ),
+        say=lambda _s: None,
+    )
+    plant = result.plant_summary
+    assert plant is not None
+    assert plant["faults"]["dropped"] > 0
+    assert plant["decoder"]["checksum_errors"] > 0  # corrupted requests rejected whole
+    ecu = result.ecu_summary
+    assert ecu is not None
+    counters = ecu["decoder_counters"]
+    assert counters["counter_jumps"] + counters["counter_rejected"] > 0
+    table = ecu_table(decode_log(read_log(out / "candump.log")))
+    t = table["t_s"]
+    during = (t >= 0.2) & (t < 0.85)
+    after = t >= 1.0
+    # degraded while the faults last: inputs flagged missing or stale at some cycles
+    assert np.any(table["input_fault"][during] == 1)
+    # recovered: clean inputs, controlled requests and a valid observer after the window
+    assert np.all(table["input_fault"][after] == 0)
+    assert np.all(table["request_mode"][after] == 1)
+    assert np.all(table["position_valid"][after] == 1)
+    assert result.metrics["control"]["time_to_contact_s"] is not None
+
+
+#: Flood budget (docs/runtime.md): with ~1000 unrelated frames/s on the bus (about half a
+#: 250 kbit/s bus) the ECU still has no overrun and its p99 lag stays under 5 ms.
+FLOOD_RATE_HZ = 1000
+FLOOD_P99_LAG_BUDGET_MS = 5.0
+
+
+def test_flood_of_unrelated_frames_stays_within_the_timing_budget(tmp_path: Path):
+    with _broker() as choice:
+        rec = Recorder(choice, tmp_path / "candump.log")
+        ecu = start_ecu(choice, timing="realtime", extra=RT, stderr_path=tmp_path / "ecu.log")
+        flood = Node(
+            "flood",
+            [
+                sys.executable,
+                "-m",
+                "hil.faults",
+                "flood",
+                "--rate",
+                str(FLOOD_RATE_HZ),
+                "-i",
+                "remote",
+                "-c",
+                str(choice.channel),
+            ],
+        )
+        try:
+            ecu.wait_ready()
+            flood.wait_ready()
+            plant = start_plant(choice, timing="realtime", extra=["--duration-s", "2.5"])
+            plant.wait_ready()
+            assert plant.wait(60) == 0
+            time.sleep(0.1)
+            assert ecu.stop() == 0
+            flood.stop()
+        finally:
+            ecu.kill()
+            flood.kill()
+            rec.stop()
+    s = _summary(ecu)
+    assert s["decoder_counters"]["unknown_id"] > FLOOD_RATE_HZ  # seen and ignored
+    assert s["overruns"] <= MAX_OVERRUNS
+    assert s["lag"]["p99_ms"] <= FLOOD_P99_LAG_BUDGET_MS, json.dumps(s["lag"])
+    ps = _summary(plant)
+    assert ps["controlled_cycles"] > 200
