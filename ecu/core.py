@@ -18,7 +18,7 @@ from ecu.controllers import (
 )
 from ecu.evaluation import Evaluation
 from ecu.limits import clip, rate_limit
-from ecu.model import TWIST, ReducedDriveline
+from ecu.model import TWIST, shared_driveline
 from ecu.params import EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
@@ -75,8 +75,7 @@ class Ecu:
         self.params = params
         self.evaluation = evaluation or Evaluation()
         d = params.driveline
-        self.model = ReducedDriveline(d, params.period_s)
-        self.model.prewarm(d.gear_ratios, d.vehicle_mass_kg)
+        self.model = shared_driveline(d, params.period_s)
         self.position = BacklashPositionObserver(params, self.model)
         self.size = BacklashSizeObserver(params, self.model)
         self.monitor = InputMonitor(params.supervisor, len(d.gear_ratios))

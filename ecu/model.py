@@ -27,6 +27,7 @@ zero-order-hold discretisations (one matrix exponential), cached.
 
 from __future__ import annotations
 
+import functools
 from typing import Final
 
 import numpy as np
@@ -116,3 +117,12 @@ class ReducedDriveline:
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
         return float(self.k * x[TWIST] + self.c * (x[W1] - x[W2]))
+
+
+@functools.lru_cache(maxsize=16)
+def shared_driveline(nominal: DrivelineNominal, period_s: float) -> ReducedDriveline:
+    """A prewarmed model shared by every ECU with the same nominal truck (matrices are
+    pure functions of the parameters, so sharing cannot couple two ECUs' behaviour)."""
+    model = ReducedDriveline(nominal, period_s)
+    model.prewarm(nominal.gear_ratios, nominal.vehicle_mass_kg)
+    return model

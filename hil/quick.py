@@ -1,0 +1,221 @@
+"""`hil bench --quick`: the ECU core's closed-loop acceptance scenarios, in process.
+
+Runs the controller matrix of :func:`hil.closed_loop.acceptance_cases`
+(tip-in and tip-out, gears 4/10/13, 40 t and 15 t) with the baseline, the
+observer controller, the oracle, and the observer with its size estimate
+deliberately 30 % low and 30 % high; then the observer acceptance runs
+(position observer with ±10 % stiffness/inertia mismatch; size observer on
+``load_reversals`` and ``wear_step``). Prints the comparison table and the
+acceptance figures.
+
+``--json`` prints one JSON object as the last line with the keys:
+
+* ``cases``: list of per-manoeuvre objects ``{"case", "baseline", "observer",
+  "oracle", "observer_size_-30%", "observer_size_+30%"}``, each controller an
+  object of :class:`hil.metrics.ManoeuvreMetrics` fields (SI units as named);
+* ``summary``: ``pp_reduction_min`` / ``pp_reduction_median`` (observer vs
+  baseline, fraction), ``t90_ratio_max`` (observer / baseline),
+  ``size_error_beats_baseline`` (every ±30 % run below the baseline's
+  p-p), ``oracle_gap_max`` (observer p-p / oracle p-p - 1);
+* ``position_observer``: per mismatch variant, worst RMS fraction of the
+  whole gap and worst contact delay in ECU cycles;
+* ``size_observer``: errors after 5 reversals, and reversals needed after the
+  +30 % wear step to be back within 5 %;
+* ``wall_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from hil.closed_loop import acceptance_cases, run_closed_loop
+from hil.metrics import contacts, manoeuvre_metrics, observer_errors, size_errors_after_reversals
+
+CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
+    ("baseline", "baseline", 1.0),
+    ("observer", "observer", 1.0),
+    ("oracle", "oracle", 1.0),
+    ("observer_size_-30%", "observer", 0.7),
+    ("observer_size_+30%", "observer", 1.3),
+)
+SIZE_TOLERANCE = 0.05
+
+
+def add_subparser(sub: Any) -> None:
+    p = sub.add_parser("bench", help="closed-loop controller comparison (--quick: in process)")
+    p.add_argument("--quick", action="store_true", help="the quick in-process comparison")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    p.set_defaults(func=run)
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def controller_table() -> list[dict[str, Any]]:
+    rows = []
+    for case in acceptance_cases(quick=True):
+        row: dict[str, Any] = {"case": case.label}
+        for key, ctl, scale in CONTROLLER_RUNS:
+            run = run_closed_loop(case.scenario, ctl, truck=case.truck, size_scale=scale)  # type: ignore[arg-type]
+            row[key] = manoeuvre_metrics(run).as_dict()
+        rows.append(row)
+    return rows
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    red = [1.0 - r["observer"]["pp_torque_nm"] / r["baseline"]["pp_torque_nm"] for r in rows]
+    t90 = [r["observer"]["t90_s"] / r["baseline"]["t90_s"] for r in rows]
+    gap = [r["observer"]["pp_torque_nm"] / r["oracle"]["pp_torque_nm"] - 1.0 for r in rows]
+    beats = all(
+        r[k]["pp_torque_nm"] < r["baseline"]["pp_torque_nm"]
+        for r in rows
+        for k in ("observer_size_-30%", "observer_size_+30%")
+    )
+    return {
+        "pp_reduction_min": float(np.min(red)),
+        "pp_reduction_median": float(np.median(red)),
+        "t90_ratio_max": float(np.max(t90)),
+        "size_error_beats_baseline": beats,
+        "oracle_gap_max": float(np.max(gap)),
+    }
+
+
+def position_observer_figures() -> dict[str, dict[str, float | None]]:
+    """Worst RMS / contact delay over the tip-in/tip-out matrix, nominal and mismatched ECU."""
+    from ecu.params import load_params
+
+    base = load_params()
+    d = base.driveline
+    variants = {
+        "nominal": d,
+        "stiffness_+10%": replace(
+            d,
+            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 1.1,
+            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 1.1,
+        ),
+        "stiffness_-10%": replace(
+            d,
+            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 0.9,
+            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 0.9,
+        ),
+        "inertia_+10%": replace(
+            d,
+            engine_inertia_kgm2=d.engine_inertia_kgm2 * 1.1,
+            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * 1.1,
+            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * 1.1,
+        ),
+        "inertia_-10%": replace(
+            d,
+            engine_inertia_kgm2=d.engine_inertia_kgm2 * 0.9,
+            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * 0.9,
+            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * 0.9,
+        ),
+    }
+    out: dict[str, dict[str, float | None]] = {}
+    cases = acceptance_cases(quick=True)
+    for name, nominal in variants.items():
+        params = replace(base, driveline=nominal)
+        rms, delay = [], []
+        for case in cases:
+            r, dly = observer_errors(
+                run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+            )
+            rms.append(r)
+            delay.append(dly)
+        out[name] = {
+            "rms_fraction_worst": _finite(float(np.nanmax(rms))),
+            "rms_fraction_median": _finite(float(np.nanmedian(rms))),
+            "contact_delay_cycles_worst": _finite(float(np.max(delay))),
+        }
+    return out
+
+
+def size_observer_figures() -> dict[str, Any]:
+    from plant_sim.scenario import load_scenario
+
+    rev = run_closed_loop(load_scenario("load_reversals"), "observer")
+    errs = size_errors_after_reversals(rev)
+    wear_sc = load_scenario("wear_step")
+    wear = run_closed_loop(wear_sc, "observer")
+    t_step = next(ev.t_s for ev in wear_sc.events if ev.fd_half_gap_rad is not None)
+    e = wear.ecu
+    needed: float = math.inf
+    n = 0
+    for t_c, _, _ in contacts(wear):
+        if t_c <= t_step:
+            continue
+        n += 1
+        k = int(np.searchsorted(e["ecu_t_s"], t_c + 0.4))
+        if k >= len(e["ecu_t_s"]):
+            break
+        est, true = e["ecu_half_gap_estimate_rad"][k], e["true_half_gap_rad"][k]
+        if abs(est - true) <= SIZE_TOLERANCE * true:
+            needed = float(n)
+            break
+    return {
+        "error_after_5_reversals": _finite(errs[4]) if len(errs) >= 5 else None,
+        "errors_per_contact": [round(x, 4) for x in errs],
+        "contacts_to_reconverge_after_wear_step": _finite(needed),
+    }
+
+
+def compare() -> dict[str, Any]:
+    t0 = time.perf_counter()
+    rows = controller_table()
+    return {
+        "cases": rows,
+        "summary": summarise(rows),
+        "position_observer": position_observer_figures(),
+        "size_observer": size_observer_figures(),
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+
+
+def print_table(result: dict[str, Any]) -> None:
+    pp_head = "pp torque Nm (b/obs/orc/-30%/+30%)"
+    head = f"{'case':18s} {pp_head:>44s}  {'red':>5s}  {'t90 s (b/obs/orc)':>20s}"
+    print(head)
+    for r in result["cases"]:
+        pp = [r[k]["pp_torque_nm"] for k, _, _ in CONTROLLER_RUNS]
+        t90 = [r[k]["t90_s"] for k in ("baseline", "observer", "oracle")]
+        red = 1.0 - pp[1] / pp[0]
+        print(
+            f"{r['case']:18s} {' '.join(f'{v:8.0f}' for v in pp):>44s}  {red:5.2f}  "
+            f"{' '.join(f'{v:6.3f}' for v in t90):>20s}"
+        )
+    s = result["summary"]
+    print(
+        f"p-p reduction min {s['pp_reduction_min']:.2f} median {s['pp_reduction_median']:.2f} "
+        f"(target >= 0.60); t90 ratio max {s['t90_ratio_max']:.2f} (target <= 1.10); "
+        f"size ±30 % beats baseline: {s['size_error_beats_baseline']}; "
+        f"observer vs oracle p-p max +{s['oracle_gap_max']:.0%} (target <= 25 %)"
+    )
+    for name, v in result["position_observer"].items():
+        print(
+            f"position observer {name:15s}: RMS worst {v['rms_fraction_worst']} median "
+            f"{v['rms_fraction_median']} of the gap (target <= 0.10), contact delay worst "
+            f"{v['contact_delay_cycles_worst']} cycles (target <= 1)"
+        )
+    so = result["size_observer"]
+    print(
+        f"size observer: error after 5 reversals {so['error_after_5_reversals']} (target <= 0.05); "
+        f"contacts to reconverge after +30 % step {so['contacts_to_reconverge_after_wear_step']} "
+        "(target <= 10 reversals)"
+    )
+    print(f"wall time {result['wall_s']} s")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = compare()
+    print_table(result)
+    if getattr(args, "json", False):
+        print(json.dumps(result, default=lambda v: None))
+    return 0

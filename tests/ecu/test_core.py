@@ -1,0 +1,191 @@
+"""The pure step: determinism, fault injection and the output envelope."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ecu.core import Ecu
+from ecu.evaluation import Evaluation, OracleFeed
+from ecu.params import load_params
+from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
+from hil.closed_loop import ecu_inputs_from
+from plant_sim.scenario import load_scenario
+
+PARAMS = load_params()
+MAX_NM = PARAMS.driveline.max_clutch_torque_nm
+RATE_STEP = PARAMS.supervisor.rate_limit_nm_per_s * PARAMS.period_s
+HOLD = PARAMS.supervisor.hold_cycles
+
+
+@pytest.fixture(scope="module")
+def recorded() -> list[EcuInputs]:
+    """ECU inputs of a closed-loop tip-in (2.5 s), recorded once."""
+    sc = replace(load_scenario("tip_in_coast"), duration_s=2.5)
+    ecu = Ecu(PARAMS)
+    plant = sc.build_plant()
+    out: list[EcuInputs] = []
+    req = MAX_NM
+    for k in range(round(sc.duration_s / plant.dt_s)):
+        if k % 10 == 0:
+            i = ecu_inputs_from(plant, plant.truck.vehicle.mass_kg)
+            out.append(i)
+            req = ecu.step(i, k // 10).clutch_request_nm
+        sc.apply(plant)
+        plant.step(req)
+    return out
+
+
+def _replay(inputs: list[EcuInputs], ecu: Ecu | None = None) -> list[EcuOutputs]:
+    ecu = ecu or Ecu(PARAMS)
+    return [ecu.step(i, j) for j, i in enumerate(inputs)]
+
+
+def _in_envelope(outs: list[EcuOutputs]) -> None:
+    last = MAX_NM
+    for o in outs:
+        assert 0.0 <= o.clutch_request_nm <= MAX_NM
+        assert abs(o.clutch_request_nm - last) <= RATE_STEP + 1e-9
+        last = o.clutch_request_nm
+
+
+def test_same_inputs_give_bit_identical_outputs(recorded: list[EcuInputs]) -> None:
+    a = _replay(recorded)
+    b = _replay(recorded)
+    assert a == b  # dataclass equality: every float bit-identical (no NaN in a normal run)
+    assert all(o.controller_mode == ControllerMode.OBSERVER for o in a[60:])
+
+
+def test_normal_run_uses_the_observer_and_crosses(recorded: list[EcuInputs]) -> None:
+    outs = _replay(recorded)
+    _in_envelope(outs)
+    phases = {o.phase for o in outs}
+    assert {0, 1, 2} <= phases  # contact, crossing, hand-back
+    assert outs[-1].contact_side == 1
+
+
+def _corrupt(
+    inputs: list[EcuInputs], start: int, stop: int, **fields: float | None
+) -> list[EcuInputs]:
+    return [replace(i, **fields) if start <= j < stop else i for j, i in enumerate(inputs)]
+
+
+@pytest.mark.parametrize(
+    ("fields", "fallback", "flag"),
+    [
+        ({"wheel_speed_left_rad_s": None, "wheel_speed_right_rad_s": None},
+         ControllerMode.BASELINE, Fault.STALE_INPUT),
+        ({"output_shaft_speed_rad_s": math.nan}, ControllerMode.BASELINE, Fault.NAN_INPUT),
+        ({"engine_speed_rad_s": math.inf}, ControllerMode.BASELINE, Fault.NAN_INPUT),
+        ({"engine_torque_nm": 1.0e9}, ControllerMode.BASELINE, Fault.RANGE_INPUT),
+        ({"gear": None}, ControllerMode.BASELINE, Fault.STALE_INPUT),
+        ({"demand_torque_nm": None}, ControllerMode.PASS_THROUGH, Fault.STALE_INPUT),
+        ({"demand_torque_nm": math.nan}, ControllerMode.PASS_THROUGH, Fault.NAN_INPUT),
+    ],
+)  # fmt: skip
+def test_fault_injection_gives_the_documented_fallback(
+    recorded: list[EcuInputs],
+    fields: dict[str, float | None],
+    fallback: ControllerMode,
+    flag: Fault,
+) -> None:
+    start, stop = 80, 160  # covers the tip-in at cycle 100
+    outs = _replay(_corrupt(recorded, start, stop, **fields))
+    _in_envelope(outs)
+    during = outs[start + HOLD + 1 : stop]
+    assert all(o.controller_mode == fallback for o in during)
+    assert all(flag in o.faults for o in during)
+    if fallback == ControllerMode.PASS_THROUGH:
+        assert all(o.request_mode == RequestMode.NO_REQUEST for o in during)
+        reqs = [o.clutch_request_nm for o in during]
+        assert reqs == sorted(reqs)  # ramps towards fully engaged
+        assert reqs[-1] == MAX_NM
+    else:
+        assert all(o.request_mode == RequestMode.ACTIVE for o in during)
+
+
+def test_one_wheel_missing_is_tolerated(recorded: list[EcuInputs]) -> None:
+    outs = _replay(_corrupt(recorded, 80, 160, wheel_speed_left_rad_s=None))
+    assert all(o.controller_mode == ControllerMode.OBSERVER for o in outs[80:160])
+    assert all(Fault.STALE_INPUT in o.faults for o in outs[90:160])
+
+
+def test_short_gap_is_held_then_stale(recorded: list[EcuInputs]) -> None:
+    start = 60
+    outs = _replay(_corrupt(recorded, start, start + 20, output_shaft_speed_rad_s=None))
+    held = outs[start : start + HOLD]
+    assert all(o.controller_mode == ControllerMode.OBSERVER for o in held)
+    assert all(Fault.MISSING_INPUT in o.faults and Fault.STALE_INPUT not in o.faults for o in held)
+    assert outs[start + HOLD + 1].controller_mode == ControllerMode.BASELINE
+    assert Fault.STALE_INPUT in outs[start + HOLD + 1].faults
+
+
+def test_recovers_to_the_observer_after_the_fault(recorded: list[EcuInputs]) -> None:
+    outs = _replay(_corrupt(recorded, 30, 40, output_shaft_speed_rad_s=None))
+    assert outs[45].controller_mode == ControllerMode.BASELINE
+    assert outs[-1].controller_mode == ControllerMode.OBSERVER
+
+
+def test_diverged_filter_resets_degrades_and_recovers(recorded: list[EcuInputs]) -> None:
+    ecu = Ecu(PARAMS)
+    outs = [ecu.step(i, j) for j, i in enumerate(recorded[:60])]
+    ecu.position.ekf.kf.P[:] = math.nan  # a diverged filter
+    outs += [ecu.step(i, j + 60) for j, i in enumerate(recorded[60:])]
+    _in_envelope(outs)
+    o = outs[60]
+    assert Fault.FILTER_RESET in o.faults
+    assert Fault.POSITION_OBSERVER_INVALID in o.faults
+    assert o.controller_mode == ControllerMode.BASELINE
+    assert math.isfinite(o.fd_position_rad)
+    assert outs[-1].controller_mode == ControllerMode.OBSERVER
+
+
+def test_skipped_cycle_is_flagged(recorded: list[EcuInputs]) -> None:
+    ecu = Ecu(PARAMS)
+    ecu.step(recorded[0], 0)
+    assert Fault.CYCLE_SKIPPED in ecu.step(recorded[1], 5).faults
+
+
+def test_all_inputs_missing_is_safe_pass_through() -> None:
+    ecu = Ecu(PARAMS)
+    outs = [ecu.step(EcuInputs(), j) for j in range(50)]
+    assert all(o.controller_mode == ControllerMode.PASS_THROUGH for o in outs)
+    assert all(o.request_mode == RequestMode.NO_REQUEST for o in outs)
+    assert all(o.clutch_request_nm == MAX_NM for o in outs)
+    assert all(math.isnan(o.fd_position_rad) for o in outs)
+
+
+def test_oracle_only_through_the_evaluation_object(recorded: list[EcuInputs]) -> None:
+    plain = _replay(recorded)
+    assert all(o.controller_mode != ControllerMode.ORACLE for o in plain)
+    feed = OracleFeed()
+    feed.set(-0.02, 0.02, -1)
+    outs = _replay(recorded[:80], Ecu(PARAMS, Evaluation(oracle=feed)))
+    assert outs[-1].controller_mode == ControllerMode.ORACLE
+    assert outs[-1].fd_half_gap_rad == 0.02
+
+
+maybe = st.one_of(
+    st.none(),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-50.0, 300.0),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(maybe, maybe, maybe, maybe, maybe, maybe, maybe), min_size=5, max_size=40)
+)
+def test_request_never_leaves_the_envelope(rows: list[tuple[float | None, ...]]) -> None:
+    ecu = Ecu(PARAMS)
+    last = MAX_NM
+    for j, r in enumerate(rows):
+        gear = None if r[6] is None or not math.isfinite(r[6]) else float(abs(r[6]) % 15)
+        o = ecu.step(EcuInputs(r[0], r[1], r[2], r[3], r[4], r[5], gear), j)
+        assert 0.0 <= o.clutch_request_nm <= MAX_NM
+        assert abs(o.clutch_request_nm - last) <= RATE_STEP + 1e-9
+        last = o.clutch_request_nm

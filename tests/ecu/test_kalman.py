@@ -1,0 +1,95 @@
+"""The guards around filterpy's EKF: PD covariance, finite checks, gating, divergence."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ecu.kalman import GuardedEkf
+from ecu.params import FilterGuards
+
+
+def _filter(guards: FilterGuards | None = None) -> GuardedEkf:
+    f = GuardedEkf(2, guards or FilterGuards(recovery_cycles=3))
+    f.initialise(np.zeros(2), np.eye(2))
+    return f
+
+
+PHI = np.array([[1.0, 0.01], [0.0, 1.0]])
+GAMMA = np.array([[0.0], [0.01]])
+Q = np.diag([1e-8, 1e-4])
+H = np.array([[1.0, 0.0]])
+R = np.array([[1e-4]])
+
+
+def _run(f: GuardedEkf, n: int, z: float = 0.0) -> None:
+    for _ in range(n):
+        f.predict(PHI, GAMMA, 0.0, Q)
+        f.update(np.array([z]), H, R)
+
+
+def test_covariance_stays_symmetric_positive_definite() -> None:
+    f = _filter()
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        f.predict(PHI, GAMMA, float(rng.normal()), Q)
+        f.update(np.array([rng.normal() * 0.01]), H, R)
+        p = f.kf.P
+        assert np.array_equal(p, p.T)
+        assert np.linalg.eigvalsh(p).min() > 0.0
+
+
+def test_indefinite_covariance_is_repaired_with_an_eigenvalue_floor() -> None:
+    f = _filter()
+    f.kf.P = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3, -1
+    for _ in range(12):  # a full check runs at least every 10 steps
+        f.predict(np.eye(2), GAMMA, 0.0, np.zeros((2, 2)))
+    assert np.linalg.eigvalsh(f.kf.P).min() >= f.guards.eigen_floor * 0.99
+    assert f.repairs >= 1
+
+
+def test_single_outlier_is_gated() -> None:
+    f = _filter()
+    _run(f, 50)
+    x_before = f.kf.x.copy()
+    f.predict(PHI, GAMMA, 0.0, Q)
+    assert not f.update(np.array([5.0]), H, R)
+    assert f.rejects == 1
+    assert np.allclose(f.kf.x, PHI @ x_before)
+
+
+def test_persistent_change_reopens_the_gate_and_is_followed() -> None:
+    f = _filter()
+    _run(f, 50)
+    _run(f, 60, z=1.0)  # a real step, not an outlier
+    assert abs(f.kf.x[0] - 1.0) < 0.05
+    assert f.valid
+
+
+def test_non_finite_state_resets_and_marks_invalid_then_recovers() -> None:
+    f = _filter()
+    _run(f, 10)
+    f.kf.x[0] = math.nan
+    assert not f.check()
+    assert not f.valid and f.resets == 1
+    assert np.isfinite(f.kf.x).all()
+    _run(f, 3)
+    assert f.valid
+
+
+def test_sustained_huge_innovations_count_as_divergence() -> None:
+    g = FilterGuards(divergence_nis=100.0, divergence_cycles=3, max_consecutive_rejects=100)
+    f = _filter(g)
+    _run(f, 30)
+    _run(f, 3, z=100.0)
+    assert f.resets == 1
+    assert not f.valid
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3])
+def test_gates_follow_the_measurement_dimension(rows: int) -> None:
+    f = GuardedEkf(3, FilterGuards())
+    assert f._gates[rows] > 0.0
+    assert f._gates[3] > f._gates[2] > f._gates[1]

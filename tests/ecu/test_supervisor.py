@@ -1,0 +1,105 @@
+"""Every state x event of the controller-mode state machine (ecu/supervisor.py table)."""
+
+from __future__ import annotations
+
+import pytest
+
+from ecu.signals import ControllerMode as M
+from ecu.supervisor import Supervisor
+
+R = 3  # recovery cycles in these tests
+
+# events: (baseline_inputs_ok, observer_inputs_ok, observers_ok, controller_in_contact)
+EVENTS = {
+    "all_good": (True, True, True, True),
+    "all_good_mid_crossing": (True, True, True, False),
+    "observer_inputs_lost": (True, False, True, True),
+    "observer_invalid": (True, True, False, True),
+    "baseline_inputs_lost": (False, True, True, True),
+    "everything_lost": (False, False, False, True),
+}
+
+
+def _in_state(state: M, preferred: M = M.OBSERVER) -> Supervisor:
+    sup = Supervisor(preferred, R)
+    sup.mode = state
+    return sup
+
+
+# expected next state after ONE event from each state (preferred = OBSERVER)
+ONE_STEP = {
+    (M.OBSERVER, "all_good"): M.OBSERVER,
+    (M.OBSERVER, "all_good_mid_crossing"): M.OBSERVER,
+    (M.OBSERVER, "observer_inputs_lost"): M.BASELINE,
+    (M.OBSERVER, "observer_invalid"): M.BASELINE,
+    (M.OBSERVER, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.OBSERVER, "everything_lost"): M.PASS_THROUGH,
+    (M.BASELINE, "all_good"): M.BASELINE,  # needs R good cycles first
+    (M.BASELINE, "all_good_mid_crossing"): M.BASELINE,
+    (M.BASELINE, "observer_inputs_lost"): M.BASELINE,
+    (M.BASELINE, "observer_invalid"): M.BASELINE,
+    (M.BASELINE, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.BASELINE, "everything_lost"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "all_good"): M.PASS_THROUGH,  # needs R good cycles first
+    (M.PASS_THROUGH, "all_good_mid_crossing"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "observer_inputs_lost"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "observer_invalid"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "everything_lost"): M.PASS_THROUGH,
+}
+
+# expected state after the event repeated R times
+REPEATED = dict(ONE_STEP)
+REPEATED[(M.BASELINE, "all_good")] = M.OBSERVER
+REPEATED[(M.PASS_THROUGH, "all_good")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "all_good_mid_crossing")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "observer_inputs_lost")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "observer_invalid")] = M.BASELINE
+
+
+@pytest.mark.parametrize(("state", "event"), sorted(ONE_STEP, key=str))
+def test_one_event(state: M, event: str) -> None:
+    sup = _in_state(state)
+    assert sup.step(*EVENTS[event]) == ONE_STEP[(state, event)]
+
+
+@pytest.mark.parametrize(("state", "event"), sorted(REPEATED, key=str))
+def test_event_held_for_recovery_time(state: M, event: str) -> None:
+    sup = _in_state(state)
+    for _ in range(R):
+        mode = sup.step(*EVENTS[event])
+    assert mode == REPEATED[(state, event)]
+
+
+def test_upgrade_waits_for_the_crossing_to_end() -> None:
+    sup = _in_state(M.BASELINE)
+    for _ in range(2 * R):
+        assert sup.step(*EVENTS["all_good_mid_crossing"]) == M.BASELINE
+    assert sup.step(*EVENTS["all_good"]) == M.OBSERVER
+
+
+def test_baseline_preferred_never_goes_to_observer() -> None:
+    sup = _in_state(M.BASELINE, preferred=M.BASELINE)
+    for _ in range(5 * R):
+        assert sup.step(*EVENTS["all_good"]) == M.BASELINE
+
+
+def test_oracle_preferred_upgrades_to_oracle_and_degrades_like_observer() -> None:
+    sup = _in_state(M.BASELINE, preferred=M.ORACLE)
+    for _ in range(R):
+        mode = sup.step(*EVENTS["all_good"])
+    assert mode == M.ORACLE
+    assert sup.step(*EVENTS["observer_inputs_lost"]) == M.BASELINE
+
+
+def test_power_up_is_pass_through_then_upgrades() -> None:
+    sup = Supervisor(M.OBSERVER, R)
+    assert sup.mode == M.PASS_THROUGH
+    modes = [sup.step(*EVENTS["all_good"]) for _ in range(3 * R)]
+    assert modes[R - 1] == M.BASELINE
+    assert modes[-1] == M.OBSERVER
+
+
+def test_pass_through_is_not_a_preferred_mode() -> None:
+    with pytest.raises(ValueError):
+        Supervisor(M.PASS_THROUGH, R)
