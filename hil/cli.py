@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 from dbc.errors import CanInterfaceError
 from ecu.errors import EcuError
-from hil import rehearse, replay
+from hil import bench, rehearse, replay
 from plant_sim.errors import PlantError
 
-SUBCOMMANDS = [rehearse, replay]
+SUBCOMMANDS = [rehearse, replay, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

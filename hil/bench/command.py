@@ -21,21 +21,30 @@ from hil.bench.full import DEFAULT_IMG, DEFAULT_PAGE, BenchConfig, default_worke
 
 
 def add_subparser(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "bench",
-        help="benchmark suite and results page (docs/results.md); --quick: quick comparison",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--quick", action="store_true", help="only the quick controller comparison")
-    p.add_argument("--json", action="store_true", help="end with one JSON object on stdout")
-    p.add_argument("--workers", type=int, default=default_workers(), help="worker processes")
-    p.add_argument("--monte-carlo", type=int, default=40, help="random trucks (x 3 controllers)")
-    p.add_argument("--seed", type=int, default=2017, help="Monte Carlo seed")
-    p.add_argument("--no-bus", action="store_true", help="skip the lockstep rehearsal timing")
-    p.add_argument("--small", action="store_true", help="a tiny suite (development only)")
-    p.add_argument("--page", type=Path, default=DEFAULT_PAGE, help="results page to write")
-    p.add_argument("--img-dir", type=Path, default=DEFAULT_IMG, help="where the PNGs go")
+    """Register ``bench``; if another module registered it first (the quick comparison), take
+    that parser over and add the full bench's options to it (argparse forbids two)."""
+    p = subparsers.choices.get("bench")
+    if p is None:
+        p = subparsers.add_parser(
+            "bench",
+            help="benchmark suite and results page (docs/results.md); --quick: quick comparison",
+            description=__doc__,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+    options: list[tuple[str, dict[str, Any]]] = [
+        ("--quick", {"action": "store_true", "help": "only the quick controller comparison"}),
+        ("--json", {"action": "store_true", "help": "end with one JSON object on stdout"}),
+        ("--workers", {"type": int, "default": default_workers(), "help": "worker processes"}),
+        ("--monte-carlo", {"type": int, "default": 40, "help": "random trucks (x 3 controllers)"}),
+        ("--seed", {"type": int, "default": 2017, "help": "Monte Carlo seed"}),
+        ("--no-bus", {"action": "store_true", "help": "skip the lockstep rehearsal timing"}),
+        ("--small", {"action": "store_true", "help": "a tiny suite (development only)"}),
+        ("--page", {"type": Path, "default": DEFAULT_PAGE, "help": "results page to write"}),
+        ("--img-dir", {"type": Path, "default": DEFAULT_IMG, "help": "where the PNGs go"}),
+    ]
+    for flag, kw in options:
+        if flag not in p._option_string_actions:
+            p.add_argument(flag, **kw)
     p.set_defaults(func=run)
 
 
