@@ -12,9 +12,11 @@
 # <repo>/out/socketcan-guest and also gets console.log (the whole serial
 # console), cmd.sh, rc and timings.
 # Env: SOCKETCAN_GUEST_TIMEOUT (default 600 s), SOCKETCAN_GUEST_CACHE,
-#      SOCKETCAN_GUEST_MEM (MiB, default 2048), SOCKETCAN_GUEST_SMP (default 2).
+#      SOCKETCAN_GUEST_MEM (MiB, default 2048), SOCKETCAN_GUEST_SMP (default 2),
+#      SOCKETCAN_GUEST_CPU (QEMU -cpu model, default max).
 # For tests only: SOCKETCAN_GUEST_QEMU (emulator binary), SOCKETCAN_GUEST_SKIP_PREPARE=1.
 set -euo pipefail
+shopt -s extglob
 # shellcheck source=hil/socketcan_guest/lib.sh
 . "$(dirname "$0")/lib.sh"
 
@@ -79,7 +81,7 @@ done
 qemu=${SOCKETCAN_GUEST_QEMU:-qemu-system-x86_64}
 # shellcheck disable=SC2054  # the commas belong to QEMU options
 qemu_args=(
-  -accel tcg,thread=multi -cpu max -smp "${SOCKETCAN_GUEST_SMP:-2}" -m "${SOCKETCAN_GUEST_MEM:-2048}"
+  -accel tcg,thread=multi -cpu "${SOCKETCAN_GUEST_CPU:-max}" -smp "${SOCKETCAN_GUEST_SMP:-2}" -m "${SOCKETCAN_GUEST_MEM:-2048}"
   -nographic -no-reboot -nic none
   -kernel "$C/vmlinuz" -initrd "$C/initrd.gz"
   -append "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off SG_REPO=$SG_REPO SG_WORK=$out"
@@ -96,6 +98,9 @@ timeout -k 10 "$timeout_s" "$qemu" "${qemu_args[@]}" </dev/null 2>&1 | {
   exec 3>"$out/console.log"
   while IFS= read -r line || [ -n "$line" ]; do
     line=${line%$'\r'}
+    # SeaBIOS clears the screen with escape sequences: keep the log plain text.
+    line=${line//$'\e'c/}
+    line=${line//$'\e'[[]+([0-9;?])[A-Za-z]/}
     printf '%s\n' "$line"
     printf '%s\n' "$line" >&3
     case "$line" in
