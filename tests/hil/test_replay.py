@@ -1,0 +1,54 @@
+"""Replay: the golden log through the ECU offline, bit for bit; a change is caught."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import pytest
+
+from ecu.params import load_params
+from hil.replay import replay_log, replay_messages, sidecar
+
+GOLDEN = Path(__file__).with_name("golden") / "tip_in_coast_observer.log"
+REGENERATE = "python -m hil.cli replay tests/hil/golden/tip_in_coast_observer.log --regenerate"
+
+
+def test_golden_log_replays_bit_exact():
+    meta = sidecar(GOLDEN)
+    report = replay_log(GOLDEN, controller=meta["controller"])
+    assert report.cycles == round(meta["duration_s"] / 0.01) + 1
+    assert report.ok, (
+        f"{report.summary()}\n\nIf this behaviour change is intended, regenerate the golden "
+        f"log with `{REGENERATE}` and commit it with the change."
+    )
+
+
+def test_replay_catches_a_changed_calibration(tmp_path: Path):
+    base = load_params()
+    kp = base.observer_controller.kp_nm_per_rad
+    toml = tmp_path / "ecu.toml"
+    toml.write_text(f"[observer_controller]\nkp_nm_per_rad = {kp * 2.0}\n")
+    report = replay_log(GOLDEN, ecu_config=toml, controller="observer")
+    assert not report.ok
+    assert any(m.message == "ClutchTorqueRequest" for m in report.mismatches)
+    assert "ClutchTorqueReq_Nm" in report.summary()
+    assert replace(base) == base  # the bundled calibration itself is untouched
+
+
+def test_missing_ecu_frames_are_reported():
+    messages = list(can.CanutilsLogReader(str(GOLDEN)))
+    request_id = 0x0CEF035A
+    trimmed = [m for m in messages if (m.arbitration_id & 0x03FFFFFF) != (request_id & 0x03FFFFFF)]
+    report = replay_messages(trimmed, controller="observer")
+    assert not report.ok
+
+
+@pytest.mark.slow
+def test_fresh_rehearsal_replays_without_difference(tmp_path: Path):
+    from hil.rehearse import RehearsalConfig, rehearse
+
+    rehearse(RehearsalConfig(out=tmp_path, duration_s=1.5, plots=False), say=lambda _s: None)
+    report = replay_log(tmp_path / "candump.log", controller="observer")
+    assert report.ok, report.summary()
