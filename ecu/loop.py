@@ -175,6 +175,25 @@ def set_realtime_priority(priority: int) -> str:
     return f"real-time scheduling: SCHED_FIFO priority {priority}"
 
 
+def lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) so page faults cannot stall the loop; one line."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if not name:
+        return "memory lock: libc not found, pages stay swappable"
+    libc = ctypes.CDLL(name, use_errno=True)
+    mcl_current, mcl_future = 1, 2
+    if libc.mlockall(mcl_current | mcl_future) != 0:
+        err = ctypes.get_errno()
+        return (
+            f"memory lock: mlockall failed ({os.strerror(err)}; raise LimitMEMLOCK, see "
+            "deploy/), pages stay swappable"
+        )
+    return "memory lock: all current and future pages locked"
+
+
 class SdNotify:
     """systemd notification over ``$NOTIFY_SOCKET`` (unix datagram); a no-op without it."""
 

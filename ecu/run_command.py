@@ -20,6 +20,7 @@ from ecu.loop import (
     LoopConfig,
     SdNotify,
     StopFlag,
+    lock_memory,
     print_summary,
     run_lockstep,
     run_realtime,
@@ -70,6 +71,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         help="lockstep: keep serving after EndOfRun (default: stop)",
     )
     p.add_argument("--rt-priority", type=int, help="try SCHED_FIFO at this priority (1-99)")
+    p.add_argument("--mlock", action="store_true", help="lock all memory (mlockall) at start")
     p.add_argument("--log-every-s", type=float, default=10.0, help="status line period, s")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
     add_bus_arguments(p)
@@ -140,6 +142,8 @@ def _run(args: argparse.Namespace) -> int:
         idle_exit_s=args.idle_exit_s,
     )
     log = sys.stderr
+    if args.mlock:
+        print(f"ecu: {lock_memory()}", file=log, flush=True)
     if args.rt_priority:
         print(f"ecu: {set_realtime_priority(args.rt_priority)}", file=log, flush=True)
     choice = bus_choice_from_args(args)

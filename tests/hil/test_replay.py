@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+import re
+from importlib import resources
 from pathlib import Path
 
 import can
@@ -26,15 +27,24 @@ def test_golden_log_replays_bit_exact():
 
 
 def test_replay_catches_a_changed_calibration(tmp_path: Path):
-    base = load_params()
-    kp = base.observer_controller.kp_nm_per_rad
+    """The bundled calibration with only the crossing gain doubled: the diff bites."""
+    text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
+    changed, n = re.subn(
+        r"^kp_nm_per_rad = (.*)$",
+        lambda m: f"kp_nm_per_rad = {float(m.group(1).split('#')[0]) * 2.0}",
+        text,
+        flags=re.MULTILINE,
+    )
+    assert n == 1
     toml = tmp_path / "ecu.toml"
-    toml.write_text(f"[observer_controller]\nkp_nm_per_rad = {kp * 2.0}\n")
+    toml.write_text(changed)
+    assert load_params(toml).observer_controller.kp_nm_per_rad == pytest.approx(
+        2.0 * load_params().observer_controller.kp_nm_per_rad
+    )
     report = replay_log(GOLDEN, ecu_config=toml, controller="observer")
     assert not report.ok
     assert any(m.message == "ClutchTorqueRequest" for m in report.mismatches)
     assert "ClutchTorqueReq_Nm" in report.summary()
-    assert replace(base) == base  # the bundled calibration itself is untouched
 
 
 def test_missing_ecu_frames_are_reported():
