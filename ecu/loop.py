@@ -51,6 +51,9 @@ HISTOGRAM_BINS = 2000  # 0 .. 100 ms, last bin collects everything above
 #: acceptance sense (docs/runtime.md); overruns are the stricter "next deadline passed".
 LATE_THRESHOLD_S = 0.005
 
+#: Longest sleep taken when ``recv`` returns early without a frame (bus error).
+_SPIN_GUARD_S = 0.001
+
 
 class Histogram:
     """Fixed-bin histogram of non-negative durations (s); quantiles to one bin width."""
@@ -292,6 +295,9 @@ def run_realtime(
             msg = bus.recv(remaining)
             if msg is not None:
                 shell.ingest(msg, cycle * period)
+            elif deadline - clock() > _SPIN_GUARD_S:
+                # recv gave up early (bus error): never spin, least of all at SCHED_FIFO
+                time.sleep(min(deadline - clock(), _SPIN_GUARD_S))
             if stop.requested:
                 break
         if stop.requested:
@@ -351,8 +357,11 @@ def run_lockstep(
         gc.freeze()
     last_tick = clock()
     while not stop.requested:
+        asked = clock()
         msg = bus.recv(0.2)
         if msg is None:
+            if clock() - asked < 0.1:
+                time.sleep(0.01)  # recv gave up early (bus error): do not spin
             if config.idle_exit_s is not None and clock() - last_tick > config.idle_exit_s:
                 _log(log, f"no SimTick for {config.idle_exit_s} s: stopping")
                 break
