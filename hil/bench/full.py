@@ -225,7 +225,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         suite_res,
         truck,
         10,
-        (400.0, 1500.0, truck.clutch.max_torque_nm),
+        _bound_torques(truck),
         cfg.img_dir / "bound.png",
         is_nominal,
     )
@@ -284,6 +284,14 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     cfg.page.parent.mkdir(parents=True, exist_ok=True)
     cfg.page.write_text(text, encoding="utf-8")
     return summary
+
+
+def _bound_torques(truck: Any) -> tuple[float, ...]:
+    """Allowed clutch torques drawn in the bound plot: the crossing law's min and cap, full."""
+    from ecu.params import load_params
+
+    law = load_params().observer_controller
+    return (law.min_torque_nm, law.max_crossing_torque_nm, truck.clutch.max_torque_nm)
 
 
 def _figure_json(f: system.Figure) -> dict[str, Any]:

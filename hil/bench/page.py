@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -15,11 +16,6 @@ from hil.bench.suite import CONTROLLERS
 from hil.bench.system import Figure
 from hil.bench.targets import ACCEPTANCE_GROUPS, Target
 from plant_sim.params import load_truck
-
-# The engineering reading of a miss, shown under the targets table when that target is
-# missed (the computed diagnosis names the worst situation; this says why and what would
-# close the gap). Keep these honest and short; they are reviewed with every regeneration.
-MISS_NOTES: dict[str, str] = {}
 
 
 def _rel(path: Path, page: Path) -> str:
@@ -37,7 +33,11 @@ def _bound_section(summary: dict[str, Any], cfg: Any) -> str:
     truck = load_truck("default_40t")
     ti = TwoInertia.from_truck(truck, 10)
     b_full = two_inertia_bound(truck, 10, direction=1)
-    b_400 = two_inertia_bound(truck, 10, direction=1, clutch_torque_nm=400.0)
+    from ecu.params import load_params
+
+    law = load_params().observer_controller
+    cap = law.max_crossing_torque_nm
+    b_cap = two_inertia_bound(truck, 10, direction=1, clutch_torque_nm=cap)
     n_fd = truck.final_drive.ratio
     rows = []
     for c in CONTROLLERS:
@@ -53,7 +53,7 @@ def _bound_section(summary: dict[str, Any], cfg: Any) -> str:
                 f"{reb.get('rebounds', 0)} in {reb.get('manoeuvres', 0)} manoeuvres",
             ]
         )
-    lo, hi = b_400.impact_speed_range()
+    lo, hi = b_cap.impact_speed_range()
     alpha, c_max = truck.final_drive.backlash_half_gap_rad, truck.clutch.max_torque_nm
     img = _rel(cfg.img_dir / "bound.png", cfg.page)
     return f"""## The physical bound: least crossing time for a given impact speed
@@ -91,10 +91,11 @@ J1 = {ti.upstream_inertia_kgm2:.1f} kg m² and J2 = {ti.vehicle_inertia_kgm2:.0f
 at the wheel; D = 2 × {alpha:g} rad = {2 * alpha:g} rad at the pinion.
 In the pinion frame (the plant's truth frame, accelerations × n_fd = {n_fd}):
 a1 = {b_full.push_accel_rad_s2:.0f} rad/s² at the clutch's full {c_max:.0f} Nm,
-{b_400.push_accel_rad_s2:.0f} rad/s² at the observer law's 400 Nm crossing cap;
+{b_cap.push_accel_rad_s2:.0f} rad/s² at the observer law's {cap:.0f} Nm crossing cap
+(ecu/data/ecu_default.toml; its minimum crossing torque {law.min_torque_nm:.0f} Nm);
 a0 = {b_full.drift_accel_rad_s2:.3f} rad/s² (rolling resistance at standstill, flat road).
-At 400 Nm the reachable impact speeds are {lo:.2f}..{hi:.2f} rad/s; a 1 rad/s impact takes
-at least {1e3 * b_400.min_time_s(1.0):.1f} ms (full capacity: {1e3 * b_full.min_time_s(1.0):.1f} ms)
+At {cap:.0f} Nm the reachable impact speeds are {lo:.2f}..{hi:.2f} rad/s; a 1 rad/s impact takes
+at least {1e3 * b_cap.min_time_s(1.0):.1f} ms (full capacity: {1e3 * b_full.min_time_s(1.0):.1f} ms)
 — the bound is dominated by D/v at soft impacts.
 
 What the bound leaves out, so read it as the rigid two-inertia limit: the gearbox
@@ -120,19 +121,23 @@ Time in the gap / bound at full clutch capacity, over the suite's commanded cros
 """
 
 
-def _targets_section(tgs: Sequence[Target]) -> str:
+def _targets_section(
+    tgs: Sequence[Target], suite: Sequence[RunResult], figures: Sequence[Figure]
+) -> str:
+    from hil.bench.readings import reading
+
     rows = [[t.target, t.source, t.measured, _met(t.met), t.diagnosis or ""] for t in tgs]
     out = "## Targets and measured values\n\n"
     out += markdown_table(["target", "from", "measured", "", "diagnosis"], rows, "lllll")
-    notes = [(t, MISS_NOTES.get(t.key)) for t in tgs if t.met is False]
+    notes = [(t, reading(t, suite, figures)) for t in tgs if t.met is False]
     if notes:
         out += "\n\n### Why the misses\n\n"
         for t, note in notes:
-            reading = note or (
-                "No engineering reading recorded for this miss yet; the measured value and "
-                "the worst situation are above."
+            text = note or (
+                "No reading computed for this miss; the measured value and the worst "
+                "situation are in the table."
             )
-            out += f"- **{t.target}** — {t.measured}. {reading}\n"
+            out += f"- **{t.target}** — {t.measured}. {text}\n"
     return out + "\n"
 
 
@@ -145,6 +150,7 @@ def _system_section(figures: Sequence[Figure]) -> str:
                 vals.append(f"{k} = {v:.3g}")
             elif v is not None:
                 vals.append(f"{k} = {v}")
+        vals += [f"*{n}*" for n in f.notes]
         rows.append(
             [
                 f.name,
@@ -154,9 +160,14 @@ def _system_section(figures: Sequence[Figure]) -> str:
                 f.source,
             ]
         )
+    try:
+        one, five, _ = os.getloadavg()
+        load = f" Load average when the page was written: {one:.1f} (1 min), {five:.1f} (5 min)."
+    except OSError:
+        load = ""
     return (
         "## System figures\n\nMeasured on this machine during the bench (reported, never "
-        "asserted in tests: these machines are noisy).\n\n"
+        f"asserted in tests: these machines are noisy), {os.cpu_count()} cores.{load}\n\n"
         + markdown_table(["figure", "value", "target", "", "source"], rows, "lllll")
         + "\n"
     )
@@ -369,7 +380,7 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
 """
     return (
         header
-        + _targets_section(targets)
+        + _targets_section(targets, suite, figures)
         + "\n"
         + _bound_section(summary, cfg)
         + "\n"

@@ -207,7 +207,9 @@ def plot_traces(
     """Thesis-style panels, one column per run: speeds, shaft torque, position and size,
     clutch torque, modes."""
     n = len(runs)
-    fig, ax = plt.subplots(5, n, figsize=(5.2 * n, 13), sharex=True, sharey="row", squeeze=False)
+    fig, ax = plt.subplots(
+        5, n, figsize=(max(11.0, 5.2 * n), 13), sharex=True, sharey="row", squeeze=False
+    )
     for j, run in enumerate(runs):
         tr, e = run.trace, run.ecu
         t = tr["t_s"]

@@ -97,16 +97,27 @@ def _demand_changes(run: ClosedLoopRun) -> list[float]:
     return [float(t[k]) for k in np.flatnonzero(d[1:] != d[:-1]) + 1]
 
 
+PHASES = {1: "crossing_phase_s", 2: "handback_phase_s", 3: "slow_ramp_s", 4: "fast_ramp_s"}
+"""Time the controller spent in each non-contact phase (ecu.controllers.Phase), per manoeuvre."""
+
+
+def _with_phases(metrics: dict[str, float], run: ClosedLoopRun) -> dict[str, float]:
+    phase = run.ecu["ecu_phase"]
+    for value, key in PHASES.items():
+        metrics[key] = float(np.count_nonzero(phase == value)) * run.ecu_period_s
+    return metrics
+
+
 def _manoeuvres(run: ClosedLoopRun, case: Case) -> list[dict[str, float]]:
     if not case.manoeuvre.bundled:
-        return [manoeuvre_metrics(run).as_dict()]
+        return [_with_phases(manoeuvre_metrics(run).as_dict(), run)]
     out = []
     for t_change in _demand_changes(run):
         end = t_change + REVERSAL_WINDOW_S + 0.5
         if end > float(run.trace["t_s"][-1]):
             break
         sub = _slice(run, t_change - 0.5, end)
-        out.append(manoeuvre_metrics(sub, window_s=REVERSAL_WINDOW_S).as_dict())
+        out.append(_with_phases(manoeuvre_metrics(sub, window_s=REVERSAL_WINDOW_S).as_dict(), sub))
     return out
 
 

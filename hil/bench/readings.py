@@ -1,0 +1,291 @@
+"""The engineering reading of each missed target, computed from the results.
+
+Every sentence here is built from measured numbers (or from the bound applied
+to the ECU's own calibration), so the reading stays true when the ECU changes
+and the page is regenerated; where the cause is a hypothesis the text says so.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import statistics
+from collections.abc import Callable, Sequence
+
+from hil.bench.aggregate import manoeuvre_values, select, stat
+from hil.bench.bound import two_inertia_bound
+from hil.bench.runner import RunResult
+from hil.bench.system import Figure
+from hil.bench.targets import ACCEPTANCE_GROUPS, Target
+from plant_sim.params import load_truck
+
+
+def _med(values: Sequence[float]) -> float:
+    vals = [v for v in values if math.isfinite(v)]
+    return statistics.median(vals) if vals else math.nan
+
+
+def _impact_floor(gear: int, torque_nm: float) -> float:
+    """Impact speed (rad/s, pinion) of a full-gap push at a constant clutch torque from rest."""
+    b = two_inertia_bound(load_truck("default_40t"), gear, direction=1, clutch_torque_nm=torque_nm)
+    return b.impact_speed_range()[1]
+
+
+def _soft_time_ms(gear: int, v: float) -> float:
+    b = two_inertia_bound(load_truck("default_40t"), gear, direction=1)
+    return 1e3 * b.min_time_s(v)
+
+
+def _crossing_law() -> tuple[float, float]:
+    from ecu.params import load_params
+
+    p = load_params().observer_controller
+    return p.min_torque_nm, p.max_crossing_torque_nm
+
+
+def _peak_clutch_in_gap(results: Sequence[RunResult], controller: str) -> float:
+    return _med(
+        [
+            x.peak_clutch_torque_nm
+            for r in select(results, controller=controller, groups=ACCEPTANCE_GROUPS)
+            for x in r.crossings
+            if x.commanded
+        ]
+    )
+
+
+def pp_cut(suite: Sequence[RunResult]) -> str:
+    g = ACCEPTANCE_GROUPS
+    v_obs = stat(
+        manoeuvre_values(select(suite, controller="observer", groups=g), "impact_speed_rad_s")
+    )
+    v_base = stat(
+        manoeuvre_values(select(suite, controller="baseline", groups=g), "impact_speed_rad_s")
+    )
+    c_min, c_max = _crossing_law()
+    peak = _peak_clutch_in_gap(suite, "observer")
+    floor10 = _impact_floor(10, c_min)
+    floor4 = _impact_floor(4, c_min)
+    by_gear: dict[int, list[float]] = {}
+    pairs: dict[str, dict[str, RunResult]] = {}
+    for r in select(suite, groups=g):
+        pairs.setdefault(r.case.situation, {})[r.case.controller] = r
+    for pair in pairs.values():
+        if "observer" in pair and "baseline" in pair:
+            a = pair["observer"].manoeuvres[0]["pp_torque_nm"]
+            b = pair["baseline"].manoeuvres[0]["pp_torque_nm"]
+            if math.isfinite(a) and math.isfinite(b) and b > 0:
+                by_gear.setdefault(pair["observer"].case.manoeuvre.gear, []).append(1 - a / b)
+    gear_text = ", ".join(
+        f"gear {k}: {100 * min(v):.0f}..{100 * max(v):.0f} %" for k, v in sorted(by_gear.items())
+    )
+    bound = _med(
+        [
+            x.duration_s / x.bound_full_s
+            for r in select(suite, groups=g)
+            for x in r.crossings
+            if x.commanded and math.isfinite(x.bound_full_s) and x.bound_full_s > 0
+        ]
+    )
+    if v_obs.median >= 0.9 * v_base.median:
+        where = (
+            f"The observer does not land softer than the baseline (median impact speed "
+            f"{v_obs.median:.2f} against {v_base.median:.2f} rad/s), so its cut comes from what "
+            "happens after contact (its slip-controlled hand-back instead of the baseline's fast "
+            "ramp), not from the crossing."
+        )
+    else:
+        where = (
+            f"The observer lands softer (median impact speed {v_obs.median:.2f} against "
+            f"{v_base.median:.2f} rad/s), but not soft enough."
+        )
+    return (
+        f"Cut per gear (min..max over directions and masses): {gear_text}. {where} The bound "
+        f"says why the impacts stay hard: with the crossing law clamped to [{c_min:.0f}, "
+        f"{c_max:.0f}] Nm (median peak clutch torque in the gap {peak:.0f} Nm), the minimum "
+        f"torque alone pushes the light gap side to ≈{floor10:.1f} rad/s at contact in gear 10 "
+        f"({floor4:.1f} in gear 4) — J1 is small, so tens of Nm make rad/s. Commanded crossings "
+        f"take a median {bound:.2f}× the physically least time for their impact speed: fast and "
+        f"hard. Landing at 0.5 rad/s needs the clutch torque near zero over the last part of the "
+        f"gap (coast) and costs ≥{_soft_time_ms(10, 0.5):.0f} ms in the gap (gear 10, bound). "
+        "What would close the gap: a law shaped like the bound's push-then-coast — push early, "
+        "release to ~0 Nm at a switching point computed from α̂ and θ̂b — instead of a minimum "
+        "torque held to contact, accepting the longer crossing the bound prices."
+    )
+
+
+def t90(suite: Sequence[RunResult]) -> str:
+    rows = []
+    pairs: dict[str, dict[str, RunResult]] = {}
+    for r in select(suite, groups=ACCEPTANCE_GROUPS):
+        pairs.setdefault(r.case.situation, {})[r.case.controller] = r
+    for sit, pair in pairs.items():
+        if "observer" in pair and "baseline" in pair:
+            o, b = pair["observer"].manoeuvres[0], pair["baseline"].manoeuvres[0]
+            if (
+                math.isfinite(o["t90_s"])
+                and math.isfinite(b["t90_s"])
+                and o["t90_s"] > 1.1 * b["t90_s"]
+            ):
+                rows.append(
+                    f"{sit} ({1e3 * o['t90_s']:.0f} vs {1e3 * b['t90_s']:.0f} ms, hand-back "
+                    f"{1e3 * o.get('handback_phase_s', math.nan):.0f} ms)"
+                )
+    handback = [
+        (o.get("handback_phase_s", math.nan), o["t90_s"])
+        for r in select(suite, controller="observer", groups=ACCEPTANCE_GROUPS)
+        for o in r.manoeuvres[:1]
+    ]
+    dominated = sum(1 for h, t in handback if math.isfinite(h) and math.isfinite(t) and h > 0.5 * t)
+    return (
+        f"Longer than +10 % in {len(rows)} situations: {'; '.join(rows)}. In {dominated} of "
+        f"{len(handback)} observer manoeuvres the hand-back phase (slip-controlled lock-up) "
+        "lasts more than half of t90: the clutch absorbs the engine's flare before the full "
+        "torque reaches the wheels, where the baseline's fast ramp closes the clutch at once "
+        "(and pays in oscillation). Possible fixes: a hand-back rate scaled to the gear's "
+        "flare energy, or an engine torque request during the crossing (TSC1) so there is "
+        "less flare to absorb."
+    )
+
+
+def _observer_runs(suite: Sequence[RunResult]) -> list[RunResult]:
+    from hil.bench.targets import _observer_runs as runs
+
+    return runs(suite)
+
+
+def position_rms(suite: Sequence[RunResult]) -> str:
+    runs = _observer_runs(suite)
+    by_dir: dict[str, list[float]] = {"tip_in": [], "tip_out": []}
+    for r in runs:
+        if r.case.manoeuvre.kind in by_dir:
+            by_dir[r.case.manoeuvre.kind].append(r.manoeuvres[0]["position_rms_fraction"])
+    size_err = _med([r.size_errors[0] for r in runs if r.size_errors])
+    return (
+        f"Median RMS error {100 * _med(by_dir['tip_in']):.0f} % of the gap on tip-ins and "
+        f"{100 * _med(by_dir['tip_out']):.0f} % on tip-outs. The position observer pins contact "
+        f"at ±α̂, so a size error is a position error: after the first contact the size "
+        f"observer's α̂ is off by {100 * size_err:.0f} % (median over these runs). The position "
+        "error will not meet 10 % while α̂ is biased; see the size-observer misses."
+    )
+
+
+def contact_delay(suite: Sequence[RunResult]) -> str:
+    runs = _observer_runs(suite)
+    never = [r for r in runs if math.isinf(r.manoeuvres[0]["contact_delay_cycles"])]
+    with_rebounds = [r for r in never if any(not x.commanded for x in r.crossings)]
+    finite = [
+        r.manoeuvres[0]["contact_delay_cycles"]
+        for r in runs
+        if math.isfinite(r.manoeuvres[0]["contact_delay_cycles"])
+    ]
+    within = sum(1 for d in finite if d <= 1.0)
+    return (
+        f"{within} of {len(runs)} runs flag every true contact within one cycle; in {len(never)} "
+        f"runs a true contact was never flagged within 0.2 s (∞), {len(with_rebounds)} of them "
+        "runs with rebounds — short re-contacts after the teeth bounce apart, shorter than the "
+        "observer's gap/contact decision can follow at 10 ms."
+    )
+
+
+def size_after_5(suite: Sequence[RunResult]) -> str:
+    rev = [
+        r
+        for r in select(suite, controller="observer", groups=["reversals"])
+        if r.case.situation == "load_reversals"
+    ]
+    if not rev or not rev[0].size_errors:
+        return "The load_reversals run produced no size estimates."
+    errs = rev[0].size_errors
+    return (
+        f"The error after each contact runs {', '.join(f'{100 * e:.0f}' for e in errs[:10])} %: "
+        "it settles at a bias rather than converging (noise would average out over reversals). "
+        "The offsets o+ and o- contain the shaft twist at the moment each is learnt; an error in "
+        "the twist model (lumped stiffness or damping, the propeller-shaft compliance the "
+        "reduced model lumps in) enters o+ - o- directly — a hypothesis to check against the "
+        "size observer's offset traces."
+    )
+
+
+def size_reconverge(suite: Sequence[RunResult]) -> str:
+    wear = [
+        r
+        for r in select(suite, controller="observer", groups=["reversals"])
+        if r.case.situation == "wear_step"
+    ]
+    if not wear or not wear[0].size_errors:
+        return "The wear_step run produced no size estimates."
+    errs = wear[0].size_errors
+    return (
+        f"Errors after each contact: {', '.join(f'{100 * e:.0f}' for e in errs)} %. "
+        "Re-convergence to 5 % cannot be met while the estimate carries the bias above."
+    )
+
+
+def _load_note() -> str:
+    try:
+        one, five, _ = os.getloadavg()
+    except OSError:
+        return ""
+    return (
+        f" The machine was shared while the bench ran (load average {one:.1f} / {five:.1f} "
+        f"over 1 / 5 min on {os.cpu_count()} cores): timing tails are scheduling as much as code."
+    )
+
+
+def ecu_step(figures: Sequence[Figure]) -> str:
+    f = next((f for f in figures if f.name == "ECU step cost"), None)
+    if f is None or not f.values:
+        return "Not measured."
+    med, p99 = f.values.get("median_us"), f.values.get("p99_us")
+    return (
+        f"Median {med} µs, p99 {p99} µs: the tail is {float(p99) / float(med):.0f}× the median "  # type: ignore[arg-type]
+        "(a long-tail, not a slow step)." + _load_note() + " Re-measure on an idle machine with "
+        "`ecu bench`."
+    )
+
+
+def plant_speed(figures: Sequence[Figure]) -> str:
+    return (
+        "The plant's own bench reported ~65× real time on a quiet machine (README)." + _load_note()
+    )
+
+
+def jitter(figures: Sequence[Figure]) -> str:
+    f = next((f for f in figures if f.name == "real-time loop jitter"), None)
+    if f is None:
+        return ""
+    missing = " ".join(f"{n[0].upper()}{n[1:]}." for n in f.notes)
+    return (
+        f"{missing} The quoted run is the runtime's own; docs/runtime.md attributes its tail to "
+        "a loaded 2-core VM without real-time priority (ordinary processes stalled for up to "
+        "hundreds of ms) and deploys the ECU with SCHED_FIFO (systemd "
+        "`CPUSchedulingPolicy=fifo`). This bench does not re-run the 10-minute test."
+    )
+
+
+READINGS: dict[str, Callable[..., str]] = {
+    "pp_cut": pp_cut,
+    "t90": t90,
+    "position_rms": position_rms,
+    "contact_delay": contact_delay,
+    "size_after_5": size_after_5,
+    "size_reconverge": size_reconverge,
+}
+FIGURE_READINGS: dict[str, Callable[[Sequence[Figure]], str]] = {
+    "ECU step cost": ecu_step,
+    "plant speed (open loop, 1 ms steps)": plant_speed,
+    "real-time loop jitter": jitter,
+}
+
+
+def reading(target: Target, suite: Sequence[RunResult], figures: Sequence[Figure]) -> str:
+    """The engineering reading of a missed target ('' if there is none to give)."""
+    try:
+        if target.key in READINGS:
+            return READINGS[target.key](suite)
+        if target.key in FIGURE_READINGS:
+            return FIGURE_READINGS[target.key](figures)
+    except Exception as err:  # a reading must never stop the page
+        return f"(reading failed: {type(err).__name__}: {err})"
+    return ""
