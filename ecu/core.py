@@ -18,7 +18,7 @@ from ecu.controllers import (
 )
 from ecu.evaluation import Evaluation
 from ecu.limits import clip, rate_limit
-from ecu.model import TWIST, shared_driveline
+from ecu.model import shared_driveline
 from ecu.params import EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
@@ -39,8 +39,6 @@ _OBSERVER_SIGNALS = (
     "demand_torque_nm",
     "gear",
 )
-_LOCKED_SLIP_RAD_S = 1.5  # |engine - input shaft speed| below this: clutch locked
-_SLIP_CAPACITY_MARGIN = 1.05
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
 
 
@@ -95,10 +93,9 @@ class Ecu:
         self._mode = ControllerMode.PASS_THROUGH
         self._last_cycle: int | None = None
         self._request_nm = d.max_clutch_torque_nm
-        self._prev_source_nm = math.nan
         self._prev_capacity_nm = d.max_clutch_torque_nm
         self._observers_running = False
-        self._clutch_locked = True
+        self._prev_engine_nm = 0.0
         self._prev_rel_speed = 0.0
         self._nominal_half_gap_wheel = d.fd_half_gap_rad / d.final_drive_ratio
         self._sn = params.sensors
@@ -217,43 +214,42 @@ class Ecu:
         v = self.monitor.values
         n_gb = self._gear_ratio()
         n_fd = self.params.driveline.final_drive_ratio
+        n_tot = n_gb * n_fd
         w1 = v["output_shaft_speed_rad_s"] / n_fd
         w1_var = (self._sn.output_shaft_speed_noise_rad_s / n_fd) ** 2
         w2, w2_var = self._wheel()
-        slip = v["engine_speed_rad_s"] - n_gb * v["output_shaft_speed_rad_s"]
+        w_e = v["engine_speed_rad_s"]
         engine = v["engine_torque_nm"]
         cap = 0.5 * (capacity_nm + self._prev_capacity_nm)
-        # clutch state: slip alone cannot tell a slipping clutch from a gearbox-gap crossing
-        # (no input-shaft speed), so a locked clutch only starts slipping when the estimated
-        # capacity no longer covers the engine torque
-        if self._clutch_locked:
-            if abs(slip) > _LOCKED_SLIP_RAD_S and cap < abs(engine) * _SLIP_CAPACITY_MARGIN:
-                self._clutch_locked = False
-        elif abs(slip) < _LOCKED_SLIP_RAD_S:
-            self._clutch_locked = True
-        self._prev_rel_speed = 0.0
-        locked = self._clutch_locked
-        if locked:
-            # a locked clutch with the engine moving against the output shaft: gearbox gap open
-            source = 0.0 if abs(slip) > _LOCKED_SLIP_RAD_S else engine
-        else:
-            source = math.copysign(cap, slip)
         alpha = self._half_gap_wheel_rad()
         mass = self._mass_kg()
         if not self._observers_running:
             side = 1 if engine >= 0.0 else -1
-            self.position.initialise(w1, w2, side, alpha)
+            self.position.initialise(w1, w2, w_e / n_tot, side, alpha)
             if self.size.initialised:
                 self.size.resync(w1, w2, side)
             else:
                 self.size.initialise(w1, w2, side, alpha)
             self._observers_running = True
-            self._prev_source_nm = source
+            self._prev_engine_nm = engine
             self._prev_rel_speed = w1 - w2
-        u = 0.5 * (source + self._prev_source_nm)
-        self._prev_source_nm = source
-        self.position.step(w1, w2, w1_var, w2_var, u, locked, n_gb, mass, alpha)
-        twist = float(self.position.ekf.kf.x[TWIST]) if self.position.mode != GAP else 0.0
+        self.position.step(
+            w1,
+            w2,
+            w1_var,
+            w2_var,
+            w_e,
+            self._sn.engine_speed_noise_rad_s**2,
+            0.5 * (engine + self._prev_engine_nm),
+            cap,
+            n_gb,
+            mass,
+            alpha,
+        )
+        self._prev_engine_nm = engine
+        source = self.position.source_torque_nm
+        locked = self.position.locked
+        twist = self.position.twist_rad if self.position.mode != GAP else 0.0
         rel = w1 - w2
         increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
         self._prev_rel_speed = rel
@@ -262,7 +258,7 @@ class Ecu:
             w2,
             w1_var,
             w2_var,
-            u,
+            source,
             locked,
             n_gb,
             mass,

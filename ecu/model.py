@@ -45,6 +45,12 @@ ANGLE: Final = 3
 LOAD: Final = 4
 N_CORE: Final = 5
 
+# gearbox-aware extension (position observer): upstream side and the gearbox gap
+WU: Final = 5  # gearbox input side speed (engine too when locked) / (n_gb n_fd)
+GB_ANGLE: Final = 6  # gearbox gap position / n_fd (wheel frame)
+GB_TWIST: Final = 7  # gearbox mesh twist / n_fd (wheel frame)
+N_FULL: Final = 8
+
 _MASS_BUCKET_KG: Final = 250.0  # mass estimates are rounded to this before building matrices
 
 
@@ -58,6 +64,9 @@ class ReducedDriveline:
         self.k = nominal.lumped_stiffness_nm_per_rad
         self.c = nominal.lumped_damping_nms_per_rad
         self._cache: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
+        self._full_cache: dict[
+            tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]
+        ] = {}
 
     def upstream_inertia_kgm2(self, gear_ratio: float, locked: bool) -> float:
         """J1 at the wheel: output side, gearbox input side, engine if the clutch is locked."""
@@ -106,6 +115,72 @@ class ReducedDriveline:
         self._cache[key] = (phi, gamma)
         return phi, gamma
 
+    def full_matrices(
+        self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """(Φ, Γ) of the gearbox-aware model (8 states) of one mode, cached.
+
+        Three inertias in the wheel frame: upstream (gearbox input side, plus the
+        engine when the clutch is locked) -- gearbox mesh and gap -- output side
+        (output shaft, pinion) -- lumped shaft and final-drive gap -- wheels.
+        State 3 is the final-drive gap position.
+        """
+        mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
+        key = (gear_ratio, locked, fd_gap, gb_gap, mass)
+        hit = self._full_cache.get(key)
+        if hit is not None:
+            return hit
+        nom = self.nominal
+        n_fd = self.n_fd
+        n_tot = gear_ratio * n_fd
+        j_u = (nom.gearbox_input_inertia_kgm2 + (nom.engine_inertia_kgm2 if locked else 0.0)) * (
+            n_tot**2
+        )
+        j1 = nom.output_side_inertia_kgm2 * n_fd**2
+        j2 = nom.vehicle_inertia_kgm2(mass)
+        k, c = self.k, self.c
+        kg = nom.gearbox_mesh_stiffness_nm_per_rad * n_fd**2
+        cg = nom.gearbox_mesh_damping_nms_per_rad * n_fd**2
+        a = np.zeros((N_FULL, N_FULL))
+        b = np.zeros((N_FULL, 1))
+        b[WU, 0] = n_tot / j_u
+        a[W2, LOAD] = -1.0 / j2
+        # gearbox mesh torque row Tg = kg sg + cg (ωu - ω1) (zero in the gearbox gap)
+        tg = np.zeros(N_FULL)
+        if not gb_gap:
+            tg[GB_TWIST], tg[WU], tg[W1] = kg, cg, -cg
+            a[GB_TWIST, WU], a[GB_TWIST, W1] = 1.0, -1.0
+        else:
+            a[GB_TWIST, GB_TWIST] = -kg / cg
+            a[GB_ANGLE, WU], a[GB_ANGLE, W1], a[GB_ANGLE, GB_TWIST] = 1.0, -1.0, kg / cg
+        tfd = np.zeros(N_FULL)
+        if not fd_gap:
+            tfd[TWIST], tfd[W1], tfd[W2] = k, c, -c
+            a[TWIST, W1], a[TWIST, W2] = 1.0, -1.0
+        else:
+            a[TWIST, TWIST] = -k / c
+            a[ANGLE, W1], a[ANGLE, W2], a[ANGLE, TWIST] = 1.0, -1.0, k / c
+        a[WU] -= tg / j_u
+        a[W1] += (tg - tfd) / j1
+        a[W2] += tfd / j2
+        aug = np.zeros((N_FULL + 1, N_FULL + 1))
+        aug[:N_FULL, :N_FULL] = a
+        aug[:N_FULL, N_FULL:] = b
+        e = expm(aug * self.period_s)
+        out = (
+            np.ascontiguousarray(e[:N_FULL, :N_FULL]),
+            np.ascontiguousarray(e[:N_FULL, N_FULL:]),
+        )
+        self._full_cache[key] = out
+        return out
+
+    def mesh_torque_nm(self, x: FloatArray) -> float:
+        """Gearbox mesh torque in contact, wheel frame."""
+        nom = self.nominal
+        kg = nom.gearbox_mesh_stiffness_nm_per_rad * self.n_fd**2
+        cg = nom.gearbox_mesh_damping_nms_per_rad * self.n_fd**2
+        return float(kg * x[GB_TWIST] + cg * (x[WU] - x[W1]))
+
     def prewarm(self, gear_ratios: tuple[float, ...], mass_kg: float) -> None:
         """Build every mode's matrices for these gears now, not inside a control step."""
         for ratio in gear_ratios:
@@ -113,6 +188,7 @@ class ReducedDriveline:
                 for in_gap in (False, True):
                     for angle_is_gap in (False, True):
                         self.matrices(ratio, locked, in_gap, angle_is_gap, mass_kg)
+                        self.full_matrices(ratio, locked, in_gap, angle_is_gap, mass_kg)
 
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""

@@ -59,6 +59,9 @@ class DrivelineNominal:
     driveshaft_stiffness_nm_per_rad: float = 1.82e5
     driveshaft_damping_nms_per_rad: float = 1500.0
     fd_half_gap_rad: float = 0.02  # at the pinion
+    gb_half_gap_rad: float = 0.01  # at the gearbox output shaft
+    gearbox_mesh_stiffness_nm_per_rad: float = 5.0e6  # at the output shaft
+    gearbox_mesh_damping_nms_per_rad: float = 150.0  # at the output shaft
     max_clutch_torque_nm: float = 3600.0
     clutch_actuator_lag_s: float = 0.03
     clutch_dead_time_s: float = 0.01
@@ -120,13 +123,17 @@ class PositionObserverParams:
     twist_process_noise_rad: float = 2.0e-5  # per cycle
     gap_process_noise_rad: float = 2.0e-5  # per cycle, in the gap
     gap_speed_process_noise_rad_s: float = 0.3  # per cycle on ω1 in the gap (gearbox gap, clutch)
+    gap_input_weight: float = 0.0  # share of the modelled input torque trusted in the gap
     load_process_noise_nm: float = 50.0  # per cycle, random-walk load torque
-    open_torque_nm: float = 150.0  # |contact torque| at the wheel beyond which the gap opens
+    open_torque_nm: float = 40.0  # |contact torque| at the wheel beyond which the gap opens
+    gb_open_torque_nm: float = 100.0  # the same for the gearbox mesh (wheel frame)
+    engine_speed_as_measurement: bool = True  # locked clutch: engine speed measures ω_u
     detect_contact_by_likelihood: bool = True
+    detect_gap_by_likelihood: bool = False  # the mirror test for the gap opening (off: see docs)
     likelihood_margin: float = 4.0  # NIS(gap) - NIS(contact) above this = contact
 
     def __post_init__(self) -> None:
-        _check_all(self, "position_observer")
+        _check_all(self, "position_observer", ("gap_input_weight",))
 
 
 @dataclass(frozen=True)

@@ -1,27 +1,53 @@
 """Backlash position observer: switching EKF on the final-drive gap (docs/observer-model.md).
 
-Modes: CONTACT_POS (+α), CONTACT_NEG (-α), GAP. Switching conditions:
+The filter runs on the gearbox-aware reduced model (three inertias: gearbox
+input side with the engine when the clutch is locked, output side, wheels;
+gearbox mesh with its gap; lumped shaft with the final-drive gap). It
+estimates the final-drive gap position (the thesis's product) and, because
+the gearbox gap is crossed in every reversal too, the gearbox gap position.
 
-* contact σ -> GAP when the estimated lumped shaft torque has turned against
-  the contact, σ·T̂ < -``open_torque_nm`` (the teeth cannot pull);
-* GAP -> contact ±1 when the estimated gap position reaches ±α̂, or (if
-  enabled) when a contact-at-the-near-side hypothesis explains the speed
-  measurements better than the gap model by ``likelihood_margin`` in NIS
-  (catches a contact when α̂ is too large).
+Modes per gap: CONTACT_POS (+α), CONTACT_NEG (-α), GAP. Switching conditions:
 
-Entering contact pins θb = σ·α̂ with (almost) zero variance. α̂ is an input
-every cycle (the size observer's estimate, or the nominal value).
+* contact σ -> GAP when the estimated torque through that joint has turned
+  against the contact, σ·T̂ < -open torque (teeth cannot pull);
+* GAP -> contact ±1 when the estimated gap position reaches ±α, or, for the
+  final drive (if enabled), when "touched the near side during the last
+  cycle" explains the speed measurements better than "still in the gap" by
+  ``likelihood_margin`` in NIS (catches contact when α̂ is too large).
+
+Entering contact pins the position at σ·α with (almost) zero variance. The
+final-drive α̂ is an input every cycle (size observer or nominal); the
+gearbox α is nominal.
+
+Clutch state: locked -> slipping when the clutch torque the locked model
+needs exceeds the estimated capacity; slipping -> locked when the engine
+speed meets the estimated input-shaft speed. Locked: the engine torque
+drives the upstream inertia (engine included) and the engine speed is a
+measurement of it; slipping: the clutch transmits ±capacity.
 Positions are reported at the pinion (× n_fd), like the plant's truth.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 import numpy as np
 
 from ecu.kalman import GuardedEkf
-from ecu.model import ANGLE, LOAD, N_CORE, TWIST, W1, W2, FloatArray, ReducedDriveline
+from ecu.model import (
+    ANGLE,
+    GB_ANGLE,
+    GB_TWIST,
+    LOAD,
+    N_FULL,
+    TWIST,
+    W1,
+    W2,
+    WU,
+    FloatArray,
+    ReducedDriveline,
+)
 from ecu.params import EcuParams
 
 CONTACT_POS: Final = 1
@@ -30,54 +56,77 @@ GAP: Final = 0
 
 _PINNED_VAR_RAD2: Final = 1.0e-12
 _NEAR_CONTACT_FRACTION: Final = 0.6  # likelihood test only in the last 40 % of the travel
+_LOCK_SLIP_RAD_S: Final = 1.5  # engine vs input shaft speed below this: the clutch locks
+_UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
+
+
+def _nis2(y: FloatArray, s: FloatArray) -> float:
+    """yᵀ S⁻¹ y for a 2-vector (closed form)."""
+    a, b, c, d = float(s[0, 0]), float(s[0, 1]), float(s[1, 0]), float(s[1, 1])
+    det = a * d - b * c
+    if not det > 0.0:
+        return math.inf
+    y0, y1 = float(y[0]), float(y[1])
+    return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / det
 
 
 class BacklashPositionObserver:
-    """Switching EKF estimating the final-drive gap position."""
+    """Switching EKF estimating the final-drive (and gearbox) gap positions."""
 
     def __init__(self, params: EcuParams, model: ReducedDriveline) -> None:
         self.params = params
         self.p = params.position_observer
         self.model = model
         self.n_fd = model.n_fd
-        self.ekf = GuardedEkf(N_CORE, params.guards)
-        self.mode = CONTACT_POS
-        self.contact_event = False  # a gap -> contact switch happened this cycle
-        self._h = np.zeros((2, N_CORE))
-        self._h[0, W1] = 1.0
-        self._h[1, W2] = 1.0
-        self._r = np.zeros((2, 2))
-        self._z = np.zeros(2)
-        self._q_contact = np.zeros((N_CORE, N_CORE))
-        self._q_gap = np.zeros((N_CORE, N_CORE))
+        d = params.driveline
+        self.gb_alpha_wheel = d.gb_half_gap_rad / d.final_drive_ratio
+        self._j_e = d.engine_inertia_kgm2
+        self._j_in = d.gearbox_input_inertia_kgm2
+        self.ekf = GuardedEkf(N_FULL, params.guards)
+        self.mode = CONTACT_POS  # final drive
+        self.gb_mode = CONTACT_POS
+        self.locked = True
+        self.source_torque_nm = 0.0  # gearbox-input torque used over the last cycle
+        self.contact_event = False
         p = self.p
-        for q in (self._q_contact, self._q_gap):
-            q[W1, W1] = q[W2, W2] = p.speed_process_noise_rad_s**2
-            q[TWIST, TWIST] = p.twist_process_noise_rad**2
-            q[LOAD, LOAD] = p.load_process_noise_nm**2
-        self._q_gap[ANGLE, ANGLE] = p.gap_process_noise_rad**2
-        self._q_gap[W1, W1] = p.gap_speed_process_noise_rad_s**2
-        self._q_contact[ANGLE, ANGLE] = _PINNED_VAR_RAD2
-        self._x_alt = np.zeros(N_CORE)
+        self._q = np.zeros((N_FULL, N_FULL))
+        self._q[W1, W1] = self._q[W2, W2] = self._q[WU, WU] = p.speed_process_noise_rad_s**2
+        self._q[TWIST, TWIST] = p.twist_process_noise_rad**2
+        self._q[LOAD, LOAD] = p.load_process_noise_nm**2
+        self._q_diag_gap = p.gap_process_noise_rad**2
+        self._h2 = np.zeros((2, N_FULL))
+        self._h2[0, W1] = self._h2[1, W2] = 1.0
+        self._h3 = np.zeros((3, N_FULL))
+        self._h3[:2] = self._h2
+        self._h3[2, WU] = 1.0
+        self._z2, self._r2 = np.zeros(2), np.zeros((2, 2))
+        self._z3, self._r3 = np.zeros(3), np.zeros((3, 3))
+        self._x_prev = np.zeros(N_FULL)
+        self._p_prev = np.zeros((N_FULL, N_FULL))
+        self._x_keep = np.zeros(N_FULL)
         self._initialised = False
 
     # ------------------------------------------------------------------ api
-    def initialise(self, w1: float, w2: float, torque_sign: int, half_gap_wheel_rad: float) -> None:
-        """Start in contact on the side of the input torque sign, shafts unknown."""
+    def initialise(
+        self, w1: float, w2: float, wu: float, torque_sign: int, half_gap_wheel_rad: float
+    ) -> None:
+        """Start in contact on the side of the input torque sign, clutch locked."""
         side = CONTACT_POS if torque_sign >= 0 else CONTACT_NEG
-        x0 = np.array([w1, w2, 0.0, side * half_gap_wheel_rad, 0.0])
+        x0 = np.zeros(N_FULL)
+        x0[W1], x0[W2], x0[WU] = w1, w2, wu
+        x0[ANGLE] = side * half_gap_wheel_rad
+        x0[GB_ANGLE] = side * self.gb_alpha_wheel
         sn = self.params.sensors
-        p0 = np.diag(
-            [
-                (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0,
-                sn.wheel_speed_noise_rad_s**2 * 4.0,
-                (0.05) ** 2,  # twist: up to ~9 kNm at the wheel
-                _PINNED_VAR_RAD2,
-                (3000.0) ** 2,
-            ]
-        )
+        p0 = np.zeros((N_FULL, N_FULL))
+        p0[W1, W1] = p0[WU, WU] = (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0
+        p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
+        p0[TWIST, TWIST] = 0.05**2  # up to ~9 kNm at the wheel
+        p0[GB_TWIST, GB_TWIST] = 1.0e-4**2
+        p0[ANGLE, ANGLE] = p0[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
+        p0[LOAD, LOAD] = 3000.0**2
         self.ekf.initialise(x0, p0)
-        self.mode = side
+        self.mode = self.gb_mode = side
+        self.locked = True
         self._initialised = True
 
     @property
@@ -90,8 +139,18 @@ class BacklashPositionObserver:
 
     @property
     def position_rad(self) -> float:
-        """Gap position at the pinion, rad, in [-α̂, α̂]."""
+        """Final-drive gap position at the pinion, rad, in [-α̂, α̂]."""
         return float(self.ekf.kf.x[ANGLE]) * self.n_fd
+
+    @property
+    def gb_position_rad(self) -> float:
+        """Gearbox gap position at the output shaft, rad."""
+        return float(self.ekf.kf.x[GB_ANGLE]) * self.n_fd
+
+    @property
+    def twist_rad(self) -> float:
+        """Lumped shaft twist at the wheel (0 when relaxed)."""
+        return float(self.ekf.kf.x[TWIST])
 
     @property
     def shaft_torque_nm(self) -> float:
@@ -106,93 +165,170 @@ class BacklashPositionObserver:
         w2: float,
         w1_var: float,
         w2_var: float,
-        source_torque_nm: float,
-        locked: bool,
+        engine_speed_rad_s: float,
+        engine_var: float,
+        engine_torque_nm: float,
+        capacity_nm: float,
         gear_ratio: float,
         mass_kg: float,
         half_gap_wheel_rad: float,
     ) -> None:
-        """One cycle: predict with the input over the last cycle, update with the speeds."""
+        """One cycle: clutch state, predict over the last cycle, update with the speeds."""
         ekf = self.ekf
         kf = ekf.kf
         self.contact_event = False
+        n_tot = gear_ratio * self.n_fd
         if not ekf.check():
-            self._after_reset(w1, w2, half_gap_wheel_rad)
-        in_gap = self.mode == GAP
-        phi, gamma = self.model.matrices(gear_ratio, locked, in_gap, True, mass_kg)
-        x_prev = kf.x
-        if in_gap and self.p.detect_contact_by_likelihood:
-            self._x_alt[:] = x_prev
-        ekf.predict(phi, gamma, source_torque_nm, self._q_gap if in_gap else self._q_contact)
-        z = self._z
-        z[0], z[1] = w1, w2
-        r = self._r
-        r[0, 0], r[1, 1] = w1_var, w2_var
+            self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
+        self._clutch_state(engine_speed_rad_s, engine_torque_nm, capacity_nm, n_tot)
+        if self.locked:
+            u = engine_torque_nm
+        else:
+            slip = engine_speed_rad_s - float(kf.x[WU]) * n_tot
+            u = math.copysign(capacity_nm, slip)
+        self.source_torque_nm = u
+        fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
+        phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
+        self._x_prev[:] = kf.x  # scratch for the likelihood test
+        self._x_keep[:] = kf.x  # start of the cycle, for a redo
+        np.copyto(self._p_prev, kf.P)
+        q = self._q
+        q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
+        q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
+        ekf.predict(phi, gamma, u, q)
         alpha = half_gap_wheel_rad
-        if in_gap and self.p.detect_contact_by_likelihood:
-            self._likelihood_contact(
-                phi, gamma, gear_ratio, locked, mass_kg, source_torque_nm, alpha
-            )
-        if not ekf.update(z, self._h, r) and not ekf.valid:
-            self._after_reset(w1, w2, alpha)
+        use_engine = self.locked and self.p.engine_speed_as_measurement
+        if self.locked and abs(engine_speed_rad_s - float(kf.x[WU]) * n_tot) > _UNLOCK_SLIP_RAD_S:
+            # the engine runs away from the locked model: the clutch slips (impact, flare)
+            self.locked = False
+            use_engine = False
+        if use_engine:
+            z, r, h = self._z3, self._r3, self._h3
+            z[2] = engine_speed_rad_s / n_tot
+            r[2, 2] = engine_var / n_tot**2
+        else:
+            z, r, h = self._z2, self._r2, self._h2
+        z[0], z[1] = w1, w2
+        r[0, 0], r[1, 1] = w1_var, w2_var
+        if fd_gap and self.p.detect_contact_by_likelihood:
+            self._likelihood_contact(gear_ratio, mass_kg, u, alpha, gb_gap, w1, w2, w1_var, w2_var)
+        # while a gap is open the switching model is expected to be off at the instants
+        # of switching: do not gate those innovations (outliers matter in steady contact)
+        crossing = fd_gap or gb_gap
+        if not ekf.update(z, h, r, gated=not crossing) and not ekf.valid:
+            self._after_reset(w1, w2, engine_speed_rad_s / n_tot, alpha)
             return
+        was_fd, was_gb = self.mode, self.gb_mode
         self._switch(alpha)
+        opened = (was_fd != GAP and self.mode == GAP) or (was_gb != GAP and self.gb_mode == GAP)
+        closed = (was_fd == GAP and self.mode != GAP) or (was_gb == GAP and self.gb_mode != GAP)
+        if opened and not closed:
+            # a gap opened during this cycle: redo the cycle in the new mode, so the
+            # position starts moving now rather than one cycle late
+            kf.x = self._x_keep.copy()
+            kf.P = self._p_prev.copy()
+            fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
+            phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
+            q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
+            q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
+            ekf.predict(phi, gamma, u, q)
+            ekf.update(z, h, r, gated=False)
+            # the redone cycle starts before the opening, so the twist relaxation can push
+            # the position past the side just left: clamp there instead of re-contacting
+            self._switch(alpha, was_fd if fd_gap else GAP, was_gb if gb_gap else GAP)
 
     # ------------------------------------------------------------ internals
-    def _after_reset(self, w1: float, w2: float, alpha: float) -> None:
+    def _clutch_state(self, w_e: float, t_e: float, cap: float, n_tot: float) -> None:
         x = self.ekf.kf.x
-        x[W1], x[W2] = w1, w2
+        if self.locked:
+            # clutch torque the locked pair needs: share of the engine torque that
+            # accelerates the input side plus the mesh reaction (zero in the gearbox gap)
+            t_mesh_in = 0.0 if self.gb_mode == GAP else self.model.mesh_torque_nm(x) / n_tot
+            t_clutch = (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
+            if abs(t_clutch) > cap:
+                self.locked = False
+        elif abs(w_e - float(x[WU]) * n_tot) < _LOCK_SLIP_RAD_S:
+            self.locked = True
+            x[WU] = w_e / n_tot
+
+    def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
+        x = self.ekf.kf.x
+        x[W1], x[W2], x[WU] = w1, w2, wu
         x[ANGLE] = self.mode * alpha if self.mode != GAP else 0.0
+        x[GB_ANGLE] = self.gb_mode * self.gb_alpha_wheel if self.gb_mode != GAP else 0.0
 
     def _likelihood_contact(
         self,
-        _phi: FloatArray,
-        _gamma: FloatArray,
         gear_ratio: float,
-        locked: bool,
         mass_kg: float,
         u: float,
         alpha: float,
+        gb_gap: bool,
+        w1: float,
+        w2: float,
+        w1_var: float,
+        w2_var: float,
     ) -> None:
         """Compare 'still in the gap' with 'touched the near side during the last cycle'."""
         kf = self.ekf.kf
-        x_alt = self._x_alt
+        x_alt = self._x_prev
         side = 1 if x_alt[ANGLE] >= 0.0 else -1
         if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
             return
-        phi_c, gamma_c = self.model.matrices(gear_ratio, locked, False, True, mass_kg)
+        phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
         x_alt[ANGLE] = side * alpha
         xc = phi_c @ x_alt + gamma_c[:, 0] * u
-        pc = kf.P  # the gap prior's covariance is a fair stand-in for both hypotheses
-        s = self._h @ pc @ self._h.T + self._r
-        y_gap = self._z - self._h @ kf.x
-        y_con = self._z - self._h @ xc
-        nis_gap = float(y_gap @ np.linalg.solve(s, y_gap))
-        nis_con = float(y_con @ np.linalg.solve(s, y_con))
-        if nis_gap - nis_con > self.p.likelihood_margin:
+        h = self._h2
+        s = h @ kf.P @ h.T
+        s[0, 0] += w1_var
+        s[1, 1] += w2_var
+        y = self._z2
+        y_gap = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])
+        y_con = np.array([w1 - xc[W1], w2 - xc[W2]])
+        del y
+        if _nis2(y_gap, s) - _nis2(y_con, s) > self.p.likelihood_margin:
             kf.x[:] = xc
             self._enter_contact(side, alpha)
 
-    def _enter_contact(self, side: int, alpha: float) -> None:
+    def _pin(self, index: int, value: float) -> None:
         kf = self.ekf.kf
-        kf.x[ANGLE] = side * alpha
-        kf.P[ANGLE, :] = 0.0
-        kf.P[:, ANGLE] = 0.0
-        kf.P[ANGLE, ANGLE] = _PINNED_VAR_RAD2
+        kf.x[index] = value
+        kf.P[index, :] = 0.0
+        kf.P[:, index] = 0.0
+        kf.P[index, index] = _PINNED_VAR_RAD2
+
+    def _enter_contact(self, side: int, alpha: float) -> None:
+        self._pin(ANGLE, side * alpha)
         self.mode = side
         self.contact_event = True
 
-    def _switch(self, alpha: float) -> None:
+    def _switch(self, alpha: float, fd_left: int = GAP, gb_left: int = GAP) -> None:
+        """Mode changes at the end of a cycle; ``*_left``: a side just left (no re-contact)."""
         x = self.ekf.kf.x
+        a_gb = self.gb_alpha_wheel
+        if gb_left != GAP and gb_left * x[GB_ANGLE] >= a_gb:
+            x[GB_ANGLE] = gb_left * a_gb * (1.0 - 1e-9)
+        if fd_left != GAP and fd_left * x[ANGLE] >= alpha:
+            x[ANGLE] = fd_left * alpha * (1.0 - 1e-9)
+        # gearbox gap
+        if self.gb_mode == GAP:
+            if x[GB_ANGLE] >= a_gb:
+                self._pin(GB_ANGLE, a_gb)
+                self.gb_mode = CONTACT_POS
+            elif x[GB_ANGLE] <= -a_gb:
+                self._pin(GB_ANGLE, -a_gb)
+                self.gb_mode = CONTACT_NEG
+        elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm:
+            self.gb_mode = GAP
+        # final-drive gap
         if self.mode == GAP:
             if x[ANGLE] >= alpha:
                 self._enter_contact(CONTACT_POS, alpha)
             elif x[ANGLE] <= -alpha:
                 self._enter_contact(CONTACT_NEG, alpha)
             return
-        torque = self.model.shaft_torque_nm(x)
-        if self.mode * torque < -self.p.open_torque_nm:
+        if self.mode * self.model.shaft_torque_nm(x) < -self.p.open_torque_nm:
             self.mode = GAP
             return
-        # pinned side follows a changing α̂ (size estimate) while in contact
+        # the pinned side follows a changing α̂ (size estimate) while in contact
         x[ANGLE] = self.mode * alpha
