@@ -35,7 +35,7 @@ def add_subparser(subparsers: Any) -> None:
         ("--quick", {"action": "store_true", "help": "only the quick controller comparison"}),
         ("--json", {"action": "store_true", "help": "end with one JSON object on stdout"}),
         ("--workers", {"type": int, "default": default_workers(), "help": "worker processes"}),
-        ("--monte-carlo", {"type": int, "default": 40, "help": "random trucks (x 3 controllers)"}),
+        ("--monte-carlo", {"type": int, "default": 60, "help": "random trucks (x 3 controllers)"}),
         ("--seed", {"type": int, "default": 2017, "help": "Monte Carlo seed"}),
         ("--no-bus", {"action": "store_true", "help": "skip the lockstep rehearsal timing"}),
         ("--small", {"action": "store_true", "help": "a tiny suite (development only)"}),

@@ -57,7 +57,7 @@ class BenchConfig:
     page: Path = DEFAULT_PAGE
     img_dir: Path = DEFAULT_IMG
     workers: int = 2
-    monte_carlo: int = 40
+    monte_carlo: int = 60
     monte_carlo_seed: int = 2017
     include_bus: bool = True
     small: bool = False  # tiny suite (development): quick_suite, short sweeps, 4 MC trucks

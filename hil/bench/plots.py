@@ -186,17 +186,23 @@ def plot_monte_carlo(results: Sequence[RunResult], path: Path) -> Path:
             b = pair["baseline"].manoeuvres[0]["pp_torque_nm"]
             if math.isfinite(a) and math.isfinite(b) and b > 0:
                 case = pair["observer"].case
-                pts.append((case.tag("mass_t"), case.tag("fd_gap_factor"), a / b))
-    if pts:
-        m, g, ratio = np.array(pts).T
-        sc = ax[1].scatter(m, ratio, c=g, cmap="viridis", s=30)
-        fig.colorbar(sc, ax=ax[1], label="final-drive gap / nominal")
+                pts.append((case.tag("mass_t"), case.tag("gear"), case.manoeuvre.kind, a / b))
+    gears = sorted({p[1] for p in pts})
+    cmap = plt.get_cmap("viridis", max(1, len(gears)))
+    for kind, marker in (("tip_in", "o"), ("tip_out", "v")):
+        for i, g in enumerate(gears):
+            sel = [(m, r) for m, gg, k, r in pts if k == kind and gg == g]
+            if sel:
+                m, ratio = np.array(sel).T
+                ax[1].scatter(
+                    m, ratio, color=cmap(i), marker=marker, s=34, label=f"{kind} gear {g:.0f}"
+                )
     ax[1].axhline(1.0, color="k", lw=1)
     ax[1].axhline(0.4, color="k", lw=1, ls="--", label="-60 % target")
     ax[1].set_xlabel("vehicle mass [t]")
     ax[1].set_ylabel("p-p torque: observer / baseline")
     ax[1].grid(True, alpha=0.3)
-    ax[1].legend(fontsize=8)
+    ax[1].legend(fontsize=7, ncol=2)
     fig.tight_layout()
     return _save(fig, path)
 

@@ -172,20 +172,45 @@ def position_rms(suite: Sequence[RunResult]) -> str:
 
 def contact_delay(suite: Sequence[RunResult]) -> str:
     runs = _observer_runs(suite)
-    never = [r for r in runs if math.isinf(r.manoeuvres[0]["contact_delay_cycles"])]
-    with_rebounds = [r for r in never if any(not x.commanded for x in r.crossings)]
-    finite = [
-        r.manoeuvres[0]["contact_delay_cycles"]
-        for r in runs
-        if math.isfinite(r.manoeuvres[0]["contact_delay_cycles"])
-    ]
-    within = sum(1 for d in finite if d <= 1.0)
-    return (
-        f"{within} of {len(runs)} runs flag every true contact within one cycle; in {len(never)} "
-        f"runs a true contact was never flagged within 0.2 s (∞), {len(with_rebounds)} of them "
-        "runs with rebounds — short re-contacts after the teeth bounce apart, shorter than the "
-        "observer's gap/contact decision can follow at 10 ms."
+    delays = [(r.manoeuvres[0]["contact_delay_cycles"], r) for r in runs]
+    never = [r for d, r in delays if math.isinf(d)]
+    late = sorted(
+        [(d, r) for d, r in delays if math.isfinite(d) and d > 1.0],
+        key=lambda x: -x[0],
     )
+    within = sum(1 for d, _ in delays if math.isfinite(d) and d <= 1.0)
+    text = f"{within} of {len(runs)} runs flag every true contact within one cycle."
+    if late:
+        text += " Late: " + "; ".join(
+            f"{r.case.situation} {d:.1f} cycles"
+            f"{' (run with rebounds)' if any(not x.commanded for x in r.crossings) else ''}"
+            for d, r in late[:4]
+        )
+        text += "."
+    if never:
+        with_rebounds = sum(1 for r in never if any(not x.commanded for x in r.crossings))
+        text += (
+            f" In {len(never)} runs a true contact was never flagged within 0.2 s (∞), "
+            f"{with_rebounds} of them with rebounds."
+        )
+    text += (
+        " The delay counts every true contact, rebounds included: a re-contact after the "
+        "teeth bounce apart can be shorter than the observer's gap/contact decision at 10 ms."
+    )
+    return text
+
+
+def _convention_hint(errors: Sequence[float]) -> str:
+    """α̂ ≈ 2α (or α/2) over most contacts points at a whole-gap / half-gap mix-up."""
+    tail = [e for e in errors[2:] if math.isfinite(e)]
+    if tail and abs(_med(tail) - 1.0) < 0.12:
+        return (
+            f" The estimate sits at ≈{1 + _med(tail):.2f}× the true half-gap: that is what a "
+            "whole-gap estimate compared with a half-gap truth looks like, so check the "
+            "convention of `EcuOutputs.fd_half_gap_estimate_rad` (half-gap at the pinion, "
+            "like the plant's truth) before tuning the filter."
+        )
+    return ""
 
 
 def size_after_5(suite: Sequence[RunResult]) -> str:
@@ -197,11 +222,18 @@ def size_after_5(suite: Sequence[RunResult]) -> str:
     if not rev or not rev[0].size_errors:
         return "The load_reversals run produced no size estimates."
     errs = rev[0].size_errors
-    return (
-        f"The error after each contact runs {', '.join(f'{100 * e:.0f}' for e in errs[:10])} %: "
-        "it settles at a bias rather than converging (noise would average out over reversals). "
-        "The offsets o+ and o- contain the shaft twist at the moment each is learnt; an error in "
-        "the twist model (lumped stiffness or damping, the propeller-shaft compliance the "
+    hint = _convention_hint(errs)
+    text = f"The error after each contact runs {', '.join(f'{100 * e:.0f}' for e in errs[:10])} %"
+    spread = max(errs[2:10]) - min(errs[2:10]) if len(errs) > 3 else math.inf
+    if spread < 0.2:
+        text += ": it settles at a bias rather than converging (noise would average out)."
+    else:
+        text += "."
+    if hint:
+        return text + hint
+    return text + (
+        " The offsets o+ and o- contain the shaft twist at the moment each is learnt; an error "
+        "in the twist model (lumped stiffness or damping, the propeller-shaft compliance the "
         "reduced model lumps in) enters o+ - o- directly — a hypothesis to check against the "
         "size observer's offset traces."
     )
@@ -218,8 +250,8 @@ def size_reconverge(suite: Sequence[RunResult]) -> str:
     errs = wear[0].size_errors
     return (
         f"Errors after each contact: {', '.join(f'{100 * e:.0f}' for e in errs)} %. "
-        "Re-convergence to 5 % cannot be met while the estimate carries the bias above."
-    )
+        "Re-convergence to 5 % cannot be met while the estimate carries the error above."
+    ) + _convention_hint(errs[:10])
 
 
 def _load_note() -> str:
@@ -229,7 +261,8 @@ def _load_note() -> str:
         return ""
     return (
         f" The machine was shared while the bench ran (load average {one:.1f} / {five:.1f} "
-        f"over 1 / 5 min on {os.cpu_count()} cores): timing tails are scheduling as much as code."
+        f"over 1 / 5 min on {os.cpu_count()} cores): timing figures measure the contention as much "
+        "as the code."
     )
 
 
@@ -237,11 +270,19 @@ def ecu_step(figures: Sequence[Figure]) -> str:
     f = next((f for f in figures if f.name == "ECU step cost"), None)
     if f is None or not f.values:
         return "Not measured."
-    med, p99 = f.values.get("median_us"), f.values.get("p99_us")
+    med = float(f.values.get("median_us") or math.nan)  # type: ignore[arg-type]
+    p99 = float(f.values.get("p99_us") or math.nan)  # type: ignore[arg-type]
+    parts = []
+    if med > 100.0:
+        parts.append(f"The median is {100 * (med / 100.0 - 1):.0f} % over the 100 µs target")
+    if p99 > 300.0:
+        parts.append(f"the p99 is {p99 / med:.0f}× the median (a long tail, not a slow step)")
+    text = "; ".join(parts) + "."
     return (
-        f"Median {med} µs, p99 {p99} µs: the tail is {float(p99) / float(med):.0f}× the median "  # type: ignore[arg-type]
-        "(a long-tail, not a slow step)." + _load_note() + " Re-measure on an idle machine with "
-        "`ecu bench`."
+        text[0].upper()
+        + text[1:]
+        + _load_note()
+        + " Re-measure on an idle machine with `ecu bench`."
     )
 
 
