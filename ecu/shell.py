@@ -53,6 +53,9 @@ _MAX_LAG_MS = 25.0
 #: Oracle contact detection on the 1e-5 rad truth resolution (rad at the wheel side).
 _ORACLE_CONTACT_TOLERANCE_RAD = 3e-5
 
+#: Lockstep buffer bound: a cycle carries < 10 frames; a flood without ticks must not grow it.
+_MAX_PENDING_FRAMES = 4096
+
 _DB = load_database()
 _TICK = _DB.message("SimTick")
 _TICK_MASKED_ID = _TICK.frame_id & 0x03FFFFFF
@@ -247,8 +250,14 @@ class EcuShell:
         self.decoder.update_message(msg, time_s)
 
     def buffer(self, msg: can.Message) -> None:
-        """Lockstep: keep a frame until the next SimTick says which cycle it belongs to."""
-        self._pending.append(msg)
+        """Lockstep: keep a frame until the next SimTick says which cycle it belongs to.
+
+        Bounded: without ticks (wrong timing mode, plant gone) the oldest frames go.
+        """
+        pending = self._pending
+        if len(pending) >= _MAX_PENDING_FRAMES:
+            del pending[: _MAX_PENDING_FRAMES // 2]
+        pending.append(msg)
 
     def reset(self) -> None:
         self.decoder = InputDecoder(self._messages, allow_sim_truth=self.oracle is not None)
