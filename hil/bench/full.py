@@ -42,6 +42,8 @@ JSON_KEYS: dict[str, str] = {
     "pp_observer_over_oracle}: {median, worst} of per-situation ratios (acceptance groups)",
     "bound": "{controller: {median, worst, n} of time in the gap / bound at full clutch "
     "capacity over commanded crossings}",
+    "bound_used": "the same against the bound at the peak clutch torque the controller "
+    "transmitted in each crossing (missing: impact speed unreachable with that torque)",
     "rebounds": "{controller: {rebounds, manoeuvres}}: crossings that were not commanded "
     "(teeth bouncing apart after a contact)",
     "targets": "[{key, source, target, measured, met, diagnosis}] for every target on the page",
@@ -107,7 +109,7 @@ def _stat_dict(s: aggregate.Stat) -> dict[str, float | None]:
     def clean(v: float) -> float | None:
         return v if math.isfinite(v) else None
 
-    return {"median": clean(s.median), "worst": clean(s.worst), "n": s.n}
+    return {"median": clean(s.median), "worst": clean(s.worst), "n": s.n, "missing": s.missing}
 
 
 def _per_controller_json(results: list[RunResult], groups: Any) -> dict[str, Any]:
@@ -131,17 +133,23 @@ def is_nominal(r: RunResult) -> bool:
     )
 
 
-def bound_stats(results: list[RunResult]) -> dict[str, aggregate.Stat]:
-    """Per controller: time in the gap / bound at full capacity over commanded crossings."""
+def bound_stats(results: list[RunResult], used: bool = False) -> dict[str, aggregate.Stat]:
+    """Per controller: time in the gap / bound over commanded crossings.
+
+    ``used`` False: the bound at the clutch's full capacity; True: the bound at the peak
+    clutch torque the controller transmitted in that crossing (NaN, counted as missing,
+    when the rigid model cannot reach the impact speed with that torque).
+    """
     out = {}
     for c in ("baseline", "observer", "oracle"):
-        vals = [
-            x.duration_s / x.bound_full_s
-            for r in results
-            if r.case.controller == c
-            for x in r.crossings
-            if x.commanded and math.isfinite(x.bound_full_s) and x.bound_full_s > 0
-        ]
+        vals = []
+        for r in results:
+            if r.case.controller != c:
+                continue
+            for x in r.crossings:
+                b = x.bound_used_s if used else x.bound_full_s
+                if x.commanded:
+                    vals.append(x.duration_s / b if math.isfinite(b) and b > 0 else math.nan)
         out[c] = aggregate.stat(vals)
     return out
 
@@ -261,6 +269,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
             )
         },
         "bound": {c: _stat_dict(s) for c, s in bound_stats(suite_res).items()},
+        "bound_used": {c: _stat_dict(s) for c, s in bound_stats(suite_res, True).items()},
         "rebounds": {
             c: {"rebounds": a, "manoeuvres": b} for c, (a, b) in rebounds(suite_res).items()
         },

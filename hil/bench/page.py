@@ -44,11 +44,14 @@ def _bound_section(summary: dict[str, Any], cfg: Any) -> str:
         s = summary["bound"].get(c, {})
         med, worst, n = s.get("median"), s.get("worst"), s.get("n", 0)
         reb = summary["rebounds"].get(c, {})
+        u = summary["bound_used"].get(c, {})
         rows.append(
             [
                 c,
                 "–" if med is None else f"{med:.2f}",
                 "–" if worst is None else f"{worst:.2f}",
+                "–" if u.get("median") is None else f"{u['median']:.2f}",
+                str(u.get("missing", 0)),
                 str(n),
                 f"{reb.get('rebounds', 0)} in {reb.get('manoeuvres', 0)} manoeuvres",
             ]
@@ -115,9 +118,27 @@ three allowed clutch torques, and the commanded crossings of the nominal tip-in 
 tip-out runs. Right: every commanded crossing of the suite, time in the gap divided by
 its own bound at full clutch capacity (1 = physically fastest for that impact speed).*
 
-Time in the gap / bound at full clutch capacity, over the suite's commanded crossings:
+Time in the gap / bound, over the suite's commanded crossings: against the bound at full
+clutch capacity (the physical limit), and against the bound at the peak clutch torque the
+controller itself transmitted in that crossing (how close to time-optimal it used what it
+used; "unreachable" counts crossings whose impact speed that torque cannot produce on the
+rigid model — their extra closing speed must come from what that model leaves out, the
+shaft unwinding in the gap and the gearbox gap):
 
-{markdown_table(["controller", "median", "worst", "crossings", "rebounds"], rows)}
+{
+        markdown_table(
+            [
+                "controller",
+                "full capacity: median",
+                "worst",
+                "own peak torque: median",
+                "unreachable",
+                "crossings",
+                "rebounds",
+            ],
+            rows,
+        )
+    }
 """
 
 

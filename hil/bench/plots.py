@@ -70,6 +70,7 @@ def plot_bound(
             a.scatter(v, t * 1e3, c=COLOURS[c], marker=MARKERS[c], s=36, label=c, zorder=3)
     a.set_xscale("log")
     a.set_yscale("log")
+    a.set_xlim(0.05, 20.0)
     a.set_xlabel("impact speed across the gap [rad/s at the pinion]")
     a.set_ylabel("time in the gap [ms]")
     a.set_title(f"{truck.name}, gear {gear}: crossings vs the push-then-coast bound", fontsize=10)
