@@ -109,7 +109,7 @@ class Node:
             if line.startswith(f"{self.name}: ready"):
                 self._ready.put(line)
 
-    def wait_ready(self, timeout_s: float = 30.0) -> str:
+    def wait_ready(self, timeout_s: float = 120.0) -> str:
         try:
             return self._ready.get(timeout=timeout_s)
         except queue.Empty:
