@@ -22,13 +22,27 @@ if host_has_socketcan; then
   exec bash "$SG_DIR/guest-ci.sh"
 fi
 
+# Collecting the whole suite under TCG takes minutes (every test module imports
+# numpy/scipy/... emulated), so pick the files with vcan tests here, natively:
+# those pytest collects with -m vcan, plus any test file mentioning vcan (in case
+# one skips at collection time on a host without SocketCAN). pytest -m vcan in
+# the guest still does the selecting; with no file found it collects everything.
+vcan_test_files() {
+  {
+    "$py" -m pytest -m vcan --collect-only -q -p no:cacheprovider 2>/dev/null | sed -n 's/::.*//p' || true
+    grep -rlE --include='test_*.py' --include='*_test.py' 'vcan' tests 2>/dev/null || true
+  } | sort -u
+}
+
 sg_log "host kernel has no SocketCAN: running the vcan checks in the QEMU guest"
+mapfile -t files < <(vcan_test_files)
+sg_log "files with vcan tests: ${files[*]:-none found, the guest collects the whole suite}"
 t0=$(sg_now)
 bash "$SG_DIR/prepare.sh" >/dev/null
 t1=$(sg_now)
 out=$SG_REPO/out/socketcan-guest
 rc=0
-bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-300}" -- bash "$SG_DIR/guest-ci.sh" || rc=$?
+bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-300}" -- bash "$SG_DIR/guest-ci.sh" "${files[@]}" || rc=$?
 t2=$(sg_now)
 guest_t=$(sed 's/^prepare=[^ ]* //' "$out/timings" 2>/dev/null || echo "n/a")
 sg_log "harness timings: prepare=$(sg_elapsed "$t0" "$t1")s $guest_t harness_total=$(sg_elapsed "$t0" "$t2")s"

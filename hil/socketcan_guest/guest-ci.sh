@@ -3,6 +3,9 @@
 # directly on a Linux host that has vcan0 up. Runs every step even when one
 # fails, prints "socketcan-guest: N passed, N failed" and exits non-zero if any failed.
 # Add steps with `step NAME COMMAND...` below (e.g. the lockstep rehearsal).
+# Usage: guest-ci.sh [TEST_PATHS...]: paths limit `pytest -m vcan` to those files
+# (ci.sh passes the files that hold vcan tests: collecting the whole suite under
+# TCG costs minutes); none = the whole suite.
 set -euo pipefail
 repo=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$repo"
@@ -44,7 +47,7 @@ else
   echo "=== socketcan step: selftest skipped: candump (can-utils) not installed"
   notes+=("selftest skipped: no candump")
 fi
-step pytest-vcan vcan_tests
+step pytest-vcan vcan_tests "$@"
 # Next: the lockstep `hil rehearse` on -i socketcan -c vcan0 with candump -L
 # recording, then compare candump's log with the project's own log frame for frame:
 # step rehearsal-vcan0 bash hil/socketcan_guest/rehearse-vcan0.sh "$out/rehearsal"
