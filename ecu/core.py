@@ -96,6 +96,16 @@ class Ecu:
         self._prev_capacity_nm = d.max_clutch_torque_nm
         self._observers_running = False
         self._prev_engine_nm = 0.0
+        self._odometry_rad = 0.0  # θd = θ_os/n_fd - θ_w since the observers (re)started
+        n_fd = d.final_drive_ratio
+        self._odometry_var_per_cycle = (
+            params.period_s**2
+            * 0.5
+            * (
+                (params.sensors.output_shaft_speed_noise_rad_s / n_fd) ** 2
+                + params.sensors.wheel_speed_noise_rad_s**2
+            )
+        )
         self._prev_rel_speed = 0.0
         self._nominal_half_gap_wheel = d.fd_half_gap_rad / d.final_drive_ratio
         self._sn = params.sensors
@@ -233,6 +243,7 @@ class Ecu:
             self._observers_running = True
             self._prev_engine_nm = engine
             self._prev_rel_speed = w1 - w2
+            self._odometry_rad = 0.0
         self.position.step(
             w1,
             w2,
@@ -251,8 +262,14 @@ class Ecu:
         locked = self.position.locked
         twist = self.position.twist_rad if self.position.mode != GAP else 0.0
         rel = w1 - w2
-        increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
+        # odometry of θd = θ_os/n_fd - θ_w from the position observer's model (impacts inside
+        # a cycle alias the 10 ms speed samples: a trapezoid of them is only the fallback)
+        increment = self.position.relative_angle_increment_rad
+        odo_var = self._odometry_var_per_cycle + self.params.size_observer.offset_drift_noise_rad**2
+        if not math.isfinite(increment):
+            increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
         self._prev_rel_speed = rel
+        self._odometry_rad += increment
         self.size.step(
             w1,
             w2,
@@ -265,7 +282,8 @@ class Ecu:
             self.position.mode,
             twist,
             engine,
-            increment,
+            self._odometry_rad,
+            odo_var,
         )
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:

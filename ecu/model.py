@@ -65,7 +65,7 @@ class ReducedDriveline:
         self.c = nominal.lumped_damping_nms_per_rad
         self._cache: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
         self._full_cache: dict[
-            tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]
+            tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
         ] = {}
 
     def upstream_inertia_kgm2(self, gear_ratio: float, locked: bool) -> float:
@@ -116,17 +116,24 @@ class ReducedDriveline:
         return phi, gamma
 
     def full_matrices(
-        self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float
+        self,
+        gear_ratio: float,
+        locked: bool,
+        fd_gap: bool,
+        gb_gap: bool,
+        mass_kg: float,
+        fraction: float = 1.0,
     ) -> tuple[FloatArray, FloatArray]:
         """(Φ, Γ) of the gearbox-aware model (8 states) of one mode, cached.
 
         Three inertias in the wheel frame: upstream (gearbox input side, plus the
         engine when the clutch is locked) -- gearbox mesh and gap -- output side
         (output shaft, pinion) -- lumped shaft and final-drive gap -- wheels.
-        State 3 is the final-drive gap position.
+        State 3 is the final-drive gap position. ``fraction`` of the period
+        (mode switches located inside a cycle) is cached like the full period.
         """
         mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
-        key = (gear_ratio, locked, fd_gap, gb_gap, mass)
+        key = (gear_ratio, locked, fd_gap, gb_gap, mass, fraction)
         hit = self._full_cache.get(key)
         if hit is not None:
             return hit
@@ -166,7 +173,7 @@ class ReducedDriveline:
         aug = np.zeros((N_FULL + 1, N_FULL + 1))
         aug[:N_FULL, :N_FULL] = a
         aug[:N_FULL, N_FULL:] = b
-        e = expm(aug * self.period_s)
+        e = expm(aug * (self.period_s * fraction))
         out = (
             np.ascontiguousarray(e[:N_FULL, :N_FULL]),
             np.ascontiguousarray(e[:N_FULL, N_FULL:]),

@@ -88,6 +88,11 @@ class BacklashPositionObserver:
         self.locked = True
         self.source_torque_nm = 0.0  # gearbox-input torque used over the last cycle
         self.contact_event = False
+        # θd = θb + s moved by the model over the last cycle (relative motion across
+        # shafts and gap, integrated through the exact discretisation): the size observer's
+        # odometry. Artificial jumps (α̂ changes, the contact hypothesis) are excluded.
+        self.relative_angle_increment_rad = 0.0
+        self._jump = 0.0
         p = self.p
         self._q = np.zeros((N_FULL, N_FULL))
         self._q[W1, W1] = self._q[W2, W2] = self._q[WU, WU] = p.speed_process_noise_rad_s**2
@@ -189,6 +194,8 @@ class BacklashPositionObserver:
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
         phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
+        d0 = float(kf.x[ANGLE] + kf.x[TWIST])
+        self._jump = 0.0
         self._x_prev[:] = kf.x  # scratch for the likelihood test
         self._x_keep[:] = kf.x  # start of the cycle, for a redo
         np.copyto(self._p_prev, kf.P)
@@ -217,25 +224,45 @@ class BacklashPositionObserver:
         crossing = fd_gap or gb_gap
         if not ekf.update(z, h, r, gated=not crossing) and not ekf.valid:
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, alpha)
+            self.relative_angle_increment_rad = math.nan
             return
         was_fd, was_gb = self.mode, self.gb_mode
         self._switch(alpha)
         opened = (was_fd != GAP and self.mode == GAP) or (was_gb != GAP and self.gb_mode == GAP)
         closed = (was_fd == GAP and self.mode != GAP) or (was_gb == GAP and self.gb_mode != GAP)
         if opened and not closed:
-            # a gap opened during this cycle: redo the cycle in the new mode, so the
-            # position starts moving now rather than one cycle late
+            # a gap opened during this cycle: redo the cycle with the switch located inside
+            # it (torque zero crossing, to a quarter cycle), so the position starts moving
+            # at the right time rather than a cycle late or early
+            x_end = kf.x.copy()
+            self._jump = 0.0
             kf.x = self._x_keep.copy()
             kf.P = self._p_prev.copy()
+            if was_fd != GAP and self.mode == GAP:
+                t0 = self.model.shaft_torque_nm(kf.x)
+                t1 = self.model.shaft_torque_nm(x_end)
+            else:
+                t0 = self.model.mesh_torque_nm(kf.x)
+                t1 = self.model.mesh_torque_nm(x_end)
+            frac = t0 / (t0 - t1) if t0 != t1 else 0.0
+            frac = min(0.75, max(0.0, round(4.0 * frac) / 4.0))
             fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
-            phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
+            if frac > 0.0:
+                phi, gamma = self.model.full_matrices(
+                    gear_ratio, self.locked, was_fd == GAP, was_gb == GAP, mass_kg, frac
+                )
+                ekf.predict(phi, gamma, u, q * frac)
+            phi, gamma = self.model.full_matrices(
+                gear_ratio, self.locked, fd_gap, gb_gap, mass_kg, 1.0 - frac
+            )
             q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
             q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
-            ekf.predict(phi, gamma, u, q)
+            ekf.predict(phi, gamma, u, q * (1.0 - frac))
             ekf.update(z, h, r, gated=False)
             # the redone cycle starts before the opening, so the twist relaxation can push
             # the position past the side just left: clamp there instead of re-contacting
             self._switch(alpha, was_fd if fd_gap else GAP, was_gb if gb_gap else GAP)
+        self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
 
     # ------------------------------------------------------------ internals
     def _clutch_state(self, w_e: float, t_e: float, cap: float, n_tot: float) -> None:
@@ -276,6 +303,7 @@ class BacklashPositionObserver:
         if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
             return
         phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
+        delta = side * alpha - float(x_alt[ANGLE])
         x_alt[ANGLE] = side * alpha
         xc = phi_c @ x_alt + gamma_c[:, 0] * u
         h = self._h2
@@ -288,9 +316,18 @@ class BacklashPositionObserver:
         del y
         if _nis2(y_gap, s) - _nis2(y_con, s) > self.p.likelihood_margin:
             kf.x[:] = xc
+            self._jump += delta
             self._enter_contact(side, alpha)
 
+    def _set_angle(self, value: float) -> None:
+        """Overwrite θb, remembering the artificial jump (it is not relative motion)."""
+        x = self.ekf.kf.x
+        self._jump += value - float(x[ANGLE])
+        x[ANGLE] = value
+
     def _pin(self, index: int, value: float) -> None:
+        # (an overshoot clamped here is relative motion that did happen, in contact: it stays
+        # in the odometry; only α̂ changes and hypothesis jumps are excluded)
         kf = self.ekf.kf
         kf.x[index] = value
         kf.P[index, :] = 0.0
@@ -309,7 +346,7 @@ class BacklashPositionObserver:
         if gb_left != GAP and gb_left * x[GB_ANGLE] >= a_gb:
             x[GB_ANGLE] = gb_left * a_gb * (1.0 - 1e-9)
         if fd_left != GAP and fd_left * x[ANGLE] >= alpha:
-            x[ANGLE] = fd_left * alpha * (1.0 - 1e-9)
+            self._set_angle(fd_left * alpha * (1.0 - 1e-9))
         # gearbox gap
         if self.gb_mode == GAP:
             if x[GB_ANGLE] >= a_gb:
@@ -331,4 +368,4 @@ class BacklashPositionObserver:
             self.mode = GAP
             return
         # the pinned side follows a changing α̂ (size estimate) while in contact
-        x[ANGLE] = self.mode * alpha
+        self._set_angle(self.mode * alpha)

@@ -36,6 +36,7 @@ POSITIVE: Final = 1
 NEGATIVE: Final = -1
 WAITING: Final = 0
 _UNGATED_CYCLES: Final = 3
+_CHANGE_SIGMAS: Final = 3.0  # first offset innovation after a crossing beyond this: size changed
 
 
 class BacklashSizeObserver:
@@ -61,57 +62,72 @@ class BacklashSizeObserver:
         q[W1, W1] = q[W2, W2] = p.speed_process_noise_rad_s**2
         q[TWIST, TWIST] = p.twist_process_noise_rad**2
         q[LOAD, LOAD] = p.load_process_noise_nm**2
-        qs = p.size_process_noise_rad**2
-        q[O_POS, O_POS] = q[O_NEG, O_NEG] = qs
-        q[O_POS, O_NEG] = q[O_NEG, O_POS] = -qs
+        # size change (wear, temperature): o+ - o- random walk, split over both offsets
+        self._q_size = 0.5 * p.size_process_noise_rad**2
         self._q_wait = q.copy()
-        self._q_wait[ANGLE, ANGLE] = p.offset_drift_noise_rad**2
         self._q_wait[W1, W1] = p.gap_speed_process_noise_rad_s**2
         self._h_speed = np.zeros((2, N_SIZE))
         self._h_speed[0, W1] = 1.0
         self._h_speed[1, W2] = 1.0
         self._h_pos = np.zeros((3, N_SIZE))
         self._h_pos[:2] = self._h_speed
-        self._h_pos[2, ANGLE], self._h_pos[2, TWIST], self._h_pos[2, O_POS] = 1.0, -1.0, -1.0
+        self._h_pos[2, TWIST], self._h_pos[2, O_POS] = 1.0, 1.0
         self._h_neg = np.zeros((3, N_SIZE))
         self._h_neg[:2] = self._h_speed
-        self._h_neg[2, ANGLE], self._h_neg[2, TWIST], self._h_neg[2, O_NEG] = 1.0, -1.0, -1.0
+        self._h_neg[2, TWIST], self._h_neg[2, O_NEG] = 1.0, 1.0
         self._z2 = np.zeros(2)
         self._r2 = np.zeros((2, 2))
         self._z3 = np.zeros(3)
         self._r3 = np.zeros((3, 3))
         self._initialised = False
         self._fresh_cycles = 0
+        self.changes_detected = 0
 
     def initialise(self, w1: float, w2: float, torque_sign: int, half_gap_wheel_rad: float) -> None:
+        """Start in contact on the torque's side; the odometry's zero is here.
+
+        θd (the odometry) starts at 0, so o_side = 0 - s with the twist s still
+        unknown: o_side inherits the twist's uncertainty, and the other offset
+        is o_side -/+ 2α̂ with the size uncertain by ``initial_size_std_fraction``.
+        """
         side = POSITIVE if torque_sign >= 0 else NEGATIVE
         a = half_gap_wheel_rad
+        own = O_POS if side == POSITIVE else O_NEG
+        other = O_NEG if side == POSITIVE else O_POS
         x0 = np.zeros(N_SIZE)
         x0[W1], x0[W2] = w1, w2
-        x0[ANGLE] = side * a
-        x0[O_POS], x0[O_NEG] = a, -a
+        x0[own] = 0.0
+        x0[other] = -side * 2.0 * a
         sn = self.params.sensors
         p0 = np.zeros((N_SIZE, N_SIZE))
         p0[W1, W1] = (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0
         p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
-        p0[TWIST, TWIST] = 0.05**2
-        p0[ANGLE, ANGLE] = 0.05**2
-        p0[TWIST, ANGLE] = p0[ANGLE, TWIST] = 0.05**2 * 0.999  # θd - s known: the offset
         p0[LOAD, LOAD] = 3000.0**2
-        sd = (self.p.initial_size_std_fraction * a) ** 2
-        p0[O_POS, O_POS] = p0[O_NEG, O_NEG] = sd
-        p0[O_POS, O_NEG] = p0[O_NEG, O_POS] = -sd * 0.9
+        var_s = 0.05**2
+        size_var = (2.0 * self.p.initial_size_std_fraction * a) ** 2
+        p0[TWIST, TWIST] = var_s
+        p0[own, own] = var_s
+        p0[other, other] = var_s + size_var
+        p0[own, other] = p0[other, own] = var_s
+        p0[own, TWIST] = p0[TWIST, own] = -var_s
+        p0[other, TWIST] = p0[TWIST, other] = -var_s
+        p0[ANGLE, ANGLE] = 1e-12  # unused state (odometry is a measurement here)
+        p0 += np.eye(N_SIZE) * 1e-14
         self.ekf.initialise(x0, p0)
         self.mode = side
         self.target = side
         self._initialised = True
 
     def resync(self, w1: float, w2: float, torque_sign: int) -> None:
-        """Inputs came back after an outage: restart the dynamics, keep the learned offsets."""
+        """Inputs came back after an outage: restart the dynamics and the odometry's zero,
+        keep the learned size (o+ - o-)."""
         kf = self.ekf.kf
         side = POSITIVE if torque_sign >= 0 else NEGATIVE
+        size = float(kf.x[O_POS] - kf.x[O_NEG])
         kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, 0.0
-        kf.x[ANGLE] = kf.x[O_POS] if side == POSITIVE else kf.x[O_NEG]
+        own = O_POS if side == POSITIVE else O_NEG
+        kf.x[own] = 0.0
+        kf.x[O_NEG if side == POSITIVE else O_POS] = -side * size
         self.mode = self.target = side
         self._open_twist()
 
@@ -150,37 +166,56 @@ class BacklashSizeObserver:
         gear_ratio: float,
         mass_kg: float,
         position_contact_side: int,
-        position_twist_rad: float = 0.0,
-        engine_torque_nm: float | None = None,
-        angle_increment_rad: float | None = None,
+        position_twist_rad: float,
+        engine_torque_nm: float,
+        relative_angle_rad: float,
+        relative_angle_var: float,
     ) -> None:
-        """One cycle. ``position_contact_side``: the position observer's mode (+1, -1, 0 gap)."""
+        """One cycle.
+
+        ``position_contact_side``: the position observer's mode (+1, -1, 0 gap);
+        ``relative_angle_rad``: the ECU's odometry of θd = θ_os/n_fd - θ_w since
+        the observers started (wheel frame); ``relative_angle_var`` its
+        variance growth over this cycle.
+        """
         ekf = self.ekf
         kf = ekf.kf
         if not ekf.check():
             kf.x[W1], kf.x[W2] = w1, w2
-        sign_torque = source_torque_nm if engine_torque_nm is None else engine_torque_nm
-        self._mode_logic(sign_torque, position_contact_side, position_twist_rad)
+        self._mode_logic(engine_torque_nm, position_contact_side, position_twist_rad)
         waiting = self.mode == WAITING
         phi5, gamma5 = self.model.matrices(gear_ratio, locked, waiting, False, mass_kg)
         self._phi[:N_CORE, :N_CORE] = phi5
+        self._phi[ANGLE, :] = 0.0
+        self._phi[ANGLE, ANGLE] = 1.0
         self._gamma[:N_CORE] = gamma5
-        ekf.predict(
-            self._phi, self._gamma, source_torque_nm, self._q_wait if waiting else self._q_contact
-        )
+        self._gamma[ANGLE] = 0.0
+        q = self._q_wait if waiting else self._q_contact
+        # the odometry drifts (integrated speed noise): o+ and o- follow it together
+        q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
+        q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
+        ekf.predict(self._phi, self._gamma, source_torque_nm, q)
         if waiting:
             self._z2[0], self._z2[1] = w1, w2
             self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
             ekf.update(self._z2, self._h_speed, self._r2)
             return
-        # contact: speeds and the offset constraint θd - s - o_σ = 0 in one update
+        # contact σ: speeds and the offset relation θd = s + o_σ in one update
         twist = float(kf.x[TWIST])
         z, r = self._z3, self._r3
-        z[0], z[1] = w1, w2
+        z[0], z[1], z[2] = w1, w2, relative_angle_rad
         r[0, 0], r[1, 1] = w1_var, w2_var
         p = self.p
         r[2, 2] = p.offset_noise_rad**2 + (p.stiffness_uncertainty_fraction * twist) ** 2
-        # the first constraint after a crossing carries the news (the crossing): never gate it
+        # the first offset measurements after a crossing carry the news: never gate them;
+        # and if the first one is far off (a size change: wear, a step), say so in P
+        own = O_POS if self.mode == POSITIVE else O_NEG
+        if self._fresh_cycles == _UNGATED_CYCLES:
+            y = relative_angle_rad - float(kf.x[TWIST] + kf.x[own])
+            s_row = float(kf.P[TWIST, TWIST] + 2.0 * kf.P[TWIST, own] + kf.P[own, own]) + r[2, 2]
+            if y * y > _CHANGE_SIGMAS**2 * s_row:
+                kf.P[own, own] += y * y
+                self.changes_detected += 1
         gated = self._fresh_cycles == 0
         self._fresh_cycles = max(0, self._fresh_cycles - 1)
         ekf.update(z, self._h_pos if self.mode == POSITIVE else self._h_neg, r, gated)

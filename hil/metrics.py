@@ -19,8 +19,10 @@ outputs. Definitions (units in the key names):
 * ``max_jerk_m_s3``: largest |da/dt| after the change (a smoothed over 50 ms).
 * ``position_rms_fraction``: RMS position error during true crossings at ECU
   cycles, as a fraction of the whole gap (2α).
-* ``contact_delay_cycles``: per true contact, (ECU contact flag time - true
-  contact time) / ECU period; within one cycle means |delay| <= 1.
+* ``contact_delay_cycles``: per true contact after a gap of at least one ECU
+  period (shorter bounces cannot be seen at the ECU's sample rate), |ECU
+  contact flag time - true contact time| / ECU period, worst over the run;
+  within one cycle means <= 1.
 """
 
 from __future__ import annotations
@@ -88,15 +90,22 @@ def demand_step_time_s(run: ClosedLoopRun) -> tuple[float, int]:
     return float(t[k]), int(np.sign(d[k]))
 
 
-def contacts(run: ClosedLoopRun) -> list[tuple[float, int, float]]:
-    """True final-drive contacts: (time s, side, closing speed rad/s at the pinion)."""
+def contacts(run: ClosedLoopRun, min_gap_s: float = 0.0) -> list[tuple[float, int, float]]:
+    """True final-drive contacts: (time s, side, closing speed rad/s at the pinion).
+
+    ``min_gap_s``: only contacts that end a gap at least this long.
+    """
     tr = run.trace
     mode = tr["fd_mode"]
     pos = tr["fd_gap_position_rad"]
     t = tr["t_s"]
     dt = float(t[1] - t[0])
+    opens = np.flatnonzero((mode[1:] == GAP) & (mode[:-1] != GAP)) + 1
     out = []
     for k in np.flatnonzero((mode[1:] != GAP) & (mode[:-1] == GAP)) + 1:
+        before = opens[opens <= k]
+        if min_gap_s > 0.0 and len(before) and (k - before[-1]) * dt < min_gap_s:
+            continue
         speed = float(pos[k - 1] - pos[k - 2]) / dt if k >= 2 else math.nan
         out.append((float(t[k]), int(mode[k]), speed))
     return out
@@ -117,7 +126,7 @@ def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
     side = e["ecu_contact_side"]
     flags = np.flatnonzero((side[1:] != 0) & (side[:-1] == 0)) + 1
     worst = 0.0
-    for t_c, s, _ in contacts(run):
+    for t_c, s, _ in contacts(run, min_gap_s=run.ecu_period_s):
         cands = [k for k in flags if side[k] == s and abs(t_e[k] - t_c) < 0.2]
         if not cands:
             return rms, math.inf
