@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
         f"hil bench: {summary['runs']} runs in {summary['wall_s'] / 60:.1f} min; "
         f"wrote {cfg.page} and {cfg.img_dir}/"
     )
+    if summary["failed_runs"]:
+        print(f"hil bench: {len(summary['failed_runs'])} runs failed (listed on the page)")
     if args.json:
         print(json.dumps(_jsonable(summary), sort_keys=True))
-    return 0
+    return 1 if summary["failed_runs"] else 0

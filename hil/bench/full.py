@@ -51,6 +51,8 @@ JSON_KEYS: dict[str, str] = {
     "system": "{figure name: {values..., target, meets, source, error}}",
     "deterministic_recheck": "true when re-running sample cases in this process gave "
     "results identical to the executor's",
+    "failed_runs": "[{case, error}] runs that raised (left out of every table; the command "
+    "then exits with status 1)",
 }
 
 
@@ -172,32 +174,31 @@ def _recheck(results: list[RunResult], every: int = 50) -> bool:
     return all(fingerprint(run_case(r.case)) == fingerprint(r) for r in results[::every])
 
 
-def representative_traces(img_dir: Path) -> list[tuple[str, Path, str]]:
-    """Re-simulate a few situations (cheap) and draw thesis-style trace figures."""
-    out = []
-    specs = (
-        ("tip_in_g10", "gears", NOMINAL_SITUATIONS[0], Manoeuvre("tip_in", 10), (0.8, 2.8)),
-        (
-            "tip_out_g10",
-            "gears",
-            NOMINAL_SITUATIONS[1],
-            Manoeuvre("tip_out", 10, drive_nm=1200.0),
-            (0.8, 2.8),
-        ),
-    )
-    for name, group, situation, m, window in specs:
-        runs = [simulate(Case(group, situation, m, c)) for c in ("baseline", "observer", "oracle")]
-        path = plots.plot_traces(runs, img_dir / f"trace_{name}.png", window, situation)
-        out.append((name, path, situation))
-    for name, scenario, window in (
-        ("load_reversals", "load_reversals", (0.0, 16.0)),
-        ("wear_step", "wear_step", (0.0, 34.0)),
+def representative_traces(img_dir: Path) -> list[tuple[str, Path | None, str]]:
+    """Re-simulate a few situations (cheap) and draw thesis-style trace figures.
+
+    A situation whose run raises gets no figure (path None) and the error as its caption.
+    """
+    specs: list[tuple[str, str, list[Case], tuple[float, float]]] = []
+    for name, situation, m in (
+        ("tip_in_g10", NOMINAL_SITUATIONS[0], Manoeuvre("tip_in", 10)),
+        ("tip_out_g10", NOMINAL_SITUATIONS[1], Manoeuvre("tip_out", 10, drive_nm=1200.0)),
     ):
-        runs = [simulate(Case("reversals", scenario, Manoeuvre(scenario), "observer"))]
-        path = plots.plot_traces(
-            runs, img_dir / f"trace_{name}.png", window, f"{scenario} (observer)"
-        )
-        out.append((name, path, scenario))
+        cases = [Case("gears", situation, m, c) for c in ("baseline", "observer", "oracle")]
+        specs.append((name, situation, cases, (0.8, 2.8)))
+    for name, duration in (("load_reversals", 16.0), ("wear_step", 34.0)):
+        case = Case("reversals", name, Manoeuvre(name), "observer")
+        specs.append((name, f"{name} (observer)", [case], (0.0, duration)))
+    out: list[tuple[str, Path | None, str]] = []
+    for name, title, cases, window in specs:
+        try:
+            runs = [simulate(c) for c in cases]
+            path = plots.plot_traces(runs, img_dir / f"trace_{name}.png", window, title)
+            out.append((name, path, title))
+        except Exception as err:  # the page says what is missing instead of stopping
+            out.append(
+                (name, None, f"{title}: no trace, the run raised {type(err).__name__}: {err}")
+            )
     return out
 
 
@@ -218,9 +219,11 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         if own:
             executor.shutdown()
     n_suite, n_sweep = len(suite_cases), len(sweep_cases)
-    suite_res = results[:n_suite]
-    sweep_res = results[n_suite : n_suite + n_sweep]
-    mc_res = results[n_suite + n_sweep :]
+    failed = [r for r in results if r.error is not None]
+    # analyses see only runs that produced metrics; failures are listed on the page
+    suite_res = [r for r in results[:n_suite] if r.error is None]
+    sweep_res = [r for r in results[n_suite : n_suite + n_sweep] if r.error is None]
+    mc_res = [r for r in results[n_suite + n_sweep :] if r.error is None]
     sim_s = sum(_sim_seconds(r) for r in results)
     worker_wall = sum(r.wall_s for r in results)
     print("hil bench: re-checking determinism, system figures, plots", file=sys.stderr)
@@ -277,6 +280,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         "monte_carlo": {"trucks": wins[1], "observer_wins_pp": wins[0]},
         "system": {f.name: _figure_json(f) for f in figures},
         "deterministic_recheck": deterministic,
+        "failed_runs": [{"case": r.case.key, "error": r.error} for r in failed],
     }
     text = page.render(
         cfg=cfg,

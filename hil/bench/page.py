@@ -300,7 +300,7 @@ def render(
     monte_carlo: Sequence[RunResult],
     figures: Sequence[Figure],
     targets: Sequence[Target],
-    traces: Sequence[tuple[str, Path, str]],
+    traces: Sequence[tuple[str, Path | None, str]],
     sim_s: float,
     worker_wall_s: float,
 ) -> str:
@@ -367,7 +367,10 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
 """
     trace_md = "## Representative traces\n\n"
     for _, path, situation in traces:
-        trace_md += f"![{situation}]({_rel(path, cfg.page)})\n\n*{situation}.*\n\n"
+        if path is None:
+            trace_md += f"*{situation}*\n\n"
+        else:
+            trace_md += f"![{situation}]({_rel(path, cfg.page)})\n\n*{situation}.*\n\n"
     trace_md += (
         "*Panels (thesis style): speeds referred to the wheel; drive-shaft torque; true "
         "final-drive gap position and ±half-gap (black) with the position observer's "
@@ -399,6 +402,16 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
   the same situation.
 
 """
+    failed = summary.get("failed_runs", [])
+    if failed:
+        shown = failed[:20]
+        header += (
+            f"> **{len(failed)} of {summary['runs']} runs failed** and are left out of every "
+            "table below:\n"
+            + "".join(f">\n> - `{f['case']}`: {f['error']}\n" for f in shown)
+            + (f">\n> - … and {len(failed) - len(shown)} more\n" if len(failed) > 20 else "")
+            + "\n"
+        )
     return (
         header
         + _targets_section(targets, suite, figures)

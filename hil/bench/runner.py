@@ -64,6 +64,7 @@ class RunResult:
     size_error_after_n: float  # after SIZE_AFTER_REVERSALS contacts (nan if fewer)
     reconverge_reversals: float  # after the scenario's gap-change event (nan if none)
     wall_s: float
+    error: str | None = None  # the run raised: no metrics, listed on the page
 
 
 def fingerprint(r: RunResult) -> str:
@@ -71,6 +72,7 @@ def fingerprint(r: RunResult) -> str:
     and NaN compares equal as text), used to check determinism."""
     return repr(
         (
+            r.error,
             r.case,
             r.manoeuvres,
             r.crossings,
@@ -216,8 +218,28 @@ def simulate(case: Case) -> ClosedLoopRun:
 
 
 def run_case(case: Case) -> RunResult:
-    """Run one case and reduce it to metrics (top-level so worker processes can import it)."""
+    """Run one case and reduce it to metrics (top-level so worker processes can import it).
+
+    A run that raises gives a result with ``error`` set and no metrics, so one broken
+    case (an extreme Monte Carlo truck, an ECU mid-change) cannot stop the page.
+    """
     t0 = time.perf_counter()
+    try:
+        return _run_case(case, t0)
+    except Exception as err:
+        return RunResult(
+            case,
+            (),
+            (),
+            (),
+            math.nan,
+            math.nan,
+            time.perf_counter() - t0,
+            f"{type(err).__name__}: {err}",
+        )
+
+
+def _run_case(case: Case, t0: float) -> RunResult:
     run = simulate(case)
     size_errors = tuple(size_errors_after_reversals(run))
     after_n = (

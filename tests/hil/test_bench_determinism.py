@@ -99,3 +99,11 @@ def test_real_closed_loop_table_is_identical_in_process_and_in_a_process_pool() 
     # and the controllers of one situation saw the same noise seed
     assert len({c.seed for c in cases[:3]}) == 1
     assert fingerprint(run_case(cases[0])) == fingerprint(serial[0])
+
+
+def test_a_failing_case_is_reported_not_raised() -> None:
+    bad = Case("gears", "no such truck", Manoeuvre("tip_in", 10), "observer", truck="no_such_truck")
+    r = run_case(bad)
+    assert r.error is not None and "no_such_truck" in r.error
+    assert r.manoeuvres == () and r.crossings == ()
+    assert fingerprint(r) == fingerprint(run_case(bad))
