@@ -184,6 +184,21 @@ def two_inertia_bound(
     return CrossingBound(2.0 * ti.half_gap_pinion_rad, a1, a0)
 
 
+def crossing_law_torques() -> tuple[float, float]:
+    """(minimum, cap) clutch torque of the ECU's crossing law from its calibration file.
+
+    Falls back to the code defaults of ``ecu.params`` when the calibration cannot be
+    loaded (the bound itself never depends on it; only the torques drawn and quoted do).
+    """
+    from ecu.params import EcuParams, load_params
+
+    try:
+        law = load_params().observer_controller
+    except Exception:
+        law = EcuParams().observer_controller
+    return law.min_torque_nm, law.max_crossing_torque_nm
+
+
 def simulate_profile(
     gap_rad: float, accel: FloatArray, dt_s: float, entry_speed: float = 0.0
 ) -> tuple[float, float]:

@@ -301,10 +301,9 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
 
 def _bound_torques(truck: Any) -> tuple[float, ...]:
     """Allowed clutch torques drawn in the bound plot: the crossing law's min and cap, full."""
-    from ecu.params import load_params
+    from hil.bench.bound import crossing_law_torques
 
-    law = load_params().observer_controller
-    return (law.min_torque_nm, law.max_crossing_torque_nm, truck.clutch.max_torque_nm)
+    return (*crossing_law_torques(), truck.clutch.max_torque_nm)
 
 
 def _figure_json(f: system.Figure) -> dict[str, Any]:

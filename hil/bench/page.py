@@ -33,10 +33,9 @@ def _bound_section(summary: dict[str, Any], cfg: Any) -> str:
     truck = load_truck("default_40t")
     ti = TwoInertia.from_truck(truck, 10)
     b_full = two_inertia_bound(truck, 10, direction=1)
-    from ecu.params import load_params
+    from hil.bench.bound import crossing_law_torques
 
-    law = load_params().observer_controller
-    cap = law.max_crossing_torque_nm
+    c_min, cap = crossing_law_torques()
     b_cap = two_inertia_bound(truck, 10, direction=1, clutch_torque_nm=cap)
     n_fd = truck.final_drive.ratio
     rows = []
@@ -95,7 +94,7 @@ at the wheel; D = 2 × {alpha:g} rad = {2 * alpha:g} rad at the pinion.
 In the pinion frame (the plant's truth frame, accelerations × n_fd = {n_fd}):
 a1 = {b_full.push_accel_rad_s2:.0f} rad/s² at the clutch's full {c_max:.0f} Nm,
 {b_cap.push_accel_rad_s2:.0f} rad/s² at the observer law's {cap:.0f} Nm crossing cap
-(ecu/data/ecu_default.toml; its minimum crossing torque {law.min_torque_nm:.0f} Nm);
+(ecu/data/ecu_default.toml; its minimum crossing torque {c_min:.0f} Nm);
 a0 = {b_full.drift_accel_rad_s2:.3f} rad/s² (rolling resistance at standstill, flat road).
 At {cap:.0f} Nm the reachable impact speeds are {lo:.2f}..{hi:.2f} rad/s; a 1 rad/s impact takes
 at least {1e3 * b_cap.min_time_s(1.0):.1f} ms (full capacity: {1e3 * b_full.min_time_s(1.0):.1f} ms)

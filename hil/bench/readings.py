@@ -37,10 +37,9 @@ def _soft_time_ms(gear: int, v: float) -> float:
 
 
 def _crossing_law() -> tuple[float, float]:
-    from ecu.params import load_params
+    from hil.bench.bound import crossing_law_torques
 
-    p = load_params().observer_controller
-    return p.min_torque_nm, p.max_crossing_torque_nm
+    return crossing_law_torques()
 
 
 def _peak_clutch_in_gap(results: Sequence[RunResult], controller: str) -> float:
