@@ -130,6 +130,8 @@ class PositionObserverParams:
     engine_speed_as_measurement: bool = True  # locked clutch: engine speed measures ω_u
     detect_contact_by_likelihood: bool = True
     detect_gap_by_likelihood: bool = False  # the mirror test for the gap opening (off: see docs)
+    detect_premature_contact: bool = False  # 'still in the gap' test after a contact (off: docs)
+    contact_limit_fraction: float = 1.0  # x α̂: position where contact is declared regardless
     likelihood_margin: float = 4.0  # NIS(gap) - NIS(contact) above this = contact
 
     def __post_init__(self) -> None:

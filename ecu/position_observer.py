@@ -57,6 +57,10 @@ GAP: Final = 0
 _PINNED_VAR_RAD2: Final = 1.0e-12
 _NEAR_CONTACT_FRACTION: Final = 0.6  # likelihood test only in the last 40 % of the travel
 _LOCK_SLIP_RAD_S: Final = 1.5  # engine vs input shaft speed below this: the clutch locks
+_PREMATURE_CYCLES: Final = 4  # after a contact, test 'still in the gap' this many cycles
+_PREMATURE_NIS: Final = 30.0  # ... only when the contact model is clearly off
+_PREMATURE_MARGIN: Final = 20.0
+_OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel when α̂ is too small
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
 
 
@@ -93,6 +97,9 @@ class BacklashPositionObserver:
         # odometry. Artificial jumps (α̂ changes, the contact hypothesis) are excluded.
         self.relative_angle_increment_rad = 0.0
         self._jump = 0.0
+        self._since_contact = _PREMATURE_CYCLES
+        self._overtravel = GAP
+        self.premature_contacts = 0
         p = self.p
         self._q = np.zeros((N_FULL, N_FULL))
         self._q[W1, W1] = self._q[W2, W2] = self._q[WU, WU] = p.speed_process_noise_rad_s**2
@@ -219,6 +226,14 @@ class BacklashPositionObserver:
         r[0, 0], r[1, 1] = w1_var, w2_var
         if fd_gap and self.p.detect_contact_by_likelihood:
             self._likelihood_contact(gear_ratio, mass_kg, u, alpha, gb_gap, w1, w2, w1_var, w2_var)
+        elif (
+            self.p.detect_premature_contact
+            and self._since_contact < _PREMATURE_CYCLES
+            and self._premature_contact(gear_ratio, mass_kg, u, gb_gap, w1, w2, w1_var, w2_var)
+        ):
+            fd_gap = True
+        if self.mode != GAP:
+            self._since_contact += 1
         # while a gap is open the switching model is expected to be off at the instants
         # of switching: do not gate those innovations (outliers matter in steady contact)
         crossing = fd_gap or gb_gap
@@ -303,8 +318,10 @@ class BacklashPositionObserver:
         if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
             return
         phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
-        delta = side * alpha - float(x_alt[ANGLE])
-        x_alt[ANGLE] = side * alpha
+        # the contact hypothesis: touched at α̂ (or, past α̂ in overtravel, about here)
+        at = max(alpha, side * float(x_alt[ANGLE]))
+        delta = side * at - float(x_alt[ANGLE])
+        x_alt[ANGLE] = side * at
         xc = phi_c @ x_alt + gamma_c[:, 0] * u
         h = self._h2
         s = h @ kf.P @ h.T
@@ -317,7 +334,44 @@ class BacklashPositionObserver:
         if _nis2(y_gap, s) - _nis2(y_con, s) > self.p.likelihood_margin:
             kf.x[:] = xc
             self._jump += delta
-            self._enter_contact(side, alpha)
+            self._enter_contact(side, at)
+
+    def _premature_contact(
+        self,
+        gear_ratio: float,
+        mass_kg: float,
+        u: float,
+        gb_gap: bool,
+        w1: float,
+        w2: float,
+        w1_var: float,
+        w2_var: float,
+    ) -> bool:
+        """Just after a contact at α̂: does 'still in the gap' explain the speeds better?
+
+        If so α̂ is too small: reopen the gap and let the position travel past α̂
+        ("overtravel") until the measurements show the real contact.
+        """
+        kf = self.ekf.kf
+        phi_g, gamma_g = self.model.full_matrices(gear_ratio, self.locked, True, gb_gap, mass_kg)
+        xg = phi_g @ self._x_keep + gamma_g[:, 0] * u
+        h = self._h2
+        s = h @ kf.P @ h.T
+        s[0, 0] += w1_var
+        s[1, 1] += w2_var
+        y_con = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])
+        y_gap = np.array([w1 - xg[W1], w2 - xg[W2]])
+        nis_con = _nis2(y_con, s)
+        if nis_con < _PREMATURE_NIS or nis_con - _nis2(y_gap, s) <= _PREMATURE_MARGIN:
+            return False
+        side = self.mode
+        kf.x[:] = xg
+        kf.P[ANGLE, ANGLE] = self._q_diag_gap
+        self.mode = GAP
+        self.contact_event = False
+        self._overtravel = side
+        self.premature_contacts += 1
+        return True
 
     def _set_angle(self, value: float) -> None:
         """Overwrite θb, remembering the artificial jump (it is not relative motion)."""
@@ -338,6 +392,8 @@ class BacklashPositionObserver:
         self._pin(ANGLE, side * alpha)
         self.mode = side
         self.contact_event = True
+        self._since_contact = 0
+        self._overtravel = GAP
 
     def _switch(self, alpha: float, fd_left: int = GAP, gb_left: int = GAP) -> None:
         """Mode changes at the end of a cycle; ``*_left``: a side just left (no re-contact)."""
@@ -357,12 +413,19 @@ class BacklashPositionObserver:
                 self.gb_mode = CONTACT_NEG
         elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm:
             self.gb_mode = GAP
-        # final-drive gap
+        # final-drive gap (in overtravel, that side's contact is the measurements' call,
+        # up to a hard limit of twice α̂)
         if self.mode == GAP:
-            if x[ANGLE] >= alpha:
-                self._enter_contact(CONTACT_POS, alpha)
-            elif x[ANGLE] <= -alpha:
-                self._enter_contact(CONTACT_NEG, alpha)
+            a_pos = self.p.contact_limit_fraction * alpha
+            a_neg = self.p.contact_limit_fraction * alpha
+            if self._overtravel == CONTACT_POS:
+                a_pos = _OVERTRAVEL_LIMIT * alpha
+            elif self._overtravel == CONTACT_NEG:
+                a_neg = _OVERTRAVEL_LIMIT * alpha
+            if x[ANGLE] >= a_pos:
+                self._enter_contact(CONTACT_POS, a_pos)
+            elif x[ANGLE] <= -a_neg:
+                self._enter_contact(CONTACT_NEG, a_neg)
             return
         if self.mode * self.model.shaft_torque_nm(x) < -self.p.open_torque_nm:
             self.mode = GAP
