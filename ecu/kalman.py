@@ -118,8 +118,7 @@ class GuardedEkf:
         kf.B = gamma
         kf.Q = q
         self._u[0] = u
-        kf.predict(self._u)
-        self._repair()
+        kf.predict(self._u)  # F P Fᵀ + Q: the update that follows repairs P
 
     def update(self, z: FloatArray, h: FloatArray, r: FloatArray, gated: bool = True) -> bool:
         """Gated update with measurement matrix ``h`` (rows <= 2); True if accepted."""
@@ -197,7 +196,7 @@ class GuardedEkf:
         p += p.T
         p *= 0.5
         self._since_check += 1
-        if self._since_check < _FULL_CHECK_CYCLES and float(np.min(np.diagonal(p))) > 0.0:
+        if self._since_check < _FULL_CHECK_CYCLES and p.diagonal().min() > 0.0:
             return
         self._since_check = 0
         try:

@@ -44,8 +44,9 @@ def test_covariance_stays_symmetric_positive_definite() -> None:
 def test_indefinite_covariance_is_repaired_with_an_eigenvalue_floor() -> None:
     f = _filter()
     f.kf.P = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3, -1
-    for _ in range(12):  # a full check runs at least every 10 steps
+    for _ in range(12):  # the update repairs; a full check runs at least every 10 updates
         f.predict(np.eye(2), GAMMA, 0.0, np.zeros((2, 2)))
+        f.update(np.array([0.0]), np.array([[0.0, 1.0]]), R)
     assert np.linalg.eigvalsh(f.kf.P).min() >= f.guards.eigen_floor * 0.99
     assert f.repairs >= 1
 
