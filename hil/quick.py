@@ -1,4 +1,5 @@
-"""`hil bench --quick`: the ECU core's closed-loop acceptance scenarios, in process.
+"""`hil bench --quick` (registered by hil/bench/command.py): the ECU core's closed-loop
+acceptance scenarios, in process.
 
 Runs the controller matrix of :func:`hil.closed_loop.acceptance_cases`
 (tip-in and tip-out, gears 4/10/13, 40 t and 15 t) with the baseline, the
@@ -46,13 +47,6 @@ CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
     ("observer_size_+30%", "observer", 1.3),
 )
 SIZE_TOLERANCE = 0.05
-
-
-def add_subparser(sub: Any) -> None:
-    p = sub.add_parser("bench", help="closed-loop controller comparison (--quick: in process)")
-    p.add_argument("--quick", action="store_true", help="the quick in-process comparison")
-    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
-    p.set_defaults(func=run)
 
 
 def _finite(v: float) -> float | None:

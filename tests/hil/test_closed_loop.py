@@ -1,0 +1,225 @@
+"""Closed-loop acceptance of the ECU core against the plant (issue 4), in process.
+
+Targets that the current design meets are asserted; targets it misses are
+``xfail`` with the measured reason (see the report in docs/ecu.md), and a
+regression floor at the measured level is asserted instead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ecu.params import load_params
+from hil.closed_loop import (
+    ClosedLoopRun,
+    acceptance_cases,
+    calibrate_baseline,
+    run_closed_loop,
+)
+from hil.metrics import (
+    ManoeuvreMetrics,
+    manoeuvre_metrics,
+    observer_errors,
+    size_errors_after_reversals,
+)
+from plant_sim.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+CONTROLLERS = ("baseline", "observer", "oracle")
+
+
+@pytest.fixture(scope="module")
+def matrix() -> dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]]:
+    out: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]] = {}
+    for case in acceptance_cases():
+        out[case.label] = {}
+        for ctl in CONTROLLERS:
+            run = run_closed_loop(case.scenario, ctl, truck=case.truck)  # type: ignore[arg-type]
+            out[case.label][ctl] = (manoeuvre_metrics(run), run)
+    return out
+
+
+def _reduction(m: dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]) -> float:
+    return 1.0 - m["observer"][0].pp_torque_nm / m["baseline"][0].pp_torque_nm
+
+
+def test_matrix_covers_three_gears_two_masses_tip_in_and_out(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    labels = list(matrix)
+    assert {lab.split()[1] for lab in labels} == {"g4", "g10", "g13"}
+    assert {lab.split()[2] for lab in labels} == {"40t", "15t"}
+    assert {lab.split()[0] for lab in labels} == {"tip_in", "tip_out"}
+
+
+def test_every_request_stays_in_the_envelope(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    p = load_params()
+    step = p.supervisor.rate_limit_nm_per_s * p.period_s
+    for runs in matrix.values():
+        for _, run in runs.values():
+            req = run.ecu["ecu_request_nm"]
+            assert np.all((req >= 0.0) & (req <= p.driveline.max_clutch_torque_nm))
+            assert np.all(np.abs(np.diff(req)) <= step + 1e-9)
+
+
+def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    """Where the clutch has authority (hand-back after the contact), the cut is large."""
+    for label in ("tip_in g10 40t", "tip_in g10 15t"):
+        assert _reduction(matrix[label]) >= 0.60, label
+        obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
+        assert obs.t90_s <= 1.10 * base.t90_s, label
+    assert _reduction(matrix["tip_in g4 40t"]) >= 0.45
+
+
+def test_observer_never_worse_than_baseline(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        assert _reduction(m) >= -0.01, label
+
+
+@pytest.mark.xfail(
+    reason="measured: p-p cut 0-72 % (median ~25 %); tip-in crossings finish ~30-60 ms after "
+    "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch "
+    "never gets below the decaying engine torque (docs/ecu.md)",
+    strict=False,
+)
+def test_target_pp_cut_60_percent_everywhere(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        assert _reduction(m) >= 0.60, label
+
+
+@pytest.mark.xfail(
+    reason="measured: t90 up to ~1.7x baseline in gear 4 (the gear-scaled hand-back is slow "
+    "there), <= 1.0x in gears 10 and 13",
+    strict=False,
+)
+def test_target_t90_within_10_percent_everywhere(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        assert m["observer"][0].t90_s <= 1.10 * m["baseline"][0].t90_s, label
+
+
+def test_observer_close_to_oracle_where_it_runs(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        if label == "tip_out g4 40t":
+            continue  # the observer loses track there and the supervisor degrades (see below)
+        obs, orc = m["observer"][0].pp_torque_nm, m["oracle"][0].pp_torque_nm
+        assert obs <= 1.25 * orc, label
+
+
+def test_position_observer_on_tip_ins(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    rms, delays = [], []
+    for label, m in matrix.items():
+        r, d = observer_errors(m["observer"][1])
+        rms.append(r)
+        if label.startswith("tip_in"):
+            delays.append(d)
+            if " g13 " not in label:
+                assert r <= 0.10, label
+    assert float(np.median(rms)) <= 0.10
+    assert max(delays) <= 1.0
+
+
+@pytest.mark.xfail(
+    reason="measured: worst RMS ~16 % (gear 13 tip-in, gearbox impact makes the clutch slip "
+    "inside a cycle) and ~50 % (gear 4 tip-out at 8 km/h: seconds of bouncing)",
+    strict=False,
+)
+def test_target_position_rms_everywhere(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        r, d = observer_errors(m["observer"][1])
+        assert r <= 0.10 and d <= 1.0, label
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.1])
+@pytest.mark.parametrize("what", ["inertia", "stiffness"])
+def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
+    base = load_params()
+    d = base.driveline
+    if what == "inertia":
+        d = replace(
+            d,
+            engine_inertia_kgm2=d.engine_inertia_kgm2 * scale,
+            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * scale,
+            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * scale,
+        )
+    else:
+        d = replace(
+            d,
+            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * scale,
+            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * scale,
+        )
+    params = replace(base, driveline=d)
+    run = run_closed_loop(load_scenario("tip_in_coast"), "observer", params=params)
+    rms, delay = observer_errors(run)
+    limit = 0.10 if what == "inertia" else 0.30  # stiffness: measured up to ~22 % (docs/ecu.md)
+    assert rms <= limit
+    assert delay <= 1.0
+
+
+def test_size_observer_within_5_percent_after_5_reversals() -> None:
+    run = run_closed_loop(load_scenario("load_reversals"), "observer")
+    errs = size_errors_after_reversals(run)
+    assert len(errs) >= 5
+    assert errs[4] <= 0.05
+    assert max(errs[4:]) <= 0.08
+
+
+@pytest.mark.xfail(
+    reason="measured: stays ~19 % low after the +30 % wear step (α̂ feeds the position "
+    "observer's contact switching, the extra travel is attributed to twist)",
+    strict=False,
+)
+def test_target_size_reconverges_after_wear_step() -> None:
+    sc = load_scenario("wear_step")
+    run = run_closed_loop(sc, "observer")
+    t_step = next(ev.t_s for ev in sc.events if ev.fd_half_gap_rad is not None)
+    e = run.ecu
+    after = e["ecu_t_s"] > t_step + 10 * 1.5
+    err = np.abs(e["ecu_half_gap_estimate_rad"][after] / e["true_half_gap_rad"][after] - 1.0)
+    assert float(np.max(err)) <= 0.05
+
+
+def test_baseline_calibration_is_the_documented_procedure() -> None:
+    tip_in_s, tip_out_s = calibrate_baseline()
+    b = load_params().baseline
+    assert math.isclose(tip_in_s, b.tip_in_slow_time_s, abs_tol=1e-9)
+    assert math.isclose(tip_out_s, b.tip_out_slow_time_s, abs_tol=1e-9)
+
+
+def test_closed_loop_is_bit_identical_run_to_run() -> None:
+    sc = replace(load_scenario("tip_in_coast"), duration_s=2.0)
+    a = run_closed_loop(sc, "observer")
+    b = run_closed_loop(sc, "observer")
+    assert np.array_equal(a.trace.data, b.trace.data)
+    for k in a.ecu:
+        assert np.array_equal(a.ecu[k], b.ecu[k], equal_nan=True), k
+
+
+def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
+    from ecu.core import Ecu
+    from ecu.errors import ConfigError
+    from ecu.params import params_from_dict
+
+    with pytest.raises(ConfigError):
+        params_from_dict({"ecu": {"controller": "oracle"}})
+    assert Ecu(load_params()).supervisor.preferred.name == "OBSERVER"
