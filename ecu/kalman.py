@@ -41,24 +41,22 @@ def _small_inverse(s: FloatArray) -> FloatArray | None:
         v = float(s[0, 0])
         return np.array([[1.0 / v]]) if v > 0.0 and math.isfinite(v) else None
     if s.shape[0] == 3:
-        m = s.tolist()
-        a, b, c = m[0]
-        d, e, f = m[1]
-        g, h, i = m[2]
+        a, b, c = float(s[0, 0]), float(s[0, 1]), float(s[0, 2])
+        d, e, f = float(s[1, 0]), float(s[1, 1]), float(s[1, 2])
+        g, h, i = float(s[2, 0]), float(s[2, 1]), float(s[2, 2])
         co_a, co_b, co_c = e * i - f * h, -(d * i - f * g), d * h - e * g
         det = a * co_a + b * co_b + c * co_c
         if not (det > 0.0 and math.isfinite(det)):
             return None
-        return (
-            np.array(
-                [
-                    [co_a, -(b * i - c * h), b * f - c * e],
-                    [co_b, a * i - c * g, -(a * f - c * d)],
-                    [co_c, -(a * h - b * g), a * e - b * d],
-                ]
-            )
-            / det
+        inv3: FloatArray = np.array(
+            [
+                [co_a, -(b * i - c * h), b * f - c * e],
+                [co_b, a * i - c * g, -(a * f - c * d)],
+                [co_c, -(a * h - b * g), a * e - b * d],
+            ]
         )
+        inv3 /= det
+        return inv3
     if s.shape[0] == 2:
         a, b, c, d = float(s[0, 0]), float(s[0, 1]), float(s[1, 0]), float(s[1, 1])
         det = a * d - b * c
@@ -66,7 +64,7 @@ def _small_inverse(s: FloatArray) -> FloatArray | None:
             return None
         return np.array([[d / det, -b / det], [-c / det, a / det]])
     try:
-        out: FloatArray = np.linalg.inv(s)
+        out: FloatArray = np.asarray(np.linalg.inv(s), dtype=np.float64)
     except np.linalg.LinAlgError:
         return None
     return out
