@@ -119,10 +119,13 @@ def test_compare_prints_observer_against_baseline(tmp_path: Path):
     "ip link set up vcan0` (deploy/vcan0-setup.sh)",
 )
 def test_rehearse_on_vcan0(tmp_path: Path):
+    """Lockstep on SocketCAN vcan0. Kept short: in the QEMU guest (software CPU) this test
+    took 290 s at 1.5 s simulated, mostly process start-up."""
     result = rehearse(
         RehearsalConfig(
-            out=tmp_path, interface="socketcan", channel="vcan0", duration_s=1.5, plots=False
+            out=tmp_path, interface="socketcan", channel="vcan0", duration_s=0.5, plots=False
         ),
         say=lambda _s: None,
     )
-    assert result.metrics["ecu_cycles_logged"] == 151
+    assert result.metrics["ecu_cycles_logged"] == 51
+    assert result.metrics["bus"].startswith("socketcan:vcan0")
