@@ -29,6 +29,7 @@ from ecu.loop import (
 from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell
 
 CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
+LOCKSTEP_TICK_S = 0.01  # SimTick: one per 10 ms of plant time (dbc/truck.dbc)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -134,6 +135,13 @@ def _run(args: argparse.Namespace) -> int:
         bench=args.bench,
     )
     period = shell.period_s
+    if args.timing == "lockstep" and abs(period - LOCKSTEP_TICK_S) > 1e-12:
+        from ecu.errors import ConfigError
+
+        raise ConfigError(
+            f"lockstep steps once per 10 ms SimTick: the ECU period must be 10 ms, not "
+            f"{period * 1e3:g} ms (other periods are for --timing realtime)"
+        )
     config = LoopConfig(
         period_s=period,
         log_every_s=args.log_every_s,
