@@ -39,6 +39,8 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("max_jerk_m_s3", "max jerk", "m/s³", 1.0, 1),
     MetricSpec("position_rms_fraction", "position RMS err / gap", "%", 100.0, 1),
     MetricSpec("contact_delay_cycles", "contact delay (worst)", "cycles", 1.0, 1),
+    # not a DESIGN.md metric: how long an observer/oracle ECU ran on its baseline fallback
+    MetricSpec("baseline_mode_s", "time in baseline fallback", "s", 1.0, 2),
 )
 METRIC_BY_KEY = {m.key: m for m in METRICS}
 

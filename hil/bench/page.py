@@ -142,14 +142,17 @@ shaft unwinding in the gap and the gearbox gap):
 
 
 def _targets_section(
-    tgs: Sequence[Target], suite: Sequence[RunResult], figures: Sequence[Figure]
+    tgs: Sequence[Target],
+    suite: Sequence[RunResult],
+    figures: Sequence[Figure],
+    sweeps: Sequence[RunResult],
 ) -> str:
     from hil.bench.readings import reading
 
     rows = [[t.target, t.source, t.measured, _met(t.met), t.diagnosis or ""] for t in tgs]
     out = "## Targets and measured values\n\n"
     out += markdown_table(["target", "from", "measured", "", "diagnosis"], rows, "lllll")
-    notes = [(t, reading(t, suite, figures)) for t in tgs if t.met is False]
+    notes = [(t, reading(t, suite, figures, sweeps)) for t in tgs if t.met is False]
     if notes:
         out += "\n\n### Why the misses\n\n"
         for t, note in notes:
@@ -395,6 +398,10 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
   one-mode-period moving average, t90, jerk, position RMS error / gap, contact delay)
   and `size_errors_after_reversals`; re-convergence counts true contacts after the
   gap change until |α̂ - α| <= 5 % α (0.4 s after each contact).
+- **Fallback time** (not a DESIGN.md metric, added because it explains results): the
+  time an observer or oracle ECU ran its supervisor's baseline fallback after the first
+  0.5 s (start-up). A manoeuvre run on the fallback is a baseline manoeuvre in the
+  observer's column; the readings name those situations.
 - **Aggregation** (`hil/bench/aggregate.py`): medians and worst cases per controller over
   manoeuvres; NaN (metric not applicable) is left out and counted, ∞ (e.g. a contact
   the observer never flagged) is a worst case. Paired ratios compare controllers on
@@ -413,7 +420,7 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
         )
     return (
         header
-        + _targets_section(targets, suite, figures)
+        + _targets_section(targets, suite, figures, sweeps)
         + "\n"
         + _bound_section(summary, cfg)
         + "\n"

@@ -98,6 +98,16 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
             f"The observer lands softer (median impact speed {v_obs.median:.2f} against "
             f"{v_base.median:.2f} rad/s), but not soft enough."
         )
+    fell_back = [
+        r.case.situation
+        for r in select(suite, controller="observer", groups=g)
+        if r.manoeuvres and r.manoeuvres[0].get("baseline_mode_s", 0.0) > 0.1
+    ]
+    if fell_back:
+        where += (
+            f" In {len(fell_back)} situations the observer ECU ran on its baseline fallback "
+            f"(observers not valid), so it could not do better there: {', '.join(fell_back)}."
+        )
     return (
         f"Cut per gear (min..max over directions and masses): {gear_text}. {where} The bound "
         f"says why the impacts stay hard: with the crossing law clamped to [{c_min:.0f}, "
@@ -160,12 +170,30 @@ def position_rms(suite: Sequence[RunResult]) -> str:
         if r.case.manoeuvre.kind in by_dir:
             by_dir[r.case.manoeuvre.kind].append(r.manoeuvres[0]["position_rms_fraction"])
     size_err = _med([r.size_errors[0] for r in runs if r.size_errors])
-    return (
+    worst = sorted(
+        (
+            (r.manoeuvres[0]["position_rms_fraction"], r.case.situation)
+            for r in runs
+            if math.isfinite(r.manoeuvres[0]["position_rms_fraction"])
+        ),
+        reverse=True,
+    )[:4]
+    text = (
         f"Median RMS error {100 * _med(by_dir['tip_in']):.0f} % of the gap on tip-ins and "
-        f"{100 * _med(by_dir['tip_out']):.0f} % on tip-outs. The position observer pins contact "
-        f"at ±α̂, so a size error is a position error: after the first contact the size "
-        f"observer's α̂ is off by {100 * size_err:.0f} % (median over these runs). The position "
-        "error will not meet 10 % while α̂ is biased; see the size-observer misses."
+        f"{100 * _med(by_dir['tip_out']):.0f} % on tip-outs; worst: "
+        + "; ".join(f"{sit} {100 * v:.0f} %" for v, sit in worst)
+        + "."
+    )
+    if size_err > 0.10:
+        return text + (
+            f" The position observer pins contact at ±α̂, so a size error is a position error: "
+            f"after the first contact α̂ is off by {100 * size_err:.0f} % (median over these "
+            "runs); the position cannot meet 10 % while α̂ is that far off."
+        )
+    return text + (
+        f" The size is not the cause (α̂ within {100 * size_err:.0f} % after the first contact, "
+        "median): the error builds up inside the crossing itself, worst on tip-outs (see the "
+        "tip-out trace below)."
     )
 
 
@@ -238,6 +266,20 @@ def size_after_5(suite: Sequence[RunResult]) -> str:
     )
 
 
+def _size_random_walk_fraction(step_pinion_rad: float, seconds: float) -> tuple[float, float]:
+    """(q per cycle, q·sqrt(N) / step) of the size observer's random walk (wheel frame)."""
+    from ecu.params import EcuParams, load_params
+
+    try:
+        p = load_params()
+    except Exception:
+        p = EcuParams()
+    q = p.size_observer.size_process_noise_rad
+    n = seconds / p.period_s
+    step_wheel = step_pinion_rad / p.driveline.final_drive_ratio
+    return q, q * math.sqrt(n) / step_wheel
+
+
 def size_reconverge(suite: Sequence[RunResult]) -> str:
     wear = [
         r
@@ -246,11 +288,32 @@ def size_reconverge(suite: Sequence[RunResult]) -> str:
     ]
     if not wear or not wear[0].size_errors:
         return "The wear_step run produced no size estimates."
-    errs = wear[0].size_errors
-    return (
-        f"Errors after each contact: {', '.join(f'{100 * e:.0f}' for e in errs)} %. "
-        "Re-convergence to 5 % cannot be met while the estimate carries the error above."
-    ) + _convention_hint(errs[:10])
+    errs = list(wear[0].size_errors)
+    text = f"Errors after each contact: {', '.join(f'{100 * e:.0f}' for e in errs)} %."
+    before = errs[:10]
+    if before and max(before[2:] or before) > 0.05:
+        return text + (
+            " The estimate is not within 5 % even before the step, so re-convergence cannot "
+            "be judged yet." + _convention_hint(before)
+        )
+    after = [e for e in errs[10:] if math.isfinite(e)]
+    if after and max(after) - min(after) < 0.05:
+        from plant_sim.scenario import load_scenario
+
+        sc = load_scenario("wear_step")
+        new = next(ev.fd_half_gap_rad for ev in sc.events if ev.fd_half_gap_rad is not None)
+        old = load_truck(sc.truck or "default_40t").final_drive.backlash_half_gap_rad
+        q, frac = _size_random_walk_fraction(float(new) - old, 15.0)
+        text += (
+            f" The estimate was within 5 % before the step and then barely moves "
+            f"({100 * after[0]:.0f} → {100 * after[-1]:.0f} % over {len(after)} contacts): "
+            f"the filter does not believe in a step. Consistent with that (a hypothesis): its "
+            f"size random walk, size_process_noise_rad = {q:g} rad per cycle, allows about "
+            f"{100 * frac:.0f} % of this step over the ~15 s of 10 reversals, so the gated EKF "
+            "treats the new offsets as outliers or moves by a tiny gain. A larger size noise "
+            "(or a reset on a persistent offset innovation) would let it re-learn."
+        )
+    return text
 
 
 def _load_note() -> str:
@@ -304,7 +367,61 @@ def jitter(figures: Sequence[Figure]) -> str:
     )
 
 
+def size_robust(results: Sequence[RunResult]) -> str:
+    base: dict[str, float] = {}
+    obs: dict[str, dict[float, float]] = {}
+    for r in results:
+        if r.case.group != "sweep:size" or not r.manoeuvres:
+            continue
+        pp = r.manoeuvres[0].get("pp_torque_nm", math.nan)
+        if r.case.controller == "baseline":
+            base[r.case.situation.replace(" reference", "")] = pp
+        elif r.case.controller == "observer":
+            sit = r.case.situation.rsplit(" size", 1)[0]
+            obs.setdefault(sit, {})[r.case.tag("size_error")] = pp
+    parts = []
+    for sit, by_err in obs.items():
+        b = base.get(sit, math.nan)
+        within = {e: v for e, v in by_err.items() if abs(e) <= 0.3 + 1e-9}
+        worst_e = max(within, key=lambda e: within[e])
+        if within[worst_e] >= b:
+            exact = by_err.get(0.0, math.nan)
+            cause = (
+                "even with the exact size"
+                if exact >= b
+                else f"at {100 * worst_e:+.0f} % size error"
+            )
+            fallback = max(
+                (
+                    r.manoeuvres[0].get("baseline_mode_s", 0.0)
+                    for r in results
+                    if r.case.group == "sweep:size"
+                    and r.case.controller == "observer"
+                    and r.case.situation.startswith(sit + " size")
+                    and r.manoeuvres
+                ),
+                default=0.0,
+            )
+            note = (
+                f"; the observer ECU ran up to {fallback:.2f} s in its baseline fallback"
+                if fallback > 0
+                else ""
+            )
+            parts.append(
+                f"{sit}: observer {within[worst_e] / 1e3:.1f} kNm vs baseline {b / 1e3:.1f} kNm "
+                f"({cause}; exact size {exact / 1e3:.1f} kNm{note})"
+            )
+    if not parts:
+        return ""
+    return (
+        "Not beaten in: " + "; ".join(parts) + ". Where the observer does not beat the baseline "
+        "even with the exact size, the size estimate is not the cause: the situation itself is "
+        "a draw between the two laws (see its trace in the suite)."
+    )
+
+
 READINGS: dict[str, Callable[..., str]] = {
+    "size_robust": size_robust,
     "pp_cut": pp_cut,
     "t90": t90,
     "position_rms": position_rms,
@@ -319,9 +436,16 @@ FIGURE_READINGS: dict[str, Callable[[Sequence[Figure]], str]] = {
 }
 
 
-def reading(target: Target, suite: Sequence[RunResult], figures: Sequence[Figure]) -> str:
+def reading(
+    target: Target,
+    suite: Sequence[RunResult],
+    figures: Sequence[Figure],
+    sweeps: Sequence[RunResult] = (),
+) -> str:
     """The engineering reading of a missed target ('' if there is none to give)."""
     try:
+        if target.key == "size_robust":
+            return size_robust(sweeps)
         if target.key in READINGS:
             return READINGS[target.key](suite)
         if target.key in FIGURE_READINGS:

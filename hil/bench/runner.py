@@ -103,10 +103,20 @@ PHASES = {1: "crossing_phase_s", 2: "handback_phase_s", 3: "slow_ramp_s", 4: "fa
 """Time the controller spent in each non-contact phase (ecu.controllers.Phase), per manoeuvre."""
 
 
+FALLBACK_MODES = {2: "baseline_mode_s", 3: "pass_through_mode_s"}
+"""Time the ECU ran in a degraded controller mode (ecu.signals.ControllerMode) after start-up."""
+STARTUP_S = 0.5  # the supervisor starts in pass-through and upgrades within ~0.4 s
+
+
 def _with_phases(metrics: dict[str, float], run: ClosedLoopRun) -> dict[str, float]:
     phase = run.ecu["ecu_phase"]
     for value, key in PHASES.items():
         metrics[key] = float(np.count_nonzero(phase == value)) * run.ecu_period_s
+    after = run.ecu["ecu_t_s"] >= STARTUP_S
+    mode = run.ecu["ecu_mode"][after]
+    for value, key in FALLBACK_MODES.items():
+        n = np.count_nonzero(mode == value) if run.controller != "baseline" or value == 3 else 0
+        metrics[key] = float(n) * run.ecu_period_s
     return metrics
 
 
