@@ -24,14 +24,13 @@ fi
 
 # Collecting the whole suite under TCG takes minutes (every test module imports
 # numpy/scipy/... emulated), so pick the files with vcan tests here, natively:
-# those pytest collects with -m vcan, plus any test file mentioning vcan (in case
-# one skips at collection time on a host without SocketCAN). pytest -m vcan in
-# the guest still does the selecting; with no file found it collects everything.
+# those pytest collects with -m vcan, plus any module that skipped at collection
+# time here (it may hold vcan tests that only exist where SocketCAN does).
+# pytest -m vcan in the guest still does the selecting; with no file found it
+# collects the whole suite.
 vcan_test_files() {
-  {
-    "$py" -m pytest -m vcan --collect-only -q -p no:cacheprovider 2>/dev/null | sed -n 's/::.*//p' || true
-    grep -rlE --include='test_*.py' --include='*_test.py' 'vcan' tests 2>/dev/null || true
-  } | sort -u
+  "$py" -m pytest -m vcan --collect-only -q -rs -p no:cacheprovider 2>/dev/null \
+    | sed -n -e 's/::.*//p' -e 's/^SKIPPED \[[0-9]*\] \([^:]*\.py\):.*/\1/p' | sort -u || true
 }
 
 sg_log "host kernel has no SocketCAN: running the vcan checks in the QEMU guest"
