@@ -235,11 +235,13 @@ class Ecu:
         mass = self._mass_kg()
         if not self._observers_running:
             side = 1 if engine >= 0.0 else -1
-            self.position.initialise(w1, w2, w_e / n_tot, side, alpha)
+            # quasi-static twist under the engine torque (the shafts carry it all, to first order)
+            twist0 = engine * n_tot / self.model.k
+            self.position.initialise(w1, w2, w_e / n_tot, side, alpha, twist0)
             if self.size.initialised:
-                self.size.resync(w1, w2, side)
+                self.size.resync(w1, w2, side, twist0, 0.0)
             else:
-                self.size.initialise(w1, w2, side, alpha)
+                self.size.initialise(w1, w2, side, alpha, twist0)
             self._observers_running = True
             self._prev_engine_nm = engine
             self._prev_rel_speed = w1 - w2

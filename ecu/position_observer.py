@@ -120,19 +120,26 @@ class BacklashPositionObserver:
 
     # ------------------------------------------------------------------ api
     def initialise(
-        self, w1: float, w2: float, wu: float, torque_sign: int, half_gap_wheel_rad: float
+        self,
+        w1: float,
+        w2: float,
+        wu: float,
+        torque_sign: int,
+        half_gap_wheel_rad: float,
+        twist0_rad: float = 0.0,
     ) -> None:
         """Start in contact on the side of the input torque sign, clutch locked."""
         side = CONTACT_POS if torque_sign >= 0 else CONTACT_NEG
         x0 = np.zeros(N_FULL)
         x0[W1], x0[W2], x0[WU] = w1, w2, wu
+        x0[TWIST] = twist0_rad
         x0[ANGLE] = side * half_gap_wheel_rad
         x0[GB_ANGLE] = side * self.gb_alpha_wheel
         sn = self.params.sensors
         p0 = np.zeros((N_FULL, N_FULL))
         p0[W1, W1] = p0[WU, WU] = (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0
         p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
-        p0[TWIST, TWIST] = 0.05**2  # up to ~9 kNm at the wheel
+        p0[TWIST, TWIST] = (0.3 * abs(twist0_rad) + 0.005) ** 2
         p0[GB_TWIST, GB_TWIST] = 1.0e-4**2
         p0[ANGLE, ANGLE] = p0[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
         p0[LOAD, LOAD] = 3000.0**2

@@ -83,7 +83,14 @@ class BacklashSizeObserver:
         self._fresh_cycles = 0
         self.changes_detected = 0
 
-    def initialise(self, w1: float, w2: float, torque_sign: int, half_gap_wheel_rad: float) -> None:
+    def initialise(
+        self,
+        w1: float,
+        w2: float,
+        torque_sign: int,
+        half_gap_wheel_rad: float,
+        twist0_rad: float = 0.0,
+    ) -> None:
         """Start in contact on the torque's side; the odometry's zero is here.
 
         θd (the odometry) starts at 0, so o_side = 0 - s with the twist s still
@@ -96,14 +103,15 @@ class BacklashSizeObserver:
         other = O_NEG if side == POSITIVE else O_POS
         x0 = np.zeros(N_SIZE)
         x0[W1], x0[W2] = w1, w2
-        x0[own] = 0.0
-        x0[other] = -side * 2.0 * a
+        x0[TWIST] = twist0_rad
+        x0[own] = -twist0_rad
+        x0[other] = x0[own] - side * 2.0 * a
         sn = self.params.sensors
         p0 = np.zeros((N_SIZE, N_SIZE))
         p0[W1, W1] = (sn.output_shaft_speed_noise_rad_s / self.n_fd) ** 2 * 4.0
         p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
         p0[LOAD, LOAD] = 3000.0**2
-        var_s = 0.05**2
+        var_s = (0.3 * abs(twist0_rad) + 0.005) ** 2
         size_var = (2.0 * self.p.initial_size_std_fraction * a) ** 2
         p0[TWIST, TWIST] = var_s
         p0[own, own] = var_s
@@ -118,18 +126,25 @@ class BacklashSizeObserver:
         self.target = side
         self._initialised = True
 
-    def resync(self, w1: float, w2: float, torque_sign: int) -> None:
-        """Inputs came back after an outage: restart the dynamics and the odometry's zero,
-        keep the learned size (o+ - o-)."""
+    def resync(
+        self,
+        w1: float,
+        w2: float,
+        torque_sign: int,
+        twist0_rad: float = 0.0,
+        relative_angle_rad: float = 0.0,
+    ) -> None:
+        """Inputs came back after an outage (or the filter was reset): restart the
+        dynamics and the odometry's zero, keep the learned size (o+ - o-)."""
         kf = self.ekf.kf
         side = POSITIVE if torque_sign >= 0 else NEGATIVE
         size = float(kf.x[O_POS] - kf.x[O_NEG])
-        kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, 0.0
+        kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, twist0_rad
         own = O_POS if side == POSITIVE else O_NEG
-        kf.x[own] = 0.0
-        kf.x[O_NEG if side == POSITIVE else O_POS] = -side * size
+        kf.x[own] = relative_angle_rad - twist0_rad
+        kf.x[O_NEG if side == POSITIVE else O_POS] = kf.x[own] - side * size
         self.mode = self.target = side
-        self._open_twist()
+        self._open_twist(twist0_rad)
 
     @property
     def initialised(self) -> bool:
@@ -218,7 +233,11 @@ class BacklashSizeObserver:
                 self.changes_detected += 1
         gated = self._fresh_cycles == 0
         self._fresh_cycles = max(0, self._fresh_cycles - 1)
+        resets = ekf.resets
         ekf.update(z, self._h_pos if self.mode == POSITIVE else self._h_neg, r, gated)
+        if ekf.resets != resets:
+            # diverged: the reset state is stale, restart from the measurements now
+            self.resync(w1, w2, self.mode, position_twist_rad, relative_angle_rad)
 
     def _mode_logic(self, torque: float, position_side: int, twist: float) -> None:
         hyst = self.p.sign_hysteresis_nm
