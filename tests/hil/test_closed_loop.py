@@ -100,6 +100,40 @@ def test_target_pp_cut_60_percent_everywhere(
         assert _reduction(m) >= 0.60, label
 
 
+@pytest.fixture(scope="module")
+def wrong_size(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> dict[tuple[str, float], float]:
+    """p-p torque with the size estimate deliberately 30 % low and high."""
+    out = {}
+    for case in acceptance_cases():
+        for scale in (0.7, 1.3):
+            run = run_closed_loop(case.scenario, "observer", truck=case.truck, size_scale=scale)
+            out[(case.label, scale)] = manoeuvre_metrics(run).pp_torque_nm
+    return out
+
+
+def test_wrong_size_still_close_to_or_better_than_baseline(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+    wrong_size: dict[tuple[str, float], float],
+) -> None:
+    for (label, _), pp in wrong_size.items():
+        assert pp <= 1.10 * matrix[label]["baseline"][0].pp_torque_nm, label
+
+
+@pytest.mark.xfail(
+    reason="measured: gear 13 tip-in with the size 30 % high is 5-6 % worse than baseline "
+    "(2548 vs 2400 Nm); every other run beats it",
+    strict=False,
+)
+def test_target_wrong_size_beats_baseline_everywhere(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+    wrong_size: dict[tuple[str, float], float],
+) -> None:
+    for (label, scale), pp in wrong_size.items():
+        assert pp < matrix[label]["baseline"][0].pp_torque_nm, (label, scale)
+
+
 @pytest.mark.xfail(
     reason="measured: t90 up to ~1.7x baseline in gear 4 (the gear-scaled hand-back is slow "
     "there), <= 1.0x in gears 10 and 13",
@@ -116,8 +150,6 @@ def test_observer_close_to_oracle_where_it_runs(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
     for label, m in matrix.items():
-        if label == "tip_out g4 40t":
-            continue  # the observer loses track there and the supervisor degrades (see below)
         obs, orc = m["observer"][0].pp_torque_nm, m["oracle"][0].pp_torque_nm
         assert obs <= 1.25 * orc, label
 
