@@ -321,6 +321,21 @@ def render(
             return "–"
         return f"{100 * v:+.0f} %" if sign else f"{100 * v:.0f} %"
 
+    def ratio_text(r: dict[str, Any]) -> tuple[str, str]:
+        med, worst = r["median"], r["worst"]
+        return (
+            pct(None if med is None else med - 1, True),
+            pct(None if worst is None else worst - 1, True),
+        )
+
+    pp_med, pp_worst = ratio_text(pp)
+    t90_med, t90_worst = ratio_text(t90)
+    paired = (
+        f"Paired per situation, the observer controller changes the post-contact shaft-torque "
+        f"oscillation by {pp_med} (median; worst {pp_worst}) and t90 by {t90_med} (median; "
+        f"worst {t90_worst}) against the baseline."
+    )
+
     header = f"""# Results: production baseline vs observer-based control vs oracle
 
 > **Generated file — do not edit.** Written by `{summary["command"]}` (hil/bench/) on
@@ -343,11 +358,7 @@ the manoeuvres.
 
 {aggregate.comparison_table(suite, ACCEPTANCE_GROUPS)}
 
-Paired per situation, the observer controller changes the post-contact shaft-torque
-oscillation by {pct(None if pp["median"] is None else pp["median"] - 1, True)} (median; worst
-{pct(None if pp["worst"] is None else pp["worst"] - 1, True)}) and t90 by
-{pct(None if t90["median"] is None else t90["median"] - 1, True)} (median; worst
-{pct(None if t90["worst"] is None else t90["worst"] - 1, True)}) against the baseline.
+{paired}
 
 """
     suite_section = f"""## The whole suite

@@ -207,11 +207,13 @@ def system_targets(figures: Sequence[Figure]) -> list[Target]:
             for k, v in f.values.items()
             if k not in ("bus",)
         )
+        src = f.target[f.target.rfind("(") + 1 : -1] if f.target.endswith(")") else ""
+        text = f.target[: f.target.rfind("(")].strip() if src else f.target
         out.append(
             Target(
                 f.name,
-                f.target[f.target.rfind("(") + 1 : -1] if f.target.endswith(")") else "",
-                f.target,
+                src,
+                f"{f.name}: {text}",
                 vals or (f.error or "not measured"),
                 f.meets,
                 f.error or "",
