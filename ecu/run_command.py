@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, replace
@@ -26,7 +27,7 @@ from ecu.loop import (
     run_realtime,
     set_realtime_priority,
 )
-from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell
+from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell, warm_up_core
 
 CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
 LOCKSTEP_TICK_S = 0.01  # SimTick: one per 10 ms of plant time (dbc/truck.dbc)
@@ -104,6 +105,9 @@ def build_shell(
     elif controller is not None:
         params = replace(params, controller=controller)
     evaluation = Evaluation(oracle=feed)
+    d = params.driveline
+    # the core's matrices are shared per nominal truck: fill the caches once, now
+    warm_up_core(Ecu(params, evaluation), d.gear_ratios, d.vehicle_mass_kg)
     return EcuShell(
         lambda: Ecu(params, evaluation),
         period_s=params.period_s,
@@ -113,8 +117,31 @@ def build_shell(
     )
 
 
+#: BLAS thread pools turn the core's small matrix operations into thread hand-offs: on a
+#: loaded 2-core machine a 9x9 expm took 20 ms with 2 OpenBLAS threads, 12 us with one.
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _pin_blas_threads(module: str, entry_names: tuple[str, ...]) -> None:
+    """Re-exec this CLI process once with one BLAS thread if the environment did not say.
+
+    BLAS reads the variables when numpy loads, before any of our code runs, hence the
+    exec (same PID, so systemd's notify and watchdog are unaffected). Only the process
+    started as the command itself is re-executed, never a caller that imported us.
+    """
+    if all(k in os.environ for k in SINGLE_THREAD_ENV):
+        return
+    argv0 = Path(sys.argv[0])
+    if argv0.name not in entry_names and argv0.resolve() != Path(__file__).with_name("cli.py"):
+        return
+    env = {**SINGLE_THREAD_ENV, **os.environ}
+    os.execve(sys.executable, [sys.executable, "-m", module, *sys.argv[1:]], env)
+
+
 def run(args: argparse.Namespace) -> int:
     from dbc.errors import CanInterfaceError
+
+    _pin_blas_threads("ecu.cli", ("ecu",))
 
     try:
         return _run(args)

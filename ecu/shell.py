@@ -183,6 +183,34 @@ def no_request_frame(counter: int) -> can.Message:
     )
 
 
+#: Sub-cycle fractions the position observer may integrate when a gap opens inside a
+#: cycle (ecu/position_observer.py rounds them to quarters).
+_WARM_UP_FRACTIONS = (0.25, 0.5, 0.75)
+
+
+def warm_up_core(core: Any, gear_ratios: tuple[float, ...], mass_kg: float) -> int:
+    """Start-up only: build the core's lazily cached sub-cycle matrices before the timed
+    loop, so the first crossing does not compute matrix exponentials inside a 10 ms cycle
+    (measured: 44 ms at the first gap opening). Pure cache fill, no state; returns the
+    number of matrices built, 0 when the core offers no such cache.
+
+    Proposed instead (ECU core): ``ReducedDriveline.prewarm`` covering these fractions.
+    """
+    model = getattr(core, "model", None)
+    build = getattr(model, "full_matrices", None)
+    if build is None:
+        return 0
+    n = 0
+    for ratio in gear_ratios:
+        for locked in (False, True):
+            for fd_gap in (False, True):
+                for gb_gap in (False, True):
+                    for fraction in _WARM_UP_FRACTIONS:
+                        build(ratio, locked, fd_gap, gb_gap, mass_kg, fraction)
+                        n += 1
+    return n
+
+
 class OracleTruth:
     """Evaluation only: SimTruthBacklash -> the core's oracle feed (pinion frame)."""
 

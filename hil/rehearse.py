@@ -64,6 +64,9 @@ def _child_env() -> dict[str, str]:
     path = env.get("PYTHONPATH", "")
     env["PYTHONPATH"] = root if not path else f"{root}{os.pathsep}{path}"
     env["PYTHONUNBUFFERED"] = "1"
+    # one BLAS thread per node: pools make small matrix ops 1000x slower under load
+    for key in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(key, "1")
     return env
 
 

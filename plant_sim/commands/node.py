@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -62,8 +64,28 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.set_defaults(func=_node)
 
 
+#: One BLAS thread: thread pools make the plant's small matrix products several times
+#: slower, with long tails, on a loaded 2-core machine (docs/runtime.md).
+SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _pin_blas_threads() -> None:
+    """Re-exec the `plant-sim` process once with one BLAS thread (numpy reads it at load)."""
+    if all(k in os.environ for k in SINGLE_THREAD_ENV):
+        return
+    argv0 = Path(sys.argv[0])
+    package = Path(__file__).resolve().parents[1]
+    ours = {package / "cli.py", package / "__main__.py"}
+    if argv0.name != "plant-sim" and argv0.resolve() not in ours:
+        return
+    env = {**SINGLE_THREAD_ENV, **os.environ}
+    os.execve(sys.executable, [sys.executable, "-m", "plant_sim.cli", *sys.argv[1:]], env)
+
+
 def _node(args: argparse.Namespace) -> int:
     from dataclasses import replace
+
+    _pin_blas_threads()
 
     from dbc.bus import SafeBus, bus_choice_from_args, open_bus
     from dbc.errors import CanInterfaceError
