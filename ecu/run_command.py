@@ -87,8 +87,12 @@ def build_shell(
     period_s: float | None = None,
     reference_torque_nm: float = DEFAULT_REFERENCE_TORQUE_NM,
     bench: bool = False,
+    warm_up: bool = False,
 ) -> EcuShell:
-    """The shell around a fresh core; ``controller='oracle'`` only with ``bench=True``."""
+    """The shell around a fresh core; ``controller='oracle'`` only with ``bench=True``.
+
+    ``warm_up`` builds the core's lazily cached matrices now (real time needs it; lockstep
+    and replay do not care how long a step takes)."""
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
@@ -105,9 +109,10 @@ def build_shell(
     elif controller is not None:
         params = replace(params, controller=controller)
     evaluation = Evaluation(oracle=feed)
-    d = params.driveline
-    # the core's matrices are shared per nominal truck: fill the caches once, now
-    warm_up_core(Ecu(params, evaluation), d.gear_ratios, d.vehicle_mass_kg)
+    if warm_up:
+        # the core's matrices are shared per nominal truck: fill the caches once, now
+        d = params.driveline
+        warm_up_core(Ecu(params, evaluation), d.gear_ratios, d.vehicle_mass_kg)
     return EcuShell(
         lambda: Ecu(params, evaluation),
         period_s=params.period_s,
@@ -160,6 +165,7 @@ def _run(args: argparse.Namespace) -> int:
         period_s=period_s,
         reference_torque_nm=args.reference_torque_nm,
         bench=args.bench,
+        warm_up=args.timing == "realtime",
     )
     period = shell.period_s
     if args.timing == "lockstep" and abs(period - LOCKSTEP_TICK_S) > 1e-12:
