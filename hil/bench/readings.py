@@ -108,18 +108,46 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
             f" In {len(fell_back)} situations the observer ECU ran on its baseline fallback "
             f"(observers not valid), so it could not do better there: {', '.join(fell_back)}."
         )
+    obs_x = [
+        x
+        for r in select(suite, controller="observer", groups=g)
+        for x in r.crossings
+        if x.commanded
+    ]
+    locked = _med([x.locked_fraction for x in obs_x])
+    cap_entry = _med([x.capacity_at_entry_nm for x in obs_x])
+    late = sum(1 for x in obs_x if x.capacity_at_entry_nm > 2.0 * c_max)
+    authority = ""
+    if obs_x:
+        authority = (
+            f" When the gap opened the observer's clutch capacity was already down to "
+            f"{cap_entry:.0f} Nm (median; above twice the law's {c_max:.0f} Nm cap in only "
+            f"{late} of {len(obs_x)} commanded crossings), and the clutch stayed stuck for a "
+            f"median {100 * locked:.0f} % of the time in the gap only because the light gap side "
+            "needs less than that to follow the engine. So the crossing is pushed by at most that "
+            "capacity, already near the law's level — and that is already too much for a soft "
+            "landing."
+        )
+        if late > len(obs_x) / 2:
+            authority = (
+                f" In {late} of {len(obs_x)} commanded crossings the capacity was still above "
+                f"twice the law's {c_max:.0f} Nm cap when the gap opened (median {cap_entry:.0f} "
+                "Nm): the actuator (10 ms dead time, 30 ms lag, after a 10 ms ECU cycle) had "
+                "not come down yet, so the law had no authority over the crossing."
+            )
     return (
-        f"Cut per gear (min..max over directions and masses): {gear_text}. {where} The bound "
-        f"says why the impacts stay hard: with the crossing law clamped to [{c_min:.0f}, "
-        f"{c_max:.0f}] Nm (median peak clutch torque in the gap {peak:.0f} Nm), the minimum "
-        f"torque alone pushes the light gap side to ≈{floor10:.1f} rad/s at contact in gear 10 "
-        f"({floor4:.1f} in gear 4) — J1 is small, so tens of Nm make rad/s. Commanded crossings "
-        f"take a median {bound:.2f}× the physically least time for their impact speed: fast and "
-        f"hard. Landing at 0.5 rad/s needs the clutch torque near zero over the last part of the "
-        f"gap (coast) and costs ≥{_soft_time_ms(10, 0.5):.0f} ms in the gap (gear 10, bound). "
-        "What would close the gap: a law shaped like the bound's push-then-coast — push early, "
-        "release to ~0 Nm at a switching point computed from α̂ and θ̂b — instead of a minimum "
-        "torque held to contact, accepting the longer crossing the bound prices."
+        f"Cut per gear (min..max over directions and masses): {gear_text}. {where}{authority} "
+        f"Commanded crossings take a median {bound:.2f}× the physically least time for their "
+        f"impact speed: fast and hard. The bound prices a soft landing: 0.5 rad/s costs "
+        f"≥{_soft_time_ms(10, 0.5):.0f} ms in the gap (gear 10) and needs the clutch torque near "
+        f"zero over the last part of the gap, whereas the crossing law's minimum torque of "
+        f"{c_min:.0f} Nm (clamp [{c_min:.0f}, {c_max:.0f}] Nm; median peak clutch torque in the "
+        f"gap {peak:.0f} Nm) alone pushes the light gap side (J1) to ≈{floor10:.1f} rad/s at "
+        f"contact in gear 10 ({floor4:.1f} in gear 4). What would close the gap: a law shaped "
+        "like the bound — push, then release to ~0 Nm at a switching point from α̂ and θ̂b — "
+        "instead of a minimum torque held to contact; where the capacity cannot come down in "
+        "time, authority before the gap opens (an engine torque request, TSC1, or a clutch in "
+        "micro-slip while coasting), as docs/ecu.md proposes."
     )
 
 

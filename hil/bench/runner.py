@@ -23,6 +23,7 @@ from hil.bench.progress import Progress
 from hil.bench.suite import Case, build_scenario, build_truck
 from hil.closed_loop import ClosedLoopRun, run_closed_loop
 from hil.metrics import manoeuvre_metrics, size_errors_after_reversals
+from plant_sim.model import STICK
 from plant_sim.runner import Trace, crossings
 
 SIZE_TOLERANCE = 0.05  # issue 4: size within 5 % of the true gap
@@ -51,6 +52,8 @@ class CrossingRecord:
     bound_full_s: float
     bound_used_s: float
     commanded: bool  # the first crossing after a demand sign change, towards the new sign
+    locked_fraction: float  # share of the time in the gap with the clutch stuck (no slip)
+    capacity_at_entry_nm: float  # clutch capacity when the gap opened
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,8 @@ def _crossings(run: ClosedLoopRun, case: Case) -> list[CrossingRecord]:
         entry = max(0.0, c.direction * float(pos[k0 + 1] - pos[k0]) / dt)
         impact = abs(c.impact_speed_rad_s)
         peak = float(np.max(clutch[k0 : k1 + 1]))
+        locked = float(np.mean(tr["clutch_mode"][k0:k1] == STICK))
+        capacity = float(tr["clutch_capacity_nm"][k0])
         gear = int(tr["gear"][k0])
         speed = float(tr["vehicle_speed_m_s"][k0])
         kw = {
@@ -177,6 +182,8 @@ def _crossings(run: ClosedLoopRun, case: Case) -> list[CrossingRecord]:
                 bound_full_s=full.min_time_s(impact, entry),
                 bound_used_s=used.min_time_s(impact, entry),
                 commanded=commanded,
+                locked_fraction=locked,
+                capacity_at_entry_nm=capacity,
             )
         )
     return out
