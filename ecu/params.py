@@ -122,20 +122,17 @@ class PositionObserverParams:
     speed_process_noise_rad_s: float = 0.02  # per cycle, on each speed state
     twist_process_noise_rad: float = 2.0e-5  # per cycle
     gap_process_noise_rad: float = 2.0e-5  # per cycle, in the gap
-    gap_speed_process_noise_rad_s: float = 0.3  # per cycle on ω1 in the gap (gearbox gap, clutch)
-    gap_input_weight: float = 0.0  # share of the modelled input torque trusted in the gap
     load_process_noise_nm: float = 50.0  # per cycle, random-walk load torque
     open_torque_nm: float = 40.0  # |contact torque| at the wheel beyond which the gap opens
     gb_open_torque_nm: float = 100.0  # the same for the gearbox mesh (wheel frame)
     engine_speed_as_measurement: bool = True  # locked clutch: engine speed measures ω_u
     detect_contact_by_likelihood: bool = True
-    detect_gap_by_likelihood: bool = False  # the mirror test for the gap opening (off: see docs)
     detect_premature_contact: bool = False  # 'still in the gap' test after a contact (off: docs)
     contact_limit_fraction: float = 1.0  # x α̂: position where contact is declared regardless
     likelihood_margin: float = 4.0  # NIS(gap) - NIS(contact) above this = contact
 
     def __post_init__(self) -> None:
-        _check_all(self, "position_observer", ("gap_input_weight",))
+        _check_all(self, "position_observer")
 
 
 @dataclass(frozen=True)
