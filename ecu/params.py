@@ -152,9 +152,10 @@ class SizeObserverParams:
     wait_time_s: float = 0.1  # minimum time in the waiting mode
     max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees
     valid_after_reversals: int = 2
+    offset_forgetting_fraction: float = 0.0  # of the nominal half-gap, added at each new contact
 
     def __post_init__(self) -> None:
-        _check_all(self, "size_observer")
+        _check_all(self, "size_observer", ("offset_forgetting_fraction",))
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,8 @@ class BacklashSizeObserver:
         self._initialised = False
         self._fresh_cycles = 0
         self.changes_detected = 0
+        nominal_wheel = params.driveline.fd_half_gap_rad / params.driveline.final_drive_ratio
+        self._forget_var = (self.p.offset_forgetting_fraction * nominal_wheel) ** 2
 
     def initialise(
         self,
@@ -259,6 +261,9 @@ class BacklashSizeObserver:
             self.reversals += 1
             self._open_twist(twist)
             self._fresh_cycles = _UNGATED_CYCLES
+            # forget a little at every new contact, so a size change is followed
+            own = O_POS if self.mode == POSITIVE else O_NEG
+            self.ekf.kf.P[own, own] += self._forget_var
 
     def _open_twist(self, twist: float = 0.0) -> None:
         """At a new contact, restart the twist from the position observer's contact model."""
