@@ -1,0 +1,40 @@
+"""`hil bench` registration: one subcommand, full bench by default, --quick delegated."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from hil import bench
+from hil.bench import command
+
+
+def test_hil_cli_has_one_bench_with_both_modes() -> None:
+    from hil.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "--json"])
+    assert args.func is command.run and not args.quick and args.json
+    args = build_parser().parse_args(["bench", "--quick"])
+    assert args.quick
+
+
+def test_bench_takes_over_a_bench_parser_registered_first() -> None:
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    first = sub.add_parser("bench")
+    first.add_argument("--quick", action="store_true")
+    first.add_argument("--json", action="store_true")
+    bench.add_subparser(sub)
+    args = parser.parse_args(["bench", "--quick", "--workers", "3"])
+    assert args.func is command.run and args.quick and args.workers == 3
+
+
+def test_quick_is_delegated(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hil import quick
+
+    seen: list[argparse.Namespace] = []
+    monkeypatch.setattr(quick, "run", lambda a: seen.append(a) or 0)
+    args = argparse.Namespace(quick=True, json=False)
+    assert command.run(args) == 0
+    assert seen == [args]
