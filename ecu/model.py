@@ -52,6 +52,7 @@ GB_TWIST: Final = 7  # gearbox mesh twist / n_fd (wheel frame)
 N_FULL: Final = 8
 
 _MASS_BUCKET_KG: Final = 250.0  # mass estimates are rounded to this before building matrices
+FRACTIONS: Final = (1.0, 0.25, 0.5, 0.75)  # of a period: where a mode switch is located
 
 
 class ReducedDriveline:
@@ -195,7 +196,11 @@ class ReducedDriveline:
                 for in_gap in (False, True):
                     for angle_is_gap in (False, True):
                         self.matrices(ratio, locked, in_gap, angle_is_gap, mass_kg)
-                        self.full_matrices(ratio, locked, in_gap, angle_is_gap, mass_kg)
+                        # (here angle_is_gap stands for the gearbox gap of the full model)
+                        for fraction in FRACTIONS:
+                            self.full_matrices(
+                                ratio, locked, in_gap, angle_is_gap, mass_kg, fraction
+                            )
 
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
