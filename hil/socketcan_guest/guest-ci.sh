@@ -30,8 +30,11 @@ step() {
 
 # pytest exits 5 when it collected nothing: today that means no vcan-marked tests yet.
 vcan_tests() {
-  local rc=0
-  "$py" -m pytest -m vcan --junitxml="$out/pytest-vcan.xml" "$@" || rc=$?
+  local rc=0 opts=()
+  # In the guest, hypothesis' pytest plugin alone costs seconds of emulated imports;
+  # @given tests still run without it (it only adds pytest options and reporting).
+  [ "${SOCKETCAN_GUEST:-}" = 1 ] && opts+=(-p no:hypothesispytest)
+  "$py" -m pytest -m vcan --junitxml="$out/pytest-vcan.xml" "${opts[@]}" "$@" || rc=$?
   if [ "$rc" = 5 ]; then
     echo "pytest -m vcan: no vcan-marked tests collected (exit 5): no vcan tests yet, not a failure"
     notes+=("no vcan-marked tests yet")
