@@ -6,6 +6,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,11 +47,9 @@ class Trace:
                 for row in self.data:
                     w.writerow([repr(float(v)) for v in row])
         else:
-            np.savez_compressed(
-                path,
-                **{c: self.data[:, i] for i, c in enumerate(self.channels)},
-                meta=np.array([self.scenario, self.truck, str(self.seed)]),
-            )
+            arrays: dict[str, Any] = {c: self.data[:, i] for i, c in enumerate(self.channels)}
+            arrays["meta"] = np.array([self.scenario, self.truck, str(self.seed)])
+            np.savez_compressed(path, **arrays)
         return path
 
 
