@@ -179,7 +179,7 @@ def _system_section(figures: Sequence[Figure]) -> str:
                 f.name,
                 "<br>".join(vals) if vals else f"*{f.error or 'not measured'}*",
                 f.target,
-                _met(f.meets),
+                "reported" if f.target.startswith("none") else _met(f.meets),
                 f.source,
             ]
         )
