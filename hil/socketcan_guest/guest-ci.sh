@@ -51,9 +51,11 @@ else
   notes+=("selftest skipped: no candump")
 fi
 step pytest-vcan vcan_tests "$@"
-# Next: the lockstep `hil rehearse` on -i socketcan -c vcan0 with candump -L
-# recording, then compare candump's log with the project's own log frame for frame:
-# step rehearsal-vcan0 bash hil/socketcan_guest/rehearse-vcan0.sh "$out/rehearsal"
+# The lockstep `hil rehearse` on -i socketcan -c vcan0 with candump -L recording; the
+# kernel's log and the project's own must agree frame for frame, and cantools decodes it.
+if command -v candump >/dev/null; then
+  step rehearsal-vcan0 bash hil/socketcan_guest/rehearse-vcan0.sh "$out/rehearsal"
+fi
 
 summary="socketcan-guest: $passed passed, $failed failed"
 printf '%s\n' "$summary" >"$out/summary"
