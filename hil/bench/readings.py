@@ -383,15 +383,32 @@ def plant_speed(figures: Sequence[Figure]) -> str:
 
 
 def jitter(figures: Sequence[Figure]) -> str:
+    from hil.bench.system import REPO_ROOT, jitter_table
+
     f = next((f for f in figures if f.name == "real-time loop jitter"), None)
     if f is None:
         return ""
+    doc = REPO_ROOT / "docs" / "runtime.md"
+    rows = jitter_table(doc.read_text(encoding="utf-8")) if doc.exists() else []
+    parts = []
+    for r in rows:
+        jit = next((v for k, v in r.items() if "jitter" in k), None)
+        over, cycles = r.get("overruns"), r.get("cycles")
+        if jit is None or over is None:
+            continue
+        share = f", {100 * over / cycles:.2f} % of {cycles:.0f} cycles" if cycles else ""
+        verdict = "meets" if jit <= 2.0 else "misses"
+        parts.append(
+            f"{r['run']}: p99 jitter {jit:g} ms ({verdict} 2 ms), {over:g} overruns{share}"
+        )
     missing = " ".join(f"{n[0].upper()}{n[1:]}." for n in f.notes)
+    lead = " ".join(x for x in ("; ".join(parts) + "." if parts else "", missing) if x)
     return (
-        f"{missing} The quoted run is the runtime's own; docs/runtime.md attributes its tail to "
-        "a loaded 2-core VM without real-time priority (ordinary processes stalled for up to "
-        "hundreds of ms) and deploys the ECU with SCHED_FIFO (systemd "
-        "`CPUSchedulingPolicy=fifo`). This bench does not re-run the 10-minute test."
+        lead + " These are the runtime's own 10-minute runs (this bench does not repeat them). "
+        "docs/runtime.md ran them on a loaded 2-core VM (load 4-8) and attributes the "
+        "remaining overruns to whole-VM stalls (hypervisor steal time), which even SCHED_FIFO "
+        "cannot prevent; the zero-overrun target is stated for an idle machine, so it stays "
+        "open until a run on one."
     )
 
 

@@ -154,7 +154,8 @@ JITTER_TARGET = "p99 period jitter <= 2 ms, zero overruns at 10 ms (issue 5)"
 
 
 def _number(cell: str) -> float | None:
-    m = re.fullmatch(r"\s*([0-9][0-9 ]*(?:\.[0-9]+)?)\s*(ms)?\s*", cell)
+    """The leading number of a table cell ("24 534", "0.25 ms", "19 (53 skipped)"), else None."""
+    m = re.match(r"\s*([0-9]+(?: [0-9]{3})*(?:\.[0-9]+)?)(?:\s*ms)?(?:\s|\(|$)", cell)
     return float(m.group(1).replace(" ", "")) if m else None
 
 
