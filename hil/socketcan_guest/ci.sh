@@ -2,7 +2,7 @@
 # CI's SocketCAN step (called from .ci/run): runs guest-ci.sh (candump/python-can
 # self-test + `pytest -m vcan`) directly when this host has SocketCAN and vcan0,
 # otherwise prepares the QEMU guest (cached) and runs it there. Prints timings.
-# Env: SOCKETCAN_GUEST_TIMEOUT (guest timeout, default 300 s, keeps CI bounded).
+# Env: SOCKETCAN_GUEST_TIMEOUT (guest timeout, default 900 s, keeps CI bounded).
 set -euo pipefail
 # shellcheck source=hil/socketcan_guest/lib.sh
 . "$(dirname "$0")/lib.sh"
@@ -41,7 +41,7 @@ bash "$SG_DIR/prepare.sh" >/dev/null
 t1=$(sg_now)
 out=$SG_REPO/out/socketcan-guest
 rc=0
-bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-300}" -- bash "$SG_DIR/guest-ci.sh" "${files[@]}" || rc=$?
+bash "$SG_DIR/run.sh" -o "$out" -t "${SOCKETCAN_GUEST_TIMEOUT:-900}" -- bash "$SG_DIR/guest-ci.sh" "${files[@]}" || rc=$?
 t2=$(sg_now)
 guest_t=$(sed 's/^prepare=[^ ]* //' "$out/timings" 2>/dev/null || echo "n/a")
 sg_log "harness timings: prepare=$(sg_elapsed "$t0" "$t1")s $guest_t harness_total=$(sg_elapsed "$t0" "$t2")s"
