@@ -574,6 +574,8 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
             )
             ecu.wait_ready()
             plant_extra = list(cfg.plant_extra)
+            if cfg.timing == "realtime" and cfg.rt_priority > 1:
+                plant_extra += ["--rt-priority", str(cfg.rt_priority - 1)]  # below the ECU
             if cfg.duration_s:
                 plant_extra += ["--duration-s", str(cfg.duration_s)]
             plant = start_plant(

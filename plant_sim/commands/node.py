@@ -50,6 +50,11 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         help="lockstep: wall time to wait for the ECU's first answer",
     )
     p.add_argument("--no-truth", action="store_true", help="do not send SimTruth* frames")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        help="real time: try SCHED_FIFO at this priority (keep it below the ECU's)",
+    )
     p.add_argument("--trace", type=Path, help="write the 1 kHz trace here (.npz or .csv)")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
     g = p.add_argument_group("fault injection (hil.faults)")
@@ -80,6 +85,14 @@ def _pin_blas_threads() -> None:
         return
     env = {**SINGLE_THREAD_ENV, **os.environ}
     os.execve(sys.executable, [sys.executable, "-m", "plant_sim.cli", *sys.argv[1:]], env)
+
+
+def _set_realtime_priority(priority: int) -> str:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:
+        return f"real-time scheduling: SCHED_FIFO {priority} not granted ({exc}); SCHED_OTHER"
+    return f"real-time scheduling: SCHED_FIFO priority {priority}"
 
 
 def _node(args: argparse.Namespace) -> int:
@@ -123,6 +136,8 @@ def _node(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    if args.rt_priority:
+        print(f"plant: {_set_realtime_priority(args.rt_priority)}", file=sys.stderr, flush=True)
     choice = bus_choice_from_args(args)
     started = time.monotonic()
     try:
