@@ -601,6 +601,16 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                     node.stop()
             frames = recorder.stop()
         bus_text = choice.describe()
+    # sidecar for `hil replay` (same form as the golden log's): what the ECU ran with
+    sidecar = {
+        "scenario": cfg.scenario,
+        "controller": cfg.controller,
+        "seed": cfg.seed,
+        "duration_s": cfg.duration_s,
+        "timing": cfg.timing,
+        "ecu_config": str(cfg.ecu_config.resolve()) if cfg.ecu_config else None,
+    }
+    (out / "candump.json").write_text(json.dumps(sidecar, indent=2) + "\n")
     ecu_summary = ecu.summary() if ecu else None
     plant_summary = plant.summary() if plant else None
     decoded = decode_log(read_log(log_path))

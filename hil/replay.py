@@ -173,7 +173,9 @@ def add_subparser(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("log", type=Path, help="candump -L log recorded by `hil rehearse`")
-    p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: the sidecar's or bundled)")
+    p.add_argument(
+        "--ecu-config", type=Path, help="ECU TOML (default: the sidecar's, else bundled)"
+    )
     p.add_argument(
         "--controller",
         choices=("observer", "baseline", "oracle"),
@@ -191,7 +193,14 @@ def _replay_cmd(args: argparse.Namespace) -> int:
     if args.regenerate:
         print(f"regenerated {regenerate(args.log)}")
     meta = sidecar(args.log)
+    if meta.get("timing", "lockstep") != "lockstep":
+        print(
+            f"hil replay: {args.log} was recorded in {meta['timing']} timing: only lockstep "
+            "logs tie every ECU frame to a SimTick (record with --timing lockstep)"
+        )
+        return 2
     controller = args.controller or meta.get("controller")
-    report = replay_log(args.log, ecu_config=args.ecu_config, controller=controller)
+    ecu_config = args.ecu_config or (Path(meta["ecu_config"]) if meta.get("ecu_config") else None)
+    report = replay_log(args.log, ecu_config=ecu_config, controller=controller)
     print(report.summary())
     return 0 if report.ok else 1

@@ -68,6 +68,7 @@ def test_rehearse_writes_the_documented_folder(tmp_path: Path):
         "plots.png",
         "ecu_summary.json",
         "plant_summary.json",
+        "candump.json",
     ):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())

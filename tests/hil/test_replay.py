@@ -55,10 +55,24 @@ def test_missing_ecu_frames_are_reported():
     assert not report.ok
 
 
+def test_replay_refuses_a_real_time_log(tmp_path: Path, capsys):
+    from hil.cli import main
+
+    log = tmp_path / "candump.log"
+    log.write_bytes(GOLDEN.read_bytes())
+    log.with_suffix(".json").write_text('{"timing": "realtime", "controller": "observer"}')
+    assert main(["replay", str(log)]) == 2
+    assert "only lockstep" in capsys.readouterr().out
+
+
 @pytest.mark.slow
 def test_fresh_rehearsal_replays_without_difference(tmp_path: Path):
     from hil.rehearse import RehearsalConfig, rehearse
 
-    rehearse(RehearsalConfig(out=tmp_path, duration_s=1.5, plots=False), say=lambda _s: None)
-    report = replay_log(tmp_path / "candump.log", controller="observer")
+    rehearse(
+        RehearsalConfig(out=tmp_path, controller="baseline", duration_s=1.5, plots=False),
+        say=lambda _s: None,
+    )
+    assert sidecar(tmp_path / "candump.log")["controller"] == "baseline"
+    report = replay_log(tmp_path / "candump.log", controller="baseline")
     assert report.ok, report.summary()
