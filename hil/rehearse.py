@@ -33,7 +33,7 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -551,7 +551,21 @@ class RehearsalResult:
     frames_logged: int
 
 
+def _absolute(name: str | None) -> str | None:
+    """A file argument as an absolute path (the nodes run with the repository as cwd)."""
+    if name is None or not Path(name).is_file():
+        return name
+    return str(Path(name).resolve())
+
+
 def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
+    cfg = replace(
+        cfg,
+        scenario=_absolute(cfg.scenario) or cfg.scenario,
+        truck=_absolute(cfg.truck),
+        ecu_config=cfg.ecu_config.resolve() if cfg.ecu_config else None,
+        out=cfg.out.resolve(),
+    )
     out = cfg.out
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "candump.log"
