@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -44,10 +45,13 @@ SCHEMA = {
 }
 
 
-def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+def _run_cli(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
     return subprocess.run(
         [sys.executable, "-m", "hil.cli", *args],
-        cwd=REPO,
+        cwd=cwd,
+        env=env,
         capture_output=True,
         text=True,
         timeout=300,
@@ -57,7 +61,7 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess[str]:
 
 def test_rehearse_writes_the_documented_folder(tmp_path: Path):
     out = tmp_path / "r"
-    proc = _run_cli("rehearse", "--duration-s", "2", "--out", str(out))
+    proc = _run_cli("rehearse", "--duration-s", "2", "--out", "r", cwd=tmp_path)  # relative
     assert proc.returncode == 0, proc.stderr
     assert "bus: " in proc.stdout  # it says which bus it picked
     for name in (
