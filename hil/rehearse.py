@@ -285,7 +285,7 @@ class DecodedLog:
     final_request: dict[str, float] | None = None
 
 
-def _decode(name: str, data: bytes) -> dict[str, float]:
+def _decode(name: str, data: bytes | bytearray) -> dict[str, float]:
     """Raw-level decode: physical values, NaN where J1939 says not-available/error."""
     layout = _DB.message(name)
     word = int.from_bytes(data, "little")
@@ -479,7 +479,7 @@ def compute_metrics(
                 "work",
             )
         }
-    return _clean(
+    metrics: dict[str, Any] = _clean(
         {
             "schema_version": METRICS_SCHEMA_VERSION,
             "scenario": scenario,
@@ -517,6 +517,7 @@ def compute_metrics(
             "ecu_cycles_logged": len(decoded.cycles),
         }
     )
+    return metrics
 
 
 # ---------------------------------------------------------------------------------------
