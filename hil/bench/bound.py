@@ -129,7 +129,9 @@ class TwoInertia:
     half_gap_pinion_rad: float
 
     @classmethod
-    def from_truck(cls, truck: TruckParams, gear: int, half_gap_pinion_rad: float | None = None):
+    def from_truck(
+        cls, truck: TruckParams, gear: int, half_gap_pinion_rad: float | None = None
+    ) -> TwoInertia:
         gb, fd = truck.gearbox, truck.final_drive
         n_gb, n_fd = gb.ratio(gear), fd.ratio
         j1 = (gb.input_inertia_kgm2 * n_gb**2 + gb.output_inertia_kgm2 + fd.pinion_inertia_kgm2) * (

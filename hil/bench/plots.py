@@ -11,6 +11,7 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 from hil.bench.bound import two_inertia_bound
 from hil.bench.runner import RunResult
@@ -24,7 +25,7 @@ MARKERS = {"baseline": "s", "observer": "o", "oracle": "^"}
 _PNG_META = {"Software": None}  # keep the PNG bytes independent of the matplotlib version
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, metadata=_PNG_META)
     plt.close(fig)

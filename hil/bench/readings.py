@@ -360,8 +360,8 @@ def ecu_step(figures: Sequence[Figure]) -> str:
     f = next((f for f in figures if f.name == "ECU step cost"), None)
     if f is None or not f.values:
         return "Not measured."
-    med = float(f.values.get("median_us") or math.nan)  # type: ignore[arg-type]
-    p99 = float(f.values.get("p99_us") or math.nan)  # type: ignore[arg-type]
+    med = float(f.values.get("median_us") or math.nan)
+    p99 = float(f.values.get("p99_us") or math.nan)
     parts = []
     if med > 100.0:
         parts.append(f"The median is {100 * (med / 100.0 - 1):.0f} % over the 100 µs target")

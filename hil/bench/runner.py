@@ -165,13 +165,14 @@ def _crossings(run: ClosedLoopRun, case: Case) -> list[CrossingRecord]:
         gear = int(tr["gear"][k0])
         speed = float(tr["vehicle_speed_m_s"][k0])
         kw = {
-            "direction": c.direction,
             "speed_m_s": speed,
             "grade_percent": case.manoeuvre.grade_percent,
             "half_gap_pinion_rad": float(half[k0]),
         }
-        full = two_inertia_bound(run.truck, gear, **kw)
-        used = two_inertia_bound(run.truck, gear, clutch_torque_nm=max(peak, 1.0), **kw)
+        full = two_inertia_bound(run.truck, gear, direction=c.direction, **kw)
+        used = two_inertia_bound(
+            run.truck, gear, direction=c.direction, clutch_torque_nm=max(peak, 1.0), **kw
+        )
         out.append(
             CrossingRecord(
                 direction=c.direction,

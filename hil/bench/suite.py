@@ -214,7 +214,7 @@ def full_suite() -> list[Case]:
         ("inertia +10 %", _scale(UPSTREAM_INERTIA_FIELDS, 1.1), "default_40t", True),
         ("60 t, ECU told nothing (assumes 40 t)", (), "heavy_60t", False),
     )
-    for label, scale, truck, send_mass in mismatch:
+    for label, factors, truck, send_mass in mismatch:
         for kind in ("tip_in", "tip_out"):
             drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
@@ -222,7 +222,7 @@ def full_suite() -> list[Case]:
                 f"{kind} g10 {label}",
                 manoeuvre=Manoeuvre(kind, 10, drive_nm=drive),
                 truck=truck,
-                truck_scale=scale,
+                truck_scale=factors,
                 send_mass=send_mass,
             )
     # repeated reversals and the wear step (bundled scenarios)
