@@ -175,7 +175,7 @@ def jitter_table(text: str) -> list[dict[str, Any]]:
                 if not row.lstrip().startswith("|"):
                     break
                 cells = [c.strip() for c in row.strip().strip("|").split("|")]
-                entry: dict[str, Any] = {"run": cells[0]}
+                entry: dict[str, Any] = {"run": cells[0].replace("**", "")}
                 for name, cell in zip(header[1:], cells[1:], strict=False):
                     entry[name] = _number(cell)
                 rows.append(entry)
