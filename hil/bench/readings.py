@@ -404,11 +404,13 @@ def jitter(figures: Sequence[Figure]) -> str:
     missing = " ".join(f"{n[0].upper()}{n[1:]}." for n in f.notes)
     lead = " ".join(x for x in ("; ".join(parts) + "." if parts else "", missing) if x)
     return (
-        lead + " These are the runtime's own 10-minute runs (this bench does not repeat them). "
-        "docs/runtime.md ran them on a loaded 2-core VM (load 4-8) and attributes the "
-        "remaining overruns to whole-VM stalls (hypervisor steal time), which even SCHED_FIFO "
-        "cannot prevent; the zero-overrun target is stated for an idle machine, so it stays "
-        "open until a run on one."
+        lead + " These are the runtime's own 10-minute runs on this 2-core VM (this bench does "
+        "not repeat them). With SCHED_FIFO the jitter half of the target is met with a wide "
+        "margin; the zero-overrun half is not, idle or loaded. docs/runtime.md attributes the "
+        "few 20-70 ms stalls to the hypervisor (steal time outside the guest, which no "
+        "priority inside it can prevent; the loop's own work is well under 1 ms at p99) and "
+        "asks for a repeat on the bare-metal gateway PC before the target is called met or "
+        "missed."
     )
 
 
