@@ -79,8 +79,18 @@ def _commit() -> str:
             text=True,
             check=True,
         ).stdout.strip()
+        # the bench's own outputs do not make the tree dirty
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
+            [
+                "git",
+                "status",
+                "--porcelain",
+                "--untracked-files=no",
+                "--",
+                ".",
+                ":!docs/results.md",
+                ":!docs/img/results",
+            ],
             cwd=REPO_ROOT,
             capture_output=True,
             text=True,
@@ -207,6 +217,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     from hil.bench import page
 
     t_start = time.perf_counter()
+    commit = _commit()  # before anything is written
     suite_cases, sweep_cases, mc_cases = build_cases(cfg)
     cases = suite_cases + sweep_cases + mc_cases
     progress = Progress(len(cases), "hil bench")
@@ -253,7 +264,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     wins = sweep.monte_carlo_wins(mc_res)
     summary: dict[str, Any] = {
         "command": cfg.command,
-        "commit": _commit(),
+        "commit": commit,
         "runs": len(results),
         "wall_s": wall,
         "workers": cfg.workers if own else None,

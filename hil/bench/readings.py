@@ -390,28 +390,25 @@ def jitter(figures: Sequence[Figure]) -> str:
         return ""
     doc = REPO_ROOT / "docs" / "runtime.md"
     rows = jitter_table(doc.read_text(encoding="utf-8")) if doc.exists() else []
-    parts = []
+    shares = []
     for r in rows:
-        jit = next((v for k, v in r.items() if "jitter" in k), None)
         over, cycles = r.get("overruns"), r.get("cycles")
-        if jit is None or over is None:
-            continue
-        share = f", {100 * over / cycles:.2f} % of {cycles:.0f} cycles" if cycles else ""
-        verdict = "meets" if jit <= 2.0 else "misses"
-        parts.append(
-            f"{r['run']}: p99 jitter {jit:g} ms ({verdict} 2 ms), {over:g} overruns{share}"
-        )
+        if over is not None and cycles:
+            shares.append(100 * over / cycles)
     missing = " ".join(f"{n[0].upper()}{n[1:]}." for n in f.notes)
-    lead = " ".join(x for x in ("; ".join(parts) + "." if parts else "", missing) if x)
-    return (
-        lead + " These are the runtime's own 10-minute runs on this 2-core VM (this bench does "
-        "not repeat them). With SCHED_FIFO the jitter half of the target is met with a wide "
+    share = (
+        f"The overruns are {min(shares):.2f}-{max(shares):.2f} % of the cycles." if shares else ""
+    )
+    context = (
+        "These are the runtime's own 10-minute runs on this 2-core VM (this bench does not "
+        "repeat them). With SCHED_FIFO the jitter half of the target is met with a wide "
         "margin; the zero-overrun half is not, idle or loaded. docs/runtime.md attributes the "
         "few 20-70 ms stalls to the hypervisor (steal time outside the guest, which no "
         "priority inside it can prevent; the loop's own work is well under 1 ms at p99) and "
         "asks for a repeat on the bare-metal gateway PC before the target is called met or "
         "missed."
     )
+    return " ".join(x for x in (share, missing, context) if x)
 
 
 def size_robust(results: Sequence[RunResult]) -> str:

@@ -202,7 +202,7 @@ def system_targets(figures: Sequence[Figure]) -> list[Target]:
     for f in figures:
         if f.target.startswith("none"):
             continue
-        vals = ", ".join(
+        vals = "; ".join(
             f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
             for k, v in f.values.items()
             if k not in ("bus",)
