@@ -13,7 +13,7 @@ from types import TracebackType
 import can
 
 
-class CandumpLog:
+class CandumpLog(can.Listener):
     """A ``candump -L`` log file; also a :class:`can.Listener` for a :class:`can.Notifier`.
 
     ``channel`` is written for frames that carry none (candump needs a name there).

@@ -67,13 +67,19 @@ def measure(scenario_name: str, truck_name: str | None, runs: int) -> dict[str, 
     }
 
 
+def truck_dt_ms(res: dict[str, object]) -> str:
+    """The plant step of a bench result, in ms, for the summary line."""
+    dt = res["dt_s"]
+    return f"{dt * 1e3:g}" if isinstance(dt, float) else str(dt)
+
+
 def _bench(args: argparse.Namespace) -> int:
     res = measure(args.scenario, args.truck, args.runs)
     print(
         f"plant {res['scenario']} on {res['truck']}: {res['realtime_factor_median']:.0f}x real "
         f"time (median of {res['runs']}, min {res['realtime_factor_min']:.0f}x, max "
         f"{res['realtime_factor_max']:.0f}x), {res['us_per_step_median']:.1f} us per "
-        f"{float(res['dt_s']) * 1e3:g} ms step; target >= {TARGET_REALTIME_FACTOR:.0f}x: "
+        f"{truck_dt_ms(res)} ms step; target >= {TARGET_REALTIME_FACTOR:.0f}x: "
         f"{'met' if res['meets_target'] else 'MISSED'}"
     )
     if args.json:
