@@ -150,6 +150,12 @@ def for_controllers(
     return [Case(group, situation, controller=c, **kw) for c in controllers]  # type: ignore[arg-type]
 
 
+def _manoeuvre(kind: str, gear: int, grade_percent: float = 0.0) -> Manoeuvre:
+    """A suite manoeuvre with the suite's driving torque: 1500 Nm tip-in, from 1200 Nm tip-out."""
+    drive = 1200.0 if kind == "tip_out" else 1500.0
+    return Manoeuvre(kind, gear, grade_percent=grade_percent, drive_nm=drive)
+
+
 def _scale(fields_: tuple[str, ...], factor: float) -> tuple[tuple[str, float], ...]:
     return tuple((f, factor) for f in fields_)
 
@@ -160,31 +166,28 @@ def full_suite() -> list[Case]:
     # crawl to direct gear, both directions, nominal 40 t
     for gear, name in ((2, "crawl 13.28"), (4, "9.16"), (7, "4.57"), (10, "2.01"), (13, "direct")):
         for kind in ("tip_in", "tip_out"):
-            drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
                 "gears",
                 f"{kind} g{gear} ({name}) 40t",
-                manoeuvre=Manoeuvre(kind, gear, drive_nm=drive),
+                manoeuvre=_manoeuvre(kind, gear),
             )
     # masses
     for truck in ("light_15t", "heavy_60t"):
         for gear in (4, 10):
             for kind in ("tip_in", "tip_out"):
-                drive = 1200.0 if kind == "tip_out" else 1500.0
                 cases += for_controllers(
                     "mass",
                     f"{kind} g{gear} {truck}",
-                    manoeuvre=Manoeuvre(kind, gear, drive_nm=drive),
+                    manoeuvre=_manoeuvre(kind, gear),
                     truck=truck,
                 )
     # worn backlash (+50 % gaps): the ECU starts from its nominal size
     for gear in (4, 10, 13):
         for kind in ("tip_in", "tip_out"):
-            drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
                 "worn",
                 f"{kind} g{gear} worn",
-                manoeuvre=Manoeuvre(kind, gear, drive_nm=drive),
+                manoeuvre=_manoeuvre(kind, gear),
                 truck="worn_backlash",
             )
     # grades
@@ -199,11 +202,10 @@ def full_suite() -> list[Case]:
     # sensor noise levels
     for scale in (0.0, 3.0):
         for kind in ("tip_in", "tip_out"):
-            drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
                 "noise",
                 f"{kind} g10 noise x{scale:g}",
-                manoeuvre=Manoeuvre(kind, 10, drive_nm=drive),
+                manoeuvre=_manoeuvre(kind, 10),
                 noise_scale=scale,
             )
     # ECU-vs-plant mismatch (plant truth off the ECU's nominal)
@@ -216,11 +218,10 @@ def full_suite() -> list[Case]:
     )
     for label, factors, truck, send_mass in mismatch:
         for kind in ("tip_in", "tip_out"):
-            drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
                 "mismatch",
                 f"{kind} g10 {label}",
-                manoeuvre=Manoeuvre(kind, 10, drive_nm=drive),
+                manoeuvre=_manoeuvre(kind, 10),
                 truck=truck,
                 truck_scale=factors,
                 send_mass=send_mass,
@@ -236,8 +237,7 @@ def quick_suite() -> list[Case]:
     cases: list[Case] = []
     for gear in (4, 10):
         for kind in ("tip_in", "tip_out"):
-            drive = 1200.0 if kind == "tip_out" else 1500.0
             cases += for_controllers(
-                "gears", f"{kind} g{gear} 40t", manoeuvre=Manoeuvre(kind, gear, drive_nm=drive)
+                "gears", f"{kind} g{gear} 40t", manoeuvre=_manoeuvre(kind, gear)
             )
     return cases

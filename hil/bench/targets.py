@@ -52,6 +52,15 @@ def _worst_situation(
     return name, worst
 
 
+def _observer_reversal_runs(results: Sequence[RunResult], situation: str) -> list[RunResult]:
+    """The observer controller's runs of one load-reversal situation."""
+    return [
+        r
+        for r in select(results, controller="observer", groups=["reversals"])
+        if r.case.situation == situation
+    ]
+
+
 def _observer_runs(results: Sequence[RunResult]) -> list[RunResult]:
     out = []
     for r in select(results, controller="observer", groups=OBSERVER_GROUPS):
@@ -158,11 +167,7 @@ def observer_targets(results: Sequence[RunResult]) -> list[Target]:
             "",
         )
     )
-    rev = [
-        r
-        for r in select(results, controller="observer", groups=["reversals"])
-        if r.case.situation == "load_reversals"
-    ]
+    rev = _observer_reversal_runs(results, "load_reversals")
     err = rev[0].size_error_after_n if rev else math.nan
     out.append(
         Target(
@@ -175,11 +180,7 @@ def observer_targets(results: Sequence[RunResult]) -> list[Target]:
             "",
         )
     )
-    wear = [
-        r
-        for r in select(results, controller="observer", groups=["reversals"])
-        if r.case.situation == "wear_step"
-    ]
+    wear = _observer_reversal_runs(results, "wear_step")
     n = wear[0].reconverge_reversals if wear else math.nan
     out.append(
         Target(
