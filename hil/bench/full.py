@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil.bench import aggregate, plots, sweep, system, targets
+from ecu.params import load_params
+from hil.bench import aggregate, plots, sweep, system, targets, tradeoff
 from hil.bench.progress import Progress
 from hil.bench.runner import RunResult, fingerprint, run_case, run_cases, simulate
 from hil.bench.suite import Case, Manoeuvre, full_suite, quick_suite
@@ -48,6 +49,8 @@ JSON_KEYS: dict[str, str] = {
     "(teeth bouncing apart after a contact)",
     "targets": "[{key, source, target, measured, met, diagnosis}] for every target on the page",
     "monte_carlo": "{trucks, observer_wins_pp: trucks where observer p-p < baseline p-p}",
+    "handback_tradeoff": "{situation: [{rate_wheel_nm_per_s, pp_cut, t90_ratio}]}: the "
+    "observer's hand-back rate sweep against the baseline of the same situation",
     "system": "{figure name: {values..., target, meets, source, error}}",
     "deterministic_recheck": "true when re-running sample cases in this process gave "
     "results identical to the executor's",
@@ -107,12 +110,13 @@ def build_cases(cfg: BenchConfig) -> tuple[list[Case], list[Case], list[Case]]:
             quick_suite(),
             sweep.sweep_cases(
                 gears=(10,), size_errors=(-0.3, 0.0, 0.3), factors=(0.9, 1.1), noise_scales=(0, 4)
-            ),
+            )
+            + tradeoff.tradeoff_cases(gears=(4,), rates=(120_000.0, 360_000.0)),
             sweep.monte_carlo_cases(4, cfg.monte_carlo_seed),
         )
     return (
         full_suite(),
-        sweep.sweep_cases(),
+        sweep.sweep_cases() + tradeoff.tradeoff_cases(),
         sweep.monte_carlo_cases(cfg.monte_carlo, cfg.monte_carlo_seed),
     )
 
@@ -253,6 +257,8 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     )
     plots.plot_sweeps(sweep_res, cfg.img_dir / "sweeps.png")
     plots.plot_monte_carlo(mc_res, cfg.img_dir / "monte_carlo.png")
+    calibrated_rate = load_params().observer_controller.handback_rate_wheel_nm_per_s
+    plots.plot_tradeoff(sweep_res, cfg.img_dir / "tradeoff.png", calibrated_rate)
     traces = representative_traces(cfg.img_dir)
     tgs = (
         targets.control_targets(suite_res + sweep_res)
@@ -289,6 +295,13 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         },
         "targets": [t.__dict__ for t in tgs],
         "monte_carlo": {"trucks": wins[1], "observer_wins_pp": wins[0]},
+        "handback_tradeoff": {
+            situation: [
+                {"rate_wheel_nm_per_s": rate, "pp_cut": cut, "t90_ratio": ratio}
+                for rate, cut, ratio in points
+            ]
+            for situation, points in tradeoff.frontier(sweep_res).items()
+        },
         "system": {f.name: _figure_json(f) for f in figures},
         "deterministic_recheck": deterministic,
         "failed_runs": [{"case": r.case.key, "error": r.error} for r in failed],

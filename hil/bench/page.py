@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.bench import aggregate, sweep
+from hil.bench import aggregate, sweep, tradeoff
 from hil.bench.aggregate import METRIC_BY_KEY, fmt, markdown_table
 from hil.bench.bound import TwoInertia, two_inertia_bound
 from hil.bench.runner import RunResult
@@ -283,6 +283,42 @@ controllers. The observer's p-p oscillation is below the baseline's on {wins} of
 """
 
 
+def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
+    from ecu.params import load_params
+
+    rate = load_params().observer_controller.handback_rate_wheel_nm_per_s
+    yes, no = tradeoff.situations_in_box(sweeps)
+    if not yes and not no:
+        return ""
+    n_rates = len({rate for pts in tradeoff.frontier(sweeps).values() for rate, _, _ in pts})
+    img = _rel(cfg.img_dir / "tradeoff.png", cfg.page)
+    verdict = (
+        "No hand-back rate puts any of these situations in the target box."
+        if not yes
+        else f"Some rate meets both targets in {', '.join(yes)}; none does in "
+        f"{', '.join(no) or 'no situation'}."
+    )
+    return f"""## The hand-back trade-off: one calibration value, both controller targets
+
+The p-p cut (≥ 60 %) and t90 (≤ 1.10× the baseline's) targets pull the same
+calibration value in opposite directions: the observer's hand-back rate
+(`observer_controller.handback_rate_wheel_nm_per_s`, drive-shaft torque rate of the
+slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). Observer runs at
+{n_rates} rates, everything else at its calibration, against the
+baseline of the same situation (40 t, tip-in -150 → 1500 Nm, tip-out 1200 → -150 Nm, at
+1100 rpm). Each cell: p-p cut vs baseline / t90 ratio; ✅ = both targets met.
+
+{tradeoff.tradeoff_table(sweeps, rate)}
+
+{verdict}
+
+![Hand-back trade-off]({img})
+
+*Each line is one situation through the rates; faster lock-up moves left (shorter t90)
+and, in the low gears, down (less cut). The green box is where both targets hold.*
+"""
+
+
 def _json_section(keys: dict[str, str]) -> str:
     rows = [[f"`{k}`", v] for k, v in keys.items()]
     return (
@@ -438,6 +474,8 @@ gap +30 % at 15.5 s) scenarios, whose every reversal is one manoeuvre (1 s windo
         + suite_section
         + "\n"
         + _sweep_section(sweeps, monte_carlo, cfg)
+        + "\n"
+        + _tradeoff_section(sweeps, cfg)
         + "\n"
         + trace_md
         + _system_section(figures)

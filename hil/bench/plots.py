@@ -13,6 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.figure import Figure
 
+from hil.bench import tradeoff
 from hil.bench.bound import two_inertia_bound
 from hil.bench.runner import RunResult
 from hil.bench.suite import CONTROLLERS
@@ -293,4 +294,31 @@ def plot_traces(
             row[j].legend(fontsize=6, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_tradeoff(results: Sequence[RunResult], path: Path, calibrated_rate: float) -> Path:
+    """Cut vs t90 ratio, one line per situation through the rates, the target box shaded."""
+    fig, ax = plt.subplots(figsize=(8.5, 5.5))
+    ax.fill_between(
+        [0.0, tradeoff.T90_RATIO_TARGET],
+        tradeoff.PP_CUT_TARGET * 100,
+        100,
+        color="#c8e6c9",
+        zorder=0,
+        label="target box: cut >= 60 %, t90 <= 1.10x",
+    )
+    for situation, points in tradeoff.frontier(results).items():
+        xs = [r for _, _, r in points]
+        ys = [100 * c for _, c, _ in points]
+        (line,) = ax.plot(xs, ys, "-o", ms=3, label=situation)
+        for rate, c, r in points:
+            if rate == calibrated_rate:
+                ax.plot([r], [100 * c], "s", ms=8, mfc="none", color=line.get_color())
+    ax.set_xlim(0.4, None)
+    ax.set_xlabel("t90 observer / baseline")
+    ax.set_ylabel("p-p shaft-torque oscillation cut vs baseline [%]")
+    ax.set_title("Hand-back rate sweep (squares: calibrated rate; faster lock-up moves left)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
     return _save(fig, path)

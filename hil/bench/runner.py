@@ -20,7 +20,7 @@ import numpy as np
 
 from hil.bench.bound import two_inertia_bound
 from hil.bench.progress import Progress
-from hil.bench.suite import Case, build_scenario, build_truck
+from hil.bench.suite import Case, build_params, build_scenario, build_truck
 from hil.closed_loop import ClosedLoopRun, run_closed_loop
 from hil.metrics import manoeuvre_metrics, size_errors_after_reversals
 from plant_sim.model import STICK
@@ -228,6 +228,7 @@ def simulate(case: Case) -> ClosedLoopRun:
     return run_closed_loop(
         scenario,
         case.controller,  # type: ignore[arg-type]
+        params=build_params(case) if case.ecu_set else None,
         truck=truck,
         seed=case.seed,
         size_scale=case.size_scale,

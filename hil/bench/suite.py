@@ -9,7 +9,8 @@ Variations of the *plant* (its truth) are multiplicative factors on truck
 fields (``truck_scale``) or absolute values (``truck_set``); the ECU keeps its
 nominal view (ecu/data/ecu_default.toml), which is how ECU-vs-plant mismatch
 is made. ``size_scale`` is the evaluation hook that biases the half-gap the
-ECU uses (``ecu.evaluation.Evaluation.size_scale``).
+ECU uses (``ecu.evaluation.Evaluation.size_scale``); ``ecu_set`` replaces ECU
+calibration values (calibration sweeps), the rest of ecu_default.toml kept.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import math
 import zlib
 from dataclasses import dataclass, field, replace
 
+from ecu.params import EcuParams, load_params
 from plant_sim.params import SpeedSensorParams, TruckParams, load_truck
 from plant_sim.plant import with_overrides
 from plant_sim.scenario import Scenario, Timeline, load_scenario
@@ -76,6 +78,7 @@ class Case:
     noise_scale: float = 1.0
     size_scale: float = 1.0
     send_mass: bool = True
+    ecu_set: tuple[tuple[str, float], ...] = ()  # ECU calibration values ("section.field")
     tags: tuple[tuple[str, float], ...] = field(default=())  # sweep coordinates, for plots
 
     @property
@@ -241,3 +244,14 @@ def quick_suite() -> list[Case]:
                 "gears", f"{kind} g{gear} 40t", manoeuvre=_manoeuvre(kind, gear)
             )
     return cases
+
+
+def build_params(case: Case) -> EcuParams:
+    """The ECU calibration of a case: ecu_default.toml with the case's ``ecu_set`` values."""
+    params = load_params()
+    for path, value in case.ecu_set:
+        sec, name = path.split(".")
+        section = getattr(params, sec)
+        kind = type(getattr(section, name))
+        params = replace(params, **{sec: replace(section, **{name: kind(value)})})
+    return params
