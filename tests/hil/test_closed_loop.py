@@ -88,9 +88,10 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 0-72 % (median ~25 %); tip-in crossings finish ~30-60 ms after "
-    "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch "
-    "never gets below the decaying engine torque (docs/ecu.md)",
+    reason="measured: p-p cut 5-72 % (median 36 %); time to contact and impact speed are "
+    "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
+    "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
+    "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
     strict=False,
 )
 def test_target_pp_cut_60_percent_everywhere(
@@ -135,8 +136,9 @@ def test_target_wrong_size_beats_baseline_everywhere(
 
 
 @pytest.mark.xfail(
-    reason="measured: t90 up to ~1.7x baseline in gear 4 (the gear-scaled hand-back is slow "
-    "there), <= 1.0x in gears 10 and 13",
+    reason="measured: t90 up to ~1.7x baseline in gear 4 tip-in, <= 1.0x in gears 10 and 13; "
+    "a faster hand-back gives the cut away (hil bench hand-back sweep: 52 % at 1.64x, 19 % at "
+    "1.08x), see docs/results.md",
     strict=False,
 )
 def test_target_t90_within_10_percent_everywhere(
