@@ -387,8 +387,9 @@ class BacklashPositionObserver:
         x[ANGLE] = value
 
     def _pin(self, index: int, value: float) -> None:
-        # (an overshoot clamped here is relative motion that did happen, in contact: it stays
-        # in the odometry; only α̂ changes and hypothesis jumps are excluded)
+        # not a jump: an overshoot clamped here leaves the odometry (θ̂b + ŝ - Σ jumps), which
+        # is what anchors it at σα̂ in contact (docs/observer-model.md, "Known limits"); kept as
+        # motion instead, the overshoot is mostly impact twist and the size drifted ~45 % high
         kf = self.ekf.kf
         kf.x[index] = value
         kf.P[index, :] = 0.0
