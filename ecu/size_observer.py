@@ -15,7 +15,13 @@ clutch is locked, clutch torque when it slips): contact σ -> WAITING when
 after ``max_wait_time_s`` regardless. Size (half-gap) = (o+ - o-)/2.
 
 Outliers: the gate of :class:`ecu.kalman.GuardedEkf` rejects them; a run of
-rejections re-opens it so slow or stepwise changes (wear) are followed.
+rejections re-opens it so slow or stepwise changes are followed *when the
+odometry shows them*. It does not show a gap that grows past α̂: the
+odometry is the position observer's θ̂b + ŝ minus its artificial jumps, so
+in steady contact it reads σ·α̂ + ŝ (θ̂b pinned at σ·α̂, ŝ held at the
+torque balance T/k̂); only the jumps of a contact declared *before* α̂
+(α̂ too large) carry news about the gap. A larger gap therefore never
+reaches o+ - o- (docs/observer-model.md, "Known limits").
 """
 
 from __future__ import annotations
