@@ -217,8 +217,9 @@ def test_size_observer_within_5_percent_after_5_reversals() -> None:
 
 
 @pytest.mark.xfail(
-    reason="measured: stays ~19 % low after the +30 % wear step (α̂ feeds the position "
-    "observer's contact switching, the extra travel is attributed to twist)",
+    reason="measured: stays ~19-20 % low after the +30 % wear step: the odometry the offsets "
+    "are measured with is the position observer's θb + s, pinned at ±α̂ in contact, so it "
+    "never shows a gap larger than α̂ (docs/observer-model.md, Known limits)",
     strict=False,
 )
 def test_target_size_reconverges_after_wear_step() -> None:
