@@ -292,6 +292,13 @@ def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
         return ""
     n_rates = len({rate for pts in tradeoff.frontier(sweeps).values() for rate, _, _ in pts})
     img = _rel(cfg.img_dir / "tradeoff.png", cfg.page)
+    flat = tradeoff.insensitive(sweeps)
+    flat_text = (
+        f" The rate barely moves {', '.join(flat)} (cut within 3 points, t90 within 0.03×): "
+        "there the oscillation is set before the hand-back, by the crossing itself."
+        if flat
+        else ""
+    )
     verdict = (
         "No hand-back rate puts any of these situations in the target box."
         if not yes
@@ -310,7 +317,7 @@ baseline of the same situation (40 t, tip-in -150 → 1500 Nm, tip-out 1200 → 
 
 {tradeoff.tradeoff_table(sweeps, rate)}
 
-{verdict}
+{verdict}{flat_text}
 
 ![Hand-back trade-off]({img})
 

@@ -179,9 +179,11 @@ def t90(suite: Sequence[RunResult]) -> str:
         f"{len(handback)} observer manoeuvres the hand-back phase (slip-controlled lock-up) "
         "lasts more than half of t90: the clutch absorbs the engine's flare before the full "
         "torque reaches the wheels, where the baseline's fast ramp closes the clutch at once "
-        "(and pays in oscillation). Possible fixes: a hand-back rate scaled to the gear's "
-        "flare energy, or an engine torque request during the crossing (TSC1) so there is "
-        "less flare to absorb."
+        "(and pays in oscillation). A faster constant rate is no fix: the hand-back sweep "
+        "below trades the cut for t90 one for one in gear 4. What could: a rise shaped on the "
+        "first driveline mode (passing more than the final torque at first, from the "
+        "slipping engine's flare), or an engine torque request during the crossing (TSC1) "
+        "so there is less flare to absorb."
     )
 
 

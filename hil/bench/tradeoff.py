@@ -115,3 +115,16 @@ def situations_in_box(results: Sequence[RunResult]) -> tuple[list[str], list[str
     for situation, points in frontier(results).items():
         (yes if any(in_box(c, r) for _, c, r in points) else no).append(situation)
     return yes, no
+
+
+def insensitive(
+    results: Sequence[RunResult], cut_pts: float = 0.03, ratio: float = 0.03
+) -> list[str]:
+    """Situations the rate barely moves (cut within ``cut_pts``, t90 ratio within ``ratio``)."""
+    out = []
+    for situation, points in frontier(results).items():
+        cuts = [c for _, c, _ in points]
+        ratios = [r for _, _, r in points]
+        if max(cuts) - min(cuts) <= cut_pts and max(ratios) - min(ratios) <= ratio:
+            out.append(situation)
+    return out

@@ -78,3 +78,14 @@ def test_frontier_and_target_box() -> None:
     table = tradeoff.tradeoff_table(results, calibrated_rate=1e5)
     assert "100 kNm/s (cal.)" in table
     assert "65 % / 1.05× ✅" in table and "70 % / 1.50×" in table and "70 % / 1.50× ✅" not in table
+
+
+def test_situations_the_rate_does_not_move_are_named() -> None:
+    cases = tradeoff.tradeoff_cases(gears=(10,), rates=(1e5, 2e5))
+    results = [
+        fake_run(c, 3000.0 + 1000.0 * (c.tag("handback_rate") == 2e5), 0.2)
+        if c.situation == "tip_in g10"
+        else fake_run(c, 9000.0, 0.2)
+        for c in cases
+    ]
+    assert tradeoff.insensitive(results) == ["tip_out g10"]
