@@ -118,8 +118,22 @@ class GuardedEkf:
         self._u[0] = u
         kf.predict(self._u)  # F P Fᵀ + Q: the update that follows repairs P
 
-    def update(self, z: FloatArray, h: FloatArray, r: FloatArray, gated: bool = True) -> bool:
-        """Gated update with measurement matrix ``h`` (rows <= 2); True if accepted."""
+    def update(
+        self,
+        z: FloatArray,
+        h: FloatArray,
+        r: FloatArray,
+        gated: bool = True,
+        frozen: tuple[int, ...] = (),
+    ) -> bool:
+        """Gated update with measurement matrix ``h`` (rows <= 3); True if accepted.
+
+        ``frozen``: *consider* states (Schmidt-Kalman): their gain rows are zero,
+        so this measurement does not move them, while the Joseph form keeps
+        their covariance and cross-covariances consistent with the correction of
+        the others. For a parameter this measurement carries no trustworthy
+        information about (the compliance scale at low twist).
+        """
         kf = self.kf
         y = z - h @ kf.x
         pht = kf.P @ h.T
@@ -148,7 +162,7 @@ class GuardedEkf:
             kf.P *= min(_MAX_INFLATION, nis / gate)
         self._consecutive_rejects = 0
         assert si is not None
-        self._joseph_update(y, s, si, pht, h, r)
+        self._joseph_update(y, s, si, pht, h, r, frozen)
         self._repair()
         if not self.valid:
             self._good_cycles += 1
@@ -164,9 +178,12 @@ class GuardedEkf:
         pht: FloatArray,
         h: FloatArray,
         r: FloatArray,
+        frozen: tuple[int, ...] = (),
     ) -> None:
         kf = self.kf
         k = pht @ si
+        for i in frozen:
+            k[i, :] = 0.0
         kf.x += k @ y
         i_kh = self._eye - k @ h
         kf.P = i_kh @ kf.P @ i_kh.T + k @ r @ k.T

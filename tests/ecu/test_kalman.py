@@ -94,3 +94,21 @@ def test_gates_follow_the_measurement_dimension(rows: int) -> None:
     f = GuardedEkf(3, FilterGuards())
     assert f._gates[rows] > 0.0
     assert f._gates[3] > f._gates[2] > f._gates[1]
+
+
+def test_frozen_states_are_considered_not_estimated() -> None:
+    """Schmidt-Kalman: a frozen state keeps its value, its covariance stays consistent."""
+    f = GuardedEkf(2, FilterGuards())
+    f.initialise(np.array([0.0, 1.0]), np.array([[1.0, 0.5], [0.5, 1.0]]))
+    h = np.array([[1.0, 1.0]])  # the measurement sees both
+    assert f.update(np.array([3.0]), h, R, frozen=(1,))
+    assert f.kf.x[1] == 1.0  # the considered parameter did not move
+    assert f.kf.x[0] == pytest.approx(1.0, abs=1e-4)  # gain P h/S = 1/2 of the innovation 2
+    p = f.kf.P
+    assert np.allclose(p, p.T) and np.all(np.linalg.eigvalsh(p) > 0.0)
+    assert p[1, 1] == pytest.approx(1.0)  # no information was claimed about it
+    assert p[0, 0] < 1.0
+    g = GuardedEkf(2, FilterGuards())
+    g.initialise(np.array([0.0, 1.0]), np.array([[1.0, 0.5], [0.5, 1.0]]))
+    g.update(np.array([3.0]), h, R)
+    assert g.kf.x[1] != 1.0 and g.kf.P[1, 1] < 1.0  # unfrozen, the same data moves it
