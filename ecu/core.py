@@ -268,7 +268,12 @@ class Ecu:
         # a cycle alias the 10 ms speed samples: a trapezoid of them is only the fallback)
         increment = self.position.relative_angle_increment_rad
         odo_var = self._odometry_var_per_cycle + self.params.size_observer.offset_drift_noise_rad**2
-        if not math.isfinite(increment):
+        if self._sn.speeds_are_period_means:
+            increment = rel * self.params.period_s  # the angle travelled over this period
+            # the sensors' noise does not accumulate in it (edge errors); what does is
+            # the CAN quantisation, inside offset_drift_noise_rad
+            odo_var = self.params.size_observer.offset_drift_noise_rad**2
+        elif not math.isfinite(increment):
             increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
         self._prev_rel_speed = rel
         self._odometry_rad += increment

@@ -65,9 +65,28 @@ class ReducedDriveline:
         self.k = nominal.lumped_stiffness_nm_per_rad
         self.c = nominal.lumped_damping_nms_per_rad
         self._cache: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
+        self._mean_cache: dict[
+            tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]
+        ] = {}
+        self._full_mean_cache: dict[
+            tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
+        ] = {}
+        self._ab: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
+        self._full_ab: dict[
+            tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
+        ] = {}
         self._full_cache: dict[
             tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
         ] = {}
+
+    def _upstream_drag(self, gear_ratio: float, locked: bool) -> float:
+        """Viscous drag of the gearbox input side (and the engine when locked) at the wheel,
+        Nm per rad/s of wheel-frame speed (input speed = n_tot x wheel-frame speed)."""
+        nom = self.nominal
+        b = nom.gearbox_viscous_loss_nms_per_rad + (
+            nom.engine_viscous_loss_nms_per_rad if locked else 0.0
+        )
+        return b * (gear_ratio * self.n_fd) ** 2
 
     def upstream_inertia_kgm2(self, gear_ratio: float, locked: bool) -> float:
         """J1 at the wheel: output side, gearbox input side, engine if the clutch is locked."""
@@ -107,14 +126,24 @@ class ReducedDriveline:
             a[TWIST, W1], a[TWIST, W2] = 1.0, -1.0
         if not angle_is_gap:
             a[ANGLE, W1], a[ANGLE, W2] = 1.0, -1.0
-        aug = np.zeros((N_CORE + 1, N_CORE + 1))
-        aug[:N_CORE, :N_CORE] = a
-        aug[:N_CORE, N_CORE:] = b
-        e = expm(aug * self.period_s)
-        phi = np.ascontiguousarray(e[:N_CORE, :N_CORE])
-        gamma = np.ascontiguousarray(e[:N_CORE, N_CORE:])
+        a[W1, W1] -= self._upstream_drag(gear_ratio, locked) / j1
+        phi, gamma = _discretise(a, b, self.period_s)
         self._cache[key] = (phi, gamma)
+        self._ab[key] = (a, b)
         return phi, gamma
+
+    def mean_speed_rows(
+        self, gear_ratio: float, locked: bool, in_gap: bool, angle_is_gap: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """(H̄, ū) of :meth:`matrices`' mode: the mean of (ω1, ω2) over the cycle just
+        predicted is H̄ x⁺ + ū u (window-mean speed sensors, exact for the linear mode)."""
+        mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
+        key = (gear_ratio, locked, in_gap, angle_is_gap, mass)
+        hit = self._mean_cache.get(key)
+        if hit is None:
+            self.matrices(gear_ratio, locked, in_gap, angle_is_gap, mass_kg)
+            hit = self._mean_cache[key] = _mean_rows(*self._ab[key], self.period_s)
+        return hit
 
     def full_matrices(
         self,
@@ -153,6 +182,7 @@ class ReducedDriveline:
         b = np.zeros((N_FULL, 1))
         b[WU, 0] = n_tot / j_u
         a[W2, LOAD] = -1.0 / j2
+        a[WU, WU] = -self._upstream_drag(gear_ratio, locked) / j_u
         # gearbox mesh torque row Tg = kg sg + cg (ωu - ω1) (zero in the gearbox gap)
         tg = np.zeros(N_FULL)
         if not gb_gap:
@@ -171,16 +201,22 @@ class ReducedDriveline:
         a[WU] -= tg / j_u
         a[W1] += (tg - tfd) / j1
         a[W2] += tfd / j2
-        aug = np.zeros((N_FULL + 1, N_FULL + 1))
-        aug[:N_FULL, :N_FULL] = a
-        aug[:N_FULL, N_FULL:] = b
-        e = expm(aug * (self.period_s * fraction))
-        out = (
-            np.ascontiguousarray(e[:N_FULL, :N_FULL]),
-            np.ascontiguousarray(e[:N_FULL, N_FULL:]),
-        )
-        self._full_cache[key] = out
-        return out
+        phi, gamma = _discretise(a, b, self.period_s * fraction)
+        self._full_cache[key] = (phi, gamma)
+        self._full_ab[key] = (a, b)
+        return phi, gamma
+
+    def full_mean_speed_rows(
+        self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """(H̄, ū) of :meth:`full_matrices`' mode over a whole period (see mean_speed_rows)."""
+        mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
+        key = (gear_ratio, locked, fd_gap, gb_gap, mass, 1.0)
+        hit = self._full_mean_cache.get(key)
+        if hit is None:
+            self.full_matrices(gear_ratio, locked, fd_gap, gb_gap, mass_kg)
+            hit = self._full_mean_cache[key] = _mean_rows(*self._full_ab[key], self.period_s)
+        return hit
 
     def mesh_torque_nm(self, x: FloatArray) -> float:
         """Gearbox mesh torque in contact, wheel frame."""
@@ -205,6 +241,43 @@ class ReducedDriveline:
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
         return float(self.k * x[TWIST] + self.c * (x[W1] - x[W2]))
+
+
+def _discretise(a: FloatArray, b: FloatArray, t_s: float) -> tuple[FloatArray, FloatArray]:
+    """ZOH (Φ, Γ) of ẋ = a x + b u over ``t_s`` (one matrix exponential)."""
+    n = a.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n] = a
+    aug[:n, n:] = b
+    e = expm(aug * t_s)
+    return np.ascontiguousarray(e[:n, :n]), np.ascontiguousarray(e[:n, n:])
+
+
+def _mean_rows(a: FloatArray, b: FloatArray, t_s: float) -> tuple[FloatArray, FloatArray]:
+    """Mean-speed rows of (ω1, ω2) over a ZOH step of ẋ = a x + b u.
+
+    One matrix exponential of [[a, b, 0], [0, 0, 0], [E, 0, 0]] (E picks ω1, ω2)
+    gives Φ, Γ and the integrals ∫ω dt = Ψ x⁻ + Λ u over the step. With
+    x⁻ = Φ⁺ (x⁺ - Γ u) (pseudo-inverse) the mean speeds are H̄ x⁺ + ū u,
+    H̄ = Ψ Φ⁺ / t, ū = (Λ - Ψ Φ⁺ Γ) / t: what a pulse-timing sensor reports over
+    the step.
+    """
+    n = a.shape[0]
+    aug = np.zeros((n + 3, n + 3))
+    aug[:n, :n] = a
+    aug[:n, n : n + 1] = b
+    aug[n + 1, W1] = aug[n + 2, W2] = 1.0
+    e = expm(aug * t_s)
+    phi, gamma = e[:n, :n], e[:n, n]
+    psi, lam = e[n + 1 :, :n], e[n + 1 :, n]
+    # Φ has near-zero singular values where a stiff mode decays within the step (the
+    # gearbox mesh in its gap relaxes in ~30 µs): x⁻'s part in them is gone from x⁺ and
+    # adds nothing measurable to the mean, so the pseudo-inverse drops it
+    psi_phi_inv = psi @ np.linalg.pinv(phi, rcond=1e-10)
+    return (
+        np.ascontiguousarray(psi_phi_inv / t_s),
+        np.ascontiguousarray((lam - psi_phi_inv @ gamma) / t_s),
+    )
 
 
 @functools.lru_cache(maxsize=16)

@@ -65,9 +65,22 @@ class DrivelineNominal:
     max_clutch_torque_nm: float = 3600.0
     clutch_actuator_lag_s: float = 0.03
     clutch_dead_time_s: float = 0.01
+    # speed-proportional drag upstream of the shafts (crank friction, gearbox churning at
+    # the input shaft), Nm per rad/s: unmodelled, it reads as shaft torque and biases the twist
+    engine_viscous_loss_nms_per_rad: float = 0.02
+    gearbox_viscous_loss_nms_per_rad: float = 0.05
 
     def __post_init__(self) -> None:
-        _check_all(self, "driveline", ("clutch_actuator_lag_s", "clutch_dead_time_s"))
+        _check_all(
+            self,
+            "driveline",
+            (
+                "clutch_actuator_lag_s",
+                "clutch_dead_time_s",
+                "engine_viscous_loss_nms_per_rad",
+                "gearbox_viscous_loss_nms_per_rad",
+            ),
+        )
         if not self.gear_ratios or any(not (r > 0 and math.isfinite(r)) for r in self.gear_ratios):
             raise ConfigError("driveline.gear_ratios must be a non-empty list of numbers > 0")
 
@@ -95,6 +108,10 @@ class SensorNoise:
     engine_speed_noise_rad_s: float = 0.05
     output_shaft_speed_noise_rad_s: float = 0.022
     wheel_speed_noise_rad_s: float = 0.002
+    # the output-shaft and wheel speeds are window means over one ECU period (pulse
+    # timing), not instantaneous: their rectangle sum is then the exact relative angle,
+    # and the size observer's odometry uses it instead of the position observer's model
+    speeds_are_period_means: bool = True
 
     def __post_init__(self) -> None:
         _check_all(self, "sensors")
@@ -147,7 +164,10 @@ class SizeObserverParams:
     size_process_noise_rad: float = 1.0e-6  # per cycle, on o+ - o- (wear, temperature)
     initial_size_std_fraction: float = 0.3  # of the nominal half-gap
     offset_noise_rad: float = 5.0e-5  # std of the contact constraint θd - s - o = 0
-    stiffness_uncertainty_fraction: float = 0.2  # adds (frac · twist)² to that variance
+    stiffness_uncertainty_fraction: float = 0.2  # std of the compliance scale λ at start
+    compliance_process_noise: float = 1.0e-4  # per cycle, random walk of λ
+    compliance_min_twist_gaps: float = 4.0  # λ learned only at |twist| >= this x half-gap
+    twist_model_error_fraction: float = 0.02  # adds (frac · twist)² to the relation's variance
     sign_hysteresis_nm: float = 30.0  # input-torque sign change threshold (engine side)
     wait_time_s: float = 0.1  # minimum time in the waiting mode
     max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees

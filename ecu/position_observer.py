@@ -56,7 +56,7 @@ GAP: Final = 0
 
 _PINNED_VAR_RAD2: Final = 1.0e-12
 _NEAR_CONTACT_FRACTION: Final = 0.6  # likelihood test only in the last 40 % of the travel
-_LOCK_SLIP_RAD_S: Final = 1.5  # engine vs input shaft speed below this: the clutch locks
+_LOCKED_SLIP_RAD_S: Final = 0.3  # ... and locks for sure below this
 _PREMATURE_CYCLES: Final = 4  # after a contact, test 'still in the gap' this many cycles
 _PREMATURE_NIS: Final = 30.0  # ... only when the contact model is clearly off
 _PREMATURE_MARGIN: Final = 20.0
@@ -113,6 +113,12 @@ class BacklashPositionObserver:
         self._h3[2, WU] = 1.0
         self._z2, self._r2 = np.zeros(2), np.zeros((2, 2))
         self._z3, self._r3 = np.zeros(3), np.zeros((3, 3))
+        # window-mean speed sensors (params.sensors.speeds_are_period_means): the speed
+        # rows become the mean over the cycle, H̄ x + ū u, from the mode's exact discretisation
+        self._period_means = params.sensors.speeds_are_period_means
+        self._prev_slip: float | None = None  # clutch slip last cycle while slipping, rad/s
+        self._hm2 = self._h2.copy()
+        self._hm3 = self._h3.copy()
         self._x_prev = np.zeros(N_FULL)
         self._p_prev = np.zeros((N_FULL, N_FULL))
         self._x_keep = np.zeros(N_FULL)
@@ -217,6 +223,7 @@ class BacklashPositionObserver:
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
         ekf.predict(phi, gamma, u, q)
+        locked_pred = self.locked
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
         if self.locked and abs(engine_speed_rad_s - float(kf.x[WU]) * n_tot) > _UNLOCK_SLIP_RAD_S:
@@ -231,6 +238,15 @@ class BacklashPositionObserver:
             z, r, h = self._z2, self._r2, self._h2
         z[0], z[1] = w1, w2
         r[0, 0], r[1, 1] = w1_var, w2_var
+        if self._period_means:
+            h_bar, u_bar = self.model.full_mean_speed_rows(
+                gear_ratio, locked_pred, fd_gap, gb_gap, mass_kg
+            )
+            hm = self._hm3 if use_engine else self._hm2
+            hm[:2] = h_bar
+            h = hm
+            z[0] -= u_bar[0] * u
+            z[1] -= u_bar[1] * u
         if fd_gap and self.p.detect_contact_by_likelihood:
             self._likelihood_contact(gear_ratio, mass_kg, u, alpha, gb_gap, w1, w2, w1_var, w2_var)
         elif (
@@ -296,9 +312,18 @@ class BacklashPositionObserver:
             t_clutch = (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
             if abs(t_clutch) > cap:
                 self.locked = False
-        elif abs(w_e - float(x[WU]) * n_tot) < _LOCK_SLIP_RAD_S:
-            self.locked = True
-            x[WU] = w_e / n_tot
+        else:
+            slip = w_e - float(x[WU]) * n_tot
+            # locks when the slip is small or has just changed sign: a slipping clutch
+            # sticks when the slip reaches zero (the model overshoots it within the cycle
+            # when the slip closes fast); a slow lock-up creeping through 1 rad/s still slips
+            prev = self._prev_slip
+            self._prev_slip = slip
+            crossed = prev is not None and slip * prev <= 0.0
+            if abs(slip) < _LOCKED_SLIP_RAD_S or crossed:
+                self.locked = True
+                self._prev_slip = None
+                x[WU] = w_e / n_tot
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
         x = self.ekf.kf.x
@@ -330,14 +355,21 @@ class BacklashPositionObserver:
         delta = side * at - float(x_alt[ANGLE])
         x_alt[ANGLE] = side * at
         xc = phi_c @ x_alt + gamma_c[:, 0] * u
-        h = self._h2
+        if self._period_means:
+            hg, ug = self.model.full_mean_speed_rows(gear_ratio, self.locked, True, gb_gap, mass_kg)
+            hc, uc = self.model.full_mean_speed_rows(
+                gear_ratio, self.locked, False, gb_gap, mass_kg
+            )
+            h = hg
+            y_gap = np.array([w1, w2]) - (hg @ kf.x + ug * u)
+            y_con = np.array([w1, w2]) - (hc @ xc + uc * u)
+        else:
+            h = self._h2
+            y_gap = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])
+            y_con = np.array([w1 - xc[W1], w2 - xc[W2]])
         s = h @ kf.P @ h.T
         s[0, 0] += w1_var
         s[1, 1] += w2_var
-        y = self._z2
-        y_gap = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])
-        y_con = np.array([w1 - xc[W1], w2 - xc[W2]])
-        del y
         if _nis2(y_gap, s) - _nis2(y_con, s) > self.p.likelihood_margin:
             kf.x[:] = xc
             self._jump += delta

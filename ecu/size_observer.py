@@ -36,12 +36,14 @@ from ecu.params import EcuParams
 
 O_POS: Final = 5
 O_NEG: Final = 6
-N_SIZE: Final = 7
+LAMBDA: Final = 7  # compliance scale: true twist / model twist (k̂ / k), 1 = nominal stiffness
+N_SIZE: Final = 8
 
 POSITIVE: Final = 1
 NEGATIVE: Final = -1
 WAITING: Final = 0
 _UNGATED_CYCLES: Final = 3
+_FROZEN_LAMBDA: Final = (LAMBDA,)
 _CHANGE_SIGMAS: Final = 3.0  # first offset innovation after a crossing beyond this: size changed
 
 
@@ -68,6 +70,7 @@ class BacklashSizeObserver:
         q[W1, W1] = q[W2, W2] = p.speed_process_noise_rad_s**2
         q[TWIST, TWIST] = p.twist_process_noise_rad**2
         q[LOAD, LOAD] = p.load_process_noise_nm**2
+        q[LAMBDA, LAMBDA] = p.compliance_process_noise**2
         # size change (wear, temperature): o+ - o- random walk, split over both offsets
         self._q_size = 0.5 * p.size_process_noise_rad**2
         self._q_wait = q.copy()
@@ -81,6 +84,11 @@ class BacklashSizeObserver:
         self._h_neg = np.zeros((3, N_SIZE))
         self._h_neg[:2] = self._h_speed
         self._h_neg[2, TWIST], self._h_neg[2, O_NEG] = 1.0, 1.0
+        # window-mean speed sensors: speed rows = mean over the cycle (see the position observer)
+        self._period_means = params.sensors.speeds_are_period_means
+        self._hm_speed = self._h_speed.copy()
+        self._hm_pos = self._h_pos.copy()
+        self._hm_neg = self._h_neg.copy()
         self._z2 = np.zeros(2)
         self._r2 = np.zeros((2, 2))
         self._z3 = np.zeros(3)
@@ -89,6 +97,7 @@ class BacklashSizeObserver:
         self._fresh_cycles = 0
         self.changes_detected = 0
         nominal_wheel = params.driveline.fd_half_gap_rad / params.driveline.final_drive_ratio
+        self._nominal_alpha_wheel = nominal_wheel
         self._forget_var = (self.p.offset_forgetting_fraction * nominal_wheel) ** 2
 
     def initialise(
@@ -112,6 +121,7 @@ class BacklashSizeObserver:
         x0 = np.zeros(N_SIZE)
         x0[W1], x0[W2] = w1, w2
         x0[TWIST] = twist0_rad
+        x0[LAMBDA] = 1.0
         x0[own] = -twist0_rad
         x0[other] = x0[own] - side * 2.0 * a
         sn = self.params.sensors
@@ -128,6 +138,7 @@ class BacklashSizeObserver:
         p0[own, TWIST] = p0[TWIST, own] = -var_s
         p0[other, TWIST] = p0[TWIST, other] = -var_s
         p0[ANGLE, ANGLE] = 1e-12  # unused state (odometry is a measurement here)
+        p0[LAMBDA, LAMBDA] = self.p.stiffness_uncertainty_fraction**2
         p0 += np.eye(N_SIZE) * 1e-14
         self.ekf.initialise(x0, p0)
         self.mode = side
@@ -171,6 +182,11 @@ class BacklashSizeObserver:
         """Estimated final-drive half-gap at the pinion, rad."""
         x = self.ekf.kf.x
         return 0.5 * float(x[O_POS] - x[O_NEG]) * self.n_fd
+
+    def _alpha_wheel(self) -> float:
+        """Current half-gap estimate at the wheel (rad), at least a tenth of the nominal."""
+        x = self.ekf.kf.x
+        return max(0.5 * float(x[O_POS] - x[O_NEG]), 0.1 * self._nominal_alpha_wheel)
 
     @property
     def offsets_rad(self) -> tuple[float, float]:
@@ -218,31 +234,49 @@ class BacklashSizeObserver:
         q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
         q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
         ekf.predict(self._phi, self._gamma, source_torque_nm, q)
+        h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
+        if self._period_means:
+            h_bar, u_bar = self.model.mean_speed_rows(gear_ratio, locked, waiting, False, mass_kg)
+            for hm in (self._hm_speed, self._hm_pos, self._hm_neg):
+                hm[:2, :N_CORE] = h_bar
+            h_speed, h_pos, h_neg = self._hm_speed, self._hm_pos, self._hm_neg
+            w1 -= float(u_bar[0]) * source_torque_nm
+            w2 -= float(u_bar[1]) * source_torque_nm
         if waiting:
             self._z2[0], self._z2[1] = w1, w2
             self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
-            ekf.update(self._z2, self._h_speed, self._r2)
+            ekf.update(self._z2, h_speed, self._r2)
             return
-        # contact σ: speeds and the offset relation θd = s + o_σ in one update
+        # contact σ: speeds and the offset relation θd = λ s + o_σ in one update; the
+        # relation is bilinear in (λ, s): linearised at the prediction, its row is
+        # [.. λ at s, 1 at o_σ, s at λ] and z gets + λ s so that y = θd - (λ s + o_σ)
         twist = float(kf.x[TWIST])
+        lam = float(kf.x[LAMBDA])
+        own = O_POS if self.mode == POSITIVE else O_NEG
+        h = h_pos if self.mode == POSITIVE else h_neg
+        h[2, TWIST] = lam
+        h[2, LAMBDA] = twist
         z, r = self._z3, self._r3
-        z[0], z[1], z[2] = w1, w2, relative_angle_rad
+        z[0], z[1], z[2] = w1, w2, relative_angle_rad + lam * twist
         r[0, 0], r[1, 1] = w1_var, w2_var
         p = self.p
-        r[2, 2] = p.offset_noise_rad**2 + (p.stiffness_uncertainty_fraction * twist) ** 2
+        r[2, 2] = p.offset_noise_rad**2 + (p.twist_model_error_fraction * twist) ** 2
         # the first offset measurements after a crossing carry the news: never gate them;
         # and if the first one is far off (a size change: wear, a step), say so in P
-        own = O_POS if self.mode == POSITIVE else O_NEG
         if self._fresh_cycles == _UNGATED_CYCLES:
-            y = relative_angle_rad - float(kf.x[TWIST] + kf.x[own])
-            s_row = float(kf.P[TWIST, TWIST] + 2.0 * kf.P[TWIST, own] + kf.P[own, own]) + r[2, 2]
+            y = relative_angle_rad - (lam * twist + float(kf.x[own]))
+            row = h[2]
+            s_row = float(row @ kf.P @ row) + r[2, 2]
             if y * y > _CHANGE_SIGMAS**2 * s_row:
                 kf.P[own, own] += y * y
                 self.changes_detected += 1
         gated = self._fresh_cycles == 0
+        # λ is learned only where the twist is large against the gap and the contact has
+        # settled: at low twist a small model error would read as a large compliance error
+        informative = gated and abs(twist) >= p.compliance_min_twist_gaps * self._alpha_wheel()
         self._fresh_cycles = max(0, self._fresh_cycles - 1)
         resets = ekf.resets
-        ekf.update(z, self._h_pos if self.mode == POSITIVE else self._h_neg, r, gated)
+        ekf.update(z, h, r, gated, frozen=() if informative else _FROZEN_LAMBDA)
         if ekf.resets != resets:
             # diverged: the reset state is stale, restart from the measurements now
             self.resync(w1, w2, self.mode, position_twist_rad, relative_angle_rad)

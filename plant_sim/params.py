@@ -242,6 +242,11 @@ class SensorParams:
     output_shaft: SpeedSensorParams = SpeedSensorParams(0.02, 0.125 * _RPM)
     wheel: SpeedSensorParams = SpeedSensorParams(0.002, 1.0e-4)
     sample_period_s: float = 0.01
+    # output-shaft and wheel speeds: True = pulse-timing sensors, each sample is the mean
+    # speed over the last sample period (angle travelled / period), as a toothed-wheel
+    # sensor timing its pulses reports (an impact inside the period is averaged, not
+    # aliased); False = the instantaneous shaft speed
+    pulse_timing: bool = True
 
     def __post_init__(self) -> None:
         _positive("sensors", "sample_period_s", self.sample_period_s)
@@ -361,6 +366,10 @@ def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams
                     )
                 elif skey == "sample_period_s":
                     sub[skey] = float(sval)
+                elif skey == "pulse_timing":
+                    if not isinstance(sval, bool):
+                        raise ConfigError(f"{source}: sensors.pulse_timing must be true or false")
+                    sub[skey] = sval
                 else:
                     raise ConfigError(f"{source}: sensors: unknown key {skey!r}")
             changes["sensors"] = replace(sensors, **sub)

@@ -169,6 +169,14 @@ class Plant:
         self.x = np.zeros(N_STATES)
         self.mode = Mode(STICK, CONTACT_POS, CONTACT_POS)
         self._init_steady(speed_m_s, demand_nm, req)
+        # angle history for window-mean speed sensors (steady motion before the start)
+        sn = truck.sensors
+        self._window = round(sn.sample_period_s / self.dt_s) if sn.pulse_timing else 0
+        n = self._window + 1
+        back = np.arange(n - 1, -1, -1) * self.dt_s
+        self._th_os_hist = float(self.x[TH_OS]) - float(self.x[W_OS]) * back
+        self._th_w_hist = float(self.x[TH_W]) - float(self.x[W_W]) * back
+        self._hist_idx = 0  # slot of the oldest angle
 
     # ------------------------------------------------------------ set-up
     def _model_for(self, gear: int) -> DrivelineModel:
@@ -339,6 +347,11 @@ class Plant:
         if m.tau_c == 0.0:
             x[CAP] = delayed
         self._advance()
+        if self._window:
+            i = self._hist_idx
+            self._th_os_hist[i] = self.x[TH_OS]  # (_advance may replace the state array)
+            self._th_w_hist[i] = self.x[TH_W]
+            self._hist_idx = (i + 1) % (self._window + 1)
         self.cycle += 1
 
     def _event_offsets(self, mode: Mode) -> FloatArray:
@@ -534,11 +547,17 @@ class Plant:
     def measure(self) -> Measurement:
         """Sample the sensors now (noise from the seeded generator, then quantisation)."""
         x = self.x
+        w_e, w_os, w_w = float(x[W_E]), float(x[W_OS]), float(x[W_W])
+        if self._window:
+            # the newest angle is x itself; the oldest of the window is at _hist_idx
+            span = self._window * self.dt_s
+            w_os = (float(x[TH_OS]) - float(self._th_os_hist[self._hist_idx])) / span
+            w_w = (float(x[TH_W]) - float(self._th_w_hist[self._hist_idx])) / span
         return self.sensors.sample(
             t_s=self.cycle * self.dt_s,
-            engine_speed_rad_s=float(x[W_E]),
-            output_shaft_speed_rad_s=float(x[W_OS]),
-            wheel_speed_rad_s=float(x[W_W]),
+            engine_speed_rad_s=w_e,
+            output_shaft_speed_rad_s=w_os,
+            wheel_speed_rad_s=w_w,
             engine_torque_nm=float(x[T_E]),
             demand_nm=self.demand_nm,
             gear=self.gear,

@@ -36,11 +36,23 @@ def _sense(true_value: float, params: SpeedSensorParams, noise: float) -> float:
 
 
 class SensorModel:
-    """Noise and quantisation of the three speed sensors, from one seeded generator."""
+    """Noise and quantisation of the three speed sensors, from one seeded generator.
+
+    With ``params.pulse_timing`` the output-shaft and wheel sensors are
+    pulse-timing sensors: the plant passes the mean speed over the window, and
+    the noise is an angle error at each window edge (independent per edge, std
+    ``noise_std · window / √2``, so the speed noise std is still ``noise_std``).
+    Consecutive samples share an edge, so the sum of speed x window over many
+    samples is the true angle travelled plus two edge errors: the noise does
+    not accumulate in an odometry built from these speeds (quantisation still
+    does, by at most ~quantum/√12 per sample).
+    """
 
     def __init__(self, params: SensorParams, seed: int) -> None:
         self.params = params
         self._rng = np.random.default_rng(seed)
+        self._edges = np.zeros(3)  # last edge's angle error (standard units): os, wheel l/r
+        self._edges_started = False
 
     def sample(
         self,
@@ -56,6 +68,14 @@ class SensorModel:
     ) -> Measurement:
         n = self._rng.standard_normal(4)
         p = self.params
+        if p.pulse_timing:
+            if not self._edges_started:
+                # the first window's opening edge (one extra draw, from the same generator)
+                self._edges[:] = self._rng.standard_normal(3)
+                self._edges_started = True
+            new = n[1:].copy()
+            n[1:] = (new - self._edges) / np.sqrt(2.0)
+            self._edges[:] = new
         return Measurement(
             t_s=t_s,
             engine_speed_rad_s=_sense(engine_speed_rad_s, p.engine, float(n[0])),

@@ -26,6 +26,7 @@ from hil.metrics import (
     observer_errors,
     size_errors_after_reversals,
 )
+from plant_sim.params import load_truck
 from plant_sim.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
@@ -123,8 +124,8 @@ def test_wrong_size_still_close_to_or_better_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: gear 13 tip-in with the size 30 % high is 5-6 % worse than baseline "
-    "(2548 vs 2400 Nm); every other run beats it",
+    reason="measured: gear 13 tip-in with the size 30 % high is 4-6 % worse than baseline "
+    "(2549 vs 2402 Nm at 40 t, 2545 vs 2440 Nm at 15 t); every other run beats it",
     strict=False,
 )
 def test_target_wrong_size_beats_baseline_everywhere(
@@ -172,8 +173,9 @@ def test_position_observer_on_tip_ins(
 
 
 @pytest.mark.xfail(
-    reason="measured: worst RMS ~16 % (gear 13 tip-in, gearbox impact makes the clutch slip "
-    "inside a cycle) and ~50 % (gear 4 tip-out at 8 km/h: seconds of bouncing)",
+    reason="measured: worst RMS ~19 % (gear 13 tip-in: 3 ECU samples in the gap, the clutch "
+    "starts slipping at the gearbox impact inside one), ~10 % gear 13 tip-out and 36-41 % "
+    "(gear 4 tip-out at 8 km/h: the teeth bounce for seconds); median ~8 %",
     strict=False,
 )
 def test_target_position_rms_everywhere(
@@ -218,13 +220,8 @@ def test_size_observer_within_5_percent_after_5_reversals() -> None:
     assert max(errs[4:]) <= 0.08
 
 
-@pytest.mark.xfail(
-    reason="measured: stays ~19-20 % low after the +30 % wear step: the odometry the offsets "
-    "are measured with is the position observer's θb + s, pinned at ±α̂ in contact, so it "
-    "never shows a gap larger than α̂ (docs/observer-model.md, Known limits)",
-    strict=False,
-)
-def test_target_size_reconverges_after_wear_step() -> None:
+def test_size_reconverges_after_wear_step() -> None:
+    """+30 % gap at 15.5 s: back within 5 % within 10 reversals (measured: after the first)."""
     sc = load_scenario("wear_step")
     run = run_closed_loop(sc, "observer")
     t_step = next(ev.t_s for ev in sc.events if ev.fd_half_gap_rad is not None)
@@ -232,6 +229,20 @@ def test_target_size_reconverges_after_wear_step() -> None:
     after = e["ecu_t_s"] > t_step + 10 * 1.5
     err = np.abs(e["ecu_half_gap_estimate_rad"][after] / e["true_half_gap_rad"][after] - 1.0)
     assert float(np.max(err)) <= 0.05
+    # and it moved: right after the step it was ~23 % low (the nominal estimate)
+    before = (e["ecu_t_s"] > t_step - 1.0) & (e["ecu_t_s"] < t_step)
+    assert np.all(np.abs(e["ecu_half_gap_estimate_rad"][before] / 0.026 - 1.0) > 0.15)
+
+
+def test_size_observer_learns_a_gap_it_was_not_told() -> None:
+    """A truck with +50 % gaps, the ECU starting from its nominal size: learned in 5 reversals."""
+    run = run_closed_loop(
+        load_scenario("load_reversals"), "observer", truck=load_truck("worn_backlash")
+    )
+    errs = size_errors_after_reversals(run)
+    assert len(errs) >= 5
+    assert errs[4] <= 0.05
+    assert max(errs[4:]) <= 0.08
 
 
 def test_baseline_calibration_is_the_documented_procedure() -> None:

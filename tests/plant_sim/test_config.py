@@ -48,6 +48,13 @@ def test_user_files_work_like_bundled_ones(tmp_path: Path) -> None:
     assert plant.demand_nm == -100.0
 
 
+def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
+    path = tmp_path / "inst.toml"
+    path.write_text("[sensors]\npulse_timing = false\n")
+    assert not load_truck(path).sensors.pulse_timing
+    assert load_truck("default_40t").sensors.pulse_timing
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -56,6 +63,7 @@ def test_user_files_work_like_bundled_ones(tmp_path: Path) -> None:
         ("[wheels]\nx = 1\n", "unknown section 'wheels'"),
         ('[engine]\ninertia_kgm2 = "big"\n', "engine.inertia_kgm2 must be a number"),
         ("[clutch]\nideal_actuator = 1\n", "clutch.ideal_actuator must be true or false"),
+        ("[sensors]\npulse_timing = 1\n", "sensors.pulse_timing must be true or false"),
         ("[gearbox]\nratios = []\n", "gearbox.ratios must be a non-empty list"),
         ("[clutch]\nactuator_dead_time_s = 0.0105\n", "whole multiple of dt_s"),
         (

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,57 @@ def test_sensors_add_noise_and_quantise_to_the_configured_resolution() -> None:
     right = np.array([s.wheel_speed_right_rad_s for s in samples])
     assert not np.array_equal(left, right)
     assert abs(left.mean() - plant.x[9]) < 1e-3
+
+
+def _relative_odometry(truck: TruckParams, seconds: float) -> tuple[float, float]:
+    """(sum of sampled relative speed x period, true relative angle travelled).
+
+    Relative = output shaft / n_fd - wheel, the size observer's θd, over a tip-in
+    through both gaps (impacts inside sample periods)."""
+    sc = load_scenario("tip_in_coast")
+    plant = sc.build_plant(truck, seed=5)
+    n_fd = truck.final_drive.ratio
+    period = truck.sensors.sample_period_s
+    every = round(period / plant.dt_s)
+
+    def true_rel() -> float:
+        return float(plant.x[12] / n_fd - plant.x[13])
+
+    start, end, odo = true_rel(), 0.0, 0.0
+    for k in range(round(seconds / plant.dt_s) + 1):
+        if k % every == 0:
+            m = plant.measure()
+            rel = m.output_shaft_speed_rad_s / n_fd - m.wheel_speed_left_rad_s
+            if k:
+                odo += rel * period
+            end = true_rel()
+        sc.apply(plant)
+        plant.step(truck.clutch.max_torque_nm)
+    return odo, end - start
+
+
+def test_pulse_timing_sensors_report_the_mean_over_the_period() -> None:
+    """The default sensors' samples add up to the angle travelled: noise does not accumulate."""
+    noiseless = {"noise_std_rad_s": 0.0, "quantum_rad_s": 0.0}
+    exact = with_overrides(
+        TruckParams(),
+        sensors={
+            "output_shaft": replace(TruckParams().sensors.output_shaft, **noiseless),
+            "wheel": replace(TruckParams().sensors.wheel, **noiseless),
+        },
+    )
+    assert exact.sensors.pulse_timing
+    odo, true = _relative_odometry(exact, 2.0)
+    assert abs(odo - true) < 1e-9 * max(1.0, abs(true))
+    # with the default noise and CAN quantisation: bounded by two edge errors plus the
+    # quantisation's random walk (2 s: ~0.2 mrad), where white speed noise integrated
+    # over 200 samples would wander by ~1 mrad
+    odo, true = _relative_odometry(TruckParams(), 2.0)
+    assert abs(odo - true) < 5e-4
+    # instantaneous sensors (pulse_timing off) alias the impacts into the sum
+    inst = with_overrides(exact, sensors={"pulse_timing": False})
+    odo_i, true_i = _relative_odometry(inst, 2.0)
+    assert abs(odo_i - true_i) > 1e-5
 
 
 def test_tip_in_from_coast_shows_shunt_and_shuffle() -> None:

@@ -1,0 +1,75 @@
+"""The ECU's reduced driveline model: discretisation, mean-speed rows, upstream drag."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ecu.model import TWIST, W1, W2, WU, ReducedDriveline, _discretise
+from ecu.params import load_params
+
+
+def _model(**driveline: float) -> ReducedDriveline:
+    p = load_params()
+    return ReducedDriveline(replace(p.driveline, **driveline), p.period_s)
+
+
+@pytest.mark.parametrize(
+    ("locked", "fd_gap", "gb_gap"),
+    [(True, False, False), (False, False, False), (True, True, False), (False, True, True)],
+)
+def test_mean_speed_rows_are_the_mean_over_the_cycle(
+    locked: bool, fd_gap: bool, gb_gap: bool
+) -> None:
+    """H̄ x⁺ + ū u equals the mean of ω1, ω2 over the step, from a fine simulation."""
+    m = _model()
+    gear, mass, u = 2.01, 40000.0, 800.0
+    phi, gamma = m.full_matrices(gear, locked, fd_gap, gb_gap, mass)
+    h_bar, u_bar = m.full_mean_speed_rows(gear, locked, fd_gap, gb_gap, mass)
+    a, b = m._full_ab[(gear, locked, fd_gap, gb_gap, mass, 1.0)]
+    n = 4000
+    phi_f, gamma_f = _discretise(a, b, m.period_s / n)
+    # a state the dynamics can produce: a random start, settled for ten cycles
+    x = np.random.default_rng(3).normal(size=phi.shape[0]) * 0.01
+    x[W1] = x[W2] = x[WU] = 10.0
+    for _ in range(10):
+        x = phi @ x + gamma[:, 0] * u
+    x0 = x.copy()
+    integral = np.zeros(2)
+    for _ in range(n):
+        x_next = phi_f @ x + gamma_f[:, 0] * u
+        integral += 0.5 * (x[[W1, W2]] + x_next[[W1, W2]]) * (m.period_s / n)
+        x = x_next
+    x_end = phi @ x0 + gamma[:, 0] * u
+    assert np.allclose(x, x_end, rtol=1e-9, atol=1e-9)
+    mean = integral / m.period_s
+    assert np.allclose(h_bar @ x_end + u_bar * u, mean, rtol=1e-7, atol=1e-7)
+    assert np.all(np.isfinite(h_bar)) and np.abs(h_bar).max() < 1e3
+
+
+def test_upstream_drag_slows_the_upstream_side_in_proportion_to_its_speed() -> None:
+    with_drag = _model()
+    without = _model(engine_viscous_loss_nms_per_rad=0.0, gearbox_viscous_loss_nms_per_rad=0.0)
+    x = np.zeros(8)
+    x[WU] = x[W1] = 10.0  # wheel-frame speed, contact, no twist
+    for locked in (True, False):
+        phi_d, _ = with_drag.full_matrices(2.01, locked, False, False, 40000.0)
+        phi_0, _ = without.full_matrices(2.01, locked, False, False, 40000.0)
+        assert (phi_d @ x)[WU] < (phi_0 @ x)[WU]
+    # locked, the engine's drag is added: a larger loss than the gearbox's alone
+    d_locked = (without.full_matrices(2.01, True, False, False, 4e4)[0] @ x)[WU] - (
+        with_drag.full_matrices(2.01, True, False, False, 4e4)[0] @ x
+    )[WU]
+    d_slip = (without.full_matrices(2.01, False, False, False, 4e4)[0] @ x)[WU] - (
+        with_drag.full_matrices(2.01, False, False, False, 4e4)[0] @ x
+    )[WU]
+    assert d_locked > 0.0 and d_slip > 0.0
+    # the core model (size observer) has the drag on its upstream speed too
+    core_d, _ = with_drag.matrices(2.01, True, False, False, 40000.0)
+    core_0, _ = without.matrices(2.01, True, False, False, 40000.0)
+    xc = np.zeros(5)
+    xc[W1] = xc[W2] = 10.0
+    assert (core_d @ xc)[W1] < (core_0 @ xc)[W1]
+    assert (core_d @ xc)[TWIST] != (core_0 @ xc)[TWIST]
