@@ -296,20 +296,6 @@ def size_after_5(suite: Sequence[RunResult]) -> str:
     )
 
 
-def _size_random_walk_fraction(step_pinion_rad: float, seconds: float) -> tuple[float, float]:
-    """(q per cycle, q·sqrt(N) / step) of the size observer's random walk (wheel frame)."""
-    from ecu.params import EcuParams, load_params
-
-    try:
-        p = load_params()
-    except Exception:
-        p = EcuParams()
-    q = p.size_observer.size_process_noise_rad
-    n = seconds / p.period_s
-    step_wheel = step_pinion_rad / p.driveline.final_drive_ratio
-    return q, q * math.sqrt(n) / step_wheel
-
-
 def size_reconverge(suite: Sequence[RunResult]) -> str:
     wear = [
         r
@@ -328,20 +314,32 @@ def size_reconverge(suite: Sequence[RunResult]) -> str:
         )
     after = [e for e in errs[10:] if math.isfinite(e)]
     if after and max(after) - min(after) < 0.05:
-        from plant_sim.scenario import load_scenario
-
-        sc = load_scenario("wear_step")
-        new = next(ev.fd_half_gap_rad for ev in sc.events if ev.fd_half_gap_rad is not None)
-        old = load_truck(sc.truck or "default_40t").final_drive.backlash_half_gap_rad
-        q, frac = _size_random_walk_fraction(float(new) - old, 15.0)
         text += (
             f" The estimate was within 5 % before the step and then barely moves "
             f"({100 * after[0]:.0f} → {100 * after[-1]:.0f} % over {len(after)} contacts): "
-            f"the filter does not believe in a step. Consistent with that (a hypothesis): its "
-            f"size random walk, size_process_noise_rad = {q:g} rad per cycle, allows about "
-            f"{100 * frac:.0f} % of this step over the ~15 s of 10 reversals, so the gated EKF "
-            "treats the new offsets as outliers or moves by a tiny gain. A larger size noise "
-            "(or a reset on a persistent offset innovation) would let it re-learn."
+            "the offsets do not see the larger gap. Check the odometry the offsets are "
+            "measured against (docs/observer-model.md, size observer): an odometry anchored "
+            "at ±α̂ in contact returns 2α̂ whatever the truth."
+        )
+    return text
+
+
+def size_wrong_start(suite: Sequence[RunResult]) -> str:
+    from hil.bench.suite import WORN_REVERSALS
+
+    worn = [
+        r
+        for r in select(suite, controller="observer", groups=["reversals"])
+        if r.case.situation == WORN_REVERSALS
+    ]
+    if not worn or not worn[0].size_errors:
+        return "The worn-truck load_reversals run produced no size estimates."
+    errs = worn[0].size_errors
+    text = f"Errors after each contact: {', '.join(f'{100 * e:.0f}' for e in errs)} %."
+    if max(errs) - min(errs) < 0.05 and min(errs) > 0.2:
+        text += (
+            " The estimate stays near the nominal start (a 50 % larger gap reads ~33 % "
+            "low): the offsets do not see the travel past α̂."
         )
     return text
 
@@ -474,6 +472,7 @@ READINGS: dict[str, Callable[..., str]] = {
     "contact_delay": contact_delay,
     "size_after_5": size_after_5,
     "size_reconverge": size_reconverge,
+    "size_wrong_start": size_wrong_start,
 }
 FIGURE_READINGS: dict[str, Callable[[Sequence[Figure]], str]] = {
     "ECU step cost": ecu_step,

@@ -27,6 +27,7 @@ from plant_sim.scenario import Scenario, Timeline, load_scenario
 CONTROLLERS: tuple[str, ...] = ("baseline", "observer", "oracle")
 COAST_DEMAND_NM = -150.0
 ENGINE_SPEED_RPM = 1100.0  # initial engine speed the manoeuvres are set up at
+WORN_REVERSALS = "load_reversals, +50 % gaps (ECU starts nominal)"
 STEP_TIME_S = 1.0  # demand step; the ECU's observers are up after ~0.4 s
 MANOEUVRE_DURATION_S = 4.0  # metrics need 1.5 s after contact + 0.5 s for t90's target
 
@@ -232,6 +233,10 @@ def full_suite() -> list[Case]:
     # repeated reversals and the wear step (bundled scenarios)
     cases += for_controllers("reversals", "load_reversals", manoeuvre=Manoeuvre("load_reversals"))
     cases += for_controllers("reversals", "wear_step", manoeuvre=Manoeuvre("wear_step"))
+    # the ECU starts from its nominal size on a truck whose gaps are 50 % larger
+    cases += for_controllers(
+        "reversals", WORN_REVERSALS, manoeuvre=Manoeuvre("load_reversals"), truck="worn_backlash"
+    )
     return cases
 
 

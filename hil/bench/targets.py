@@ -18,6 +18,7 @@ from hil.bench.runner import (
     SIZE_TOLERANCE,
     RunResult,
 )
+from hil.bench.suite import WORN_REVERSALS
 from hil.bench.sweep import size_sweep_beats_baseline
 from hil.bench.system import Figure
 
@@ -176,6 +177,19 @@ def observer_targets(results: Sequence[RunResult]) -> list[Target]:
             f"size observer within {100 * SIZE_TOLERANCE:.0f} % of the true gap after "
             f"{SIZE_AFTER_REVERSALS} load reversals",
             f"{100 * err:.1f} % (load_reversals, observer controller)" if rev else "not run",
+            math.isfinite(err) and err <= SIZE_TOLERANCE,
+            "",
+        )
+    )
+    worn = _observer_reversal_runs(results, WORN_REVERSALS)
+    err = worn[0].size_error_after_n if worn else math.nan
+    out.append(
+        Target(
+            "size_wrong_start",
+            "this project",
+            f"size observer learns a gap it was not told: +50 % gaps, nominal start, within "
+            f"{100 * SIZE_TOLERANCE:.0f} % after {SIZE_AFTER_REVERSALS} reversals",
+            f"{100 * err:.1f} % (load_reversals on worn_backlash)" if worn else "not run",
             math.isfinite(err) and err <= SIZE_TOLERANCE,
             "",
         )
