@@ -36,14 +36,12 @@ _MAX_INFLATION = 10.0
 
 
 def _small_inverse(s: FloatArray) -> FloatArray | None:
-    """Inverse of a 1x1 or 2x2 innovation covariance (closed form), None if singular."""
+    """Inverse of a 1x1, 2x2 or 3x3 innovation covariance (closed form), None if singular."""
     if s.shape[0] == 1:
         v = float(s[0, 0])
         return np.array([[1.0 / v]]) if v > 0.0 and math.isfinite(v) else None
     if s.shape[0] == 3:
-        a, b, c = float(s[0, 0]), float(s[0, 1]), float(s[0, 2])
-        d, e, f = float(s[1, 0]), float(s[1, 1]), float(s[1, 2])
-        g, h, i = float(s[2, 0]), float(s[2, 1]), float(s[2, 2])
+        (a, b, c), (d, e, f), (g, h, i) = s.tolist()
         co_a, co_b, co_c = e * i - f * h, -(d * i - f * g), d * h - e * g
         det = a * co_a + b * co_b + c * co_c
         if not (det > 0.0 and math.isfinite(det)):
@@ -58,7 +56,7 @@ def _small_inverse(s: FloatArray) -> FloatArray | None:
         inv3 /= det
         return inv3
     if s.shape[0] == 2:
-        a, b, c, d = float(s[0, 0]), float(s[0, 1]), float(s[1, 0]), float(s[1, 1])
+        (a, b), (c, d) = s.tolist()
         det = a * d - b * c
         if not (det > 0.0 and math.isfinite(det)):
             return None
@@ -192,7 +190,9 @@ class GuardedEkf:
     def check(self) -> bool:
         """Finite state and covariance; resets (and returns False) if not."""
         kf = self.kf
-        if not (np.isfinite(kf.x).all() and np.isfinite(kf.P).all()):
+        # one reduction each: a sum is finite only if every element is (a sum that
+        # overflows from finite elements of ~1e308 is a divergence too)
+        if not (math.isfinite(float(kf.x.sum())) and math.isfinite(float(kf.P.sum()))):
             self._diverged()
             return False
         return True

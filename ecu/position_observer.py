@@ -36,6 +36,7 @@ import numpy as np
 
 from ecu.kalman import GuardedEkf
 from ecu.model import (
+    _MASS_BUCKET_KG,
     ANGLE,
     GB_ANGLE,
     GB_TWIST,
@@ -117,8 +118,9 @@ class BacklashPositionObserver:
         # rows become the mean over the cycle, H̄ x + ū u, from the mode's exact discretisation
         self._period_means = params.sensors.speeds_are_period_means
         self._prev_slip: float | None = None  # clutch slip last cycle while slipping, rad/s
-        self._hm2 = self._h2.copy()
-        self._hm3 = self._h3.copy()
+        self._mean_cache: dict[
+            tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
+        ] = {}
         self._x_prev = np.zeros(N_FULL)
         self._p_prev = np.zeros((N_FULL, N_FULL))
         self._x_keep = np.zeros(N_FULL)
@@ -239,14 +241,10 @@ class BacklashPositionObserver:
         z[0], z[1] = w1, w2
         r[0, 0], r[1, 1] = w1_var, w2_var
         if self._period_means:
-            h_bar, u_bar = self.model.full_mean_speed_rows(
-                gear_ratio, locked_pred, fd_gap, gb_gap, mass_kg
-            )
-            hm = self._hm3 if use_engine else self._hm2
-            hm[:2] = h_bar
-            h = hm
-            z[0] -= u_bar[0] * u
-            z[1] -= u_bar[1] * u
+            hm2, hm3, ub0, ub1 = self._mean_rows(gear_ratio, locked_pred, fd_gap, gb_gap, mass_kg)
+            h = hm3 if use_engine else hm2
+            z[0] -= ub0 * u
+            z[1] -= ub1 * u
         if fd_gap and self.p.detect_contact_by_likelihood:
             self._likelihood_contact(gear_ratio, mass_kg, u, alpha, gb_gap, w1, w2, w1_var, w2_var)
         elif (
@@ -303,6 +301,23 @@ class BacklashPositionObserver:
         self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
 
     # ------------------------------------------------------------ internals
+    def _mean_rows(
+        self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray, float, float]:
+        """Measurement matrices (2 and 3 rows) with the cycle-mean speed rows, and ū."""
+        key = (gear_ratio, locked, fd_gap, gb_gap, round(mass_kg / _MASS_BUCKET_KG))
+        hit = self._mean_cache.get(key)
+        if hit is None:
+            h_bar, u_bar = self.model.full_mean_speed_rows(
+                gear_ratio, locked, fd_gap, gb_gap, mass_kg
+            )
+            hm2, hm3 = self._h2.copy(), self._h3.copy()
+            hm2[:2] = h_bar
+            hm3[:2] = h_bar
+            hit = (hm2, hm3, float(u_bar[0]), float(u_bar[1]))
+            self._mean_cache[key] = hit
+        return hit
+
     def _clutch_state(self, w_e: float, t_e: float, cap: float, n_tot: float) -> None:
         x = self.ekf.kf.x
         if self.locked:

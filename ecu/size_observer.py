@@ -237,9 +237,15 @@ class BacklashSizeObserver:
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:
             h_bar, u_bar = self.model.mean_speed_rows(gear_ratio, locked, waiting, False, mass_kg)
-            for hm in (self._hm_speed, self._hm_pos, self._hm_neg):
-                hm[:2, :N_CORE] = h_bar
-            h_speed, h_pos, h_neg = self._hm_speed, self._hm_pos, self._hm_neg
+            if waiting:
+                h_speed = self._hm_speed
+                h_speed[:2, :N_CORE] = h_bar
+            elif self.mode == POSITIVE:
+                h_pos = self._hm_pos
+                h_pos[:2, :N_CORE] = h_bar
+            else:
+                h_neg = self._hm_neg
+                h_neg[:2, :N_CORE] = h_bar
             w1 -= float(u_bar[0]) * source_torque_nm
             w2 -= float(u_bar[1]) * source_torque_nm
         if waiting:
