@@ -138,7 +138,7 @@ def test_target_wrong_size_beats_baseline_everywhere(
 
 @pytest.mark.xfail(
     reason="measured: t90 up to ~1.7x baseline in gear 4 tip-in, <= 1.0x in gears 10 and 13; "
-    "a faster hand-back gives the cut away (hil bench hand-back sweep: 52 % at 1.64x, 19 % at "
+    "a faster hand-back gives the cut away (hil bench hand-back sweep: 52 % at 1.64x, 20 % at "
     "1.08x), see docs/results.md",
     strict=False,
 )
