@@ -545,7 +545,12 @@ class Plant:
         row[22] = self.gear
 
     def measure(self) -> Measurement:
-        """Sample the sensors now (noise from the seeded generator, then quantisation)."""
+        """Sample the sensors now (noise from the seeded generator, then quantisation).
+
+        With pulse-timing sensors (the default) the output-shaft and wheel speeds are the
+        means over the last sample period and consecutive calls share a window edge:
+        call once per ``sensors.sample_period_s``, as the ECU's sampling does.
+        """
         x = self.x
         w_e, w_os, w_w = float(x[W_E]), float(x[W_OS]), float(x[W_W])
         if self._window:
