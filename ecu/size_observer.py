@@ -1,12 +1,17 @@
 """Backlash size observer: EKF on the model *without* the gap, offsets o+ and o-.
 
-States: the reduced model's core (ω1, ω2, s, θd, T_L; θd = relative angle
-θ_os/n_fd - θ_w integrated by the model) plus the two offsets o+ and o-
-(wheel frame). In positive contact the constraint θd - s - o+ = 0 is applied
-as a measurement, in negative contact θd - s - o- = 0; in the waiting mode
-neither offset is touched and the speeds follow the torque-free model.
-Its variance grows with the twist, (κ s)², so offsets are learned mostly
-where a stiffness error matters least (near zero torque).
+States: the reduced model's core (ω1, ω2, s, θd, T_L), the two offsets o+
+and o- and the compliance scale λ (true twist / model twist), all in the
+wheel frame. The odometry θd = θ_os/n_fd - θ_w is a measurement: with
+pulse-timing sensors (``sensors.speeds_are_period_means``) the rectangle sum
+of the measured relative speed, i.e. the angle travelled up to the CAN
+quantisation (``ecu.core``). In positive contact θd = λ s + o+ is applied as
+a measurement, in negative contact θd = λ s + o-; in the waiting mode
+neither offset is touched and the speeds follow the torque-free model. The
+relation is bilinear (linearised at the prediction); its variance is
+offset_noise² + (ε s)², ε = ``twist_model_error_fraction``. λ is learned
+only at settled twist >= ``compliance_min_twist_gaps`` half-gaps and is a
+consider state (not moved) elsewhere.
 
 Modes follow the sign of the gearbox-input torque (engine torque when the
 clutch is locked, clutch torque when it slips): contact σ -> WAITING when
@@ -15,13 +20,13 @@ clutch is locked, clutch torque when it slips): contact σ -> WAITING when
 after ``max_wait_time_s`` regardless. Size (half-gap) = (o+ - o-)/2.
 
 Outliers: the gate of :class:`ecu.kalman.GuardedEkf` rejects them; a run of
-rejections re-opens it so slow or stepwise changes are followed *when the
-odometry shows them*. It does not show a gap that grows past α̂: the
-odometry is the position observer's θ̂b + ŝ minus its artificial jumps, so
-in steady contact it reads σ·α̂ + ŝ (θ̂b pinned at σ·α̂, ŝ held at the
-torque balance T/k̂); only the jumps of a contact declared *before* α̂
-(α̂ too large) carry news about the gap. A larger gap therefore never
-reaches o+ - o- (docs/observer-model.md, "Known limits").
+rejections re-opens it so slow or stepwise changes (wear) are followed, and
+the first offset measurements after each crossing are not gated.
+
+With instantaneous speed samples (``speeds_are_period_means = false``) the
+odometry falls back to the position observer's θ̂b + ŝ, which in steady
+contact reads σ·α̂ + ŝ: then the offsets return 2α̂ and a gap larger than α̂
+is never learned (docs/observer-model.md, "Size observer").
 """
 
 from __future__ import annotations
