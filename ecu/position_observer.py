@@ -21,7 +21,8 @@ gearbox α is nominal.
 
 Clutch state: locked -> slipping when the clutch torque the locked model
 needs exceeds the estimated capacity; slipping -> locked when the engine
-speed meets the estimated input-shaft speed. Locked: the engine torque
+speed meets the estimated input-shaft speed (the slip changes sign between
+two cycles or is below 0.3 rad/s). Locked: the engine torque
 drives the upstream inertia (engine included) and the engine speed is a
 measurement of it; slipping: the clutch transmits ±capacity.
 Positions are reported at the pinion (× n_fd), like the plant's truth.
@@ -57,7 +58,7 @@ GAP: Final = 0
 
 _PINNED_VAR_RAD2: Final = 1.0e-12
 _NEAR_CONTACT_FRACTION: Final = 0.6  # likelihood test only in the last 40 % of the travel
-_LOCKED_SLIP_RAD_S: Final = 0.3  # ... and locks for sure below this
+_LOCKED_SLIP_RAD_S: Final = 0.3  # slip below this (or changing sign): the clutch locks
 _PREMATURE_CYCLES: Final = 4  # after a contact, test 'still in the gap' this many cycles
 _PREMATURE_NIS: Final = 30.0  # ... only when the contact model is clearly off
 _PREMATURE_MARGIN: Final = 20.0
@@ -434,8 +435,9 @@ class BacklashPositionObserver:
         x[ANGLE] = value
 
     def _pin(self, index: int, value: float) -> None:
-        # not a jump: an overshoot clamped here leaves the odometry (θ̂b + ŝ - Σ jumps), which
-        # is what anchors it at σα̂ in contact (docs/observer-model.md, "Known limits"); kept as
+        # not a jump: an overshoot clamped here leaves relative_angle_increment_rad (the size
+        # observer's fallback odometry with instantaneous sensors), which anchors that
+        # odometry at σα̂ in contact (docs/observer-model.md, "Size observer"); kept as
         # motion instead, the overshoot is mostly impact twist and the size drifted ~45 % high
         kf = self.ekf.kf
         kf.x[index] = value
