@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from ecu.params import load_params
+from ecu.signals import EcuInputs
 from hil.closed_loop import (
     ClosedLoopRun,
     acceptance_cases,
@@ -269,3 +270,27 @@ def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
     with pytest.raises(ConfigError):
         params_from_dict({"ecu": {"controller": "oracle"}})
     assert Ecu(load_params()).supervisor.preferred.name == "OBSERVER"
+
+
+def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
+    """A +0.5 rad/s wheel-speed sample (250 sigma) enters the pulse-timing odometry once.
+
+    The gates bound its effect and the offsets re-learn (measured: 11.7 % at the next
+    contact, 5.4 % five reversals later, against 4.4-4.8 % without it).
+    """
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if cycle != 620:  # 6.2 s: steady drive contact
+            return inputs
+        assert inputs.wheel_speed_left_rad_s is not None
+        assert inputs.wheel_speed_right_rad_s is not None
+        return replace(
+            inputs,
+            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + 0.5,
+            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + 0.5,
+        )
+
+    run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=spike)
+    errs = size_errors_after_reversals(run)
+    assert max(errs[4:]) <= 0.15
+    assert errs[-1] <= 0.06
