@@ -119,6 +119,7 @@ class BacklashPositionObserver:
         # rows become the mean over the cycle, H̄ x + ū u, from the mode's exact discretisation
         self._period_means = params.sensors.speeds_are_period_means
         self._prev_slip: float | None = None  # clutch slip last cycle while slipping, rad/s
+        self._slip_side = 0  # +1 engine faster than the input side, -1 slower, 0 unknown
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -213,7 +214,12 @@ class BacklashPositionObserver:
             u = engine_torque_nm
         else:
             slip = engine_speed_rad_s - float(kf.x[WU]) * n_tot
-            u = math.copysign(capacity_nm, slip)
+            # a clutch that has broken away slips the way the torque it could not carry
+            # pushed it, and keeps that direction until it sticks again (a reversal passes
+            # through zero slip, which locks it): the measured slip is mostly noise early on
+            if self._slip_side == 0:
+                self._slip_side = 1 if slip >= 0.0 else -1
+            u = self._slip_side * capacity_nm
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
         phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
@@ -229,9 +235,11 @@ class BacklashPositionObserver:
         locked_pred = self.locked
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
-        if self.locked and abs(engine_speed_rad_s - float(kf.x[WU]) * n_tot) > _UNLOCK_SLIP_RAD_S:
+        run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot
+        if self.locked and abs(run_away) > _UNLOCK_SLIP_RAD_S:
             # the engine runs away from the locked model: the clutch slips (impact, flare)
             self.locked = False
+            self._slip_side = 1 if run_away > 0.0 else -1
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -328,6 +336,7 @@ class BacklashPositionObserver:
             t_clutch = (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
             if abs(t_clutch) > cap:
                 self.locked = False
+                self._slip_side = 1 if t_clutch > 0.0 else -1
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
@@ -339,6 +348,7 @@ class BacklashPositionObserver:
             if abs(slip) < _LOCKED_SLIP_RAD_S or crossed:
                 self.locked = True
                 self._prev_slip = None
+                self._slip_side = 0
                 x[WU] = w_e / n_tot
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ecu.model import WU, shared_driveline
+from ecu.model import GB_TWIST, WU, shared_driveline
 from ecu.params import load_params
 from ecu.position_observer import BacklashPositionObserver
 
@@ -34,3 +34,23 @@ def test_clutch_still_slips_while_the_slip_creeps_down_slowly() -> None:
         assert not obs.locked, slip
     obs._clutch_state(10.0 * n_tot + 0.2, 500.0, 600.0, n_tot)
     assert obs.locked
+
+
+def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
+    """Unlocked by torque: the model's clutch torque has the needed torque's sign even
+    when the measured slip is still noise of the other sign (a tip-out's first cycle)."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
+    n_tot = 4.57 * 3.08
+    # the wound-up mesh carries ~675 Nm at the clutch while the engine gives 350 Nm and
+    # the capacity is down to 600 Nm: the locked pair cannot be held
+    obs.ekf.kf.x[GB_TWIST] = 2.0e-4
+    obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot)
+    assert not obs.locked
+    side = obs._slip_side
+    assert side != 0
+    # one cycle later the measured slip reads slightly the other way (noise)
+    obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 0.8 * side, 0.05**2, 350.0, 600.0,
+             4.57, 40000.0, 0.0065)  # fmt: skip
+    assert obs.source_torque_nm == side * 600.0

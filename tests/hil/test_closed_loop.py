@@ -175,8 +175,8 @@ def test_position_observer_on_tip_ins(
 
 @pytest.mark.xfail(
     reason="measured: worst RMS ~19 % (gear 13 tip-in: 3 ECU samples in the gap, the clutch "
-    "starts slipping at the gearbox impact inside one), ~10 % gear 13 tip-out and 36-41 % "
-    "(gear 4 tip-out at 8 km/h: the teeth bounce for seconds); median ~8 %",
+    "starts slipping at the gearbox impact inside one), ~10 % gear 13 tip-out, 4.5-11 % gear 4 "
+    "tip-out; median ~5 %; contact delay up to ~8 cycles in gear 4 tip-out bounces",
     strict=False,
 )
 def test_target_position_rms_everywhere(
