@@ -36,7 +36,17 @@ from typing import Final
 import numpy as np
 
 from ecu.kalman import GuardedEkf
-from ecu.model import ANGLE, LOAD, N_CORE, TWIST, W1, W2, FloatArray, ReducedDriveline
+from ecu.model import (
+    _MASS_BUCKET_KG,
+    ANGLE,
+    LOAD,
+    N_CORE,
+    TWIST,
+    W1,
+    W2,
+    FloatArray,
+    ReducedDriveline,
+)
 from ecu.params import EcuParams
 
 O_POS: Final = 5
@@ -67,8 +77,9 @@ class BacklashSizeObserver:
         self._wait_cycles = 0
         self._min_wait = params.cycles(self.p.wait_time_s)
         self._max_wait = params.cycles(self.p.max_wait_time_s)
-        self._phi = np.eye(N_SIZE)
-        self._gamma = np.zeros((N_SIZE, 1))
+        self._mode_cache: dict[
+            tuple[float, bool, bool, int], tuple[FloatArray, FloatArray, FloatArray, float, float]
+        ] = {}
         self._q_contact = np.zeros((N_SIZE, N_SIZE))
         p = self.p
         q = self._q_contact
@@ -188,6 +199,27 @@ class BacklashSizeObserver:
         x = self.ekf.kf.x
         return 0.5 * float(x[O_POS] - x[O_NEG]) * self.n_fd
 
+    def _mode_matrices(
+        self, gear_ratio: float, locked: bool, waiting: bool, mass_kg: float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float, float]:
+        """(Φ, Γ) of the 8 states for one mode (core model, θd slot held, offsets and λ
+        constant) and the core's cycle-mean speed rows (H̄, ū), cached per mode."""
+        key = (gear_ratio, locked, waiting, round(mass_kg / _MASS_BUCKET_KG))
+        hit = self._mode_cache.get(key)
+        if hit is None:
+            phi5, gamma5 = self.model.matrices(gear_ratio, locked, waiting, False, mass_kg)
+            phi = np.eye(N_SIZE)
+            phi[:N_CORE, :N_CORE] = phi5
+            phi[ANGLE, :] = 0.0
+            phi[ANGLE, ANGLE] = 1.0
+            gamma = np.zeros((N_SIZE, 1))
+            gamma[:N_CORE] = gamma5
+            gamma[ANGLE] = 0.0
+            h_bar, u_bar = self.model.mean_speed_rows(gear_ratio, locked, waiting, False, mass_kg)
+            hit = (phi, gamma, h_bar, float(u_bar[0]), float(u_bar[1]))
+            self._mode_cache[key] = hit
+        return hit
+
     def _alpha_wheel(self) -> float:
         """Current half-gap estimate at the wheel (rad), at least a tenth of the nominal."""
         x = self.ekf.kf.x
@@ -228,20 +260,14 @@ class BacklashSizeObserver:
             kf.x[W1], kf.x[W2] = w1, w2
         self._mode_logic(engine_torque_nm, position_contact_side, position_twist_rad)
         waiting = self.mode == WAITING
-        phi5, gamma5 = self.model.matrices(gear_ratio, locked, waiting, False, mass_kg)
-        self._phi[:N_CORE, :N_CORE] = phi5
-        self._phi[ANGLE, :] = 0.0
-        self._phi[ANGLE, ANGLE] = 1.0
-        self._gamma[:N_CORE] = gamma5
-        self._gamma[ANGLE] = 0.0
+        phi, gamma, h_bar, ub0, ub1 = self._mode_matrices(gear_ratio, locked, waiting, mass_kg)
         q = self._q_wait if waiting else self._q_contact
         # the odometry drifts (integrated speed noise): o+ and o- follow it together
         q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
         q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
-        ekf.predict(self._phi, self._gamma, source_torque_nm, q)
+        ekf.predict(phi, gamma, source_torque_nm, q)
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:
-            h_bar, u_bar = self.model.mean_speed_rows(gear_ratio, locked, waiting, False, mass_kg)
             if waiting:
                 h_speed = self._hm_speed
                 h_speed[:2, :N_CORE] = h_bar
@@ -251,8 +277,8 @@ class BacklashSizeObserver:
             else:
                 h_neg = self._hm_neg
                 h_neg[:2, :N_CORE] = h_bar
-            w1 -= float(u_bar[0]) * source_torque_nm
-            w2 -= float(u_bar[1]) * source_torque_nm
+            w1 -= ub0 * source_torque_nm
+            w2 -= ub1 * source_torque_nm
         if waiting:
             self._z2[0], self._z2[1] = w1, w2
             self._r2[0, 0], self._r2[1, 1] = w1_var, w2_var
