@@ -53,6 +53,11 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _f3(v: float | None) -> str:
+    """Three decimals, or "–" for a figure that is not finite (None in the JSON)."""
+    return "–" if v is None else f"{v:.3f}"
+
+
 def controller_table() -> list[dict[str, Any]]:
     rows = []
     for case in acceptance_cases(quick=True):
@@ -193,14 +198,17 @@ def print_table(result: dict[str, Any]) -> None:
         f"observer vs oracle p-p max +{s['oracle_gap_max']:.0%} (target <= 25 %)"
     )
     for name, v in result["position_observer"].items():
+        delay = v["contact_delay_cycles_worst"]
+        delay_text = "a true contact never flagged" if delay is None else f"{delay:.1f} cycles"
         print(
-            f"position observer {name:15s}: RMS worst {v['rms_fraction_worst']} median "
-            f"{v['rms_fraction_median']} of the gap (target <= 0.10), contact delay worst "
-            f"{v['contact_delay_cycles_worst']} cycles (target <= 1)"
+            f"position observer {name:15s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
+            f"{_f3(v['rms_fraction_median'])} of the gap (target <= 0.10), contact delay worst "
+            f"{delay_text} (target <= 1)"
         )
     so = result["size_observer"]
     print(
-        f"size observer: error after 5 reversals {so['error_after_5_reversals']} (target <= 0.05); "
+        f"size observer: error after 5 reversals {_f3(so['error_after_5_reversals'])} "
+        "(target <= 0.05); "
         f"contacts to reconverge after +30 % step {so['contacts_to_reconverge_after_wear_step']} "
         "(target <= 10 reversals)"
     )
