@@ -167,7 +167,7 @@ class SizeObserverParams:
     stiffness_uncertainty_fraction: float = 0.2  # std of the compliance scale λ at start
     compliance_process_noise: float = 1.0e-4  # per cycle, random walk of λ
     compliance_min_twist_gaps: float = 4.0  # λ learned only at |twist| >= this x half-gap
-    twist_model_error_fraction: float = 0.02  # adds (frac · twist)² to the relation's variance
+    twist_model_error_fraction: float = 0.01  # adds (frac · twist)² to the relation's variance
     sign_hysteresis_nm: float = 30.0  # input-torque sign change threshold (engine side)
     wait_time_s: float = 0.1  # minimum time in the waiting mode
     max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees
