@@ -275,8 +275,8 @@ def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
 def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
     """A +0.5 rad/s wheel-speed sample (250 sigma) enters the pulse-timing odometry once.
 
-    The gates bound its effect and the offsets re-learn (measured: 11.7 % at the next
-    contact, 5.4 % five reversals later, against 4.4-4.8 % without it).
+    The gates bound its effect and the offsets re-learn (measured: 6.4 % at the next
+    contact, 2.7 % five reversals later, against 2.9-3.3 % without it).
     """
 
     def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
@@ -292,5 +292,5 @@ def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
 
     run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=spike)
     errs = size_errors_after_reversals(run)
-    assert max(errs[4:]) <= 0.15
-    assert errs[-1] <= 0.06
+    assert max(errs[4:]) <= 0.10
+    assert errs[-1] <= 0.05
