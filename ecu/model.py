@@ -237,6 +237,9 @@ class ReducedDriveline:
                             self.full_matrices(
                                 ratio, locked, in_gap, angle_is_gap, mass_kg, fraction
                             )
+                        # the cycle-mean speed rows too (pulse-timing sensors)
+                        self.mean_speed_rows(ratio, locked, in_gap, False, mass_kg)
+                        self.full_mean_speed_rows(ratio, locked, in_gap, angle_is_gap, mass_kg)
 
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
