@@ -30,10 +30,16 @@ from hil.rehearse import (
 
 pytestmark = pytest.mark.slow
 
-#: Real-time acceptance (docs/runtime.md): no overrun (a cycle whose frames left after
-#: the next deadline) in a short run. The ECU asks for SCHED_FIFO (granted to root and
-#: with LimitRTPRIO; without it a loaded 2-core machine can stall any process > 10 ms).
-MAX_OVERRUNS = 0
+#: Real-time acceptance (docs/runtime.md): at most one overrun (a cycle whose frames
+#: left after the next deadline) in a short run. The ECU asks for SCHED_FIFO (granted to
+#: root and with LimitRTPRIO; without it a loaded 2-core machine can stall any process
+#: > 10 ms). One, not zero: this VM stalls every process for 20-110 ms about once a
+#: minute even when idle (hypervisor steal, measured in docs/runtime.md: 7-9 overruns in
+#: 10 min at SCHED_FIFO), which a 2.5 s run meets a few percent of the time; a slow ECU
+#: shows instead as many overruns and in the p99 lag, which the tests bound as well.
+MAX_OVERRUNS = 1
+#: p99 lag of a short run, quiet bus or flooded (docs/runtime.md: measured 0.1-0.6 ms)
+P99_LAG_BUDGET_MS = 5.0
 RT = ["--rt-priority", "10"]
 #: Without real-time priority (not permitted on this host) a shared machine stalls any
 #: process now and then: allow 2 % of the cycles and say so.
@@ -91,6 +97,7 @@ def test_realtime_short_scenario_meets_its_deadlines(tmp_path: Path):
     assert s["stopped_by"] == "SIGTERM"
     assert s["cycles"] >= 250
     assert s["overruns"] <= _overrun_budget(tmp_path / "ecu.log", s["cycles"]), s["lag"]
+    assert s["lag"]["p99_ms"] <= P99_LAG_BUDGET_MS, json.dumps(s["lag"])
     ps = _summary(plant)
     assert ps["cycles"] == 250
     assert ps["controlled_cycles"] > 200
@@ -201,9 +208,8 @@ def test_dropped_delayed_corrupted_frames_degrade_then_recover(tmp_path: Path):
 
 
 #: Flood budget (docs/runtime.md): with ~1000 unrelated frames/s on the bus (about half a
-#: 250 kbit/s bus) the ECU still has no overrun and its p99 lag stays under 5 ms.
+#: 250 kbit/s bus) the ECU stays within the overrun budget and its p99 lag under 5 ms.
 FLOOD_RATE_HZ = 1000
-FLOOD_P99_LAG_BUDGET_MS = 5.0
 
 
 def test_flood_of_unrelated_frames_stays_within_the_timing_budget(tmp_path: Path):
@@ -241,6 +247,6 @@ def test_flood_of_unrelated_frames_stays_within_the_timing_budget(tmp_path: Path
     s = _summary(ecu)
     assert s["decoder_counters"]["unknown_id"] > FLOOD_RATE_HZ  # seen and ignored
     assert s["overruns"] <= _overrun_budget(tmp_path / "ecu.log", s["cycles"]), s["lag"]
-    assert s["lag"]["p99_ms"] <= FLOOD_P99_LAG_BUDGET_MS, json.dumps(s["lag"])
+    assert s["lag"]["p99_ms"] <= P99_LAG_BUDGET_MS, json.dumps(s["lag"])
     ps = _summary(plant)
     assert ps["controlled_cycles"] > 200
