@@ -59,7 +59,8 @@ SWEEPS = {
 }
 
 
-def _manoeuvres(gears: Sequence[int]) -> list[tuple[str, Manoeuvre]]:
+def tip_manoeuvres(gears: Sequence[int]) -> list[tuple[str, Manoeuvre]]:
+    """Tip-in (-150 -> 1500 Nm) and tip-out (1200 -> -150 Nm) per gear, labelled."""
     out = []
     for gear in gears:
         out.append((f"tip_in g{gear}", Manoeuvre("tip_in", gear, drive_nm=1500.0)))
@@ -74,7 +75,7 @@ def sweep_cases(
     noise_scales: Sequence[float] = NOISE_SCALES,
 ) -> list[Case]:
     cases: list[Case] = []
-    for label, m in _manoeuvres(gears):
+    for label, m in tip_manoeuvres(gears):
         cases += for_controllers(
             "sweep:size", f"{label} reference", ("baseline", "oracle"), manoeuvre=m
         )
@@ -90,7 +91,7 @@ def sweep_cases(
                 )
             )
     for name, fields in (("stiffness", STIFFNESS_FIELDS), ("inertia", UPSTREAM_INERTIA_FIELDS)):
-        for label, m in _manoeuvres(gears[-1:]):
+        for label, m in tip_manoeuvres(gears[-1:]):
             for f in factors:
                 cases += for_controllers(
                     f"sweep:{name}",
@@ -99,7 +100,7 @@ def sweep_cases(
                     truck_scale=tuple((p, f) for p in fields),
                     tags=(("factor", f),),
                 )
-    for label, m in _manoeuvres(gears[-1:]):
+    for label, m in tip_manoeuvres(gears[-1:]):
         for s in noise_scales:
             cases += for_controllers(
                 "sweep:noise",

@@ -19,7 +19,8 @@ from collections.abc import Sequence
 
 from hil.bench.aggregate import markdown_table
 from hil.bench.runner import RunResult
-from hil.bench.suite import Case, Manoeuvre
+from hil.bench.suite import Case
+from hil.bench.sweep import tip_manoeuvres
 
 GROUP = "sweep:handback"
 RATE_FIELD = "observer_controller.handback_rate_wheel_nm_per_s"
@@ -29,20 +30,12 @@ PP_CUT_TARGET = 0.60
 T90_RATIO_TARGET = 1.10
 
 
-def _manoeuvres(gears: Sequence[int]) -> list[tuple[str, Manoeuvre]]:
-    out = []
-    for gear in gears:
-        out.append((f"tip_in g{gear}", Manoeuvre("tip_in", gear, drive_nm=1500.0)))
-        out.append((f"tip_out g{gear}", Manoeuvre("tip_out", gear, drive_nm=1200.0)))
-    return out
-
-
 def tradeoff_cases(
     gears: Sequence[int] = GEARS, rates: Sequence[float] = RATES_WHEEL_NM_PER_S
 ) -> list[Case]:
     """Per situation: one baseline reference and the observer at every rate."""
     cases: list[Case] = []
-    for label, m in _manoeuvres(gears):
+    for label, m in tip_manoeuvres(gears):
         cases.append(Case(GROUP, label, m, "baseline"))
         for rate in rates:
             cases.append(
