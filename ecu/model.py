@@ -65,16 +65,10 @@ class ReducedDriveline:
         self.k = nominal.lumped_stiffness_nm_per_rad
         self.c = nominal.lumped_damping_nms_per_rad
         self._cache: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
-        self._mean_cache: dict[
-            tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]
-        ] = {}
-        self._full_mean_cache: dict[
-            tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
-        ] = {}
-        self._ab: dict[tuple[float, bool, bool, bool, float], tuple[FloatArray, FloatArray]] = {}
-        self._full_ab: dict[
-            tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
-        ] = {}
+        # continuous (A, B) and the cycle-mean speed rows, per mode of either model (the
+        # core model's keys have five entries, the full model's six: they cannot collide)
+        self._ab: dict[tuple[float | bool, ...], tuple[FloatArray, FloatArray]] = {}
+        self._mean_cache: dict[tuple[float | bool, ...], tuple[FloatArray, FloatArray]] = {}
         self._full_cache: dict[
             tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
         ] = {}
@@ -142,7 +136,12 @@ class ReducedDriveline:
         hit = self._mean_cache.get(key)
         if hit is None:
             self.matrices(gear_ratio, locked, in_gap, angle_is_gap, mass_kg)
-            hit = self._mean_cache[key] = _mean_rows(*self._ab[key], self.period_s)
+            hit = self._mean_rows_of(key)
+        return hit
+
+    def _mean_rows_of(self, key: tuple[float | bool, ...]) -> tuple[FloatArray, FloatArray]:
+        """Mean rows of a mode whose (A, B) the matrix builder stored under ``key``."""
+        hit = self._mean_cache[key] = _mean_rows(*self._ab[key], self.period_s)
         return hit
 
     def full_matrices(
@@ -203,7 +202,7 @@ class ReducedDriveline:
         a[W2] += tfd / j2
         phi, gamma = _discretise(a, b, self.period_s * fraction)
         self._full_cache[key] = (phi, gamma)
-        self._full_ab[key] = (a, b)
+        self._ab[key] = (a, b)
         return phi, gamma
 
     def full_mean_speed_rows(
@@ -212,10 +211,10 @@ class ReducedDriveline:
         """(H̄, ū) of :meth:`full_matrices`' mode over a whole period (see mean_speed_rows)."""
         mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
         key = (gear_ratio, locked, fd_gap, gb_gap, mass, 1.0)
-        hit = self._full_mean_cache.get(key)
+        hit = self._mean_cache.get(key)
         if hit is None:
             self.full_matrices(gear_ratio, locked, fd_gap, gb_gap, mass_kg)
-            hit = self._full_mean_cache[key] = _mean_rows(*self._full_ab[key], self.period_s)
+            hit = self._mean_rows_of(key)
         return hit
 
     def mesh_torque_nm(self, x: FloatArray) -> float:

@@ -28,7 +28,7 @@ def test_mean_speed_rows_are_the_mean_over_the_cycle(
     gear, mass, u = 2.01, 40000.0, 800.0
     phi, gamma = m.full_matrices(gear, locked, fd_gap, gb_gap, mass)
     h_bar, u_bar = m.full_mean_speed_rows(gear, locked, fd_gap, gb_gap, mass)
-    a, b = m._full_ab[(gear, locked, fd_gap, gb_gap, mass, 1.0)]
+    a, b = m._ab[(gear, locked, fd_gap, gb_gap, mass, 1.0)]
     n = 4000
     phi_f, gamma_f = _discretise(a, b, m.period_s / n)
     # a state the dynamics can produce: a random start, settled for ten cycles
