@@ -413,9 +413,10 @@ the manoeuvres.
 noise ×0 and ×3; `mismatch` plant shaft stiffness or gap-side inertia ±10 % off the
 ECU's nominal, and a 60 t truck whose mass the ECU is not told (it assumes 40 t);
 `reversals` the bundled `load_reversals` (10 reversals) and `wear_step` (final-drive
-gap +30 % at 15.5 s) scenarios, and `load_reversals` on the worn truck (+50 % gaps)
-with the ECU starting from its nominal size, whose every reversal is one manoeuvre
-(1 s windows).
+gap +30 % at 15.5 s) scenarios, `load_reversals` on the worn truck (+50 % gaps)
+with the ECU starting from its nominal size, and `load_reversals` with the plant's
+shafts 10 % softer or stiffer than the ECU assumes, whose every reversal is one
+manoeuvre (1 s windows).
 
 {aggregate.comparison_table(suite)}
 {_group_tables(suite)}

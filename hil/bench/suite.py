@@ -237,6 +237,14 @@ def full_suite() -> list[Case]:
     cases += for_controllers(
         "reversals", WORN_REVERSALS, manoeuvre=Manoeuvre("load_reversals"), truck="worn_backlash"
     )
+    # the size observer with the plant's shafts off the ECU's nominal stiffness
+    for factor in (0.9, 1.1):
+        cases += for_controllers(
+            "reversals",
+            f"load_reversals, shafts x{factor:g} (ECU nominal)",
+            manoeuvre=Manoeuvre("load_reversals"),
+            truck_scale=_scale(STIFFNESS_FIELDS, factor),
+        )
     return cases
 
 
