@@ -64,6 +64,8 @@ _PREMATURE_NIS: Final = 30.0  # ... only when the contact model is clearly off
 _PREMATURE_MARGIN: Final = 20.0
 _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel when α̂ is too small
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
+_SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
+_SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
@@ -219,6 +221,16 @@ class BacklashPositionObserver:
             # through zero slip, which locks it): the measured slip is mostly noise early on
             if self._slip_side == 0:
                 self._slip_side = 1 if slip >= 0.0 else -1
+            elif self.gb_mode != GAP:
+                # ... unless the speeds themselves say otherwise: engine against the output
+                # shaft, far beyond their noise (a break-away inferred from a model torque
+                # that lags a mismatched truck can take the wrong side, and the filter then
+                # gates out the very measurements that would correct it)
+                measured = engine_speed_rad_s - w1 * n_tot
+                sigma = math.sqrt(engine_var + w1_var * n_tot * n_tot)
+                evidence = max(_SLIP_EVIDENCE_MIN_RAD_S, _SLIP_EVIDENCE_SIGMAS * sigma)
+                if measured * self._slip_side < 0.0 and abs(measured) > evidence:
+                    self._slip_side = 1 if measured > 0.0 else -1
             u = self._slip_side * capacity_nm
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP

@@ -1,4 +1,4 @@
-"""Position observer details: the clutch lock-up decision."""
+"""Position observer details: the clutch lock-up decision and the slip direction."""
 
 from __future__ import annotations
 
@@ -54,3 +54,21 @@ def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
     obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 0.8 * side, 0.05**2, 350.0, 600.0,
              4.57, 40000.0, 0.0065)  # fmt: skip
     assert obs.source_torque_nm == side * 600.0
+
+
+def test_a_break_away_side_the_speeds_clearly_contradict_is_corrected() -> None:
+    """The torque test can take the wrong side when the model's torque lags the truck (a
+    softer model): a measured slip far beyond the speed noise the other way wins."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
+    n_tot = 4.57 * 3.08
+    obs.ekf.kf.x[GB_TWIST] = 2.0e-4
+    obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot)
+    side = obs._slip_side
+    assert side != 0
+    # the engine runs 3 rad/s the other way from the output shaft (noise: ~0.05 rad/s)
+    obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 3.0 * side, 0.05**2, 350.0, 600.0,
+             4.57, 40000.0, 0.0065)  # fmt: skip
+    assert not obs.locked
+    assert obs.source_torque_nm == -side * 600.0

@@ -213,6 +213,32 @@ def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
     assert delay <= 1.0
 
 
+def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
+    """ECU shafts 10 % softer than the truck's, gear 10 tip-out, 40 t. The model's torque
+    lags the truck, the clutch 'breaks away' in the model a few cycles early and the
+    wrong way; the speeds then show the real (negative) slip. Measured before that was
+    used: the ECU stayed in drive contact for good, crossed again every second and
+    held the clutch at 150 Nm. Now the coast contact is flagged within ~10 cycles
+    (the RMS is still ~49 % of the gap: the estimate crosses late, docs/ecu.md)."""
+    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    base = load_params()
+    d = base.driveline
+    soft = replace(
+        d,
+        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 0.9,
+        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 0.9,
+    )
+    run = run_closed_loop(
+        case.scenario, "observer", params=replace(base, driveline=soft), truck=case.truck
+    )
+    _, delay = observer_errors(run)
+    assert delay <= 15.0
+    e = run.ecu
+    late = e["ecu_t_s"] > 1.5
+    assert np.all(e["ecu_contact_side"][late] == -1)
+    assert np.all(e["ecu_phase"][late] == 0)  # handed back: not crossing again and again
+
+
 def test_size_observer_within_5_percent_after_5_reversals() -> None:
     run = run_closed_loop(load_scenario("load_reversals"), "observer")
     errs = size_errors_after_reversals(run)
