@@ -95,6 +95,8 @@ class Ecu:
         self._request_nm = d.max_clutch_torque_nm
         self._prev_capacity_nm = d.max_clutch_torque_nm
         self._observers_running = False
+        self._timed_out = False  # the active controller's last crossing timed out
+        self._restart_distrusted = False  # next observer start: position marked invalid
         self._prev_engine_nm = 0.0
         self._odometry_rad = 0.0  # θd = θ_os/n_fd - θ_w since the observers (re)started
         n_fd = d.final_drive_ratio
@@ -155,6 +157,15 @@ class Ecu:
             raw = self._active.step(ctl_in)
             if self._active.timed_out:
                 faults |= Fault.CROSSING_TIMEOUT
+                if not self._timed_out and self._observers_running:
+                    # a second of reversed torque with no contact on the far side: the
+                    # position observer missed it. Restart both observers on the side the
+                    # torque now pushes to (the size estimate is kept) and distrust the
+                    # position until it has tracked again, so the next reversal uses the
+                    # baseline ramps instead of a side the truck is not on
+                    self._observers_running = False
+                    self._restart_distrusted = True
+            self._timed_out = self._active.timed_out
             value, limited_a = clip(raw, 0.0, self.params.driveline.max_clutch_torque_nm)
             value, limited_b = rate_limit(value, self._request_nm, self._rate_step)
             if limited_a or limited_b:
@@ -243,6 +254,9 @@ class Ecu:
             else:
                 self.size.initialise(w1, w2, side, alpha, twist0)
             self._observers_running = True
+            if self._restart_distrusted:
+                self.position.ekf.distrust()
+                self._restart_distrusted = False
             self._prev_engine_nm = engine
             self._prev_rel_speed = w1 - w2
             self._odometry_rad = 0.0

@@ -108,6 +108,12 @@ class GuardedEkf:
         self._divergent_cycles = 0
         self._consecutive_rejects = 0
 
+    def distrust(self) -> None:
+        """Mark invalid without touching the state: valid again after ``recovery_cycles``
+        sane updates (an external plausibility check found the estimate wrong)."""
+        self.valid = False
+        self._good_cycles = 0
+
     def predict(self, phi: FloatArray, gamma: FloatArray, u: float, q: FloatArray) -> None:
         kf = self.kf
         kf.F = phi

@@ -144,6 +144,30 @@ def test_diverged_filter_resets_degrades_and_recovers(recorded: list[EcuInputs])
     assert outs[-1].controller_mode == ControllerMode.OBSERVER
 
 
+def test_a_crossing_that_never_completes_restarts_the_observers_and_degrades(
+    recorded: list[EcuInputs],
+) -> None:
+    """The driver tips out but the speeds never show the gap crossed (a missed crossing,
+    e.g. a model far off the truck): after ``crossing_timeout_s`` the timeout is flagged,
+    both observers restart on the side the engine torque pushes to, the position is
+    distrusted (baseline ramps) until it has tracked again, and then the observer is back."""
+    steady = replace(recorded[-1], demand_torque_nm=-500.0)
+    inputs = recorded + [steady] * 400
+    outs = _replay(inputs)
+    _in_envelope(outs)
+    timeout_cycles = PARAMS.cycles(PARAMS.observer_controller.crossing_timeout_s)
+    first = next(j for j, o in enumerate(outs) if Fault.CROSSING_TIMEOUT in o.faults)
+    start = max(j for j in range(1, first) if outs[j].phase == 1 and outs[j - 1].phase != 1)
+    assert timeout_cycles - 1 <= first - start <= timeout_cycles
+    after = outs[first + 2]
+    assert not after.position_valid and Fault.POSITION_OBSERVER_INVALID in after.faults
+    assert after.controller_mode == ControllerMode.BASELINE
+    assert after.contact_side == 1  # restarted on the engine torque's side
+    back = next(j for j in range(first + 1, len(outs)) if outs[j].position_valid)
+    assert back - first >= PARAMS.guards.recovery_cycles
+    assert any(o.controller_mode == ControllerMode.OBSERVER for o in outs[back:])
+
+
 def test_skipped_cycle_is_flagged(recorded: list[EcuInputs]) -> None:
     ecu = Ecu(PARAMS)
     ecu.step(recorded[0], 0)
