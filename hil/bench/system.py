@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import re
 import tempfile
 import time
@@ -46,17 +47,53 @@ def _safe(name: str, target: str, fn: Callable[[], Figure]) -> Figure:
 ECU_STEP_TARGET = "median <= 100 us, p99 <= 300 us (issue 4)"
 
 
-def ecu_step_cost() -> Figure:
-    from ecu.commands.bench import TARGET_MEDIAN_US, TARGET_P99_US, measure
+#: fresh interpreters the step cost is measured in: on these VMs one process's median
+#: sits at ~90 or ~130-150 us (bimodal, by process, idle machine, whatever the hash seed
+#: or address layout), so one process is one draw; the page quotes the median of three
+ECU_STEP_PROCESSES = 3
 
-    res = measure()
-    med, p99 = float(res["median_us"]), float(res["p99_us"])
+
+def _ecu_bench_once() -> dict[str, Any]:
+    import json
+    import subprocess
+    import sys
+
+    from ecu.run_command import SINGLE_THREAD_ENV
+
+    env = {**os.environ, **SINGLE_THREAD_ENV}  # as `ecu run` runs the core on a vehicle
+    out = subprocess.run(
+        [sys.executable, "-m", "ecu.cli", "bench", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=REPO_ROOT,
+        env=env,
+        timeout=600,
+    )
+    res: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return res
+
+
+def ecu_step_cost(processes: int = ECU_STEP_PROCESSES) -> Figure:
+    from ecu.commands.bench import TARGET_MEDIAN_US, TARGET_P99_US
+
+    runs = [_ecu_bench_once() for _ in range(max(1, processes))]
+    medians = sorted(float(r["median_us"]) for r in runs)
+    med = medians[len(medians) // 2]
+    p99 = sorted(float(r["p99_us"]) for r in runs)[len(runs) // 2]
     return Figure(
         "ECU step cost",
-        {"median_us": med, "p99_us": p99, "max_us": float(res["max_us"]), "steps": res["steps"]},
+        {
+            "median_us": med,
+            "p99_us": p99,
+            "max_us": max(float(r["max_us"]) for r in runs),
+            "steps": sum(int(r["steps"]) for r in runs),
+            "process_medians_us": ", ".join(f"{m:g}" for m in medians),
+        },
         ECU_STEP_TARGET,
         med <= TARGET_MEDIAN_US and p99 <= TARGET_P99_US,
-        f"`ecu bench` (ecu.commands.bench.measure, {res['scenario']} inputs replayed, gc frozen)",
+        f"`ecu bench --json` in {len(runs)} fresh processes, one BLAS thread (median of "
+        f"their medians and p99s; {runs[0]['scenario']} inputs replayed, gc frozen)",
     )
 
 

@@ -1,8 +1,11 @@
-"""System-figure plumbing that is not timing: the runtime doc's jitter table is read right."""
+"""System-figure plumbing that is not timing: the runtime doc's jitter table is read right,
+and the ECU step cost is aggregated over its processes."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import pytest
 
 from hil.bench.system import jitter_table, realtime_jitter
 
@@ -42,3 +45,27 @@ def test_realtime_figure_quotes_measured_rows_and_names_the_missing(tmp_path: Pa
     doc.write_text(good, encoding="utf-8")
     assert realtime_jitter(doc).meets is True
     assert realtime_jitter(tmp_path / "absent.md").meets is None
+
+
+def test_ecu_step_cost_is_the_median_over_fresh_processes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One process is one draw of a bimodal figure on these VMs: the page quotes the
+    median of the processes' medians (and p99s), and lists every median."""
+    from hil.bench import system
+
+    draws = iter(
+        [
+            {"median_us": 150.0, "p99_us": 320.0, "max_us": 900.0, "steps": 4800},
+            {"median_us": 91.0, "p99_us": 180.0, "max_us": 500.0, "steps": 4800},
+            {"median_us": 95.0, "p99_us": 200.0, "max_us": 2000.0, "steps": 4800},
+        ]
+    )
+    monkeypatch.setattr(
+        system, "_ecu_bench_once", lambda: {**next(draws), "scenario": "load_reversals"}
+    )
+    f = system.ecu_step_cost(3)
+    assert f.values["median_us"] == 95.0
+    assert f.values["p99_us"] == 200.0
+    assert f.values["max_us"] == 2000.0
+    assert f.values["steps"] == 3 * 4800
+    assert f.values["process_medians_us"] == "91, 95, 150"
+    assert f.meets is True
