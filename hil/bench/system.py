@@ -47,22 +47,24 @@ def _safe(name: str, target: str, fn: Callable[[], Figure]) -> Figure:
 ECU_STEP_TARGET = "median <= 100 us, p99 <= 300 us (issue 4)"
 
 
-#: fresh interpreters the step cost is measured in: on these VMs one process's median
-#: sits at ~90 or ~130-150 us (bimodal, by process, idle machine, whatever the hash seed
-#: or address layout), so one process is one draw; the page quotes the median of three
-ECU_STEP_PROCESSES = 3
+#: fresh interpreters a per-process timing figure is measured in: on these VMs one
+#: process's speed is bimodal (ECU step median ~90 or ~130-150 us, plant ~60x or ~40x
+#: real time), fixed for the process's life whatever the CPU, hash seed or address
+#: layout, so one process is one draw; the page quotes the median of three
+FRESH_PROCESSES = 3
 
 
-def _ecu_bench_once() -> dict[str, Any]:
+def _json_from_fresh_process(module: str, *args: str) -> dict[str, Any]:
+    """Run ``python -m module args --json`` with one BLAS thread; its last line, parsed."""
     import json
     import subprocess
     import sys
 
     from ecu.run_command import SINGLE_THREAD_ENV
 
-    env = {**os.environ, **SINGLE_THREAD_ENV}  # as `ecu run` runs the core on a vehicle
+    env = {**os.environ, **SINGLE_THREAD_ENV}  # as `ecu run` / `plant-sim node` run
     out = subprocess.run(
-        [sys.executable, "-m", "ecu.cli", "bench", "--json"],
+        [sys.executable, "-m", module, *args, "--json"],
         capture_output=True,
         text=True,
         check=True,
@@ -74,13 +76,21 @@ def _ecu_bench_once() -> dict[str, Any]:
     return res
 
 
-def ecu_step_cost(processes: int = ECU_STEP_PROCESSES) -> Figure:
+def _ecu_bench_once() -> dict[str, Any]:
+    return _json_from_fresh_process("ecu.cli", "bench")
+
+
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
+
+
+def ecu_step_cost(processes: int = FRESH_PROCESSES) -> Figure:
     from ecu.commands.bench import TARGET_MEDIAN_US, TARGET_P99_US
 
     runs = [_ecu_bench_once() for _ in range(max(1, processes))]
     medians = sorted(float(r["median_us"]) for r in runs)
-    med = medians[len(medians) // 2]
-    p99 = sorted(float(r["p99_us"]) for r in runs)[len(runs) // 2]
+    med = _median(medians)
+    p99 = _median([float(r["p99_us"]) for r in runs])
     return Figure(
         "ECU step cost",
         {
@@ -128,19 +138,29 @@ def bus_load() -> Figure:
 
 
 # ------------------------------------------------------------------ plant, closed loops
-def plant_speed() -> Figure:
-    from plant_sim.commands.bench import TARGET_REALTIME_FACTOR, measure
+def _plant_bench_once() -> dict[str, Any]:
+    return _json_from_fresh_process(
+        "plant_sim.cli", "bench", "--scenario", "tip_in_coast", "--runs", "5"
+    )
 
-    res = measure("tip_in_coast", None, 5)
+
+def plant_speed(processes: int = FRESH_PROCESSES) -> Figure:
+    from plant_sim.commands.bench import TARGET_REALTIME_FACTOR
+
+    runs = [_plant_bench_once() for _ in range(max(1, processes))]
+    factors = sorted(float(r["realtime_factor_median"]) for r in runs)
+    factor = _median(factors)
     return Figure(
         "plant speed (open loop, 1 ms steps)",
         {
-            "realtime_factor_median": float(res["realtime_factor_median"]),  # type: ignore[arg-type]
-            "us_per_step_median": float(res["us_per_step_median"]),  # type: ignore[arg-type]
+            "realtime_factor_median": factor,
+            "us_per_step_median": _median([float(r["us_per_step_median"]) for r in runs]),
+            "process_factors": ", ".join(f"{f:.1f}" for f in factors),
         },
         f">= {TARGET_REALTIME_FACTOR:.0f}x real time (issue 2)",
-        bool(res["meets_target"]),
-        "`plant-sim bench` (plant_sim.commands.bench.measure)",
+        factor >= TARGET_REALTIME_FACTOR,
+        f"`plant-sim bench --json` in {len(runs)} fresh processes (median of their medians; "
+        "tip_in_coast, 5 timed runs each)",
     )
 
 

@@ -69,3 +69,18 @@ def test_ecu_step_cost_is_the_median_over_fresh_processes(monkeypatch: pytest.Mo
     assert f.values["steps"] == 3 * 4800
     assert f.values["process_medians_us"] == "91, 95, 150"
     assert f.meets is True
+
+
+def test_plant_speed_is_the_median_over_fresh_processes(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hil.bench import system
+
+    draws = iter([39.0, 61.0, 56.0])
+    monkeypatch.setattr(
+        system,
+        "_plant_bench_once",
+        lambda: {"realtime_factor_median": (f := next(draws)), "us_per_step_median": 1000 / f},
+    )
+    f = system.plant_speed(3)
+    assert f.values["realtime_factor_median"] == 56.0
+    assert f.values["process_factors"] == "39.0, 56.0, 61.0"
+    assert f.meets is True
