@@ -284,6 +284,7 @@ class BacklashPositionObserver:
             self.relative_angle_increment_rad = math.nan
             return
         was_fd, was_gb = self.mode, self.gb_mode
+        gb_end = float(kf.x[GB_ANGLE])  # before a contact pins it
         self._switch(alpha)
         opened = (was_fd != GAP and self.mode == GAP) or (was_gb != GAP and self.gb_mode == GAP)
         closed = (was_fd == GAP and self.mode != GAP) or (was_gb == GAP and self.gb_mode != GAP)
@@ -319,9 +320,72 @@ class BacklashPositionObserver:
             # the redone cycle starts before the opening, so the twist relaxation can push
             # the position past the side just left: clamp there instead of re-contacting
             self._switch(alpha, was_fd if fd_gap else GAP, was_gb if gb_gap else GAP)
+        elif was_gb == GAP and self.gb_mode != GAP and self.mode == was_fd == GAP:
+            # in a crossing, the gearbox mesh closed during this cycle (the final drive still
+            # open): redo the cycle with the impact located inside it, so the engine drives
+            # the output side from then on rather than from the next cycle (gear 13 tip-ins
+            # cross in ~3 cycles; the cycle of the gearbox impact was most of their error)
+            self._redo_gb_contact(
+                gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
+            )
         self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
 
     # ------------------------------------------------------------ internals
+    def _redo_gb_contact(
+        self,
+        gb_end: float,
+        gear_ratio: float,
+        mass_kg: float,
+        u: float,
+        fd_gap: bool,
+        z: FloatArray,
+        h: FloatArray,
+        r: FloatArray,
+        q_gap: float,
+        cap: float,
+    ) -> None:
+        """Redo this cycle: gearbox gap until the mesh closes (to a quarter cycle), then mesh."""
+        kf = self.ekf.kf
+        side = self.gb_mode
+        target = side * self.gb_alpha_wheel
+        g0 = float(self._x_keep[GB_ANGLE])
+        frac = (target - g0) / (gb_end - g0) if gb_end != g0 else 1.0
+        frac = min(0.75, max(0.0, round(4.0 * frac) / 4.0))
+        kf.x = self._x_keep.copy()
+        kf.P = self._p_prev.copy()
+        q = self._q
+        q[ANGLE, ANGLE] = q_gap if fd_gap else _PINNED_VAR_RAD2
+        if frac > 0.0:
+            q[GB_ANGLE, GB_ANGLE] = q_gap
+            phi, gamma = self.model.full_matrices(
+                gear_ratio, self.locked, fd_gap, True, mass_kg, frac
+            )
+            self.ekf.predict(phi, gamma, u, q * frac)
+        self._pin(GB_ANGLE, target)
+        q[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
+        x_mid, p_mid = kf.x.copy(), kf.P.copy()
+        phi, gamma = self.model.full_matrices(
+            gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - frac
+        )
+        self.ekf.predict(phi, gamma, u, q * (1.0 - frac))
+        if self.locked:
+            # the impact loads the mesh at once: if the locked pair cannot carry what it
+            # then needs, the clutch broke away at the impact, not a cycle later
+            n_tot = gear_ratio * self.n_fd
+            t_mesh_in = self.model.mesh_torque_nm(kf.x) / n_tot
+            t_clutch = (self._j_in * u + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
+            if abs(t_clutch) > cap:
+                self.locked = False
+                self._slip_side = 1 if t_clutch > 0.0 else -1
+                self._prev_slip = None
+                kf.x, kf.P = x_mid, p_mid
+                phi, gamma = self.model.full_matrices(
+                    gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
+                )
+                self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
+        self.ekf.update(z, h, r, gated=False)
+        self._pin(GB_ANGLE, target)
+
     def _mean_rows(
         self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float
     ) -> tuple[FloatArray, FloatArray, float, float]:

@@ -124,11 +124,6 @@ def test_wrong_size_still_close_to_or_better_than_baseline(
         assert pp <= 1.10 * matrix[label]["baseline"][0].pp_torque_nm, label
 
 
-@pytest.mark.xfail(
-    reason="measured: gear 13 tip-in with the size 30 % high is 4-6 % worse than baseline "
-    "(2549 vs 2402 Nm at 40 t, 2545 vs 2440 Nm at 15 t); every other run beats it",
-    strict=False,
-)
 def test_target_wrong_size_beats_baseline_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
     wrong_size: dict[tuple[str, float], float],
@@ -167,16 +162,19 @@ def test_position_observer_on_tip_ins(
         rms.append(r)
         if label.startswith("tip_in"):
             delays.append(d)
-            if " g13 " not in label:
-                assert r <= 0.10, label
+            assert r <= 0.10, label
+            if " g13 " in label:
+                # 3 cycles in the gap with the gearbox impact inside one: measured 2-2.5 %
+                # with that cycle redone from the impact on (19 % before)
+                assert r <= 0.05, label
     assert float(np.median(rms)) <= 0.10
     assert max(delays) <= 1.0
 
 
 @pytest.mark.xfail(
-    reason="measured: worst RMS ~19 % (gear 13 tip-in: 3 ECU samples in the gap, the clutch "
-    "starts slipping at the gearbox impact inside one), ~10 % gear 13 tip-out, 4.5-11 % gear 4 "
-    "tip-out; median ~5 %; contact delay up to ~8 cycles in gear 4 tip-out bounces",
+    reason="measured: worst RMS ~12 % (gear 4 tip-out at 15 t: the driveline bounces in "
+    "and out of the gap for seconds), <= 6 % everywhere else, median ~2.6 %; contact delay "
+    "up to ~8 cycles in those gear 4 tip-out bounces",
     strict=False,
 )
 def test_target_position_rms_everywhere(
