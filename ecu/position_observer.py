@@ -93,6 +93,7 @@ class BacklashPositionObserver:
         self.ekf = GuardedEkf(N_FULL, params.guards)
         self.mode = CONTACT_POS  # final drive
         self.gb_mode = CONTACT_POS
+        self._gb_opened_from = CONTACT_POS  # the side the gearbox gap last opened from
         self.locked = True
         self.source_torque_nm = 0.0  # gearbox-input torque used over the last cycle
         self.contact_event = False
@@ -156,7 +157,7 @@ class BacklashPositionObserver:
         p0[ANGLE, ANGLE] = p0[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
         p0[LOAD, LOAD] = 3000.0**2
         self.ekf.initialise(x0, p0)
-        self.mode = self.gb_mode = side
+        self.mode = self.gb_mode = self._gb_opened_from = side
         self.locked = True
         self._initialised = True
 
@@ -284,7 +285,7 @@ class BacklashPositionObserver:
             self.relative_angle_increment_rad = math.nan
             return
         was_fd, was_gb = self.mode, self.gb_mode
-        gb_end = float(kf.x[GB_ANGLE])  # before a contact pins it
+        gb_end = float(kf.x_prior[GB_ANGLE])  # where the prediction took the gearbox gap
         self._switch(alpha)
         opened = (was_fd != GAP and self.mode == GAP) or (was_gb != GAP and self.gb_mode == GAP)
         closed = (was_fd == GAP and self.mode != GAP) or (was_gb == GAP and self.gb_mode != GAP)
@@ -320,11 +321,12 @@ class BacklashPositionObserver:
             # the redone cycle starts before the opening, so the twist relaxation can push
             # the position past the side just left: clamp there instead of re-contacting
             self._switch(alpha, was_fd if fd_gap else GAP, was_gb if gb_gap else GAP)
-        elif was_gb == GAP and self.gb_mode != GAP and self.mode == was_fd == GAP:
-            # in a crossing, the gearbox mesh closed during this cycle (the final drive still
-            # open): redo the cycle with the impact located inside it, so the engine drives
-            # the output side from then on rather than from the next cycle (gear 13 tip-ins
-            # cross in ~3 cycles; the cycle of the gearbox impact was most of their error)
+        elif was_gb == GAP and self.gb_mode == -self._gb_opened_from and self.mode == was_fd == GAP:
+            # in a crossing, the gearbox mesh closed on its far side during this cycle (the
+            # final drive still open): redo the cycle with the impact located inside it, so
+            # the engine drives the output side from then on rather than from the next cycle
+            # (gear 13 tip-ins cross in ~3 cycles; the cycle of the gearbox impact was most
+            # of their error). A re-contact on the side just left is not an impact to redo.
             self._redo_gb_contact(
                 gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
             )
@@ -346,6 +348,7 @@ class BacklashPositionObserver:
     ) -> None:
         """Redo this cycle: gearbox gap until the mesh closes (to a quarter cycle), then mesh."""
         kf = self.ekf.kf
+        x_end, p_end = kf.x.copy(), kf.P.copy()  # the cycle as run, mesh closed at its end
         side = self.gb_mode
         target = side * self.gb_alpha_wheel
         g0 = float(self._x_keep[GB_ANGLE])
@@ -370,19 +373,25 @@ class BacklashPositionObserver:
         self.ekf.predict(phi, gamma, u, q * (1.0 - frac))
         if self.locked:
             # the impact loads the mesh at once: if the locked pair cannot carry what it
-            # then needs, the clutch broke away at the impact, not a cycle later
+            # then needs, the clutch broke away at the impact, not a cycle later. If the
+            # model says it held, keep the cycle as run: the engine's inertia behind a
+            # locked clutch makes the estimate jump at a closing the model places a little
+            # early, while the truck's clutch has often broken away already (gear 10
+            # tip-ins: 1.4 -> 4 % RMS when redone)
             n_tot = gear_ratio * self.n_fd
             t_mesh_in = self.model.mesh_torque_nm(kf.x) / n_tot
             t_clutch = (self._j_in * u + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
-            if abs(t_clutch) > cap:
-                self.locked = False
-                self._slip_side = 1 if t_clutch > 0.0 else -1
-                self._prev_slip = None
-                kf.x, kf.P = x_mid, p_mid
-                phi, gamma = self.model.full_matrices(
-                    gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
-                )
-                self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
+            if abs(t_clutch) <= cap:
+                kf.x, kf.P = x_end, p_end
+                return
+            self.locked = False
+            self._slip_side = 1 if t_clutch > 0.0 else -1
+            self._prev_slip = None
+            kf.x, kf.P = x_mid, p_mid
+            phi, gamma = self.model.full_matrices(
+                gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
+            )
+            self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
         self.ekf.update(z, h, r, gated=False)
         self._pin(GB_ANGLE, target)
 
@@ -555,6 +564,7 @@ class BacklashPositionObserver:
                 self._pin(GB_ANGLE, -a_gb)
                 self.gb_mode = CONTACT_NEG
         elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm:
+            self._gb_opened_from = self.gb_mode
             self.gb_mode = GAP
         # final-drive gap (in overtravel, that side's contact is the measurements' call,
         # up to a hard limit of twice α̂)

@@ -172,7 +172,7 @@ def test_position_observer_on_tip_ins(
 
 
 @pytest.mark.xfail(
-    reason="measured: worst RMS ~12 % (gear 4 tip-out at 15 t: the driveline bounces in "
+    reason="measured: worst RMS ~11 % (gear 4 tip-out at 15 t: the driveline bounces in "
     "and out of the gap for seconds), <= 6 % everywhere else, median ~2.6 %; contact delay "
     "up to ~8 cycles in those gear 4 tip-out bounces",
     strict=False,
