@@ -378,9 +378,7 @@ class BacklashPositionObserver:
             # locked clutch makes the estimate jump at a closing the model places a little
             # early, while the truck's clutch has often broken away already (gear 10
             # tip-ins: 1.4 -> 4 % RMS when redone)
-            n_tot = gear_ratio * self.n_fd
-            t_mesh_in = self.model.mesh_torque_nm(kf.x) / n_tot
-            t_clutch = (self._j_in * u + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
+            t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
             if abs(t_clutch) <= cap:
                 kf.x, kf.P = x_end, p_end
                 return
@@ -412,13 +410,16 @@ class BacklashPositionObserver:
             self._mean_cache[key] = hit
         return hit
 
+    def _locked_clutch_torque_nm(self, x: FloatArray, t_e: float, n_tot: float) -> float:
+        """Clutch torque a locked pair needs: the share of the engine torque that accelerates
+        the input side plus the mesh reaction (zero in the gearbox gap)."""
+        t_mesh_in = 0.0 if self.gb_mode == GAP else self.model.mesh_torque_nm(x) / n_tot
+        return (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
+
     def _clutch_state(self, w_e: float, t_e: float, cap: float, n_tot: float) -> None:
         x = self.ekf.kf.x
         if self.locked:
-            # clutch torque the locked pair needs: share of the engine torque that
-            # accelerates the input side plus the mesh reaction (zero in the gearbox gap)
-            t_mesh_in = 0.0 if self.gb_mode == GAP else self.model.mesh_torque_nm(x) / n_tot
-            t_clutch = (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
+            t_clutch = self._locked_clutch_torque_nm(x, t_e, n_tot)
             if abs(t_clutch) > cap:
                 self.locked = False
                 self._slip_side = 1 if t_clutch > 0.0 else -1

@@ -36,9 +36,8 @@ def test_clutch_still_slips_while_the_slip_creeps_down_slowly() -> None:
     assert obs.locked
 
 
-def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
-    """Unlocked by torque: the model's clutch torque has the needed torque's sign even
-    when the measured slip is still noise of the other sign (a tip-out's first cycle)."""
+def _broken_away_observer() -> tuple[BacklashPositionObserver, float, int]:
+    """Locked in gear 7 until the torque test breaks it away: (observer, n_tot, slip side)."""
     p = load_params()
     obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
     obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
@@ -48,8 +47,14 @@ def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
     obs.ekf.kf.x[GB_TWIST] = 2.0e-4
     obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot)
     assert not obs.locked
-    side = obs._slip_side
-    assert side != 0
+    assert obs._slip_side != 0
+    return obs, n_tot, obs._slip_side
+
+
+def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
+    """Unlocked by torque: the model's clutch torque has the needed torque's sign even
+    when the measured slip is still noise of the other sign (a tip-out's first cycle)."""
+    obs, n_tot, side = _broken_away_observer()
     # one cycle later the measured slip reads slightly the other way (noise)
     obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 0.8 * side, 0.05**2, 350.0, 600.0,
              4.57, 40000.0, 0.0065)  # fmt: skip
@@ -59,14 +64,7 @@ def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
 def test_a_break_away_side_the_speeds_clearly_contradict_is_corrected() -> None:
     """The torque test can take the wrong side when the model's torque lags the truck (a
     softer model): a measured slip far beyond the speed noise the other way wins."""
-    p = load_params()
-    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
-    obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
-    n_tot = 4.57 * 3.08
-    obs.ekf.kf.x[GB_TWIST] = 2.0e-4
-    obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot)
-    side = obs._slip_side
-    assert side != 0
+    obs, n_tot, side = _broken_away_observer()
     # the engine runs 3 rad/s the other way from the output shaft (noise: ~0.05 rad/s)
     obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 3.0 * side, 0.05**2, 350.0, 600.0,
              4.57, 40000.0, 0.0065)  # fmt: skip
