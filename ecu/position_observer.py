@@ -377,7 +377,7 @@ class BacklashPositionObserver:
             # model says it held, keep the cycle as run: the engine's inertia behind a
             # locked clutch makes the estimate jump at a closing the model places a little
             # early, while the truck's clutch has often broken away already (gear 10
-            # tip-ins: 1.4 -> 4 % RMS when redone)
+            # tip-ins: 1.4 -> 4 % RMS when redone, commit 05cc8b8)
             t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
             if abs(t_clutch) <= cap:
                 kf.x, kf.P = x_end, p_end
