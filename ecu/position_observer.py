@@ -20,9 +20,10 @@ final-drive α̂ is an input every cycle (size observer or nominal); the
 gearbox α is nominal.
 
 Clutch state: locked -> slipping when the clutch torque the locked model
-needs exceeds the estimated capacity; slipping -> locked when the engine
-speed meets the estimated input-shaft speed (the slip changes sign between
-two cycles or is below 0.3 rad/s). Locked: the engine torque
+needs exceeds the estimated capacity by 5 %; slipping -> locked when the
+engine speed meets the estimated input-shaft speed (the slip changes sign
+between two cycles or is below 0.3 rad/s), or when a break-away inferred
+from the torque never shows in the measured slip. Locked: the engine torque
 drives the upstream inertia (engine included) and the engine speed is a
 measurement of it; slipping: the clutch transmits ±capacity.
 Positions are reported at the pinion (× n_fd), like the plant's truth.
@@ -66,6 +67,7 @@ _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel whe
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
+_BREAKAWAY_MARGIN: Final = 1.05
 
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
@@ -123,6 +125,8 @@ class BacklashPositionObserver:
         self._period_means = params.sensors.speeds_are_period_means
         self._prev_slip: float | None = None  # clutch slip last cycle while slipping, rad/s
         self._slip_side = 0  # +1 engine faster than the input side, -1 slower, 0 unknown
+        # the speeds have shown the slip of the break-away the model inferred from its torque
+        self._slip_confirmed = True
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -212,7 +216,14 @@ class BacklashPositionObserver:
         n_tot = gear_ratio * self.n_fd
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
-        self._clutch_state(engine_speed_rad_s, engine_torque_nm, capacity_nm, n_tot)
+        # the clutch slip the speeds show, engine against the output shaft (meaningful with
+        # the gearbox mesh closed), and what "far beyond their noise" is for it
+        measured = engine_speed_rad_s - w1 * n_tot
+        sigma = math.sqrt(engine_var + w1_var * n_tot * n_tot)
+        evidence = max(_SLIP_EVIDENCE_MIN_RAD_S, _SLIP_EVIDENCE_SIGMAS * sigma)
+        self._clutch_state(
+            engine_speed_rad_s, engine_torque_nm, capacity_nm, n_tot, measured, evidence
+        )
         if self.locked:
             u = engine_torque_nm
         else:
@@ -222,16 +233,16 @@ class BacklashPositionObserver:
             # through zero slip, which locks it): the measured slip is mostly noise early on
             if self._slip_side == 0:
                 self._slip_side = 1 if slip >= 0.0 else -1
-            elif self.gb_mode != GAP:
+            elif (
+                self.gb_mode != GAP
+                and measured * self._slip_side < 0.0
+                and abs(measured) > evidence
+            ):
                 # ... unless the speeds themselves say otherwise: engine against the output
                 # shaft, far beyond their noise (a break-away inferred from a model torque
                 # that lags a mismatched truck can take the wrong side, and the filter then
                 # gates out the very measurements that would correct it)
-                measured = engine_speed_rad_s - w1 * n_tot
-                sigma = math.sqrt(engine_var + w1_var * n_tot * n_tot)
-                evidence = max(_SLIP_EVIDENCE_MIN_RAD_S, _SLIP_EVIDENCE_SIGMAS * sigma)
-                if measured * self._slip_side < 0.0 and abs(measured) > evidence:
-                    self._slip_side = 1 if measured > 0.0 else -1
+                self._slip_side = 1 if measured > 0.0 else -1
             u = self._slip_side * capacity_nm
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
@@ -253,6 +264,7 @@ class BacklashPositionObserver:
             # the engine runs away from the locked model: the clutch slips (impact, flare)
             self.locked = False
             self._slip_side = 1 if run_away > 0.0 else -1
+            self._slip_confirmed = True
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -384,6 +396,7 @@ class BacklashPositionObserver:
                 return
             self.locked = False
             self._slip_side = 1 if t_clutch > 0.0 else -1
+            self._slip_confirmed = True  # an impact: the redo is validated as it stands
             self._prev_slip = None
             kf.x, kf.P = x_mid, p_mid
             phi, gamma = self.model.full_matrices(
@@ -416,13 +429,18 @@ class BacklashPositionObserver:
         t_mesh_in = 0.0 if self.gb_mode == GAP else self.model.mesh_torque_nm(x) / n_tot
         return (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
 
-    def _clutch_state(self, w_e: float, t_e: float, cap: float, n_tot: float) -> None:
+    def _clutch_state(
+        self, w_e: float, t_e: float, cap: float, n_tot: float, measured: float, evidence: float
+    ) -> None:
+        """Locked/slipping for this cycle; ``measured``: the slip the speeds show, rad/s at the
+        engine, and ``evidence``: how far beyond their noise a difference must be."""
         x = self.ekf.kf.x
         if self.locked:
             t_clutch = self._locked_clutch_torque_nm(x, t_e, n_tot)
-            if abs(t_clutch) > cap:
+            if abs(t_clutch) > cap * _BREAKAWAY_MARGIN:
                 self.locked = False
                 self._slip_side = 1 if t_clutch > 0.0 else -1
+                self._slip_confirmed = False
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
@@ -431,7 +449,19 @@ class BacklashPositionObserver:
             prev = self._prev_slip
             self._prev_slip = slip
             crossed = prev is not None and slip * prev <= 0.0
-            if abs(slip) < _LOCKED_SLIP_RAD_S or crossed:
+            # ... or the speeds say it never slipped: the model's slip runs away from a
+            # measured slip that stays within the noise of zero (a break-away inferred from
+            # a model torque a hair over a falling capacity, with shafts softer than the
+            # truck's: the model then diverged with its speed innovations gated out)
+            if self.gb_mode != GAP and abs(measured) >= evidence:
+                self._slip_confirmed = True
+            held = (
+                not self._slip_confirmed
+                and self.gb_mode != GAP
+                and abs(measured) < evidence
+                and abs(slip - measured) > evidence
+            )
+            if abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self.locked = True
                 self._prev_slip = None
                 self._slip_side = 0

@@ -15,13 +15,26 @@ def _slipping_observer() -> BacklashPositionObserver:
     return obs
 
 
+#: what "far beyond the speed noise" is for the measured slip in these tests, rad/s
+EVIDENCE = 1.0
+
+
+def _slip_state(
+    obs: BacklashPositionObserver, slip: float, n_tot: float, measured: float | None = None
+) -> None:
+    """One clutch-state decision at 10 rad/s on the input side with this model slip; the
+    speeds show the same slip unless ``measured`` says otherwise."""
+    w_e = 10.0 * n_tot + slip
+    obs._clutch_state(w_e, 500.0, 600.0, n_tot, slip if measured is None else measured, EVIDENCE)
+
+
 def test_clutch_locks_when_the_slip_changes_sign_even_between_large_samples() -> None:
     """A fast lock-up: +2 rad/s then -1.9 rad/s one cycle later; the clutch stuck between."""
     n_tot = 6.19
     obs = _slipping_observer()
-    obs._clutch_state(10.0 * n_tot + 2.0, 500.0, 600.0, n_tot)
+    _slip_state(obs, 2.0, n_tot)
     assert not obs.locked
-    obs._clutch_state(10.0 * n_tot - 1.9, 500.0, 600.0, n_tot)
+    _slip_state(obs, -1.9, n_tot)
     assert obs.locked
     assert abs(obs.ekf.kf.x[WU] * n_tot - (10.0 * n_tot - 1.9)) < 1e-9  # input side = engine
 
@@ -30,9 +43,9 @@ def test_clutch_still_slips_while_the_slip_creeps_down_slowly() -> None:
     n_tot = 6.19
     obs = _slipping_observer()
     for slip in (1.2, 1.0, 0.8, 0.6, 0.4):
-        obs._clutch_state(10.0 * n_tot + slip, 500.0, 600.0, n_tot)
+        _slip_state(obs, slip, n_tot)
         assert not obs.locked, slip
-    obs._clutch_state(10.0 * n_tot + 0.2, 500.0, 600.0, n_tot)
+    _slip_state(obs, 0.2, n_tot)
     assert obs.locked
 
 
@@ -45,7 +58,7 @@ def _broken_away_observer() -> tuple[BacklashPositionObserver, float, int]:
     # the wound-up mesh carries ~675 Nm at the clutch while the engine gives 350 Nm and
     # the capacity is down to 600 Nm: the locked pair cannot be held
     obs.ekf.kf.x[GB_TWIST] = 2.0e-4
-    obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot)
+    obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot, 0.0, EVIDENCE)
     assert not obs.locked
     assert obs._slip_side != 0
     return obs, n_tot, obs._slip_side
@@ -70,3 +83,39 @@ def test_a_break_away_side_the_speeds_clearly_contradict_is_corrected() -> None:
              4.57, 40000.0, 0.0065)  # fmt: skip
     assert not obs.locked
     assert obs.source_torque_nm == -side * 600.0
+
+
+def test_a_locked_pair_a_hair_over_the_capacity_does_not_break_away() -> None:
+    """The model's clutch torque is only as good as its shaft torque: a falling capacity
+    met within a few percent is not a break-away (a softer model's lagging torque read
+    2 Nm over 660 Nm in a gear 10 tip-out the truck's clutch held through)."""
+    p = load_params()
+    n_tot = 4.57 * 3.08
+    for over, breaks in ((1.02, False), (1.10, True)):
+        obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+        obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
+        obs.ekf.kf.x[GB_TWIST] = 2.0e-4
+        needed = obs._locked_clutch_torque_nm(obs.ekf.kf.x, 350.0, n_tot)
+        obs._clutch_state(10.0 * n_tot, 350.0, needed / over, n_tot, 0.0, EVIDENCE)
+        assert obs.locked is not breaks, over
+
+
+def test_a_break_away_the_speeds_never_show_is_undone() -> None:
+    """Broken away by the torque test, the model's slip runs to -2 rad/s while the engine
+    and the output shaft agree within their noise: the truck's clutch held, so the model's
+    locks again (else the filter diverges with its speed innovations gated out)."""
+    obs, n_tot, _side = _broken_away_observer()
+    _slip_state(obs, -1.2, n_tot, measured=-0.2)  # within the noise both ways: no decision
+    assert not obs.locked
+    _slip_state(obs, -2.0, n_tot, measured=0.1)
+    assert obs.locked
+    assert abs(obs.ekf.kf.x[WU] * n_tot - (10.0 * n_tot - 2.0)) < 1e-9  # input side = engine
+
+
+def test_a_slip_the_speeds_have_shown_is_not_undone_by_them_reading_near_zero() -> None:
+    """Once the speeds have shown the break-away's slip, a measured slip near zero is the
+    lock-up approaching (which the model's own slip decides), not a clutch that held."""
+    obs, n_tot, _side = _broken_away_observer()
+    _slip_state(obs, -3.0, n_tot, measured=-2.5)  # the truck slips as well
+    _slip_state(obs, -2.0, n_tot, measured=-0.5)
+    assert not obs.locked

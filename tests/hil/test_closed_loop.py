@@ -172,9 +172,9 @@ def test_position_observer_on_tip_ins(
 
 
 @pytest.mark.xfail(
-    reason="measured: worst RMS ~11 % (gear 4 tip-out at 15 t: the driveline bounces in "
+    reason="measured: worst RMS ~10 % (gear 4 tip-out at 15 t: the driveline bounces in "
     "and out of the gap for seconds), <= 6 % everywhere else, median ~2.6 %; contact delay "
-    "up to ~8 cycles in those gear 4 tip-out bounces",
+    "up to ~7 cycles in those gear 4 tip-out bounces",
     strict=False,
 )
 def test_target_position_rms_everywhere(
@@ -213,11 +213,14 @@ def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
 
 def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     """ECU shafts 10 % softer than the truck's, gear 10 tip-out, 40 t. The model's torque
-    lags the truck, the clutch 'breaks away' in the model a few cycles early and the
-    wrong way; the speeds then show the real (negative) slip. Measured before that was
-    used: the ECU stayed in drive contact for good, crossed again every second and
-    held the clutch at 150 Nm. Now the coast contact is flagged within ~10 cycles
-    (the RMS is still ~49 % of the gap: the estimate crosses late, docs/ecu.md)."""
+    lags the truck. Measured before the slip-direction check (0ee987f): the model's
+    clutch 'broke away' a few cycles early and the wrong way, and the ECU stayed in drive
+    contact for good, crossed again every second and held the clutch at 150 Nm. With it,
+    the coast contact came ~10 cycles late (RMS 49 % of the gap): the model's locked pair
+    needed 662 Nm against a falling 661 Nm capacity, its clutch broke away while the
+    truck's held, and the filter diverged. Now a break-away needs 5 % over the capacity
+    and one the speeds never show is undone: contact 1.3 cycles late, RMS 19 % (the
+    twist split T(1/k - 1/k̂) at the opening, docs/observer-model.md)."""
     case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
     base = load_params()
     d = base.driveline
@@ -229,8 +232,9 @@ def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     run = run_closed_loop(
         case.scenario, "observer", params=replace(base, driveline=soft), truck=case.truck
     )
-    _, delay = observer_errors(run)
-    assert delay <= 15.0
+    rms, delay = observer_errors(run)
+    assert delay <= 3.0
+    assert rms <= 0.3
     e = run.ecu
     late = e["ecu_t_s"] > 1.5
     assert np.all(e["ecu_contact_side"][late] == -1)
