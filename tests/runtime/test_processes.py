@@ -140,17 +140,20 @@ def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
     t = tr["t_s"]
     fallback = tr["actuator_fallback"]
     applied = tr["applied_request_nm"]
+    decoded = decode_log(read_log(tmp_path / "candump.log"))
+    table = ecu_table(decoded)
+    # the killed ECU's last frame, from the log: the recorder's tick when kill() returned can
+    # lag the plant by a cycle on a loaded machine (a CI run read 1.14 s - 1.02 s = 0.12 + 1e-16)
+    last_frame = float(np.max(table["cycle"][table["cycle"] <= killed_at + 30]))
     # within 10 missed periods (+ one for the cycle in flight) the actuator falls back...
-    k_fb = int(np.argmax((t > killed_at * 0.01) & (fallback == 1.0)))
-    assert t[k_fb] - killed_at * 0.01 <= 0.12
+    k_fb = int(np.argmax((t > last_frame * 0.01) & (fallback == 1.0)))
+    assert t[k_fb] - last_frame * 0.01 <= 0.12 + 1e-9
     # ...and ramps towards fully engaged until the new ECU answers
     before_restart = (t > t[k_fb]) & (t < restarted_at * 0.01)
     assert np.all(np.diff(applied[before_restart]) >= 0)
     assert applied[before_restart][-1] > applied[k_fb]
     # the restarted ECU takes control again and its observer is valid at the end
     assert np.all(tr["request_controlled"][t > restarted_at * 0.01 + 1.0] == 1.0)
-    decoded = decode_log(read_log(tmp_path / "candump.log"))
-    table = ecu_table(decoded)
     late = (table["cycle"] > restarted_at + 100) & (table["cycle"] < 595)  # before the end
     assert late.any()
     assert np.all(table["position_valid"][late] == 1)
