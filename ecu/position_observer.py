@@ -390,6 +390,8 @@ class BacklashPositionObserver:
             # locked clutch makes the estimate jump at a closing the model places a little
             # early, while the truck's clutch has often broken away already (gear 10
             # tip-ins: 1.4 -> 4 % RMS when redone, commit 05cc8b8)
+            # (no _BREAKAWAY_MARGIN here: the impact's mesh load is a step far beyond 5 %
+            # of the capacity, and the redo was measured without it, commit a8d7713)
             t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
             if abs(t_clutch) <= cap:
                 kf.x, kf.P = x_end, p_end
@@ -453,11 +455,12 @@ class BacklashPositionObserver:
             # measured slip that stays within the noise of zero (a break-away inferred from
             # a model torque a hair over a falling capacity, with shafts softer than the
             # truck's: the model then diverged with its speed innovations gated out)
-            if self.gb_mode != GAP and abs(measured) >= evidence:
+            meshed = self.gb_mode != GAP  # the measured slip means something only then
+            if meshed and abs(measured) >= evidence:
                 self._slip_confirmed = True
             held = (
-                not self._slip_confirmed
-                and self.gb_mode != GAP
+                meshed
+                and not self._slip_confirmed
                 and abs(measured) < evidence
                 and abs(slip - measured) > evidence
             )

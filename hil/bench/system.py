@@ -10,9 +10,13 @@ asserted (these machines are noisy); targets are stated next to them.
 from __future__ import annotations
 
 import importlib
+import json
 import math
 import os
 import re
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -56,10 +60,6 @@ FRESH_PROCESSES = 3
 
 def _json_from_fresh_process(module: str, *args: str) -> dict[str, Any]:
     """Run ``python -m module args --json`` with one BLAS thread; its last line, parsed."""
-    import json
-    import subprocess
-    import sys
-
     from ecu.run_command import SINGLE_THREAD_ENV
 
     env = {**os.environ, **SINGLE_THREAD_ENV}  # as `ecu run` / `plant-sim node` run
@@ -80,17 +80,13 @@ def _ecu_bench_once() -> dict[str, Any]:
     return _json_from_fresh_process("ecu.cli", "bench")
 
 
-def _median(values: list[float]) -> float:
-    return sorted(values)[len(values) // 2]
-
-
 def ecu_step_cost(processes: int = FRESH_PROCESSES) -> Figure:
     from ecu.commands.bench import TARGET_MEDIAN_US, TARGET_P99_US
 
     runs = [_ecu_bench_once() for _ in range(max(1, processes))]
     medians = sorted(float(r["median_us"]) for r in runs)
-    med = _median(medians)
-    p99 = _median([float(r["p99_us"]) for r in runs])
+    med = statistics.median(medians)
+    p99 = statistics.median([float(r["p99_us"]) for r in runs])
     return Figure(
         "ECU step cost",
         {
@@ -149,12 +145,12 @@ def plant_speed(processes: int = FRESH_PROCESSES) -> Figure:
 
     runs = [_plant_bench_once() for _ in range(max(1, processes))]
     factors = sorted(float(r["realtime_factor_median"]) for r in runs)
-    factor = _median(factors)
+    factor = statistics.median(factors)
     return Figure(
         "plant speed (open loop, 1 ms steps)",
         {
             "realtime_factor_median": factor,
-            "us_per_step_median": _median([float(r["us_per_step_median"]) for r in runs]),
+            "us_per_step_median": statistics.median([float(r["us_per_step_median"]) for r in runs]),
             "process_factors": ", ".join(f"{f:.1f}" for f in factors),
         },
         f">= {TARGET_REALTIME_FACTOR:.0f}x real time (issue 2)",

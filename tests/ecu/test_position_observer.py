@@ -49,15 +49,23 @@ def test_clutch_still_slips_while_the_slip_creeps_down_slowly() -> None:
     assert obs.locked
 
 
-def _broken_away_observer() -> tuple[BacklashPositionObserver, float, int]:
-    """Locked in gear 7 until the torque test breaks it away: (observer, n_tot, slip side)."""
+N_TOT_GEAR_7 = 4.57 * 3.08
+
+
+def _wound_up_observer() -> BacklashPositionObserver:
+    """Locked in gear 7 with the gearbox mesh wound up: the locked pair needs ~675 Nm at
+    the clutch while the engine gives 350 Nm."""
     p = load_params()
     obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
     obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
-    n_tot = 4.57 * 3.08
-    # the wound-up mesh carries ~675 Nm at the clutch while the engine gives 350 Nm and
-    # the capacity is down to 600 Nm: the locked pair cannot be held
     obs.ekf.kf.x[GB_TWIST] = 2.0e-4
+    return obs
+
+
+def _broken_away_observer() -> tuple[BacklashPositionObserver, float, int]:
+    """Locked in gear 7 until the torque test breaks it away: (observer, n_tot, slip side)."""
+    obs, n_tot = _wound_up_observer(), N_TOT_GEAR_7
+    # the capacity is down to 600 Nm: the locked pair cannot be held
     obs._clutch_state(10.0 * n_tot, 350.0, 600.0, n_tot, 0.0, EVIDENCE)
     assert not obs.locked
     assert obs._slip_side != 0
@@ -89,12 +97,9 @@ def test_a_locked_pair_a_hair_over_the_capacity_does_not_break_away() -> None:
     """The model's clutch torque is only as good as its shaft torque: a falling capacity
     met within a few percent is not a break-away (a softer model's lagging torque read
     2 Nm over 660 Nm in a gear 10 tip-out the truck's clutch held through)."""
-    p = load_params()
-    n_tot = 4.57 * 3.08
+    n_tot = N_TOT_GEAR_7
     for over, breaks in ((1.02, False), (1.10, True)):
-        obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
-        obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
-        obs.ekf.kf.x[GB_TWIST] = 2.0e-4
+        obs = _wound_up_observer()
         needed = obs._locked_clutch_torque_nm(obs.ekf.kf.x, 350.0, n_tot)
         obs._clutch_state(10.0 * n_tot, 350.0, needed / over, n_tot, 0.0, EVIDENCE)
         assert obs.locked is not breaks, over
