@@ -1,0 +1,139 @@
+"""Experiment (not part of the ECU): does the speed data tell the shaft stiffness?
+
+Reproduces the figures in docs/ecu.md ("Stiffness mismatch"): the position
+observer's RMS error over ``hil bench --quick``'s 12 acceptance cases, with the
+ECU's shafts at the truck's stiffness x ``--ecu-stiffness``, for the ECU as
+built (``single``) and for a bank of three position observers at the ECU's
+stiffness x 0.9, 1.0 and 1.1, whose output is the member with the lowest
+exponentially weighted NIS (clipped) plus a prior for the nominal member.
+
+    .venv/bin/python bench/stiffness_bank.py --ecu-stiffness 1.0 1.1 0.9
+    .venv/bin/python bench/stiffness_bank.py --set position_observer.twist_process_noise_rad=5e-4
+    .venv/bin/python bench/stiffness_bank.py --set position_observer.load_process_noise_nm=10
+
+``--set`` changes an ECU parameter for every run (the twist and load process-noise
+experiments of docs/ecu.md). Prints one line per stiffness and estimator: median and
+worst RMS (fraction of the gap) and each case's RMS / worst contact delay (cycles).
+About 30 s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+import ecu.core as core
+from ecu.model import shared_driveline
+from ecu.params import EcuParams, load_params
+from ecu.position_observer import BacklashPositionObserver
+from hil.closed_loop import acceptance_cases, run_closed_loop
+from hil.metrics import observer_errors
+
+MEMBERS = (0.9, 1.0, 1.1)
+FORGET = 0.95
+NIS_CLIP = 100.0
+PRIOR = 2.0  # NIS units added to every member but the nominal one
+
+
+def scaled(params: EcuParams, factor: float) -> EcuParams:
+    d = params.driveline
+    return replace(
+        params,
+        driveline=replace(
+            d,
+            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * factor,
+            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * factor,
+        ),
+    )
+
+
+class Bank:
+    """Three position observers in place of one; attributes come from the selected one."""
+
+    def __init__(self, params: EcuParams) -> None:
+        self.members = []
+        for f in MEMBERS:
+            p = scaled(params, f)
+            model = shared_driveline(p.driveline, p.period_s)
+            self.members.append((f, BacklashPositionObserver(p, model)))
+        self.score = [0.0] * len(self.members)
+        self.sel = MEMBERS.index(1.0)
+
+    def initialise(self, w1: float, w2: float, wu: float, side: int, alpha: float,
+                   twist0: float = 0.0) -> None:  # fmt: skip
+        for f, m in self.members:
+            m.initialise(w1, w2, wu, side, alpha, twist0 / f)
+        self.score = [0.0] * len(self.members)
+
+    def step(self, *args: Any) -> None:
+        for i, (_, m) in enumerate(self.members):
+            m.step(*args)
+            nis = m.ekf.last_nis if math.isfinite(m.ekf.last_nis) else NIS_CLIP
+            self.score[i] = FORGET * self.score[i] + min(nis, NIS_CLIP)
+        prior = [0.0 if f == 1.0 else PRIOR for f, _ in self.members]
+        self.sel = min(range(len(self.members)), key=lambda i: self.score[i] + prior[i])
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.members[self.sel][1], name)
+
+
+def with_settings(params: EcuParams, settings: tuple[tuple[str, float], ...]) -> EcuParams:
+    for path, value in settings:
+        section, name = path.split(".")
+        params = replace(params, **{section: replace(getattr(params, section), **{name: value})})
+    return params
+
+
+def _one(
+    job: tuple[float, bool, int, tuple[tuple[str, float], ...]],
+) -> tuple[float, bool, str, float, float]:
+    factor, bank, index, settings = job
+    case = acceptance_cases(quick=True)[index]
+    original = core.Ecu.__init__
+
+    def init(self: core.Ecu, params: EcuParams, evaluation: Any = None) -> None:
+        original(self, params, evaluation)
+        self.position = Bank(params)  # type: ignore[assignment]
+
+    if bank:  # only for this run: pool workers are reused
+        core.Ecu.__init__ = init  # type: ignore[method-assign]
+    try:
+        params = with_settings(scaled(load_params(), factor), settings)
+        run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    finally:
+        core.Ecu.__init__ = original  # type: ignore[method-assign]
+    rms, delay = observer_errors(run)
+    return factor, bank, case.label, rms, delay
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ecu-stiffness", type=float, nargs="+", default=[1.0, 1.1, 0.9])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    args = ap.parse_args()
+    settings = tuple((k, float(v)) for k, v in (item.split("=", 1) for item in args.set))
+    n = len(acceptance_cases(quick=True))
+    jobs = [
+        (f, b, i, settings) for f in args.ecu_stiffness for b in (False, True) for i in range(n)
+    ]
+    with ProcessPoolExecutor(args.workers) as ex:
+        res = list(ex.map(_one, jobs))
+    for f in args.ecu_stiffness:
+        for b in (False, True):
+            rows = [r for r in res if r[0] == f and r[1] == b]
+            rms = [r[3] for r in rows]
+            cases = " ".join(f"[{r[2]}: {r[3]:.2f}/{r[4]:.1f}]" for r in rows)
+            print(
+                f"ECU stiffness x{f:g} {'bank  ' if b else 'single'} RMS median "
+                f"{np.median(rms):.3f} worst {max(rms):.3f} {cases}"
+            )
+
+
+if __name__ == "__main__":
+    main()
