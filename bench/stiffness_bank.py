@@ -13,7 +13,8 @@ exponentially weighted NIS (clipped) plus a prior for the nominal member.
 
 ``--set`` changes an ECU parameter for every run (the twist and load process-noise
 experiments of docs/ecu.md). Prints one line per stiffness and estimator: median and
-worst RMS (fraction of the gap) and each case's RMS / worst contact delay (cycles).
+worst RMS (fraction of the gap) and each case's RMS / worst contact delay (cycles),
+for the single observer also its mean NIS over the run (clipped at 100).
 About 30 s on 2 cores.
 """
 
@@ -91,7 +92,7 @@ def with_settings(params: EcuParams, settings: tuple[tuple[str, float], ...]) ->
 
 def _one(
     job: tuple[float, bool, int, tuple[tuple[str, float], ...]],
-) -> tuple[float, bool, str, float, float]:
+) -> tuple[float, bool, str, float, float, float]:
     factor, bank, index, settings = job
     case = acceptance_cases(quick=True)[index]
     original = core.Ecu.__init__
@@ -100,15 +101,25 @@ def _one(
         original(self, params, evaluation)
         self.position = Bank(params)  # type: ignore[assignment]
 
+    nis: list[float] = []
+    step = BacklashPositionObserver.step
+
+    def logged(self: BacklashPositionObserver, *args: Any) -> None:
+        step(self, *args)
+        nis.append(min(self.ekf.last_nis, NIS_CLIP))
+
     if bank:  # only for this run: pool workers are reused
         core.Ecu.__init__ = init  # type: ignore[method-assign]
+    else:
+        BacklashPositionObserver.step = logged  # type: ignore[method-assign]
     try:
         params = with_settings(scaled(load_params(), factor), settings)
         run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
     finally:
         core.Ecu.__init__ = original  # type: ignore[method-assign]
+        BacklashPositionObserver.step = step  # type: ignore[method-assign]
     rms, delay = observer_errors(run)
-    return factor, bank, case.label, rms, delay
+    return factor, bank, case.label, rms, delay, float(np.mean(nis)) if nis else math.nan
 
 
 def main() -> None:
@@ -128,7 +139,10 @@ def main() -> None:
         for b in (False, True):
             rows = [r for r in res if r[0] == f and r[1] == b]
             rms = [r[3] for r in rows]
-            cases = " ".join(f"[{r[2]}: {r[3]:.2f}/{r[4]:.1f}]" for r in rows)
+            cases = " ".join(
+                f"[{r[2]}: {r[3]:.2f}/{r[4]:.1f}" + ("" if b else f" NIS {r[5]:.2f}") + "]"
+                for r in rows
+            )
             print(
                 f"ECU stiffness x{f:g} {'bank  ' if b else 'single'} RMS median "
                 f"{np.median(rms):.3f} worst {max(rms):.3f} {cases}"
