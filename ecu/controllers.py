@@ -10,9 +10,11 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
 
 * :class:`ObserverController`: the thesis's switching controller. Crossing:
   capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side;
-  hand-back at contact: capacity = |engine torque| + K·|slip|, rate-limited,
-  so the clutch locks with zero slip derivative instead of throwing the
-  engine's flare into the driveline; back to contact once slip < lock.
+  hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited,
+  with s the share of the engine torque a locked clutch carries (drive side;
+  1 in coast, see :attr:`ControlInputs.lock_share`), so the clutch locks with
+  zero slip derivative instead of throwing the engine's flare into the
+  driveline; back to contact once slip < lock.
 * :class:`BaselineController`: the production two ramps, slow for a fixed
   (calibrated) time, then fast, up to the fully engaged clutch; then the
   shared contact capacity.
@@ -53,6 +55,11 @@ class ControlInputs:
     half_gap_rad: float
     contact_side: int
     total_ratio: float = 1.0  # gearbox x final drive, for rates referred to the wheel
+    #: J_drv / (J_e + J_drv), J_drv the driven inertia at the clutch (gearbox input side
+    #: plus output side and vehicle through the gear): the share of the engine torque the
+    #: clutch carries once locked. A slipping clutch at that torque accelerates the input
+    #: side as fast as the engine, so the slip derivative is zero (docs/ecu.md, hand-back)
+    lock_share: float = 1.0
 
 
 class ClutchController(Protocol):
@@ -140,9 +147,16 @@ class ObserverController:
                 t = min(upper, max(p.min_torque_nm, t))
                 self._last_nm = t
                 return t
-        # HANDBACK: lock up with the slip going smoothly to zero
+        # HANDBACK: lock up with the slip going smoothly to zero. On the drive side the
+        # clutch aims at the torque it carries once locked (the lock share of the engine
+        # torque) plus a slip term, so the slip decays to zero with zero derivative
+        # (dslip/dt = -K slip / J_eff); aiming at the full engine torque instead decelerates
+        # the engine at lock-up and drops the torque by (1 - share) at once: 43 % of it in
+        # gear 4 at 15 t, where that step was most of the post-contact oscillation. In coast
+        # the engine torque is only its drag: the share is left out there
         slip = self.target * inp.slip_rad_s
-        want = abs(inp.engine_torque_nm) + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
+        share = inp.lock_share if self.target > 0 else 1.0
+        want = share * abs(inp.engine_torque_nm) + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
         # the same drive-shaft torque rate in every gear: slower at the clutch in low gears
         step = p.handback_rate_wheel_nm_per_s * self.dt_s / inp.total_ratio
         out = min(want, self._last_nm + step)

@@ -323,14 +323,34 @@ class Ecu:
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
-                demand, engine, slip, oracle.position_rad, half_gap_rad, oracle.contact_side, n_tot
+                demand,
+                engine,
+                slip,
+                oracle.position_rad,
+                half_gap_rad,
+                oracle.contact_side,
+                n_tot,
+                self._lock_share(n_tot),
             )
         if self._observers_running:
             side = self.position.mode
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
-        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot)
+        return ControlInputs(
+            demand, engine, slip, pos, half_gap_rad, side, n_tot, self._lock_share(n_tot)
+        )
+
+    def _lock_share(self, n_tot: float) -> float:
+        """J_drv / (J_e + J_drv) in this gear (``n_tot`` gearbox x final drive) and mass:
+        J_drv = gearbox input side + (output side n_fd² + wheels and vehicle) / n_tot²,
+        all at the clutch. 0.57 in gear 4 at 15 t, 0.99 in gear 13."""
+        d = self.params.driveline
+        driven = d.output_side_inertia_kgm2 * d.final_drive_ratio**2 + d.vehicle_inertia_kgm2(
+            self._mass_kg()
+        )
+        j_drv = d.gearbox_input_inertia_kgm2 + driven / (n_tot * n_tot)
+        return j_drv / (j_drv + d.engine_inertia_kgm2)
 
     def _switch_controller(self, mode: ControllerMode) -> None:
         self._mode = mode

@@ -213,3 +213,54 @@ def test_request_never_leaves_the_envelope(rows: list[tuple[float | None, ...]])
         assert 0.0 <= o.clutch_request_nm <= MAX_NM
         assert abs(o.clutch_request_nm - last) <= RATE_STEP + 1e-9
         last = o.clutch_request_nm
+
+
+def _handback(target: int, engine_nm: float, share: float, slip: float = 0.0) -> float:
+    """The observer controller's request after many hand-back cycles at a constant input."""
+    from ecu.controllers import ControlInputs, ObserverController, Phase
+
+    ctl = ObserverController(PARAMS)
+    ctl.reset(-target, 0.0)
+    ctl.phase, ctl.target = Phase.HANDBACK, target
+    inp = ControlInputs(engine_nm, engine_nm, target * slip, 0.0, 0.02, target, 28.0, share)
+    out = 0.0
+    for _ in range(400):
+        out = ctl.step(inp)
+        ctl.phase = Phase.HANDBACK  # hold it there: slip 0 would end the hand-back
+    return out
+
+
+def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> None:
+    """At zero slip a tip-in hand-back requests share x engine torque: the torque a locked
+    clutch carries, so the slip derivative is zero and lock-up is no torque step."""
+    assert math.isclose(_handback(1, 1500.0, 0.57), 0.57 * 1500.0, rel_tol=1e-9)
+    # with slip the slip term adds on top
+    gain = PARAMS.observer_controller.handback_slip_gain_nms_per_rad
+    assert math.isclose(_handback(1, 1500.0, 0.57, 10.0), 0.57 * 1500.0 + gain * 10.0)
+    # coast: the engine torque is its drag, the share is not applied
+    assert math.isclose(_handback(-1, -150.0, 0.57), 150.0, rel_tol=1e-9)
+
+
+@pytest.mark.parametrize(("gear", "mass_kg"), [(4, 15000.0), (4, 40000.0), (13, 40000.0)])
+def test_lock_share_gives_a_slipping_clutch_zero_slip_acceleration(
+    gear: int, mass_kg: float
+) -> None:
+    """With the clutch carrying the lock share of the engine torque, the engine
+    ((T_e - T_c) / J_e) and the driven side (T_c / J_drv, every inertia behind the clutch
+    referred to it) accelerate alike: the slip stops changing."""
+    d = PARAMS.driveline
+    ecu = Ecu(PARAMS)
+    ecu.monitor.values["vehicle_mass_kg"] = mass_kg
+    ecu.monitor.age["vehicle_mass_kg"] = 0
+    n_tot = d.gear_ratios[gear - 1] * d.final_drive_ratio
+    share = ecu._lock_share(n_tot)
+    j_e = d.engine_inertia_kgm2
+    # driven side at the clutch: input side, then output side and wheels+vehicle through the gear
+    j_wheel_side = d.output_side_inertia_kgm2 * d.final_drive_ratio**2 + (
+        d.wheel_inertia_kgm2 + mass_kg * d.wheel_radius_m**2
+    )
+    j_drv = d.gearbox_input_inertia_kgm2 + j_wheel_side / n_tot**2
+    t_e = 1500.0
+    t_c = share * t_e
+    assert math.isclose((t_e - t_c) / j_e, t_c / j_drv, rel_tol=1e-12)
+    assert 0.0 < share < 1.0

@@ -79,7 +79,11 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert _reduction(matrix[label]) >= 0.60, label
         obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
         assert obs.t90_s <= 1.10 * base.t90_s, label
-    assert _reduction(matrix["tip_in g4 40t"]) >= 0.45
+    # gear 4: the hand-back aims at the torque a locked clutch carries (the lock share of the
+    # engine torque, 0.77 at 40 t and 0.57 at 15 t) so the lock-up has no torque step;
+    # measured 64 % and 58 % (aiming at the full engine torque: 52 % and 5 %)
+    assert _reduction(matrix["tip_in g4 40t"]) >= 0.60
+    assert _reduction(matrix["tip_in g4 15t"]) >= 0.55
 
 
 def test_observer_never_worse_than_baseline(
@@ -90,7 +94,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 5-72 % (median 36 %); time to contact and impact speed are "
+    reason="measured: p-p cut 5-73 % (median 43 %); time to contact and impact speed are "
     "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
     "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
     "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
@@ -134,7 +138,7 @@ def test_target_wrong_size_beats_baseline_everywhere(
 
 @pytest.mark.xfail(
     reason="measured: t90 up to ~1.7x baseline in gear 4 tip-in, <= 1.0x in gears 10 and 13; "
-    "a faster hand-back gives the cut away (hil bench hand-back sweep: 52 % at 1.64x, 20 % at "
+    "a faster hand-back gives the cut away (hil bench hand-back sweep: 64 % at 1.64x, 20 % at "
     "1.08x), see docs/results.md",
     strict=False,
 )
