@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ecu.controllers import ControlInputs, ObserverController, Phase
 from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import load_params
@@ -217,8 +218,6 @@ def test_request_never_leaves_the_envelope(rows: list[tuple[float | None, ...]])
 
 def _handback(target: int, engine_nm: float, share: float, slip: float = 0.0) -> float:
     """The observer controller's request after many hand-back cycles at a constant input."""
-    from ecu.controllers import ControlInputs, ObserverController, Phase
-
     ctl = ObserverController(PARAMS)
     ctl.reset(-target, 0.0)
     ctl.phase, ctl.target = Phase.HANDBACK, target
