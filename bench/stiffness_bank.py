@@ -10,6 +10,12 @@ exponentially weighted NIS (clipped) plus a prior for the nominal member.
     .venv/bin/python bench/stiffness_bank.py --ecu-stiffness 1.0 1.1 0.9
     .venv/bin/python bench/stiffness_bank.py --set position_observer.twist_process_noise_rad=5e-4
     .venv/bin/python bench/stiffness_bank.py --set position_observer.load_process_noise_nm=10
+    .venv/bin/python bench/stiffness_bank.py --score settled
+
+``--score settled`` scores the members only in settled contact: both joints in
+contact and the clutch locked in every member for more than ``SETTLED_CYCLES``
+cycles, and changes the selection only in contact (where the information is,
+docs/ecu.md).
 
 ``--set`` changes an ECU parameter for every run (the twist and load process-noise
 experiments of docs/ecu.md). Prints one line per stiffness and estimator: median and
@@ -39,6 +45,7 @@ MEMBERS = (0.9, 1.0, 1.1)
 FORGET = 0.95
 NIS_CLIP = 100.0
 PRIOR = 2.0  # NIS units added to every member but the nominal one
+SETTLED_CYCLES = 5  # --score settled: cycles of locked contact before a cycle is scored
 
 
 def scaled(params: EcuParams, factor: float) -> EcuParams:
@@ -56,7 +63,10 @@ def scaled(params: EcuParams, factor: float) -> EcuParams:
 class Bank:
     """Three position observers in place of one; attributes come from the selected one."""
 
+    settled_only = False  # --score settled (set per run: pool workers are reused)
+
     def __init__(self, params: EcuParams) -> None:
+        self._quiet = 0  # cycles in a row of locked contact in every member
         self.members = []
         for f in MEMBERS:
             p = scaled(params, f)
@@ -72,8 +82,19 @@ class Bank:
         self.score = [0.0] * len(self.members)
 
     def step(self, *args: Any) -> None:
-        for i, (_, m) in enumerate(self.members):
+        nominal = self.members[MEMBERS.index(1.0)][1]
+        side, was_locked = nominal.mode, nominal.locked
+        for _, m in self.members:
             m.step(*args)
+        settled = (
+            side != 0
+            and nominal.mode != 0
+            and all(m.locked == was_locked and m.locked for _, m in self.members)
+        )
+        self._quiet = self._quiet + 1 if settled else 0
+        if self.settled_only and self._quiet < SETTLED_CYCLES:
+            return
+        for i, (_, m) in enumerate(self.members):
             nis = m.ekf.last_nis if math.isfinite(m.ekf.last_nis) else NIS_CLIP
             self.score[i] = FORGET * self.score[i] + min(nis, NIS_CLIP)
         prior = [0.0 if f == 1.0 else PRIOR for f, _ in self.members]
@@ -91,9 +112,10 @@ def with_settings(params: EcuParams, settings: tuple[tuple[str, float], ...]) ->
 
 
 def _one(
-    job: tuple[float, bool, int, tuple[tuple[str, float], ...]],
+    job: tuple[float, bool, int, tuple[tuple[str, float], ...], bool],
 ) -> tuple[float, bool, str, float, float, float]:
-    factor, bank, index, settings = job
+    factor, bank, index, settings, settled_only = job
+    Bank.settled_only = settled_only
     case = acceptance_cases(quick=True)[index]
     original = core.Ecu.__init__
 
@@ -127,11 +149,17 @@ def main() -> None:
     ap.add_argument("--ecu-stiffness", type=float, nargs="+", default=[1.0, 1.1, 0.9])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    ap.add_argument(
+        "--score", choices=("all", "settled"), default="all", help="which cycles the bank scores"
+    )
     args = ap.parse_args()
     settings = tuple((k, float(v)) for k, v in (item.split("=", 1) for item in args.set))
     n = len(acceptance_cases(quick=True))
     jobs = [
-        (f, b, i, settings) for f in args.ecu_stiffness for b in (False, True) for i in range(n)
+        (f, b, i, settings, args.score == "settled")
+        for f in args.ecu_stiffness
+        for b in (False, True)
+        for i in range(n)
     ]
     with ProcessPoolExecutor(args.workers) as ex:
         res = list(ex.map(_one, jobs))
