@@ -81,7 +81,7 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert obs.t90_s <= 1.10 * base.t90_s, label
     # gear 4: the hand-back aims at the torque a locked clutch carries (the lock share of the
     # engine torque, 0.77 at 40 t and 0.57 at 15 t) so the lock-up has no torque step;
-    # measured 64 % and 58 % (aiming at the full engine torque: 52 % and 5 %)
+    # measured 64 % and 58 % (aiming at the full engine torque: 53 % and 5 %)
     assert _reduction(matrix["tip_in g4 40t"]) >= 0.60
     assert _reduction(matrix["tip_in g4 15t"]) >= 0.55
 
