@@ -317,9 +317,9 @@ class Ecu:
         slip = 0.0
         if all(mon.valid(n) for n in ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")):
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
-        n_tot = self.params.driveline.final_drive_ratio * (
-            self._gear_ratio() if mon.valid("gear") else 1.0
-        )
+        n_gb = self._gear_ratio() if mon.valid("gear") else 1.0
+        n_tot = self.params.driveline.final_drive_ratio * n_gb
+        share = self._lock_share(n_gb)
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
@@ -330,27 +330,24 @@ class Ecu:
                 half_gap_rad,
                 oracle.contact_side,
                 n_tot,
-                self._lock_share(n_tot),
+                share,
             )
         if self._observers_running:
             side = self.position.mode
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
-        return ControlInputs(
-            demand, engine, slip, pos, half_gap_rad, side, n_tot, self._lock_share(n_tot)
-        )
+        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share)
 
-    def _lock_share(self, n_tot: float) -> float:
-        """J_drv / (J_e + J_drv) in this gear (``n_tot`` gearbox x final drive) and mass:
-        J_drv = gearbox input side + (output side n_fd² + wheels and vehicle) / n_tot²,
-        all at the clutch. 0.57 in gear 4 at 15 t, 0.99 in gear 13."""
-        d = self.params.driveline
-        driven = d.output_side_inertia_kgm2 * d.final_drive_ratio**2 + d.vehicle_inertia_kgm2(
-            self._mass_kg()
+    def _lock_share(self, gear_ratio: float) -> float:
+        """J_drv / (J_e + J_drv) in this gear and mass, J_drv everything behind the clutch:
+        at the wheel, (J1 unlocked + J2) / (J1 locked + J2) with the model's inertias.
+        0.57 in gear 4 at 15 t, 0.99 in gear 13."""
+        j2 = self.params.driveline.vehicle_inertia_kgm2(self._mass_kg())
+        m = self.model
+        return (m.upstream_inertia_kgm2(gear_ratio, False) + j2) / (
+            m.upstream_inertia_kgm2(gear_ratio, True) + j2
         )
-        j_drv = d.gearbox_input_inertia_kgm2 + driven / (n_tot * n_tot)
-        return j_drv / (j_drv + d.engine_inertia_kgm2)
 
     def _switch_controller(self, mode: ControllerMode) -> None:
         self._mode = mode

@@ -252,7 +252,7 @@ def test_lock_share_gives_a_slipping_clutch_zero_slip_acceleration(
     ecu.monitor.values["vehicle_mass_kg"] = mass_kg
     ecu.monitor.age["vehicle_mass_kg"] = 0
     n_tot = d.gear_ratios[gear - 1] * d.final_drive_ratio
-    share = ecu._lock_share(n_tot)
+    share = ecu._lock_share(d.gear_ratios[gear - 1])
     j_e = d.engine_inertia_kgm2
     # driven side at the clutch: input side, then output side and wheels+vehicle through the gear
     j_wheel_side = d.output_side_inertia_kgm2 * d.final_drive_ratio**2 + (
