@@ -7,7 +7,9 @@ pulse-timing sensors (``sensors.speeds_are_period_means``) the rectangle sum
 of the measured relative speed, i.e. the angle travelled up to the CAN
 quantisation (``ecu.core``). In positive contact θd = λ s + o+ is applied as
 a measurement, in negative contact θd = λ s + o-; in the waiting mode
-neither offset is touched and the speeds follow the torque-free model. The
+neither offset is touched and the speeds follow the torque-free model, or
+the contact model when the new contact was already made as the wait began
+(``_start_wait``). The
 relation is bilinear (linearised at the prediction); its variance is
 offset_noise² + (ε s)², ε = ``twist_model_error_fraction``. λ is learned
 only at settled twist >= ``compliance_min_twist_gaps`` half-gaps and is a
@@ -111,6 +113,7 @@ class BacklashSizeObserver:
         self._r3 = np.zeros((3, 3))
         self._initialised = False
         self._fresh_cycles = 0
+        self._in_contact_wait = False
         self.changes_detected = 0
         nominal_wheel = params.driveline.fd_half_gap_rad / params.driveline.final_drive_ratio
         self._nominal_alpha_wheel = nominal_wheel
@@ -179,6 +182,7 @@ class BacklashSizeObserver:
         kf.x[own] = relative_angle_rad - twist0_rad
         kf.x[O_NEG if side == POSITIVE else O_POS] = kf.x[own] - side * size
         self.mode = self.target = side
+        self._in_contact_wait = False
         self._open_twist(twist0_rad)
 
     @property
@@ -260,8 +264,9 @@ class BacklashSizeObserver:
             kf.x[W1], kf.x[W2] = w1, w2
         self._mode_logic(engine_torque_nm, position_contact_side, position_twist_rad)
         waiting = self.mode == WAITING
-        phi, gamma, h_bar, ub0, ub1 = self._mode_matrices(gear_ratio, locked, waiting, mass_kg)
-        q = self._q_wait if waiting else self._q_contact
+        free = waiting and not self._in_contact_wait
+        phi, gamma, h_bar, ub0, ub1 = self._mode_matrices(gear_ratio, locked, free, mass_kg)
+        q = self._q_wait if free else self._q_contact
         # the odometry drifts (integrated speed noise): o+ and o- follow it together
         q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
         q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
@@ -324,23 +329,37 @@ class BacklashSizeObserver:
             if self.mode * torque < -hyst:
                 self.mode = WAITING
                 self.target = 1 if torque > 0 else -1
-                self._wait_cycles = 0
+                self._start_wait(position_side, twist)
             return
         self._wait_cycles += 1
         if self.target * torque < -hyst:
             # torque turned back before the new contact: wait for the other side again
             self.target = -self.target
-            self._wait_cycles = 0
+            self._start_wait(position_side, twist)
             return
         done = self._wait_cycles >= self._min_wait and position_side == self.target
         if done or self._wait_cycles >= self._max_wait:
             self.mode = self.target
             self.reversals += 1
-            self._open_twist(twist)
+            if not self._in_contact_wait:
+                self._open_twist(twist)
+            self._in_contact_wait = False
             self._fresh_cycles = _UNGATED_CYCLES
             # forget a little at every new contact, so a size change is followed
             own = O_POS if self.mode == POSITIVE else O_NEG
             self.ekf.kf.P[own, own] += self._forget_var
+
+    def _start_wait(self, position_side: int, twist: float) -> None:
+        """A wait for the ``target`` contact begins. If the position observer already
+        reports that contact (a fast crossing, over before the torque sign turned), there
+        is no gap left to wait through: the dynamics stay on the contact model from the
+        observer's twist and only the offset measurements wait (on the free model, a
+        slipping clutch's input-side speed state drifts off the contact model's, and
+        the first offset measurement read that as a size change)."""
+        self._wait_cycles = 0
+        self._in_contact_wait = position_side == self.target
+        if self._in_contact_wait:
+            self._open_twist(twist)
 
     def _open_twist(self, twist: float = 0.0) -> None:
         """At a new contact, restart the twist from the position observer's contact model."""

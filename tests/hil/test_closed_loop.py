@@ -267,6 +267,22 @@ def test_size_reconverges_after_wear_step() -> None:
     assert np.all(np.abs(e["ecu_half_gap_estimate_rad"][before] / 0.026 - 1.0) > 0.15)
 
 
+@pytest.mark.parametrize("seed", [0, 2, 4])
+def test_size_holds_through_a_contact_made_before_the_torque_turned(seed: int) -> None:
+    """A fast tip-out can cross the gap before the torque sign has turned, so the new
+    contact is already made when the size observer's wait starts. The filter has to stay
+    on the contact model then: on the gap model, sensor seed 2 dipped to -23 % for a
+    cycle when the offsets came back (measured now: 2.2-3.6 % at worst over 12 seeds).
+    """
+    sc = load_scenario("wear_step")
+    run = run_closed_loop(sc, "observer", seed=seed)
+    t_step = next(ev.t_s for ev in sc.events if ev.fd_half_gap_rad is not None)
+    e = run.ecu
+    after = e["ecu_t_s"] > t_step + 15.0
+    err = np.abs(e["ecu_half_gap_estimate_rad"][after] / e["true_half_gap_rad"][after] - 1.0)
+    assert float(np.max(err)) <= 0.05
+
+
 def test_size_observer_learns_a_gap_it_was_not_told() -> None:
     """A truck with +50 % gaps, the ECU starting from its nominal size: learned in 5 reversals."""
     run = run_closed_loop(
