@@ -18,7 +18,7 @@ from ecu.controllers import (
 )
 from ecu.evaluation import Evaluation
 from ecu.limits import clip, rate_limit
-from ecu.model import shared_driveline
+from ecu.model import adapted_driveline, shared_driveline
 from ecu.params import EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
@@ -40,6 +40,7 @@ _OBSERVER_SIGNALS = (
     "gear",
 )
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
+_COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
 
 
 class ClutchActuatorModel:
@@ -192,6 +193,7 @@ class Ecu:
             position_valid=pos_ok,
             size_valid=running and self.size.valid,
             faults=faults,
+            compliance_scale=self.size.compliance[0] if running else math.nan,
         )
 
     # ------------------------------------------------------------ internals
@@ -246,9 +248,17 @@ class Ecu:
         mass = self._mass_kg()
         if not self._observers_running:
             side = 1 if engine >= 0.0 else -1
-            # quasi-static twist under the engine torque (the shafts carry it all, to first order)
+            # quasi-static twist under the engine torque (the shafts carry it all, to first
+            # order), on the nominal model; the position observer's model may be adapted
             twist0 = engine * n_tot / self.model.k
-            self.position.initialise(w1, w2, w_e / n_tot, side, alpha, twist0)
+            if not self.size.initialised:
+                sp = self.params.size_observer
+                self._adapt_compliance(
+                    sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction
+                )
+            self.position.initialise(
+                w1, w2, w_e / n_tot, side, alpha, twist0 * self.position.compliance_scale
+            )
             if self.size.initialised:
                 self.size.resync(w1, w2, side, twist0, 0.0)
             else:
@@ -276,7 +286,9 @@ class Ecu:
         self._prev_engine_nm = engine
         source = self.position.source_torque_nm
         locked = self.position.locked
-        twist = self.position.twist_rad if self.position.mode != GAP else 0.0
+        # the size observer's twist is the nominal model's (its λ carries the compliance)
+        pos = self.position
+        twist = pos.twist_rad / pos.compliance_scale if pos.mode != GAP else 0.0
         rel = w1 - w2
         # odometry of θd = θ_os/n_fd - θ_w from the position observer's model (impacts inside
         # a cycle alias the 10 ms speed samples: a trapezoid of them is only the fallback)
@@ -306,6 +318,8 @@ class Ecu:
             self._odometry_rad,
             odo_var,
         )
+        if self.size.healthy and pos.mode != GAP and pos.gb_mode != GAP:
+            self._adapt_compliance(*self.size.compliance)
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:
         mon = self.monitor
@@ -338,6 +352,20 @@ class Ecu:
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
         return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share)
+
+    def _adapt_compliance(self, scale: float, std: float) -> None:
+        """Run the position observer on the learned shaft compliance λ (size observer, or a
+        stored value at start) once it is known to ``adopt_compliance_std`` and differs
+        from the adopted one by ``adopt_compliance_step``, in 1 % steps. Called in contact
+        only: the twist is rescaled, and a gap's position must not see a model change."""
+        pp = self.params.position_observer
+        if not std <= pp.adopt_compliance_std or not math.isfinite(scale):
+            return
+        target = min(_COMPLIANCE_RANGE[1], max(_COMPLIANCE_RANGE[0], round(scale, 2)))
+        if abs(target - self.position.compliance_scale) < pp.adopt_compliance_step - 1e-9:
+            return
+        model = adapted_driveline(self.params.driveline, self.params.period_s, target)
+        self.position.adopt_compliance(target, model)
 
     def _lock_share(self, gear_ratio: float) -> float:
         """J_drv / (J_e + J_drv) in this gear and mass, J_drv everything behind the clutch:

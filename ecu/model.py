@@ -27,6 +27,7 @@ zero-order-hold discretisations (one matrix exponential), cached.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Final
 
@@ -280,6 +281,25 @@ def _mean_rows(a: FloatArray, b: FloatArray, t_s: float) -> tuple[FloatArray, Fl
         np.ascontiguousarray(psi_phi_inv / t_s),
         np.ascontiguousarray((lam - psi_phi_inv @ gamma) / t_s),
     )
+
+
+@functools.lru_cache(maxsize=64)
+def adapted_driveline(
+    nominal: DrivelineNominal, period_s: float, compliance_scale: float
+) -> ReducedDriveline:
+    """The model of a truck whose shafts are ``compliance_scale`` (λ = true twist / nominal
+    model twist) times as compliant as ``nominal``'s: both shafts' stiffness divided by λ,
+    damping parameters kept (so the lumped damping is unchanged). Not prewarmed: adopting
+    a learned λ must not stall a control step, so each matrix (~50 µs) is built on first use.
+    """
+    if compliance_scale == 1.0:
+        return shared_driveline(nominal, period_s)
+    adapted = dataclasses.replace(
+        nominal,
+        propshaft_stiffness_nm_per_rad=nominal.propshaft_stiffness_nm_per_rad / compliance_scale,
+        driveshaft_stiffness_nm_per_rad=nominal.driveshaft_stiffness_nm_per_rad / compliance_scale,
+    )
+    return ReducedDriveline(adapted, period_s)
 
 
 @functools.lru_cache(maxsize=16)

@@ -147,9 +147,14 @@ class PositionObserverParams:
     detect_premature_contact: bool = False  # 'still in the gap' test after a contact (off: docs)
     contact_limit_fraction: float = 1.0  # x α̂: position where contact is declared regardless
     likelihood_margin: float = 4.0  # NIS(gap) - NIS(contact) above this = contact
+    # the shafts' compliance learned by the size observer (λ) is adopted into this model's
+    # stiffness once its std is below adopt_compliance_std (0: never) and it differs from
+    # the adopted scale by adopt_compliance_step or more (in 1 % steps, in settled contact)
+    adopt_compliance_std: float = 0.02
+    adopt_compliance_step: float = 0.02
 
     def __post_init__(self) -> None:
-        _check_all(self, "position_observer")
+        _check_all(self, "position_observer", ("adopt_compliance_std",))
 
 
 @dataclass(frozen=True)
@@ -165,6 +170,10 @@ class SizeObserverParams:
     initial_size_std_fraction: float = 0.3  # of the nominal half-gap
     offset_noise_rad: float = 5.0e-5  # std of the contact constraint θd - s - o = 0
     stiffness_uncertainty_fraction: float = 0.2  # std of the compliance scale λ at start
+    # λ at start: 1 for the nominal truck, or the value this truck's ECU learned on an
+    # earlier drive (an adaptation value, stored like a production ECU's), with a small
+    # stiffness_uncertainty_fraction to match
+    initial_compliance_scale: float = 1.0
     compliance_process_noise: float = 1.0e-4  # per cycle, random walk of λ
     compliance_min_twist_gaps: float = 4.0  # λ learned only at |twist| >= this x half-gap
     twist_model_error_fraction: float = 0.01  # adds (frac · twist)² to the relation's variance
@@ -176,6 +185,11 @@ class SizeObserverParams:
 
     def __post_init__(self) -> None:
         _check_all(self, "size_observer", ("offset_forgetting_fraction",))
+        if not 0.5 <= self.initial_compliance_scale <= 2.0:
+            raise ConfigError(
+                "size_observer.initial_compliance_scale must be within [0.5, 2.0], got "
+                f"{self.initial_compliance_scale}"
+            )
 
 
 @dataclass(frozen=True)

@@ -134,8 +134,25 @@ class BacklashPositionObserver:
         self._p_prev = np.zeros((N_FULL, N_FULL))
         self._x_keep = np.zeros(N_FULL)
         self._initialised = False
+        #: the compliance scale λ the model runs on (1: the nominal shafts), see
+        #: :meth:`adopt_compliance`
+        self.compliance_scale = 1.0
 
     # ------------------------------------------------------------------ api
+    def adopt_compliance(self, scale: float, model: ReducedDriveline) -> None:
+        """Run on ``model``, the driveline with shafts ``scale`` times as compliant as
+        nominal (:func:`ecu.model.adapted_driveline`). The twist state (and its
+        covariance) is rescaled by the ratio of the scales, so the shaft torque k s
+        carries over unchanged."""
+        f = scale / self.compliance_scale
+        kf = self.ekf.kf
+        kf.x[TWIST] *= f
+        kf.P[TWIST, :] *= f
+        kf.P[:, TWIST] *= f
+        self.model = model
+        self._mean_cache.clear()
+        self.compliance_scale = scale
+
     def initialise(
         self,
         w1: float,

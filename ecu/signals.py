@@ -76,6 +76,10 @@ class EcuOutputs:
     position_valid: bool
     size_valid: bool
     faults: Fault
+    #: the shafts' compliance learned by the size observer, λ = true twist / nominal model
+    #: twist (1.1: 10 % softer than the ECU's nominal; nan = observers not running): the
+    #: adaptation value to store for the next drive (size_observer.initial_compliance_scale)
+    compliance_scale: float = math.nan
 
 
 class InputMonitor:

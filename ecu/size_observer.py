@@ -33,6 +33,7 @@ is never learned (docs/observer-model.md, "Size observer").
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 import numpy as np
@@ -140,8 +141,8 @@ class BacklashSizeObserver:
         x0 = np.zeros(N_SIZE)
         x0[W1], x0[W2] = w1, w2
         x0[TWIST] = twist0_rad
-        x0[LAMBDA] = 1.0
-        x0[own] = -twist0_rad
+        x0[LAMBDA] = lam = self.p.initial_compliance_scale
+        x0[own] = -lam * twist0_rad  # θd = λ s + o_side = 0 here
         x0[other] = x0[own] - side * 2.0 * a
         sn = self.params.sensors
         p0 = np.zeros((N_SIZE, N_SIZE))
@@ -179,7 +180,7 @@ class BacklashSizeObserver:
         size = float(kf.x[O_POS] - kf.x[O_NEG])
         kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, twist0_rad
         own = O_POS if side == POSITIVE else O_NEG
-        kf.x[own] = relative_angle_rad - twist0_rad
+        kf.x[own] = relative_angle_rad - float(kf.x[LAMBDA]) * twist0_rad
         kf.x[O_NEG if side == POSITIVE else O_POS] = kf.x[own] - side * size
         self.mode = self.target = side
         self._in_contact_wait = False
@@ -228,6 +229,13 @@ class BacklashSizeObserver:
         """Current half-gap estimate at the wheel (rad), at least a tenth of the nominal."""
         x = self.ekf.kf.x
         return max(0.5 * float(x[O_POS] - x[O_NEG]), 0.1 * self._nominal_alpha_wheel)
+
+    @property
+    def compliance(self) -> tuple[float, float]:
+        """(λ, std of λ): the shafts' compliance against the nominal model (true twist /
+        model twist; 1.1 = 10 % softer than nominal)."""
+        kf = self.ekf.kf
+        return float(kf.x[LAMBDA]), math.sqrt(max(float(kf.P[LAMBDA, LAMBDA]), 0.0))
 
     @property
     def offsets_rad(self) -> tuple[float, float]:

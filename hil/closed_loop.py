@@ -47,6 +47,7 @@ ECU_CHANNELS: tuple[str, ...] = (
     "true_position_rad",
     "true_half_gap_rad",
     "true_fd_mode",
+    "ecu_compliance_scale",
 )
 
 
@@ -156,6 +157,25 @@ def _record(row: FloatArray, o: EcuOutputs, truth: FloatArray, t_s: float) -> No
     row[11] = truth[_POS]
     row[12] = truth[_HALF]
     row[13] = truth[_MODE]
+    row[14] = o.compliance_scale
+
+
+def learned_compliance_scale(params: EcuParams, truck: TruckParams | None = None) -> float:
+    """The shaft compliance λ an ECU with ``params`` learns driving ``load_reversals``
+    (10 load reversals in 16 s): the adaptation value it would store for its next drive."""
+    from plant_sim.scenario import load_scenario
+
+    run = run_closed_loop(load_scenario("load_reversals"), "observer", params=params, truck=truck)
+    lam = run.ecu["ecu_compliance_scale"]
+    return float(lam[np.isfinite(lam)][-1])
+
+
+def with_stored_compliance(params: EcuParams, scale: float, std: float = 0.01) -> EcuParams:
+    """``params`` starting from a stored compliance scale, trusted to ``std``."""
+    so = replace(
+        params.size_observer, initial_compliance_scale=scale, stiffness_uncertainty_fraction=std
+    )
+    return replace(params, size_observer=so)
 
 
 def tip_out_variant(scenario: Scenario, drive_nm: float = 1200.0) -> Scenario:

@@ -18,8 +18,12 @@ acceptance figures.
   baseline, fraction), ``t90_ratio_max`` (observer / baseline),
   ``size_error_beats_baseline`` (every ±30 % run below the baseline's
   p-p), ``oracle_gap_max`` (observer p-p / oracle p-p - 1);
-* ``position_observer``: per mismatch variant, worst RMS fraction of the
-  whole gap and worst contact delay in ECU cycles;
+* ``position_observer``: per mismatch variant, worst and median RMS fraction
+  of the whole gap (``rms_fraction_worst``, ``rms_fraction_median``) and worst
+  contact delay in ECU cycles (``contact_delay_cycles_worst``). The
+  ``stiffness_±10%_adapted`` variants start the mismatched ECU from the shaft
+  compliance it learned on ``load_reversals`` (``stored_compliance_scale``, λ =
+  true twist / nominal model twist), as a stored adaptation value;
 * ``size_observer``: errors after 5 reversals, and reversals needed after the
   +30 % wear step to be back within 5 %;
 * ``wall_s``.
@@ -36,7 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from hil.closed_loop import acceptance_cases, run_closed_loop
+from hil.closed_loop import (
+    acceptance_cases,
+    learned_compliance_scale,
+    run_closed_loop,
+    with_stored_compliance,
+)
 from hil.metrics import contacts, manoeuvre_metrics, observer_errors, size_errors_after_reversals
 
 CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
@@ -120,8 +129,14 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     }
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
-    for name, nominal in variants.items():
-        params = replace(base, driveline=nominal)
+    runs = {name: replace(base, driveline=nominal) for name, nominal in variants.items()}
+    # an ECU that has driven the mismatched truck before starts from the compliance it
+    # learned then (its stored adaptation value), measured here on load_reversals
+    learned: dict[str, float] = {}
+    for name in ("stiffness_+10%", "stiffness_-10%"):
+        learned[name] = learned_compliance_scale(runs[name])
+        runs[f"{name}_adapted"] = with_stored_compliance(runs[name], learned[name])
+    for name, params in runs.items():
         rms, delay = [], []
         for case in cases:
             r, dly = observer_errors(
@@ -134,6 +149,9 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
             "rms_fraction_median": _finite(float(np.nanmedian(rms))),
             "contact_delay_cycles_worst": _finite(float(np.max(delay))),
         }
+        base_name = name.removesuffix("_adapted")
+        if base_name != name:
+            out[name]["stored_compliance_scale"] = learned[base_name]
     return out
 
 
@@ -200,10 +218,12 @@ def print_table(result: dict[str, Any]) -> None:
     for name, v in result["position_observer"].items():
         delay = v["contact_delay_cycles_worst"]
         delay_text = "a true contact never flagged" if delay is None else f"{delay:.1f} cycles"
+        stored = v.get("stored_compliance_scale")
+        stored_text = "" if stored is None else f" (stored λ {stored:.3f})"
         print(
-            f"position observer {name:15s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
+            f"position observer {name:23s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
             f"{_f3(v['rms_fraction_median'])} of the gap (target <= 0.10), contact delay worst "
-            f"{delay_text} (target <= 1)"
+            f"{delay_text} (target <= 1){stored_text}"
         )
     so = result["size_observer"]
     print(

@@ -14,7 +14,7 @@ from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import load_params
 from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
-from hil.closed_loop import ecu_inputs_from
+from hil.closed_loop import ecu_inputs_from, with_stored_compliance
 from plant_sim.scenario import load_scenario
 
 PARAMS = load_params()
@@ -263,3 +263,33 @@ def test_lock_share_gives_a_slipping_clutch_zero_slip_acceleration(
     t_c = share * t_e
     assert math.isclose((t_e - t_c) / j_e, t_c / j_drv, rel_tol=1e-12)
     assert 0.0 < share < 1.0
+
+
+def test_a_stored_compliance_is_adopted_at_start_and_then_follows_the_truck(
+    recorded: list[EcuInputs],
+) -> None:
+    """An ECU told its shafts are 10 % softer than nominal (a stored adaptation value)
+    runs its position observer on that from the first cycle; driving a nominal truck, the
+    size observer's λ learns otherwise after the tip-in contact and the position observer
+    follows it in steps (measured: 1.1 -> 1.08 -> 1.06 -> 1.04 within 2.5 s)."""
+    ecu = Ecu(with_stored_compliance(PARAMS, 1.1, 0.01))
+    ecu.step(recorded[0], 0)
+    assert ecu.position.compliance_scale == 1.1
+    for j, i in enumerate(recorded[1:], start=1):
+        ecu.step(i, j)
+    assert ecu.position.compliance_scale <= 1.06
+    assert ecu.size.compliance[0] < 1.05
+
+
+def test_an_uncertain_stored_compliance_is_not_adopted(recorded: list[EcuInputs]) -> None:
+    ecu = Ecu(with_stored_compliance(PARAMS, 1.1, 0.05))
+    ecu.step(recorded[0], 0)
+    assert ecu.position.compliance_scale == 1.0
+
+
+def test_a_stored_compliance_out_of_range_is_a_one_line_config_error() -> None:
+    from ecu.errors import ConfigError
+    from ecu.params import params_from_dict
+
+    with pytest.raises(ConfigError, match=r"size_observer\.initial_compliance_scale"):
+        params_from_dict({"size_observer": {"initial_compliance_scale": 3.0}})

@@ -7,7 +7,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ecu.model import TWIST, W1, W2, WU, ReducedDriveline, _discretise
+from ecu.model import (
+    TWIST,
+    W1,
+    W2,
+    WU,
+    ReducedDriveline,
+    _discretise,
+    adapted_driveline,
+    shared_driveline,
+)
 from ecu.params import load_params
 
 
@@ -73,3 +82,16 @@ def test_upstream_drag_slows_the_upstream_side_in_proportion_to_its_speed() -> N
     xc[W1] = xc[W2] = 10.0
     assert (core_d @ xc)[W1] < (core_0 @ xc)[W1]
     assert (core_d @ xc)[TWIST] != (core_0 @ xc)[TWIST]
+
+
+def test_adapted_model_is_the_nominal_with_shafts_lambda_times_as_compliant() -> None:
+    p = load_params()
+    nominal = shared_driveline(p.driveline, p.period_s)
+    assert adapted_driveline(p.driveline, p.period_s, 1.0) is nominal
+    soft = adapted_driveline(p.driveline, p.period_s, 1.1)
+    assert soft.k == pytest.approx(nominal.k / 1.1, rel=1e-12)
+    assert soft.c == pytest.approx(nominal.c, rel=1e-12)  # damping parameters kept
+    # the same twist carries 1/1.1 of the torque: λ = true twist / nominal model twist
+    x = np.zeros(8)
+    x[TWIST] = 0.01
+    assert soft.shaft_torque_nm(x) == pytest.approx(nominal.shaft_torque_nm(x) / 1.1)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from ecu.model import GB_TWIST, WU, shared_driveline
+import pytest
+
+from ecu.model import GB_TWIST, TWIST, WU, adapted_driveline, shared_driveline
 from ecu.params import load_params
 from ecu.position_observer import BacklashPositionObserver
 
@@ -124,3 +126,21 @@ def test_a_slip_the_speeds_have_shown_is_not_undone_by_them_reading_near_zero() 
     _slip_state(obs, -3.0, n_tot, measured=-2.5)  # the truck slips as well
     _slip_state(obs, -2.0, n_tot, measured=-0.5)
     assert not obs.locked
+
+
+def test_adopting_a_compliance_keeps_the_shaft_torque_and_scales_the_twist() -> None:
+    """In contact under load, switching to a model 10 % more compliant must not step the
+    torque the observer believes the shafts carry: the twist grows by the same 10 %."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    obs.initialise(10.0, 10.0, 10.0, 1, 0.0065, 0.02)
+    torque, twist = obs.shaft_torque_nm, obs.twist_rad
+    var = float(obs.ekf.kf.P[TWIST, TWIST])
+    obs.adopt_compliance(1.1, adapted_driveline(p.driveline, p.period_s, 1.1))
+    assert obs.compliance_scale == 1.1
+    assert obs.twist_rad == pytest.approx(1.1 * twist, rel=1e-12)
+    assert obs.shaft_torque_nm == pytest.approx(torque, rel=1e-12)
+    assert float(obs.ekf.kf.P[TWIST, TWIST]) == pytest.approx(1.21 * var, rel=1e-12)
+    # and back: relative to the scale in use, not to nominal
+    obs.adopt_compliance(1.0, shared_driveline(p.driveline, p.period_s))
+    assert obs.twist_rad == pytest.approx(twist, rel=1e-12)

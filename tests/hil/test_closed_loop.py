@@ -13,13 +13,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ecu.params import load_params
+from ecu.params import EcuParams, load_params
 from ecu.signals import EcuInputs
 from hil.closed_loop import (
     ClosedLoopRun,
     acceptance_cases,
     calibrate_baseline,
+    learned_compliance_scale,
     run_closed_loop,
+    with_stored_compliance,
 )
 from hil.metrics import (
     ManoeuvreMetrics,
@@ -212,6 +214,46 @@ def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
     rms, delay = observer_errors(run)
     limit = 0.10 if what == "inertia" else 0.30  # stiffness: measured up to ~22 % (docs/ecu.md)
     assert rms <= limit
+    assert delay <= 1.0
+
+
+def _stiffness_mismatch(scale: float) -> EcuParams:
+    base = load_params()
+    d = base.driveline
+    d = replace(
+        d,
+        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * scale,
+        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * scale,
+    )
+    return replace(base, driveline=d)
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.1])
+def test_size_observer_learns_the_shaft_compliance(scale: float) -> None:
+    """ECU shafts ``scale`` x the truck's stiffness: the true twist is ``scale`` x the
+    model's, which the size observer's λ learns from the odometry at high twist
+    (measured: 0.903 and 1.109 after load_reversals; 1.005 on the nominal truck)."""
+    lam = learned_compliance_scale(_stiffness_mismatch(scale))
+    assert abs(lam / scale - 1.0) <= 0.02
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.1])
+def test_stored_compliance_takes_the_stiffness_error_out_of_the_tip_out(scale: float) -> None:
+    """Gear 10 tip-out, 40 t, ECU shafts 10 % off: with the model's twist split wrong at
+    the opening the position is 19 % of the gap off (cold start, nothing learned yet);
+    started from the compliance it learned on an earlier drive, the position observer
+    runs on the corrected stiffness (measured 0.4 % and 1.5 %, nominal 0.4 %)."""
+    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    params = _stiffness_mismatch(scale)
+    cold, _ = observer_errors(
+        run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    )
+    stored = with_stored_compliance(params, learned_compliance_scale(params))
+    rms, delay = observer_errors(
+        run_closed_loop(case.scenario, "observer", params=stored, truck=case.truck)
+    )
+    assert cold >= 0.10  # what the stored value is there to fix
+    assert rms <= 0.05
     assert delay <= 1.0
 
 
