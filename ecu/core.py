@@ -196,6 +196,17 @@ class Ecu:
             compliance_scale=self.size.compliance[0] if running else math.nan,
         )
 
+    def learned_compliance(self) -> tuple[float, float] | None:
+        """(λ, std) of the shaft compliance the size observer has learned, the adaptation
+        value to keep for the next drive; None unless it is known well enough to adopt
+        (std <= ``position_observer.adopt_compliance_std``) and better than at start."""
+        if not self.size.initialised or not self.size.healthy:
+            return None
+        lam, std = self.size.compliance
+        start_std = self.params.size_observer.stiffness_uncertainty_fraction
+        good = std <= self.params.position_observer.adopt_compliance_std and std < start_std
+        return (lam, std) if good and math.isfinite(lam) else None
+
     # ------------------------------------------------------------ internals
     def _gear_ratio(self) -> float:
         ratios = self.params.driveline.gear_ratios
@@ -318,7 +329,11 @@ class Ecu:
             self._odometry_rad,
             odo_var,
         )
-        if self.size.healthy and pos.mode != GAP and pos.gb_mode != GAP:
+        # adopted only in settled, loaded contact: where λ means something, and never in
+        # the middle of an unloading (an adoption there moved the gap's opening)
+        loaded = abs(pos.twist_rad) >= self.params.size_observer.compliance_min_twist_gaps * alpha
+        in_contact = pos.mode != GAP and pos.gb_mode != GAP
+        if self.size.healthy and in_contact and loaded and pos.settled():
             self._adapt_compliance(*self.size.compliance)
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:

@@ -17,7 +17,7 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Final, TypeVar
 
 from ecu.errors import ConfigError
 
@@ -360,3 +360,42 @@ def load_params(path: str | Path | None = None) -> EcuParams:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
     return params_from_dict(data, source)
+
+
+#: the adaptation values a truck's ECU keeps between drives (``ecu run --adaptation``)
+ADAPTATION_KEYS: Final = ("initial_compliance_scale", "stiffness_uncertainty_fraction")
+
+
+def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
+    """``params`` starting from the adaptation values stored in ``path``: a TOML file with
+    a ``[size_observer]`` table holding only :data:`ADAPTATION_KEYS` (what
+    :func:`adaptation_toml` writes). Errors name the file and the key."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    table = data.get("size_observer")
+    if set(data) != {"size_observer"} or not isinstance(table, dict):
+        raise ConfigError(f"{path}: an adaptation file holds one [size_observer] table")
+    unknown = sorted(set(table) - set(ADAPTATION_KEYS))
+    if unknown:
+        raise ConfigError(
+            f"{path}: size_observer: {unknown[0]!r} is not an adaptation value "
+            f"(known: {', '.join(ADAPTATION_KEYS)})"
+        )
+    sized = _build(SizeObserverParams, params.size_observer, table, f"{path}: size_observer")
+    return replace(params, size_observer=sized)
+
+
+def adaptation_toml(compliance_scale: float, std: float) -> str:
+    """The adaptation file for a learned shaft compliance λ (std ``std``)."""
+    return (
+        "# Learned by this truck's ECU (ecu run --adaptation); read at the next start.\n"
+        "[size_observer]\n"
+        f"initial_compliance_scale = {compliance_scale!r}\n"
+        f"stiffness_uncertainty_fraction = {std!r}\n"
+    )

@@ -68,6 +68,7 @@ _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked predict
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
+_SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
@@ -139,6 +140,12 @@ class BacklashPositionObserver:
         self.compliance_scale = 1.0
 
     # ------------------------------------------------------------------ api
+    def settled(self) -> bool:
+        """Shafts neither winding up nor unwinding: |ω̂1 - ω̂2| at most
+        ``_SETTLED_RATE_RAD_S`` (an unloading runs at ~1 rad/s at the wheel)."""
+        x = self.ekf.kf.x
+        return abs(float(x[W1] - x[W2])) <= _SETTLED_RATE_RAD_S
+
     def adopt_compliance(self, scale: float, model: ReducedDriveline) -> None:
         """Run on ``model``, the driveline with shafts ``scale`` times as compliant as
         nominal (:func:`ecu.model.adapted_driveline`). The twist state (and its

@@ -76,6 +76,12 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--mlock", action="store_true", help="lock all memory (mlockall) at start")
     p.add_argument("--log-every-s", type=float, default=10.0, help="status line period, s")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
+    p.add_argument(
+        "--adaptation",
+        type=Path,
+        help="adaptation values kept between drives (the learned shaft compliance): read "
+        "at start if the file exists, rewritten at a clean stop once learned",
+    )
     add_bus_arguments(p)
     p.set_defaults(func=run)
 
@@ -88,6 +94,7 @@ def build_shell(
     reference_torque_nm: float = DEFAULT_REFERENCE_TORQUE_NM,
     bench: bool = False,
     warm_up: bool = False,
+    adaptation: Path | None = None,
 ) -> EcuShell:
     """The shell around a fresh core; ``controller='oracle'`` only with ``bench=True``.
 
@@ -96,9 +103,11 @@ def build_shell(
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
-    from ecu.params import load_params
+    from ecu.params import load_adaptation, load_params
 
     params = load_params(ecu_config)
+    if adaptation is not None and adaptation.exists():
+        params = load_adaptation(params, adaptation)
     if period_s is not None:
         params = replace(params, period_s=period_s)
     feed: OracleFeed | None = None
@@ -120,6 +129,27 @@ def build_shell(
         reference_torque_nm=reference_torque_nm,
         oracle_feed=feed,
     )
+
+
+def store_adaptation(core: Any, path: Path) -> str:
+    """Write what ``core`` has learned to ``path`` (atomically: a stop mid-write leaves
+    the previous file); returns the log line. Nothing learned: the file is kept."""
+    from ecu.params import adaptation_toml
+
+    learned = core.learned_compliance()
+    if learned is None:
+        return f"compliance not learned this drive, {path} kept"
+    lam, std = learned
+    stored_std = max(std, STORED_COMPLIANCE_STD)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(adaptation_toml(lam, stored_std), encoding="utf-8")
+    os.replace(tmp, path)
+    return f"stored compliance {lam:.4f} (std {stored_std:.3f}) in {path}"
+
+
+#: a stored compliance is trusted to 1 % at best (the next drive re-learns it)
+STORED_COMPLIANCE_STD = 0.01
 
 
 #: BLAS thread pools turn the core's small matrix operations into thread hand-offs: on a
@@ -166,6 +196,7 @@ def _run(args: argparse.Namespace) -> int:
         reference_torque_nm=args.reference_torque_nm,
         bench=args.bench,
         warm_up=args.timing == "realtime",
+        adaptation=args.adaptation,
     )
     period = shell.period_s
     if args.timing == "lockstep" and abs(period - LOCKSTEP_TICK_S) > 1e-12:
@@ -183,6 +214,16 @@ def _run(args: argparse.Namespace) -> int:
         idle_exit_s=args.idle_exit_s,
     )
     log = sys.stderr
+    if args.adaptation is not None:
+        core: Any = shell.core  # the Ecu (EcuCore is only the step protocol)
+        so = core.params.size_observer
+        started_from = (
+            f"starting from stored compliance {so.initial_compliance_scale:.4f} (std "
+            f"{so.stiffness_uncertainty_fraction:.3f}) from {args.adaptation}"
+            if args.adaptation.exists()
+            else f"no {args.adaptation} yet: starting from the nominal shafts"
+        )
+        print(f"ecu: adaptation: {started_from}", file=log, flush=True)
     if args.mlock:
         print(f"ecu: {lock_memory()}", file=log, flush=True)
     if args.rt_priority:
@@ -223,6 +264,8 @@ def _run(args: argparse.Namespace) -> int:
         }
     notifier.close()
     print(f"ecu: stopped ({summary['stopped_by']}) after {timing.cycles} cycles", file=log)
+    if args.adaptation is not None:
+        print(f"ecu: adaptation: {store_adaptation(shell.core, args.adaptation)}", file=log)
     print_summary(summary)
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)

@@ -150,15 +150,21 @@ class BacklashSizeObserver:
         p0[W2, W2] = sn.wheel_speed_noise_rad_s**2 * 4.0
         p0[LOAD, LOAD] = 3000.0**2
         var_s = (0.3 * abs(twist0_rad) + 0.005) ** 2
+        var_l = self.p.stiffness_uncertainty_fraction**2
         size_var = (2.0 * self.p.initial_size_std_fraction * a) ** 2
+        # o_side = -λ s with s and λ independent: linearised, δo = -λ δs - s δλ. (With
+        # the λ term left out, o + λ s would start known exactly and the first steady
+        # cycles would "learn" λ = its start value from no information at all.)
+        var_o = lam * lam * var_s + twist0_rad * twist0_rad * var_l
         p0[TWIST, TWIST] = var_s
-        p0[own, own] = var_s
-        p0[other, other] = var_s + size_var
-        p0[own, other] = p0[other, own] = var_s
-        p0[own, TWIST] = p0[TWIST, own] = -var_s
-        p0[other, TWIST] = p0[TWIST, other] = -var_s
+        p0[LAMBDA, LAMBDA] = var_l
+        p0[own, own] = var_o
+        p0[other, other] = var_o + size_var
+        p0[own, other] = p0[other, own] = var_o
+        for o in (own, other):
+            p0[o, TWIST] = p0[TWIST, o] = -lam * var_s
+            p0[o, LAMBDA] = p0[LAMBDA, o] = -twist0_rad * var_l
         p0[ANGLE, ANGLE] = 1e-12  # unused state (odometry is a measurement here)
-        p0[LAMBDA, LAMBDA] = self.p.stiffness_uncertainty_fraction**2
         p0 += np.eye(N_SIZE) * 1e-14
         self.ekf.initialise(x0, p0)
         self.mode = side

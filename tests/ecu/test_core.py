@@ -14,7 +14,7 @@ from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import load_params
 from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
-from hil.closed_loop import ecu_inputs_from, with_stored_compliance
+from hil.closed_loop import acceptance_cases, ecu_inputs_from, with_stored_compliance
 from plant_sim.scenario import load_scenario
 
 PARAMS = load_params()
@@ -293,3 +293,25 @@ def test_a_stored_compliance_out_of_range_is_a_one_line_config_error() -> None:
 
     with pytest.raises(ConfigError, match=r"size_observer\.initial_compliance_scale"):
         params_from_dict({"size_observer": {"initial_compliance_scale": 3.0}})
+
+
+def test_steady_driving_teaches_nothing_about_the_compliance() -> None:
+    """One second of steady drive at 1200 Nm (twist ~6 half-gaps): the odometry sees one
+    twist only, so λ must stay as uncertain as it started and nothing is offered for
+    storing. (Until the size observer's start covariance carried λ's share of the offset,
+    λ's std fell from 0.2 to 0.01 here within a cycle, which would have stored a value
+    learned from nothing and frozen the next drive's learning.)"""
+    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    sc = replace(case.scenario, duration_s=1.0)
+    ecu = Ecu(PARAMS)
+    plant = sc.build_plant(case.truck)
+    req = MAX_NM
+    for k in range(round(sc.duration_s / plant.dt_s)):
+        if k % 10 == 0:
+            req = ecu.step(
+                ecu_inputs_from(plant, plant.truck.vehicle.mass_kg), k // 10
+            ).clutch_request_nm
+        sc.apply(plant)
+        plant.step(req)
+    assert ecu.size.compliance[1] > 0.15
+    assert ecu.learned_compliance() is None

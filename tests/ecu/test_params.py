@@ -8,7 +8,13 @@ from pathlib import Path
 import pytest
 
 from ecu.errors import ConfigError
-from ecu.params import EcuParams, load_params, params_from_dict
+from ecu.params import (
+    EcuParams,
+    adaptation_toml,
+    load_adaptation,
+    load_params,
+    params_from_dict,
+)
 
 
 def test_bundled_calibration_is_the_documented_default() -> None:
@@ -61,3 +67,33 @@ def test_unreadable_and_invalid_toml(tmp_path: Path) -> None:
     bad.write_text("[ecu\n")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_params(bad)
+
+
+def test_adaptation_file_round_trips_and_starts_the_ecu_from_it(tmp_path: Path) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text(adaptation_toml(1.1093, 0.01))
+    p = load_adaptation(load_params(), path)
+    assert p.size_observer.initial_compliance_scale == 1.1093
+    assert p.size_observer.stiffness_uncertainty_fraction == 0.01
+    assert p.driveline == load_params().driveline  # nothing else taken from it
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[size_observer]\ninitial_compliance_scale = 7.0\n", "initial_compliance_scale"),
+        ("[size_observer]\nwait_time_s = 0.2\n", "'wait_time_s' is not an adaptation value"),
+        ("[driveline]\nfinal_drive_ratio = 3.0\n", "one [size_observer] table"),
+        ("[size_observer\n", "not valid TOML"),
+        ("[size_observer]\ninitial_compliance_scale = 'soft'\n", "initial_compliance_scale"),
+    ],
+)
+def test_a_broken_adaptation_file_is_a_one_line_error(
+    tmp_path: Path, text: str, needle: str
+) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_adaptation(load_params(), path)
+    assert needle in str(err.value) and str(path) in str(err.value)
+    assert "\n" not in str(err.value)

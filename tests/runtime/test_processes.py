@@ -248,3 +248,27 @@ def test_flood_of_unrelated_frames_stays_within_the_timing_budget(tmp_path: Path
     _assert_keeps_its_deadlines(s)
     ps = _summary(plant)
     assert ps["controlled_cycles"] > 200
+
+
+def test_the_learned_compliance_is_kept_from_one_drive_to_the_next(tmp_path: Path):
+    """`ecu run --adaptation`: the first drive (a tip-in, loaded contact after it) learns
+    the shafts' compliance and stores it at its clean stop; the next drive starts from it."""
+    store = tmp_path / "state" / "adaptation.toml"
+    for i in range(2):
+        cfg = RehearsalConfig(
+            out=tmp_path / f"drive{i}",
+            duration_s=3.0,
+            plots=False,
+            ecu_extra=("--adaptation", str(store)),
+        )
+        rehearse(cfg, say=lambda _s: None)
+        log = (cfg.out / "ecu.log").read_text()
+        if i == 0:
+            assert "no " in log and "starting from the nominal shafts" in log
+        else:
+            assert "starting from stored compliance" in log
+        assert "ecu: adaptation: stored compliance" in log, log[-500:]
+    text = store.read_text()
+    lam = float(text.split("initial_compliance_scale = ")[1].split()[0])
+    assert abs(lam - 1.0) <= 0.03  # the nominal truck's shafts
+    assert "stiffness_uncertainty_fraction = 0.01" in text

@@ -218,3 +218,34 @@ def test_sim_tick_parse():
 def test_decoder_is_the_dbc_one():
     shell = build_shell(None, "baseline")
     assert isinstance(shell.decoder, InputDecoder)
+
+
+class _Learned:
+    def __init__(self, learned: tuple[float, float] | None) -> None:
+        self._learned = learned
+
+    def learned_compliance(self) -> tuple[float, float] | None:
+        return self._learned
+
+
+def test_adaptation_is_stored_at_stop_and_read_at_the_next_start(tmp_path) -> None:
+    from ecu.run_command import store_adaptation
+
+    path = tmp_path / "var" / "adaptation.toml"
+    line = store_adaptation(_Learned(None), path)
+    assert "not learned" in line and not path.exists()
+    line = store_adaptation(_Learned((1.1093, 0.003)), path)
+    assert "1.1093" in line and "0.010" in line  # a stored value is trusted to 1 % at best
+    assert not path.with_name(path.name + ".tmp").exists()  # written by rename
+    shell = build_shell(None, "observer", adaptation=path)
+    so = shell.core.params.size_observer
+    assert so.initial_compliance_scale == 1.1093
+    assert so.stiffness_uncertainty_fraction == 0.01
+    # nothing learned on the next drive: the file from the drive before is kept
+    store_adaptation(_Learned(None), path)
+    assert "1.1093" in path.read_text()
+
+
+def test_a_missing_adaptation_file_is_a_first_drive(tmp_path) -> None:
+    shell = build_shell(None, "observer", adaptation=tmp_path / "none.toml")
+    assert shell.core.params.size_observer.initial_compliance_scale == 1.0
