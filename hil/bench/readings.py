@@ -199,7 +199,16 @@ def position_rms(suite: Sequence[RunResult]) -> str:
     for r in runs:
         if r.case.manoeuvre.kind in by_dir:
             by_dir[r.case.manoeuvre.kind].append(r.manoeuvres[0]["position_rms_fraction"])
-    size_err = _med([r.size_errors[0] for r in runs if r.size_errors])
+    # the half-gap the position observer used in the commanded crossings (nominal until
+    # the size observer is valid), not the size estimate after the contact
+    size_err = _med(
+        [
+            c.half_gap_in_use_error
+            for r in runs
+            for c in r.crossings
+            if c.commanded and math.isfinite(c.half_gap_in_use_error)
+        ]
+    )
     worst = sorted(
         (
             (r.manoeuvres[0]["position_rms_fraction"], r.case.situation)
@@ -217,13 +226,13 @@ def position_rms(suite: Sequence[RunResult]) -> str:
     if size_err > 0.10:
         return text + (
             f" The position observer pins contact at ±α̂, so a size error is a position error: "
-            f"after the first contact α̂ is off by {100 * size_err:.0f} % (median over these "
-            "runs); the position cannot meet 10 % while α̂ is that far off."
+            f"in these crossings the α̂ in use is off by {100 * size_err:.0f} % (median); the "
+            "position cannot meet 10 % while α̂ is that far off."
         )
     return text + (
-        f" The size is not the cause (α̂ within {100 * size_err:.0f} % after the first contact, "
-        "median): the error builds up inside the crossing itself, worst on tip-outs (see the "
-        "tip-out trace below)."
+        f" The size is not the cause (the α̂ in use within {100 * size_err:.0f} % of the truth "
+        "in these crossings, median): the error builds up inside the crossing itself, worst "
+        "on tip-outs (see the tip-out trace below)."
     )
 
 

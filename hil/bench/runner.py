@@ -54,6 +54,9 @@ class CrossingRecord:
     commanded: bool  # the first crossing after a demand sign change, towards the new sign
     locked_fraction: float  # share of the time in the gap with the clutch stuck (no slip)
     capacity_at_entry_nm: float  # clutch capacity when the gap opened
+    #: |α̂ in use - α| / α, mean over the ECU cycles of the crossing (nan: none there):
+    #: the half-gap the position observer pinned its contacts at, not the size estimate
+    half_gap_in_use_error: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,15 @@ def _crossings(run: ClosedLoopRun, case: Case) -> list[CrossingRecord]:
             "grade_percent": case.manoeuvre.grade_percent,
             "half_gap_pinion_rad": float(half[k0]),
         }
+        e = run.ecu
+        inside = (e["ecu_t_s"] >= c.start_s) & (e["ecu_t_s"] <= c.contact_s)
+        in_use = (
+            float(
+                np.mean(np.abs(e["ecu_half_gap_rad"][inside] / e["true_half_gap_rad"][inside] - 1))
+            )
+            if inside.any()
+            else math.nan
+        )
         full = two_inertia_bound(run.truck, gear, direction=c.direction, **kw)
         used = two_inertia_bound(
             run.truck, gear, direction=c.direction, clutch_torque_nm=max(peak, 1.0), **kw
@@ -185,6 +197,7 @@ def _crossings(run: ClosedLoopRun, case: Case) -> list[CrossingRecord]:
                 commanded=commanded,
                 locked_fraction=locked,
                 capacity_at_entry_nm=capacity,
+                half_gap_in_use_error=in_use,
             )
         )
     return out

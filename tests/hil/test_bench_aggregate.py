@@ -95,3 +95,21 @@ def test_format_of_special_values(value: float, text: str) -> None:
     from hil.bench.aggregate import fmt
 
     assert fmt(value) == text
+
+
+def test_position_reading_blames_the_half_gap_in_use_not_the_later_size_estimate() -> None:
+    """The size estimate after the first contact (here 20 % off) is not what the position
+    observer used in the crossing before it (nominal until the size is valid, here 2 %)."""
+    from hil.bench.readings import position_rms
+    from hil.bench.runner import CrossingRecord
+    from hil.bench.targets import OBSERVER_GROUPS
+
+    def run(in_use: float) -> RunResult:
+        full = {m.key: math.nan for m in METRICS}
+        full["position_rms_fraction"] = 0.12
+        case = Case(OBSERVER_GROUPS[0], "s", Manoeuvre("tip_in"), "observer")
+        crossing = CrossingRecord(1, 0.05, 2.0, 0.5, 100.0, 0.03, 0.04, True, 0.5, 300.0, in_use)
+        return RunResult(case, (full,), (crossing,), (0.20,), math.nan, math.nan, 0.0)
+
+    assert "The size is not the cause" in position_rms([run(0.02)])
+    assert "α̂ in use is off by 30 %" in position_rms([run(0.30)])
