@@ -151,7 +151,7 @@ class PositionObserverParams:
     # stiffness once its std is below adopt_compliance_std (0: never) and it differs from
     # the adopted scale by adopt_compliance_step or more (in 1 % steps, in settled contact)
     adopt_compliance_std: float = 0.02
-    adopt_compliance_step: float = 0.02
+    adopt_compliance_step: float = 0.03
 
     def __post_init__(self) -> None:
         _check_all(self, "position_observer", ("adopt_compliance_std",))
