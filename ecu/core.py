@@ -40,7 +40,7 @@ _OBSERVER_SIGNALS = (
     "gear",
 )
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
-_COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
+COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
 
 
 class ClutchActuatorModel:
@@ -376,7 +376,7 @@ class Ecu:
         pp = self.params.position_observer
         if not std <= pp.adopt_compliance_std or not math.isfinite(scale):
             return
-        target = min(_COMPLIANCE_RANGE[1], max(_COMPLIANCE_RANGE[0], round(scale, 2)))
+        target = min(COMPLIANCE_RANGE[1], max(COMPLIANCE_RANGE[0], round(scale, 2)))
         if abs(target - self.position.compliance_scale) < pp.adopt_compliance_step - 1e-9:
             return
         model = adapted_driveline(self.params.driveline, self.params.period_s, target)

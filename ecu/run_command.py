@@ -107,7 +107,18 @@ def build_shell(
 
     params = load_params(ecu_config)
     if adaptation is not None and adaptation.exists():
-        params = load_adaptation(params, adaptation)
+        try:
+            params = load_adaptation(params, adaptation)
+        except ConfigError as err:
+            # runtime state, not calibration: a broken store must not keep the truck's ECU
+            # from starting; it is kept aside for inspection and the shafts are relearned
+            bad = adaptation.with_name(adaptation.name + ".bad")
+            os.replace(adaptation, bad)
+            print(
+                f"ecu: adaptation: {err}; moved to {bad.name}, starting from the nominal shafts",
+                file=sys.stderr,
+                flush=True,
+            )
     if period_s is not None:
         params = replace(params, period_s=period_s)
     feed: OracleFeed | None = None
@@ -140,6 +151,11 @@ def store_adaptation(core: Any, path: Path) -> str:
     if learned is None:
         return f"compliance not learned this drive, {path} kept"
     lam, std = learned
+    from ecu.core import COMPLIANCE_RANGE
+
+    low, high = COMPLIANCE_RANGE  # only what the ECU would adopt is stored
+    if not low <= lam <= high:
+        return f"learned compliance {lam:.4f} outside [{low}, {high}]: not stored, {path} kept"
     stored_std = max(std, STORED_COMPLIANCE_STD)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

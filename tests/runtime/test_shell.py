@@ -249,3 +249,21 @@ def test_adaptation_is_stored_at_stop_and_read_at_the_next_start(tmp_path) -> No
 def test_a_missing_adaptation_file_is_a_first_drive(tmp_path) -> None:
     shell = build_shell(None, "observer", adaptation=tmp_path / "none.toml")
     assert shell.core.params.size_observer.initial_compliance_scale == 1.0
+
+
+def test_a_broken_adaptation_store_does_not_stop_the_ecu(tmp_path, capsys) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text("[size_observer]\ninitial_compliance_scale = 9.0\n")
+    shell = build_shell(None, "observer", adaptation=path)
+    assert shell.core.params.size_observer.initial_compliance_scale == 1.0
+    err = capsys.readouterr().err
+    assert "initial_compliance_scale" in err and "adaptation.toml.bad" in err
+    assert not path.exists() and (tmp_path / "adaptation.toml.bad").exists()  # kept aside
+
+
+def test_a_learned_compliance_the_ecu_would_not_adopt_is_not_stored(tmp_path) -> None:
+    from ecu.run_command import store_adaptation
+
+    path = tmp_path / "adaptation.toml"
+    line = store_adaptation(_Learned((1.8, 0.005)), path)
+    assert "outside" in line and not path.exists()
