@@ -113,6 +113,10 @@ class Ecu:
         self._nominal_half_gap_wheel = d.fd_half_gap_rad / d.final_drive_ratio
         self._sn = params.sensors
         self._rate_step = params.supervisor.rate_limit_nm_per_s * params.period_s
+        # compliance adoption (_adapt_compliance): a λ̂ nearer than this to the adopted scale
+        # cannot round to a step (1 % rounding moves it by at most half a percent)
+        self._adopt_near = params.position_observer.adopt_compliance_step - 0.005
+        self._adopt_twist_gaps = params.size_observer.compliance_min_twist_gaps
         self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
 
     # ------------------------------------------------------------------ api
@@ -193,7 +197,7 @@ class Ecu:
             position_valid=pos_ok,
             size_valid=running and self.size.valid,
             faults=faults,
-            compliance_scale=self.size.compliance[0] if running else math.nan,
+            compliance_scale=self.size.compliance_scale if running else math.nan,
         )
 
     def learned_compliance(self) -> tuple[float, float] | None:
@@ -330,10 +334,16 @@ class Ecu:
             odo_var,
         )
         # adopted only in settled, loaded contact: where λ means something, and never in
-        # the middle of an unloading (an adoption there moved the gap's opening)
-        loaded = abs(pos.twist_rad) >= self.params.size_observer.compliance_min_twist_gaps * alpha
-        in_contact = pos.mode != GAP and pos.gb_mode != GAP
-        if self.size.healthy and in_contact and loaded and pos.settled():
+        # the middle of an unloading (an adoption there moved the gap's opening); the
+        # cheap test first, most cycles stop at it
+        if (
+            abs(self.size.compliance_scale - pos.compliance_scale) >= self._adopt_near
+            and pos.mode != GAP
+            and pos.gb_mode != GAP
+            and self.size.healthy
+            and abs(pos.twist_rad) >= self._adopt_twist_gaps * alpha
+            and pos.settled()
+        ):
             self._adapt_compliance(*self.size.compliance)
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:

@@ -237,6 +237,11 @@ class BacklashSizeObserver:
         return max(0.5 * float(x[O_POS] - x[O_NEG]), 0.1 * self._nominal_alpha_wheel)
 
     @property
+    def compliance_scale(self) -> float:
+        """λ alone (cheap: read every cycle)."""
+        return float(self.ekf.kf.x[LAMBDA])
+
+    @property
     def compliance(self) -> tuple[float, float]:
         """(λ, std of λ): the shafts' compliance against the nominal model (true twist /
         model twist; 1.1 = 10 % softer than nominal)."""
