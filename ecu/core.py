@@ -117,6 +117,8 @@ class Ecu:
         # cannot round to a step (1 % rounding moves it by at most half a percent)
         self._adopt_near = params.position_observer.adopt_compliance_step - 0.005
         self._adopt_twist_gaps = params.size_observer.compliance_min_twist_gaps
+        self._gear_value = math.nan  # _gear_ratio's memo (nan: nothing asked yet)
+        self._gear_ratio_memo = 1.0
         self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
 
     # ------------------------------------------------------------------ api
@@ -132,7 +134,7 @@ class Ecu:
         faults |= mon.update(inputs, elapsed)
         baseline_ok = mon.valid("demand_torque_nm")
         wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
-        observer_inputs_ok = wheel_ok and all(mon.valid(n) for n in _OBSERVER_SIGNALS)
+        observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS)
 
         capacity_nm = self.actuator.step(self._request_nm)
         resets_before = self.position.ekf.resets + self.size.ekf.resets
@@ -213,9 +215,13 @@ class Ecu:
 
     # ------------------------------------------------------------ internals
     def _gear_ratio(self) -> float:
-        ratios = self.params.driveline.gear_ratios
-        g = round(self.monitor.values["gear"])
-        return ratios[min(len(ratios), max(1, g)) - 1]
+        value = self.monitor.values["gear"]
+        if value != self._gear_value:  # memo: asked three times a cycle, changes rarely
+            ratios = self.params.driveline.gear_ratios
+            g = round(value)
+            self._gear_value = value
+            self._gear_ratio_memo = ratios[min(len(ratios), max(1, g)) - 1]
+        return self._gear_ratio_memo
 
     def _mass_kg(self) -> float:
         if self.monitor.valid("vehicle_mass_kg"):

@@ -87,6 +87,7 @@ class InputMonitor:
 
     def __init__(self, params: SupervisorParams, gear_count: int) -> None:
         self.params = params
+        self._hold = params.hold_cycles  # read on every valid() call: ~17 a cycle
         self._ranges: dict[str, tuple[float, float]] = {}
         v, t = params.max_speed_rad_s, params.max_torque_nm
         for name in SIGNALS:
@@ -103,7 +104,7 @@ class InputMonitor:
     def update(self, inputs: EcuInputs, elapsed_cycles: int) -> Fault:
         """Take one cycle's inputs; ``elapsed_cycles`` since the previous update (>= 1)."""
         faults = Fault.NONE
-        hold = self.params.hold_cycles
+        hold = self._hold
         for name in SIGNALS:
             raw = getattr(inputs, name)
             if raw is None:
@@ -133,4 +134,13 @@ class InputMonitor:
 
     def valid(self, name: str) -> bool:
         """Signal usable (fresh or held within the hold time)."""
-        return self.age[name] <= self.params.hold_cycles
+        return self.age[name] <= self._hold
+
+    def all_valid(self, names: tuple[str, ...]) -> bool:
+        """Every one of ``names`` usable (a plain loop: all() over a generator costs a
+        microsecond more, and this runs every cycle)."""
+        age, hold = self.age, self._hold
+        for name in names:  # noqa: SIM110
+            if age[name] > hold:
+                return False
+        return True
