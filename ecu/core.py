@@ -119,6 +119,14 @@ class Ecu:
         self._adopt_twist_gaps = params.size_observer.compliance_min_twist_gaps
         self._gear_value = math.nan  # _gear_ratio's memo (nan: nothing asked yet)
         self._gear_ratio_memo = 1.0
+        # a stored compliance is adopted at the first step: build its model's matrices now,
+        # not inside that step (shared across ECUs, so a restart finds them built)
+        sp = params.size_observer
+        stored = self._compliance_target(
+            sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction, 1.0
+        )
+        if stored is not None:
+            adapted_driveline(d, params.period_s, stored).prewarm(d.gear_ratios, d.vehicle_mass_kg)
         self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
 
     # ------------------------------------------------------------------ api
@@ -384,16 +392,25 @@ class Ecu:
             side, pos = (1 if engine >= 0 else -1), 0.0
         return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share)
 
+    def _compliance_target(self, scale: float, std: float, adopted: float) -> float | None:
+        """The scale to adopt for a λ known to ``std`` (1 % steps, within
+        COMPLIANCE_RANGE), or None: not known to ``adopt_compliance_std``, or within
+        ``adopt_compliance_step`` of the ``adopted`` one."""
+        pp = self.params.position_observer
+        if not std <= pp.adopt_compliance_std or not math.isfinite(scale):
+            return None
+        target = min(COMPLIANCE_RANGE[1], max(COMPLIANCE_RANGE[0], round(scale, 2)))
+        if abs(target - adopted) < pp.adopt_compliance_step - 1e-9:
+            return None
+        return target
+
     def _adapt_compliance(self, scale: float, std: float) -> None:
         """Run the position observer on the learned shaft compliance λ (size observer, or a
         stored value at start) once it is known to ``adopt_compliance_std`` and differs
         from the adopted one by ``adopt_compliance_step``, in 1 % steps. Called in contact
         only: the twist is rescaled, and a gap's position must not see a model change."""
-        pp = self.params.position_observer
-        if not std <= pp.adopt_compliance_std or not math.isfinite(scale):
-            return
-        target = min(COMPLIANCE_RANGE[1], max(COMPLIANCE_RANGE[0], round(scale, 2)))
-        if abs(target - self.position.compliance_scale) < pp.adopt_compliance_step - 1e-9:
+        target = self._compliance_target(scale, std, self.position.compliance_scale)
+        if target is None:
             return
         model = adapted_driveline(self.params.driveline, self.params.period_s, target)
         self.position.adopt_compliance(target, model)

@@ -315,3 +315,17 @@ def test_steady_driving_teaches_nothing_about_the_compliance() -> None:
         plant.step(req)
     assert ecu.size.compliance[1] > 0.15
     assert ecu.learned_compliance() is None
+
+
+def test_a_stored_compliance_has_its_matrices_built_before_the_first_step() -> None:
+    """Adopting at the first step must not build matrices inside it (~50 us each)."""
+    from ecu.model import adapted_driveline
+
+    params = with_stored_compliance(PARAMS, 1.13, 0.01)
+    Ecu(params)
+    d = params.driveline
+    model = adapted_driveline(d, params.period_s, 1.13)
+    built = len(model._full_cache)
+    assert built > 0
+    model.full_matrices(d.gear_ratios[3], True, False, False, d.vehicle_mass_kg)
+    assert len(model._full_cache) == built  # already there
