@@ -68,6 +68,7 @@ _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked predict
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
+_IMPACT_WINDUP_FRACTION: Final = 0.5  # of the overtravel past α̂ at a contact: twist (0..1)
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 
 
@@ -633,9 +634,15 @@ class BacklashPositionObserver:
                 a_pos = _OVERTRAVEL_LIMIT * alpha
             elif self._overtravel == CONTACT_NEG:
                 a_neg = _OVERTRAVEL_LIMIT * alpha
+            # the travel the gap model made past the flank in this cycle happened after
+            # the teeth met: the shaft wound up by at most that much (its relative speed
+            # falls as it winds); half of it is credited to the twist, so the torque does
+            # not start a cycle late and the next opening is not placed a cycle early
             if x[ANGLE] >= a_pos:
+                x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] - a_pos)
                 self._enter_contact(CONTACT_POS, a_pos)
             elif x[ANGLE] <= -a_neg:
+                x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] + a_neg)
                 self._enter_contact(CONTACT_NEG, a_neg)
             return
         if self.mode * self.model.shaft_torque_nm(x) < -self.p.open_torque_nm:

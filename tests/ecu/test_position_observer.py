@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ecu.model import GB_TWIST, TWIST, WU, adapted_driveline, shared_driveline
+from ecu.model import ANGLE, GB_TWIST, TWIST, WU, adapted_driveline, shared_driveline
 from ecu.params import load_params
 from ecu.position_observer import BacklashPositionObserver
 
@@ -144,3 +144,19 @@ def test_adopting_a_compliance_keeps_the_shaft_torque_and_scales_the_twist() -> 
     # and back: relative to the scale in use, not to nominal
     obs.adopt_compliance(1.0, shared_driveline(p.driveline, p.period_s))
     assert obs.twist_rad == pytest.approx(twist, rel=1e-12)
+
+
+def test_half_the_overtravel_at_a_contact_winds_the_shaft() -> None:
+    """The gap model ran 0.2 α̂ past the flank in the cycle the teeth met: the contact is
+    pinned at α̂ and half of that travel is the shaft's wind-up since the impact."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    alpha = 0.0065
+    obs.initialise(10.0, 10.0, 10.0, 1, alpha)
+    obs.mode = 0  # in the final-drive gap
+    x = obs.ekf.kf.x
+    x[ANGLE], x[TWIST] = -1.2 * alpha, 0.0
+    obs._switch(alpha)
+    assert obs.mode == -1
+    assert x[ANGLE] == pytest.approx(-alpha)
+    assert x[TWIST] == pytest.approx(-0.1 * alpha)

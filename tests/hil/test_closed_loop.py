@@ -177,18 +177,27 @@ def test_position_observer_on_tip_ins(
     assert max(delays) <= 1.0
 
 
-@pytest.mark.xfail(
-    reason="measured: worst RMS ~10 % (gear 4 tip-out at 15 t: the driveline bounces in "
-    "and out of the gap for seconds), <= 6 % everywhere else, median ~2.6 %; contact delay "
-    "up to ~7 cycles in those gear 4 tip-out bounces",
-    strict=False,
-)
 def test_target_position_rms_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
+    """Measured: worst 6.2 % (gear 4 tip-out at 15 t, bouncing in and out of the gap for
+    seconds; 10.1 % before half the overtravel at a contact was credited to the twist)."""
     for label, m in matrix.items():
-        r, d = observer_errors(m["observer"][1])
-        assert r <= 0.10 and d <= 1.0, label
+        r, _ = observer_errors(m["observer"][1])
+        assert r <= 0.10, label
+
+
+@pytest.mark.xfail(
+    reason="measured: contact delay up to ~7 cycles in the gear 4 tip-out bounces (short "
+    "re-contacts inside the bouncing); <= 0.6 cycle everywhere else",
+    strict=False,
+)
+def test_target_contact_within_one_cycle_everywhere(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    for label, m in matrix.items():
+        _, d = observer_errors(m["observer"][1])
+        assert d <= 1.0, label
 
 
 @pytest.mark.parametrize("scale", [0.9, 1.1])
