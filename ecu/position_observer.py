@@ -519,6 +519,11 @@ class BacklashPositionObserver:
         side = 1 if x_alt[ANGLE] >= 0.0 else -1
         if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
             return
+        if side * (float(kf.x[ANGLE]) - float(x_alt[ANGLE])) <= 0.0:
+            # the prediction moves away from that side: it cannot have been touched in this
+            # cycle (right after an opening the test re-contacted the side just left, the
+            # torque test re-opened it, and the estimate sat at the old flank for a cycle)
+            return
         phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
         # the contact hypothesis: touched at α̂ (or, past α̂ in overtravel, about here)
         at = max(alpha, side * float(x_alt[ANGLE]))

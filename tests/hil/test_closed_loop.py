@@ -266,6 +266,27 @@ def test_stored_compliance_takes_the_stiffness_error_out_of_the_tip_out(scale: f
     assert delay <= 1.0
 
 
+def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
+    """Gear 7 tip-out, 40 t (the bench suite's case): three cycles in the gap, both gaps
+    open in the first. The contact-by-likelihood test used to try the drive flank just
+    left while the prediction moved away from it; it "touched" it, the torque test opened
+    it again, and the estimate sat at the old flank for a cycle, 0.43 of the gap off
+    (29 % RMS). Measured now: 9 %."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import full_suite
+
+    case = next(
+        c
+        for c in full_suite()
+        if c.group == "gears"
+        and c.controller == "observer"
+        and c.situation.startswith("tip_out g7")
+    )
+    rms, delay = observer_errors(simulate(case))
+    assert rms <= 0.15
+    assert delay <= 1.0
+
+
 def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     """ECU shafts 10 % softer than the truck's, gear 10 tip-out, 40 t. The model's torque
     lags the truck. Measured before the slip-direction check (0ee987f): the model's
