@@ -23,27 +23,15 @@ from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 
 import numpy as np
 
-from ecu.params import EcuParams, load_params
-from hil.closed_loop import run_closed_loop
+from ecu.params import load_params
+from hil.closed_loop import mismatched_ecu, run_closed_loop
 from hil.metrics import observer_errors, size_errors_after_reversals
 from plant_sim.scenario import load_scenario
 
 SETTLED_FROM_S = {"wear_step": 15.5 + 15.0, "load_reversals": 7.5}
-
-
-def _stiffness(factor: float) -> EcuParams:
-    base = load_params()
-    d = base.driveline
-    d = replace(
-        d,
-        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * factor,
-        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * factor,
-    )
-    return replace(base, driveline=d)
 
 
 def _seed_run(job: tuple[str, int]) -> tuple[str, int, float, float]:
@@ -56,7 +44,9 @@ def _seed_run(job: tuple[str, int]) -> tuple[str, int, float, float]:
 
 def _stiffness_run(job: tuple[str, float]) -> str:
     name, factor = job
-    run = run_closed_loop(load_scenario(name), "observer", params=_stiffness(factor))
+    run = run_closed_loop(
+        load_scenario(name), "observer", params=mismatched_ecu(load_params(), stiffness=factor)
+    )
     rms, delay = observer_errors(run)
     sizes = " ".join(f"{100 * x:.1f}" for x in size_errors_after_reversals(run))
     # (no such channel before the compliance was reported: the script runs on older commits)

@@ -38,7 +38,7 @@ import ecu.core as core
 from ecu.model import shared_driveline
 from ecu.params import EcuParams, load_params
 from ecu.position_observer import BacklashPositionObserver
-from hil.closed_loop import acceptance_cases, run_closed_loop
+from hil.closed_loop import acceptance_cases, mismatched_ecu, run_closed_loop
 from hil.metrics import observer_errors
 
 MEMBERS = (0.9, 1.0, 1.1)
@@ -49,15 +49,7 @@ SETTLED_CYCLES = 5  # --score settled: cycles of locked contact before a cycle i
 
 
 def scaled(params: EcuParams, factor: float) -> EcuParams:
-    d = params.driveline
-    return replace(
-        params,
-        driveline=replace(
-            d,
-            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * factor,
-            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * factor,
-        ),
-    )
+    return mismatched_ecu(params, stiffness=factor)
 
 
 class Bank:

@@ -160,6 +160,22 @@ def _record(row: FloatArray, o: EcuOutputs, truth: FloatArray, t_s: float) -> No
     row[14] = o.compliance_scale
 
 
+def mismatched_ecu(params: EcuParams, stiffness: float = 1.0, inertia: float = 1.0) -> EcuParams:
+    """``params`` with the ECU's shafts ``stiffness`` x and its gap-side inertias (engine,
+    gearbox input, output side) ``inertia`` x their nominal values: an ECU whose model is
+    off the truck it drives."""
+    d = params.driveline
+    d = replace(
+        d,
+        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * stiffness,
+        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * stiffness,
+        engine_inertia_kgm2=d.engine_inertia_kgm2 * inertia,
+        gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * inertia,
+        output_side_inertia_kgm2=d.output_side_inertia_kgm2 * inertia,
+    )
+    return replace(params, driveline=d)
+
+
 def learned_compliance_scale(params: EcuParams, truck: TruckParams | None = None) -> float:
     """The shaft compliance λ an ECU with ``params`` learns driving ``load_reversals``
     (10 load reversals in 16 s): the adaptation value it would store for its next drive."""

@@ -35,7 +35,6 @@ import argparse
 import json
 import math
 import time
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -43,6 +42,7 @@ import numpy as np
 from hil.closed_loop import (
     acceptance_cases,
     learned_compliance_scale,
+    mismatched_ecu,
     run_closed_loop,
     with_stored_compliance,
 )
@@ -101,35 +101,16 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     from ecu.params import load_params
 
     base = load_params()
-    d = base.driveline
     variants = {
-        "nominal": d,
-        "stiffness_+10%": replace(
-            d,
-            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 1.1,
-            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 1.1,
-        ),
-        "stiffness_-10%": replace(
-            d,
-            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 0.9,
-            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 0.9,
-        ),
-        "inertia_+10%": replace(
-            d,
-            engine_inertia_kgm2=d.engine_inertia_kgm2 * 1.1,
-            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * 1.1,
-            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * 1.1,
-        ),
-        "inertia_-10%": replace(
-            d,
-            engine_inertia_kgm2=d.engine_inertia_kgm2 * 0.9,
-            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * 0.9,
-            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * 0.9,
-        ),
+        "nominal": base,
+        "stiffness_+10%": mismatched_ecu(base, stiffness=1.1),
+        "stiffness_-10%": mismatched_ecu(base, stiffness=0.9),
+        "inertia_+10%": mismatched_ecu(base, inertia=1.1),
+        "inertia_-10%": mismatched_ecu(base, inertia=0.9),
     }
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
-    runs = {name: replace(base, driveline=nominal) for name, nominal in variants.items()}
+    runs = dict(variants)
     # an ECU that has driven the mismatched truck before starts from the compliance it
     # learned then (its stored adaptation value), measured here on load_reversals
     learned: dict[str, float] = {}

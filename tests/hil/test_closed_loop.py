@@ -20,6 +20,7 @@ from hil.closed_loop import (
     acceptance_cases,
     calibrate_baseline,
     learned_compliance_scale,
+    mismatched_ecu,
     run_closed_loop,
     with_stored_compliance,
 )
@@ -203,22 +204,7 @@ def test_target_contact_within_one_cycle_everywhere(
 @pytest.mark.parametrize("scale", [0.9, 1.1])
 @pytest.mark.parametrize("what", ["inertia", "stiffness"])
 def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
-    base = load_params()
-    d = base.driveline
-    if what == "inertia":
-        d = replace(
-            d,
-            engine_inertia_kgm2=d.engine_inertia_kgm2 * scale,
-            gearbox_input_inertia_kgm2=d.gearbox_input_inertia_kgm2 * scale,
-            output_side_inertia_kgm2=d.output_side_inertia_kgm2 * scale,
-        )
-    else:
-        d = replace(
-            d,
-            propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * scale,
-            driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * scale,
-        )
-    params = replace(base, driveline=d)
+    params = mismatched_ecu(load_params(), **{what: scale})
     run = run_closed_loop(load_scenario("tip_in_coast"), "observer", params=params)
     rms, delay = observer_errors(run)
     limit = 0.10 if what == "inertia" else 0.30  # stiffness: measured up to ~22 % (docs/ecu.md)
@@ -227,14 +213,7 @@ def test_position_observer_with_model_mismatch(what: str, scale: float) -> None:
 
 
 def _stiffness_mismatch(scale: float) -> EcuParams:
-    base = load_params()
-    d = base.driveline
-    d = replace(
-        d,
-        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * scale,
-        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * scale,
-    )
-    return replace(base, driveline=d)
+    return mismatched_ecu(load_params(), stiffness=scale)
 
 
 @pytest.mark.parametrize("scale", [0.9, 1.1])
@@ -298,15 +277,8 @@ def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     and one the speeds never show is undone: contact 1.3 cycles late, RMS 19 % (the
     twist split T(1/k - 1/k̂) at the opening, docs/observer-model.md)."""
     case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
-    base = load_params()
-    d = base.driveline
-    soft = replace(
-        d,
-        propshaft_stiffness_nm_per_rad=d.propshaft_stiffness_nm_per_rad * 0.9,
-        driveshaft_stiffness_nm_per_rad=d.driveshaft_stiffness_nm_per_rad * 0.9,
-    )
     run = run_closed_loop(
-        case.scenario, "observer", params=replace(base, driveline=soft), truck=case.truck
+        case.scenario, "observer", params=_stiffness_mismatch(0.9), truck=case.truck
     )
     rms, delay = observer_errors(run)
     assert delay <= 3.0
