@@ -68,6 +68,7 @@ _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked predict
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
+_SLIP_SEEN_CYCLES: Final = 3  # locked, measured slip beyond its noise this many cycles: slips
 _IMPACT_WINDUP_FRACTION: Final = 0.5  # of the overtravel past α̂ at a contact: twist (0..1)
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 
@@ -127,6 +128,7 @@ class BacklashPositionObserver:
         self._period_means = params.sensors.speeds_are_period_means
         self._prev_slip: float | None = None  # clutch slip last cycle while slipping, rad/s
         self._slip_side = 0  # +1 engine faster than the input side, -1 slower, 0 unknown
+        self._slip_seen = 0  # locked: cycles running the measured slip has been beyond its noise
         # the speeds have shown the slip of the break-away the model inferred from its torque
         self._slip_confirmed = True
         self._mean_cache: dict[
@@ -188,6 +190,7 @@ class BacklashPositionObserver:
         self.ekf.initialise(x0, p0)
         self.mode = self.gb_mode = self._gb_opened_from = side
         self.locked = True
+        self._slip_seen = 0
         self._initialised = True
 
     @property
@@ -468,6 +471,28 @@ class BacklashPositionObserver:
                 self.locked = False
                 self._slip_side = 1 if t_clutch > 0.0 else -1
                 self._slip_confirmed = False
+                self._slip_seen = 0
+                return
+            # the speeds say the clutch slips: engine against the output shaft far beyond
+            # their noise, the mesh closed. A slip that pushes the mesh further into its
+            # flank is the clutch's at once; one a gearbox gap opening the model has not seen
+            # yet would also give, only after a few cycles running. Without this a model that
+            # locked at a slip reversal (the input side thrown past the engine by a coast
+            # impact) with a torque share that hid the break-away stays locked, the engine
+            # measuring its input side, and explains the output shaft by chattering its
+            # gearbox gap
+            beyond = abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S)
+            self._slip_seen = self._slip_seen + 1 if beyond else 0
+            into_flank = measured * self.gb_mode > 0.0
+            if (
+                beyond
+                and self.gb_mode != GAP
+                and (into_flank or self._slip_seen >= _SLIP_SEEN_CYCLES)
+            ):
+                self.locked = False
+                self._slip_side = 1 if measured > 0.0 else -1
+                self._slip_confirmed = True
+                self._slip_seen = 0
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
@@ -493,6 +518,7 @@ class BacklashPositionObserver:
                 self.locked = True
                 self._prev_slip = None
                 self._slip_side = 0
+                self._slip_seen = 0
                 x[WU] = w_e / n_tot
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:

@@ -160,3 +160,61 @@ def test_half_the_overtravel_at_a_contact_winds_the_shaft() -> None:
     assert obs.mode == -1
     assert x[ANGLE] == pytest.approx(-alpha)
     assert x[TWIST] == pytest.approx(-0.1 * alpha)
+
+
+def _locked_in_gear_7(gb_side: int) -> tuple[BacklashPositionObserver, float]:
+    """Locked in gear 7, the gearbox mesh closed on ``gb_side``, a capacity well above what
+    the locked pair needs (no break-away by torque)."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    obs.initialise(10.0, 10.0, 10.0, gb_side, 0.0065)
+    assert obs.locked and obs.gb_mode == gb_side
+    return obs, N_TOT_GEAR_7
+
+
+def _locked_state(obs: BacklashPositionObserver, n_tot: float, measured: float) -> None:
+    obs._clutch_state(10.0 * n_tot, 350.0, 2500.0, n_tot, measured, EVIDENCE)
+
+
+@pytest.mark.parametrize("side", [1, -1])
+def test_a_locked_model_unlocks_when_the_speeds_show_a_slip_no_mesh_opening_explains(
+    side: int,
+) -> None:
+    """The model locked at a slip reversal while the truck's clutch went on slipping (the
+    input side rebounding off a coast impact past the engine, inertia +10 %): with the
+    engine as the input side's measurement it explained the output shaft by chattering its
+    gearbox gap every cycle (53 % RMS on the gear 4 tip-out). A measured slip far beyond
+    its noise that pushes the closed mesh further into its flank is a slipping clutch."""
+    obs, n_tot = _locked_in_gear_7(side)
+    _locked_state(obs, n_tot, 2.0 * side)  # beyond the noise, not beyond the 4 rad/s floor
+    assert obs.locked
+    _locked_state(obs, n_tot, 6.0 * side)
+    assert not obs.locked
+    assert obs._slip_side == side
+
+
+@pytest.mark.parametrize("side", [1, -1])
+def test_a_slip_a_gearbox_gap_opening_explains_needs_three_cycles_to_unlock(side: int) -> None:
+    """With the clutch locked, the output shaft leaving the flank the mesh closed on (a
+    gearbox gap opening the model has not seen yet) separates the engine and the output
+    shaft the same way for a cycle or two: only a slip that lasts is the clutch's."""
+    obs, n_tot = _locked_in_gear_7(side)
+    for _ in range(2):
+        _locked_state(obs, n_tot, -6.0 * side)
+        assert obs.locked
+    _locked_state(obs, n_tot, 0.0)  # the mesh closed again: the count starts over
+    for _ in range(2):
+        _locked_state(obs, n_tot, -6.0 * side)
+        assert obs.locked
+    _locked_state(obs, n_tot, -6.0 * side)
+    assert not obs.locked
+    assert obs._slip_side == -side
+
+
+def test_a_locked_model_with_its_gearbox_gap_open_is_not_unlocked_by_the_speeds() -> None:
+    """In the model's gearbox gap the output shaft does not measure the input side."""
+    obs, n_tot = _locked_in_gear_7(1)
+    obs.gb_mode = 0
+    for _ in range(4):
+        _locked_state(obs, n_tot, 6.0)
+    assert obs.locked

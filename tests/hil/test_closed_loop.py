@@ -266,6 +266,27 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     assert delay <= 1.0
 
 
+def test_tip_out_with_a_heavier_ecu_model_follows_the_slipping_clutch() -> None:
+    """ECU inertias 10 % above the truck's, gear 4 tip-out, 40 t. The coast impact throws
+    the gearbox input side past the engine: the truck's clutch slips the other way for
+    ~0.25 s. The model's slip crossed zero, its clutch locked, and a torque share lowered
+    by a gearbox gap it kept opening hid the break-away: it stayed locked, drifted 0.3 of
+    the gap into a false crossing to the drive side and missed the next coast contact
+    (53 % RMS). Measured slip that no gearbox opening explains now unlocks it: 19 %, the
+    rest mostly the heavier model's deeper excursion into the gap at 2.6 s."""
+    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g4 40t")
+    params = mismatched_ecu(load_params(), inertia=1.1)
+    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    rms, delay = observer_errors(run)
+    assert rms <= 0.25
+    assert delay <= 5.0
+    e = run.ecu
+    ringing = (e["ecu_t_s"] > 1.2) & (e["ecu_t_s"] < 1.75)  # loaded coast contact throughout
+    # no false crossing to the drive side (one cycle's false opening at 1.25 s remains)
+    assert np.all(e["ecu_contact_side"][ringing] != 1)
+    assert np.count_nonzero(e["ecu_contact_side"][ringing] == 0) <= 1
+
+
 def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     """ECU shafts 10 % softer than the truck's, gear 10 tip-out, 40 t. The model's torque
     lags the truck. Measured before the slip-direction check (0ee987f): the model's
