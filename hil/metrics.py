@@ -20,7 +20,9 @@ outputs. Definitions (units in the key names):
 * ``position_rms_fraction``: RMS position error during true crossings at ECU
   cycles, as a fraction of the whole gap (2α).
 * ``contact_delay_cycles``: per true contact after a gap of at least one ECU
-  period (shorter bounces cannot be seen at the ECU's sample rate), |ECU
+  period (shorter bounces cannot be seen at the ECU's sample rate) and at
+  least :data:`MIN_GAP_DEPTH_FRACTION` of the whole gap deep (a graze: the
+  teeth unload to zero and touch again without measurably parting), |ECU
   contact flag time - true contact time| / ECU period, worst over the run;
   within one cycle means <= 1.
 """
@@ -36,6 +38,13 @@ from hil.closed_loop import ClosedLoopRun, FloatArray
 from plant_sim.params import TruckParams
 
 GAP = 0
+#: a re-contact counts for the contact delay only after the teeth parted by at least this
+#: fraction of the whole gap (2α): 0.8 mrad at the pinion for the default 40 mrad gap, a
+#: mean relative speed of 0.08 rad/s over one 10 ms cycle. The grazes left out are a few
+#: thousandths of the gap deep (0.3 % in a 60 t gear 4 tip-out: 0.12 mrad in 23 ms, a
+#: relative speed under the output-shaft sensor's 0.013 rad/s resolution); the shallowest
+#: real excursions the observer misses are 7-10 % deep and still count
+MIN_GAP_DEPTH_FRACTION = 0.02
 
 
 def first_mode_period_s(truck: TruckParams, gear: int) -> float:
@@ -90,14 +99,19 @@ def demand_step_time_s(run: ClosedLoopRun) -> tuple[float, int]:
     return float(t[k]), int(np.sign(d[k]))
 
 
-def contacts(run: ClosedLoopRun, min_gap_s: float = 0.0) -> list[tuple[float, int, float]]:
+def contacts(
+    run: ClosedLoopRun, min_gap_s: float = 0.0, min_depth_fraction: float = 0.0
+) -> list[tuple[float, int, float]]:
     """True final-drive contacts: (time s, side, closing speed rad/s at the pinion).
 
-    ``min_gap_s``: only contacts that end a gap at least this long.
+    ``min_gap_s``: only contacts that end a gap at least this long;
+    ``min_depth_fraction``: ... in which the position got at least this fraction of the
+    whole gap (2α) away from the flank it left (a crossing to the other side: ~1).
     """
     tr = run.trace
     mode = tr["fd_mode"]
     pos = tr["fd_gap_position_rad"]
+    half = tr["fd_half_gap_rad"]
     t = tr["t_s"]
     dt = float(t[1] - t[0])
     opens = np.flatnonzero((mode[1:] == GAP) & (mode[:-1] != GAP)) + 1
@@ -106,6 +120,12 @@ def contacts(run: ClosedLoopRun, min_gap_s: float = 0.0) -> list[tuple[float, in
         before = opens[opens <= k]
         if min_gap_s > 0.0 and len(before) and (k - before[-1]) * dt < min_gap_s:
             continue
+        if min_depth_fraction > 0.0 and len(before):
+            k0 = int(before[-1])
+            left = float(mode[k0 - 1])
+            depth = float(np.max(np.abs(pos[k0:k] - left * half[k0:k]))) / (2.0 * half[k0])
+            if depth < min_depth_fraction:
+                continue
         speed = float(pos[k - 1] - pos[k - 2]) / dt if k >= 2 else math.nan
         out.append((float(t[k]), int(mode[k]), speed))
     return out
@@ -126,7 +146,9 @@ def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
     side = e["ecu_contact_side"]
     flags = np.flatnonzero((side[1:] != 0) & (side[:-1] == 0)) + 1
     worst = 0.0
-    for t_c, s, _ in contacts(run, min_gap_s=run.ecu_period_s):
+    for t_c, s, _ in contacts(
+        run, min_gap_s=run.ecu_period_s, min_depth_fraction=MIN_GAP_DEPTH_FRACTION
+    ):
         cands = [k for k in flags if side[k] == s and abs(t_e[k] - t_c) < 0.2]
         if not cands:
             return rms, math.inf
