@@ -17,6 +17,7 @@ from ecu.controllers import (
     Phase,
 )
 from ecu.evaluation import Evaluation
+from ecu.inertia import EngineInertiaEstimator
 from ecu.limits import clip, rate_limit
 from ecu.model import adapted_driveline, shared_driveline
 from ecu.params import EcuParams
@@ -41,6 +42,7 @@ _OBSERVER_SIGNALS = (
 )
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
 COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
+ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
 
 
 class ClutchActuatorModel:
@@ -77,6 +79,14 @@ class Ecu:
         self.model = shared_driveline(d, params.period_s)
         self.position = BacklashPositionObserver(params, self.model)
         self.size = BacklashSizeObserver(params, self.model)
+        self.inertia = EngineInertiaEstimator(
+            params.engine_inertia,
+            d.engine_inertia_kgm2,
+            d.engine_viscous_loss_nms_per_rad,
+            params.sensors.engine_speed_noise_rad_s,
+            params.period_s,
+        )
+        self._inertia_scale = 1.0  # engine inertia scale adopted into the position observer
         self.monitor = InputMonitor(params.supervisor, len(d.gear_ratios))
         self.actuator = ClutchActuatorModel(params)
         oracle = self.evaluation.oracle is not None
@@ -121,12 +131,16 @@ class Ecu:
         self._gear_ratio_memo = 1.0
         # a stored compliance is adopted at the first step: build its model's matrices now,
         # not inside that step (shared across ECUs, so a restart finds them built)
-        sp = params.size_observer
+        sp, ip = params.size_observer, params.engine_inertia
         stored = self._compliance_target(
             sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction, 1.0
         )
-        if stored is not None:
-            adapted_driveline(d, params.period_s, stored).prewarm(d.gear_ratios, d.vehicle_mass_kg)
+        stored_j = self._inertia_target(ip.initial_scale, ip.initial_std_fraction, 1.0)
+        self._adopt_inertia_near = ip.adopt_step - 0.005
+        if stored is not None or stored_j is not None:
+            adapted_driveline(d, params.period_s, stored or 1.0, stored_j or 1.0).prewarm(
+                d.gear_ratios, d.vehicle_mass_kg
+            )
         self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
 
     # ------------------------------------------------------------------ api
@@ -208,6 +222,7 @@ class Ecu:
             size_valid=running and self.size.valid,
             faults=faults,
             compliance_scale=self.size.compliance_scale if running else math.nan,
+            engine_inertia_scale=self.inertia.scale,
         )
 
     def learned_compliance(self) -> tuple[float, float] | None:
@@ -220,6 +235,16 @@ class Ecu:
         start_std = self.params.size_observer.stiffness_uncertainty_fraction
         good = std <= self.params.position_observer.adopt_compliance_std and std < start_std
         return (lam, std) if good and math.isfinite(lam) else None
+
+    def learned_engine_inertia(self) -> tuple[float, float] | None:
+        """(J_e / nominal J_e, std fraction) of the engine inertia learned while the clutch
+        slipped, the adaptation value to keep for the next drive; None unless it is known
+        well enough to adopt (std <= ``engine_inertia.adopt_std_fraction``) and better
+        than at start."""
+        ip = self.params.engine_inertia
+        scale, std = self.inertia.scale, self.inertia.std_fraction
+        good = std <= ip.adopt_std_fraction and std < ip.initial_std_fraction
+        return (scale, std) if good and math.isfinite(scale) else None
 
     # ------------------------------------------------------------ internals
     def _gear_ratio(self) -> float:
@@ -281,10 +306,12 @@ class Ecu:
             # order), on the nominal model; the position observer's model may be adapted
             twist0 = engine * n_tot / self.model.k
             if not self.size.initialised:
-                sp = self.params.size_observer
+                sp, ip = self.params.size_observer, self.params.engine_inertia
+                self._adapt_inertia(ip.initial_scale, ip.initial_std_fraction)
                 self._adapt_compliance(
                     sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction
                 )
+            self.inertia.interrupt()
             self.position.initialise(
                 w1, w2, w_e / n_tot, side, alpha, twist0 * self.position.compliance_scale
             )
@@ -299,6 +326,8 @@ class Ecu:
             self._prev_engine_nm = engine
             self._prev_rel_speed = w1 - w2
             self._odometry_rad = 0.0
+        engine_mean = 0.5 * (engine + self._prev_engine_nm)
+        was_locked = self.position.locked
         self.position.step(
             w1,
             w2,
@@ -306,7 +335,7 @@ class Ecu:
             w2_var,
             w_e,
             self._sn.engine_speed_noise_rad_s**2,
-            0.5 * (engine + self._prev_engine_nm),
+            engine_mean,
             cap,
             n_gb,
             mass,
@@ -315,6 +344,12 @@ class Ecu:
         self._prev_engine_nm = engine
         source = self.position.source_torque_nm
         locked = self.position.locked
+        # the engine is a free inertia while the clutch slips: its acceleration against the
+        # engine and clutch torques measures J_e (a cycle slipping all through only)
+        if locked or was_locked:
+            self.inertia.interrupt()
+        else:
+            self.inertia.update(w_e, engine_mean, source)
         # the size observer's twist is the nominal model's (its λ carries the compliance)
         pos = self.position
         twist = pos.twist_rad / pos.compliance_scale if pos.mode != GAP else 0.0
@@ -359,6 +394,14 @@ class Ecu:
             and pos.settled()
         ):
             self._adapt_compliance(*self.size.compliance)
+        # the engine inertia likewise, in contact (a gap's position must not see a model
+        # change), the cheap test first
+        if (
+            abs(self.inertia.scale - self._inertia_scale) >= self._adopt_inertia_near
+            and pos.mode != GAP
+            and pos.gb_mode != GAP
+        ):
+            self._adapt_inertia(self.inertia.scale, self.inertia.std_fraction)
 
     def _control_inputs(self, half_gap_rad: float) -> ControlInputs | None:
         mon = self.monitor
@@ -412,8 +455,36 @@ class Ecu:
         target = self._compliance_target(scale, std, self.position.compliance_scale)
         if target is None:
             return
-        model = adapted_driveline(self.params.driveline, self.params.period_s, target)
+        model = adapted_driveline(
+            self.params.driveline, self.params.period_s, target, self._inertia_scale
+        )
         self.position.adopt_compliance(target, model)
+
+    def _adapt_inertia(self, scale: float, std: float) -> None:
+        """Run the position observer on the learned engine inertia (or a stored one at
+        start) once it is known to ``engine_inertia.adopt_std_fraction`` and differs from
+        the adopted one by ``engine_inertia.adopt_step``, in 1 % steps. Called in contact
+        only. The controller's lock share keeps the nominal inertias."""
+        target = self._inertia_target(scale, std, self._inertia_scale)
+        if target is None:
+            return
+        pos = self.position
+        model = adapted_driveline(
+            self.params.driveline, self.params.period_s, pos.compliance_scale, target
+        )
+        pos.adopt_compliance(pos.compliance_scale, model)
+        self._inertia_scale = target
+
+    def _inertia_target(self, scale: float, std: float, adopted: float) -> float | None:
+        """The engine inertia scale to adopt for one known to ``std`` (1 % steps, within
+        ENGINE_INERTIA_RANGE), or None (as :meth:`_compliance_target`)."""
+        ip = self.params.engine_inertia
+        if not std <= ip.adopt_std_fraction or not math.isfinite(scale):
+            return None
+        target = min(ENGINE_INERTIA_RANGE[1], max(ENGINE_INERTIA_RANGE[0], round(scale, 2)))
+        if abs(target - adopted) < ip.adopt_step - 1e-9:
+            return None
+        return target
 
     def _lock_share(self, gear_ratio: float) -> float:
         """J_drv / (J_e + J_drv) in this gear and mass, J_drv everything behind the clutch:

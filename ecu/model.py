@@ -283,21 +283,38 @@ def _mean_rows(a: FloatArray, b: FloatArray, t_s: float) -> tuple[FloatArray, Fl
     )
 
 
-@functools.lru_cache(maxsize=64)
 def adapted_driveline(
-    nominal: DrivelineNominal, period_s: float, compliance_scale: float
+    nominal: DrivelineNominal,
+    period_s: float,
+    compliance_scale: float,
+    engine_inertia_scale: float = 1.0,
 ) -> ReducedDriveline:
     """The model of a truck whose shafts are ``compliance_scale`` (λ = true twist / nominal
-    model twist) times as compliant as ``nominal``'s: both shafts' stiffness divided by λ,
+    model twist) times as compliant as ``nominal``'s, and whose engine inertia is
+    ``engine_inertia_scale`` times the nominal one: both shafts' stiffness divided by λ,
     damping parameters kept (so the lumped damping is unchanged). Not prewarmed: adopting
-    a learned λ must not stall a control step, so each matrix (~50 µs) is built on first use.
+    a learned value must not stall a control step, so each matrix (~50 µs) is built on
+    first use.
     """
-    if compliance_scale == 1.0:
+    # one cache key however the call is spelt (lru_cache keys keyword and default
+    # arguments apart from positional ones)
+    return _adapted_driveline(nominal, period_s, compliance_scale, engine_inertia_scale)
+
+
+@functools.lru_cache(maxsize=64)
+def _adapted_driveline(
+    nominal: DrivelineNominal,
+    period_s: float,
+    compliance_scale: float,
+    engine_inertia_scale: float,
+) -> ReducedDriveline:
+    if compliance_scale == 1.0 and engine_inertia_scale == 1.0:
         return shared_driveline(nominal, period_s)
     adapted = dataclasses.replace(
         nominal,
         propshaft_stiffness_nm_per_rad=nominal.propshaft_stiffness_nm_per_rad / compliance_scale,
         driveshaft_stiffness_nm_per_rad=nominal.driveshaft_stiffness_nm_per_rad / compliance_scale,
+        engine_inertia_kgm2=nominal.engine_inertia_kgm2 * engine_inertia_scale,
     )
     return ReducedDriveline(adapted, period_s)
 

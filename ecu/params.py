@@ -193,6 +193,34 @@ class SizeObserverParams:
 
 
 @dataclass(frozen=True)
+class EngineInertiaParams:
+    """Engine inertia J_e learned from the engine's acceleration while the clutch slips
+    (ecu/inertia.py), adopted into the position observer's model."""
+
+    # J_e at start as a fraction of driveline.engine_inertia_kgm2: 1 for the nominal truck,
+    # or the value this truck's ECU learned on an earlier drive (an adaptation value), with
+    # a small initial_std_fraction to match
+    initial_scale: float = 1.0
+    initial_std_fraction: float = 0.2  # std of J_e at start, fraction of it
+    drift_fraction: float = 1.0e-4  # per cycle, random walk of J_e (fraction of it)
+    min_acceleration_rad_s2: float = 30.0  # |engine acceleration| below this: no sample
+    torque_error_fraction: float = 0.05  # of the clutch torque: the capacity model's error
+    torque_error_nm: float = 20.0  # plus this (EEC1 resolution, engine torque lag)
+    gate_sigmas: float = 4.0  # innovations beyond this many sigma are rejected
+    # adopted into the position observer's model once its std is below adopt_std_fraction
+    # (0: never) and it differs from the adopted value by adopt_step or more (1 % steps)
+    adopt_std_fraction: float = 0.02
+    adopt_step: float = 0.03
+
+    def __post_init__(self) -> None:
+        _check_all(self, "engine_inertia", ("adopt_std_fraction",))
+        if not 0.5 <= self.initial_scale <= 2.0:
+            raise ConfigError(
+                f"engine_inertia.initial_scale must be within [0.5, 2.0], got {self.initial_scale}"
+            )
+
+
+@dataclass(frozen=True)
 class ObserverControllerParams:
     """The thesis's switching controller, plus the phases around it."""
 
@@ -252,6 +280,7 @@ class EcuParams:
     guards: FilterGuards = field(default_factory=FilterGuards)
     position_observer: PositionObserverParams = field(default_factory=PositionObserverParams)
     size_observer: SizeObserverParams = field(default_factory=SizeObserverParams)
+    engine_inertia: EngineInertiaParams = field(default_factory=EngineInertiaParams)
     observer_controller: ObserverControllerParams = field(default_factory=ObserverControllerParams)
     baseline: BaselineParams = field(default_factory=BaselineParams)
     supervisor: SupervisorParams = field(default_factory=SupervisorParams)
@@ -275,6 +304,7 @@ _SECTIONS: dict[str, type] = {
     "guards": FilterGuards,
     "position_observer": PositionObserverParams,
     "size_observer": SizeObserverParams,
+    "engine_inertia": EngineInertiaParams,
     "observer_controller": ObserverControllerParams,
     "baseline": BaselineParams,
     "supervisor": SupervisorParams,
@@ -362,14 +392,19 @@ def load_params(path: str | Path | None = None) -> EcuParams:
     return params_from_dict(data, source)
 
 
-#: the adaptation values a truck's ECU keeps between drives (``ecu run --adaptation``)
-ADAPTATION_KEYS: Final = ("initial_compliance_scale", "stiffness_uncertainty_fraction")
+#: the adaptation values a truck's ECU keeps between drives (``ecu run --adaptation``), per
+#: table: the shaft compliance λ and the engine inertia, each with the std it is known to
+ADAPTATION_KEYS: Final = {
+    "size_observer": ("initial_compliance_scale", "stiffness_uncertainty_fraction"),
+    "engine_inertia": ("initial_scale", "initial_std_fraction"),
+}
 
 
 def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
     """``params`` starting from the adaptation values stored in ``path``: a TOML file with
-    a ``[size_observer]`` table holding only :data:`ADAPTATION_KEYS` (what
-    :func:`adaptation_toml` writes). Errors name the file and the key."""
+    a ``[size_observer]`` and/or an ``[engine_inertia]`` table holding only
+    :data:`ADAPTATION_KEYS` (what :func:`adaptation_toml` writes). Errors name the file and
+    the key."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as err:
@@ -378,24 +413,41 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    table = data.get("size_observer")
-    if set(data) != {"size_observer"} or not isinstance(table, dict):
-        raise ConfigError(f"{path}: an adaptation file holds one [size_observer] table")
-    unknown = sorted(set(table) - set(ADAPTATION_KEYS))
-    if unknown:
+    if not data or not set(data) <= set(ADAPTATION_KEYS):
         raise ConfigError(
-            f"{path}: size_observer: {unknown[0]!r} is not an adaptation value "
-            f"(known: {', '.join(ADAPTATION_KEYS)})"
+            f"{path}: an adaptation file holds [size_observer] and/or [engine_inertia] only"
         )
-    sized = _build(SizeObserverParams, params.size_observer, table, f"{path}: size_observer")
-    return replace(params, size_observer=sized)
+    out = params
+    for name, table in data.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{path}: [{name}] must be a table")
+        keys = ADAPTATION_KEYS[name]
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            raise ConfigError(
+                f"{path}: {name}: {unknown[0]!r} is not an adaptation value "
+                f"(known: {', '.join(keys)})"
+            )
+        section = _build(_SECTIONS[name], getattr(out, name), table, f"{path}: {name}")
+        out = replace(out, **{name: section})
+    return out
 
 
-def adaptation_toml(compliance_scale: float, std: float) -> str:
-    """The adaptation file for a learned shaft compliance λ (std ``std``)."""
-    return (
-        "# Learned by this truck's ECU (ecu run --adaptation); read at the next start.\n"
-        "[size_observer]\n"
-        f"initial_compliance_scale = {compliance_scale!r}\n"
-        f"stiffness_uncertainty_fraction = {std!r}\n"
-    )
+def adaptation_toml(
+    compliance_scale: float | None,
+    std: float | None,
+    engine_inertia: tuple[float, float] | None = None,
+) -> str:
+    """The adaptation file for a learned shaft compliance λ (std ``std``) and/or a learned
+    engine inertia (J_e / nominal J_e, std fraction); None leaves a table out."""
+    out = "# Learned by this truck's ECU (ecu run --adaptation); read at the next start.\n"
+    if compliance_scale is not None and std is not None:
+        out += (
+            "[size_observer]\n"
+            f"initial_compliance_scale = {compliance_scale!r}\n"
+            f"stiffness_uncertainty_fraction = {std!r}\n"
+        )
+    if engine_inertia is not None:
+        scale, j_std = engine_inertia
+        out += f"[engine_inertia]\ninitial_scale = {scale!r}\ninitial_std_fraction = {j_std!r}\n"
+    return out

@@ -151,9 +151,9 @@ class BacklashPositionObserver:
 
     def adopt_compliance(self, scale: float, model: ReducedDriveline) -> None:
         """Run on ``model``, the driveline with shafts ``scale`` times as compliant as
-        nominal (:func:`ecu.model.adapted_driveline`). The twist state (and its
-        covariance) is rescaled by the ratio of the scales, so the shaft torque k s
-        carries over unchanged."""
+        nominal (:func:`ecu.model.adapted_driveline`; its engine inertia may be a learned
+        one too). The twist state (and its covariance) is rescaled by the ratio of the
+        scales, so the shaft torque k s carries over unchanged."""
         f = scale / self.compliance_scale
         kf = self.ekf.kf
         kf.x[TWIST] *= f
@@ -162,6 +162,7 @@ class BacklashPositionObserver:
         self.model = model
         self._mean_cache.clear()
         self.compliance_scale = scale
+        self._j_e = model.nominal.engine_inertia_kgm2
 
     def initialise(
         self,

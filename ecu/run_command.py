@@ -79,8 +79,8 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument(
         "--adaptation",
         type=Path,
-        help="adaptation values kept between drives (the learned shaft compliance): read "
-        "at start if the file exists, rewritten at a clean stop once learned",
+        help="adaptation values kept between drives (the learned shaft compliance and engine "
+        "inertia): read at start if the file exists, rewritten at a clean stop once learned",
     )
     add_bus_arguments(p)
     p.set_defaults(func=run)
@@ -115,7 +115,7 @@ def build_shell(
             bad = adaptation.with_name(adaptation.name + ".bad")
             os.replace(adaptation, bad)
             print(
-                f"ecu: adaptation: {err}; moved to {bad.name}, starting from the nominal shafts",
+                f"ecu: adaptation: {err}; moved to {bad.name}, starting from the nominal truck",
                 file=sys.stderr,
                 flush=True,
             )
@@ -143,25 +143,65 @@ def build_shell(
 
 
 def store_adaptation(core: Any, path: Path) -> str:
-    """Write what ``core`` has learned to ``path`` (atomically: a stop mid-write leaves
-    the previous file); returns the log line. Nothing learned: the file is kept."""
+    """Write what ``core`` has learned (shaft compliance, engine inertia) to ``path``
+    (atomically: a stop mid-write leaves the previous file); returns the log line. A value
+    not learned this drive keeps the one the file held; nothing learned: the file is kept."""
+    from ecu.core import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE
     from ecu.params import adaptation_toml
 
-    learned = core.learned_compliance()
-    if learned is None:
-        return f"compliance not learned this drive, {path} kept"
-    lam, std = learned
-    from ecu.core import COMPLIANCE_RANGE
-
-    low, high = COMPLIANCE_RANGE  # only what the ECU would adopt is stored
-    if not low <= lam <= high:
-        return f"learned compliance {lam:.4f} outside [{low}, {high}]: not stored, {path} kept"
-    stored_std = max(std, STORED_COMPLIANCE_STD)
+    notes: list[str] = []
+    compliance = _storable("compliance", core.learned_compliance(), COMPLIANCE_RANGE, notes)
+    inertia = _storable(
+        "engine inertia", core.learned_engine_inertia(), ENGINE_INERTIA_RANGE, notes
+    )
+    if compliance is None and inertia is None:
+        return f"{'; '.join(notes)}: {path} kept"
+    previous = _stored_tables(path)
+    if compliance is None and "size_observer" in previous:
+        t = previous["size_observer"]
+        compliance = (t["initial_compliance_scale"], t["stiffness_uncertainty_fraction"])
+    if inertia is None and "engine_inertia" in previous:
+        t = previous["engine_inertia"]
+        inertia = (t["initial_scale"], t["initial_std_fraction"])
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(adaptation_toml(lam, stored_std), encoding="utf-8")
+    lam, std = compliance if compliance is not None else (None, None)
+    tmp.write_text(adaptation_toml(lam, std, inertia), encoding="utf-8")
     os.replace(tmp, path)
-    return f"stored compliance {lam:.4f} (std {stored_std:.3f}) in {path}"
+    return f"{'; '.join(notes)} in {path}"
+
+
+def _storable(
+    what: str,
+    learned: tuple[float, float] | None,
+    bounds: tuple[float, float],
+    notes: list[str],
+) -> tuple[float, float] | None:
+    """A learned (value, std) as it is stored (std at least STORED_COMPLIANCE_STD), or None
+    with the reason in ``notes``: not learned, or outside what the ECU would adopt."""
+    if learned is None:
+        notes.append(f"{what} not learned this drive")
+        return None
+    value, std = learned
+    low, high = bounds
+    if not low <= value <= high:
+        notes.append(f"learned {what} {value:.4f} outside [{low}, {high}]: not stored")
+        return None
+    stored_std = max(std, STORED_COMPLIANCE_STD)
+    notes.append(f"stored {what} {value:.4f} (std {stored_std:.3f})")
+    return value, stored_std
+
+
+def _stored_tables(path: Path) -> dict[str, dict[str, float]]:
+    """The tables of the adaptation file the ECU started from (it was read, and moved
+    aside if broken, at start): {} if there is none."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}
+    return {k: v for k, v in data.items() if isinstance(v, dict)}
 
 
 #: a stored compliance is trusted to 1 % at best (the next drive re-learns it)
@@ -232,12 +272,13 @@ def _run(args: argparse.Namespace) -> int:
     log = sys.stderr
     if args.adaptation is not None:
         core: Any = shell.core  # the Ecu (EcuCore is only the step protocol)
-        so = core.params.size_observer
+        so, ei = core.params.size_observer, core.params.engine_inertia
         started_from = (
             f"starting from stored compliance {so.initial_compliance_scale:.4f} (std "
-            f"{so.stiffness_uncertainty_fraction:.3f}) from {args.adaptation}"
+            f"{so.stiffness_uncertainty_fraction:.3f}) and engine inertia x "
+            f"{ei.initial_scale:.4f} (std {ei.initial_std_fraction:.3f}) from {args.adaptation}"
             if args.adaptation.exists()
-            else f"no {args.adaptation} yet: starting from the nominal shafts"
+            else f"no {args.adaptation} yet: starting from the nominal shafts and engine"
         )
         print(f"ecu: adaptation: {started_from}", file=log, flush=True)
     if args.mlock:

@@ -80,6 +80,9 @@ class EcuOutputs:
     #: twist (1.1: 10 % softer than the ECU's nominal; nan = observers not running): the
     #: adaptation value to store for the next drive (size_observer.initial_compliance_scale)
     compliance_scale: float = math.nan
+    #: the engine inertia learned while the clutch slipped, J_e / nominal J_e (1.0 until
+    #: learned): the adaptation value to store for the next drive (engine_inertia.initial_scale)
+    engine_inertia_scale: float = math.nan
 
 
 class InputMonitor:

@@ -48,6 +48,7 @@ ECU_CHANNELS: tuple[str, ...] = (
     "true_half_gap_rad",
     "true_fd_mode",
     "ecu_compliance_scale",
+    "ecu_engine_inertia_scale",
 )
 
 
@@ -158,6 +159,7 @@ def _record(row: FloatArray, o: EcuOutputs, truth: FloatArray, t_s: float) -> No
     row[12] = truth[_HALF]
     row[13] = truth[_MODE]
     row[14] = o.compliance_scale
+    row[15] = o.engine_inertia_scale
 
 
 def mismatched_ecu(params: EcuParams, stiffness: float = 1.0, inertia: float = 1.0) -> EcuParams:
@@ -184,6 +186,22 @@ def learned_compliance_scale(params: EcuParams, truck: TruckParams | None = None
     run = run_closed_loop(load_scenario("load_reversals"), "observer", params=params, truck=truck)
     lam = run.ecu["ecu_compliance_scale"]
     return float(lam[np.isfinite(lam)][-1])
+
+
+def learned_engine_inertia_scale(params: EcuParams, truck: TruckParams | None = None) -> float:
+    """The engine inertia (J_e / the ECU's nominal) an ECU with ``params`` learns driving
+    ``load_reversals`` (its clutch slips in every hand-back): the adaptation value it would
+    store for its next drive."""
+    from plant_sim.scenario import load_scenario
+
+    run = run_closed_loop(load_scenario("load_reversals"), "observer", params=params, truck=truck)
+    return float(run.ecu["ecu_engine_inertia_scale"][-1])
+
+
+def with_stored_engine_inertia(params: EcuParams, scale: float, std: float = 0.01) -> EcuParams:
+    """``params`` starting from a stored engine inertia scale, trusted to ``std``."""
+    ei = replace(params.engine_inertia, initial_scale=scale, initial_std_fraction=std)
+    return replace(params, engine_inertia=ei)
 
 
 def with_stored_compliance(params: EcuParams, scale: float, std: float = 0.01) -> EcuParams:

@@ -23,7 +23,10 @@ acceptance figures.
   contact delay in ECU cycles (``contact_delay_cycles_worst``). The
   ``stiffness_±10%_adapted`` variants start the mismatched ECU from the shaft
   compliance it learned on ``load_reversals`` (``stored_compliance_scale``, λ =
-  true twist / nominal model twist), as a stored adaptation value;
+  true twist / nominal model twist), as a stored adaptation value; the
+  ``inertia_±10%_adapted`` ones from the engine inertia it learned there
+  (``stored_engine_inertia_scale``, J_e / the ECU's nominal J_e; only the engine's
+  inertia is learned, the gearbox's stay 10 % off);
 * ``size_observer``: errors after 5 reversals, and reversals needed after the
   +30 % wear step to be back within 5 %;
 * ``wall_s``.
@@ -42,9 +45,11 @@ import numpy as np
 from hil.closed_loop import (
     acceptance_cases,
     learned_compliance_scale,
+    learned_engine_inertia_scale,
     mismatched_ecu,
     run_closed_loop,
     with_stored_compliance,
+    with_stored_engine_inertia,
 )
 from hil.metrics import contacts, manoeuvre_metrics, observer_errors, size_errors_after_reversals
 
@@ -117,6 +122,11 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     for name in ("stiffness_+10%", "stiffness_-10%"):
         learned[name] = learned_compliance_scale(runs[name])
         runs[f"{name}_adapted"] = with_stored_compliance(runs[name], learned[name])
+    # likewise the engine inertia it learned in the hand-backs (J_e / its nominal J_e)
+    learned_j: dict[str, float] = {}
+    for name in ("inertia_+10%", "inertia_-10%"):
+        learned_j[name] = learned_engine_inertia_scale(runs[name])
+        runs[f"{name}_adapted"] = with_stored_engine_inertia(runs[name], learned_j[name])
     for name, params in runs.items():
         rms, delay = [], []
         for case in cases:
@@ -131,8 +141,12 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
             "contact_delay_cycles_worst": _finite(float(np.max(delay))),
         }
         base_name = name.removesuffix("_adapted")
-        if base_name != name:
+        if base_name == name:
+            continue
+        if base_name in learned:
             out[name]["stored_compliance_scale"] = learned[base_name]
+        elif base_name in learned_j:
+            out[name]["stored_engine_inertia_scale"] = learned_j[base_name]
     return out
 
 
@@ -201,6 +215,9 @@ def print_table(result: dict[str, Any]) -> None:
         delay_text = "a true contact never flagged" if delay is None else f"{delay:.1f} cycles"
         stored = v.get("stored_compliance_scale")
         stored_text = "" if stored is None else f" (stored λ {stored:.3f})"
+        stored_j = v.get("stored_engine_inertia_scale")
+        if stored_j is not None:
+            stored_text = f" (stored J_e x {stored_j:.3f})"
         print(
             f"position observer {name:23s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
             f"{_f3(v['rms_fraction_median'])} of the gap (target <= 0.10), contact delay worst "

@@ -76,6 +76,20 @@ def test_adaptation_file_round_trips_and_starts_the_ecu_from_it(tmp_path: Path) 
     assert p.size_observer.initial_compliance_scale == 1.1093
     assert p.size_observer.stiffness_uncertainty_fraction == 0.01
     assert p.driveline == load_params().driveline  # nothing else taken from it
+    assert p.engine_inertia == load_params().engine_inertia
+
+
+def test_adaptation_file_with_the_engine_inertia_round_trips(tmp_path: Path) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text(adaptation_toml(1.1093, 0.01, (0.906, 0.012)))
+    p = load_adaptation(load_params(), path)
+    assert p.size_observer.initial_compliance_scale == 1.1093
+    assert p.engine_inertia.initial_scale == 0.906
+    assert p.engine_inertia.initial_std_fraction == 0.012
+    path.write_text(adaptation_toml(None, None, (0.95, 0.01)))  # the engine inertia alone
+    p = load_adaptation(load_params(), path)
+    assert p.engine_inertia.initial_scale == 0.95
+    assert p.size_observer == load_params().size_observer
 
 
 @pytest.mark.parametrize(
@@ -83,7 +97,11 @@ def test_adaptation_file_round_trips_and_starts_the_ecu_from_it(tmp_path: Path) 
     [
         ("[size_observer]\ninitial_compliance_scale = 7.0\n", "initial_compliance_scale"),
         ("[size_observer]\nwait_time_s = 0.2\n", "'wait_time_s' is not an adaptation value"),
-        ("[driveline]\nfinal_drive_ratio = 3.0\n", "one [size_observer] table"),
+        ("[driveline]\nfinal_drive_ratio = 3.0\n", "[size_observer] and/or [engine_inertia]"),
+        ("", "[size_observer] and/or [engine_inertia]"),
+        ("[engine_inertia]\ninitial_scale = 3.0\n", "initial_scale"),
+        ("[engine_inertia]\ngate_sigmas = 3.0\n", "'gate_sigmas' is not an adaptation value"),
+        ("size_observer = 1\n", "[size_observer] must be a table"),
         ("[size_observer\n", "not valid TOML"),
         ("[size_observer]\ninitial_compliance_scale = 'soft'\n", "initial_compliance_scale"),
     ],

@@ -20,9 +20,11 @@ from hil.closed_loop import (
     acceptance_cases,
     calibrate_baseline,
     learned_compliance_scale,
+    learned_engine_inertia_scale,
     mismatched_ecu,
     run_closed_loop,
     with_stored_compliance,
+    with_stored_engine_inertia,
 )
 from hil.metrics import (
     ManoeuvreMetrics,
@@ -264,6 +266,34 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     rms, delay = observer_errors(simulate(case))
     assert rms <= 0.15
     assert delay <= 1.0
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.0, 1.1])
+def test_the_engine_inertia_is_learned_in_the_hand_backs(scale: float) -> None:
+    """ECU inertias ``scale`` x the truck's: the engine flaring against the slipping clutch
+    in each hand-back of load_reversals measures J_e (measured: 1.105, 0.9915 and 0.906
+    of the ECU's nominal for 0.9, 1.0 and 1.1; truth 1/scale)."""
+    learned = learned_engine_inertia_scale(mismatched_ecu(load_params(), inertia=scale))
+    assert abs(learned * scale - 1.0) <= 0.02
+
+
+def test_a_stored_engine_inertia_takes_most_of_the_inertia_error_out() -> None:
+    """ECU inertias 10 % above the truck's, the acceptance matrix: started from the engine
+    inertia it learned on an earlier drive, the position error's median is the nominal
+    one (measured 4.5 % cold, 2.6 % adapted and nominal). The gearbox's inertias stay 10 %
+    off (only the engine's is learned): the gear 4 tip-outs keep most of their error."""
+    params = mismatched_ecu(load_params(), inertia=1.1)
+    stored = with_stored_engine_inertia(params, learned_engine_inertia_scale(params))
+    cases = acceptance_cases(quick=True)
+    cold, adapted = (
+        [
+            observer_errors(run_closed_loop(c.scenario, "observer", params=p, truck=c.truck))[0]
+            for c in cases
+        ]
+        for p in (params, stored)
+    )
+    assert float(np.median(cold)) >= 0.04
+    assert float(np.median(adapted)) <= 0.032
 
 
 def test_tip_out_with_a_heavier_ecu_model_follows_the_slipping_clutch() -> None:

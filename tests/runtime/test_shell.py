@@ -221,11 +221,19 @@ def test_decoder_is_the_dbc_one():
 
 
 class _Learned:
-    def __init__(self, learned: tuple[float, float] | None) -> None:
+    def __init__(
+        self,
+        learned: tuple[float, float] | None,
+        inertia: tuple[float, float] | None = None,
+    ) -> None:
         self._learned = learned
+        self._inertia = inertia
 
     def learned_compliance(self) -> tuple[float, float] | None:
         return self._learned
+
+    def learned_engine_inertia(self) -> tuple[float, float] | None:
+        return self._inertia
 
 
 def test_adaptation_is_stored_at_stop_and_read_at_the_next_start(tmp_path) -> None:
@@ -267,3 +275,23 @@ def test_a_learned_compliance_the_ecu_would_not_adopt_is_not_stored(tmp_path) ->
     path = tmp_path / "adaptation.toml"
     line = store_adaptation(_Learned((1.8, 0.005)), path)
     assert "outside" in line and not path.exists()
+
+
+def test_a_value_not_learned_this_drive_keeps_the_stored_one(tmp_path) -> None:
+    """The compliance needs loaded contact, the engine inertia a slipping clutch: a drive
+    may teach one and not the other. The file keeps what it held for the other."""
+    from ecu.run_command import store_adaptation
+
+    path = tmp_path / "adaptation.toml"
+    line = store_adaptation(_Learned((1.1093, 0.003), (0.906, 0.004)), path)
+    assert "stored compliance 1.1093" in line and "stored engine inertia 0.9060" in line
+    line = store_adaptation(_Learned(None, (0.95, 0.005)), path)
+    assert "compliance not learned this drive" in line
+    shell = build_shell(None, "observer", adaptation=path)
+    p = shell.core.params
+    assert p.size_observer.initial_compliance_scale == 1.1093  # kept from the drive before
+    assert p.engine_inertia.initial_scale == 0.95
+    assert p.engine_inertia.initial_std_fraction == 0.01  # trusted to 1 % at best
+    line = store_adaptation(_Learned(None, (1.6, 0.005)), path)
+    assert "outside" in line and "kept" in line
+    assert "initial_scale = 0.95" in path.read_text()
