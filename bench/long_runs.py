@@ -1,8 +1,8 @@
 """The observers over whole drives: the figures docs/observer-model.md quotes for them.
 
-Two reports, both on the bundled ``load_reversals`` (10 reversals, 16 s) and
-``wear_step`` (22 reversals, final-drive gap +30 % at 15.5 s) scenarios, observer
-controller, in process:
+Two reports on the bundled ``load_reversals`` (10 reversals, 16 s) and
+``wear_step`` (22 reversals, final-drive gap +30 % at 15.5 s) scenarios, and one on
+the acceptance matrix, observer controller, in process:
 
 * ``seeds``: the size observer's worst and median error (fraction of the true gap)
   after the first reversals have settled (``wear_step``: from 15 s after the step;
@@ -10,13 +10,22 @@ controller, in process:
 * ``stiffness``: with the ECU's shafts ``--factors`` x the truck's stiffness, the
   position observer's RMS error over the whole run (fraction of the gap), its worst
   contact delay (ECU cycles), the size error after each reversal (%) and the shaft
-  compliance λ the size observer ends with.
+  compliance λ the size observer ends with;
+* ``matrix``: the twelve acceptance cases (tip-in/out, gears 4/10/13, 40/15 t) over
+  sensor-noise seeds 0..``--seeds``-1, per ECU variant (``nominal``, ``inertia+10``,
+  ``inertia-10``, ``stiffness+10``, ``stiffness-10``; ``_adapted``: started from the
+  engine inertia or shaft compliance learned on ``load_reversals``): the position RMS
+  per seed (worst over the cases), per case (median over the seeds), and how many runs
+  are over 10 % of the gap or flag a contact more than a cycle off. A single seed's
+  worst is one draw of the bouncing gear 4 tip-outs; this says what is systematic.
 
     .venv/bin/python bench/long_runs.py seeds --seeds 12
     .venv/bin/python bench/long_runs.py stiffness --factors 0.9 1.0 1.1
+    .venv/bin/python bench/long_runs.py matrix --seeds 8 --variants nominal inertia+10_adapted
 
 The "before" figures in the docs were measured with the same command on the commit
-they name. About 10 s (seeds, 12) and 10 s (stiffness) on 2 cores.
+they name. About 10 s (seeds, 12), 10 s (stiffness) and 15 s per variant (matrix, 8
+seeds) on 2 cores.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from ecu.params import load_params
-from hil.closed_loop import mismatched_ecu, run_closed_loop
+from hil.closed_loop import acceptance_cases, mismatched_ecu, run_closed_loop
 from hil.metrics import observer_errors, size_errors_after_reversals
 from plant_sim.scenario import load_scenario
 
@@ -59,6 +68,55 @@ def _stiffness_run(job: tuple[str, float]) -> str:
     )
 
 
+VARIANTS = ("nominal", "inertia+10", "inertia-10", "stiffness+10", "stiffness-10")
+
+
+def _variant_params(name: str):  # type: ignore[no-untyped-def]
+    """The ECU parameters of a ``matrix`` variant (learning runs once per variant)."""
+    from hil import closed_loop as cl
+
+    base = load_params()
+    kind = name.removesuffix("_adapted")
+    if kind == "nominal":
+        return base
+    what, pct = ("inertia", kind[7:]) if kind.startswith("inertia") else ("stiffness", kind[9:])
+    params = mismatched_ecu(base, **{what: 1.0 + float(pct) / 100.0})
+    if kind == name:
+        return params
+    if what == "inertia":
+        return cl.with_stored_engine_inertia(params, cl.learned_engine_inertia_scale(params))
+    return cl.with_stored_compliance(params, cl.learned_compliance_scale(params))
+
+
+def _matrix_run(job: tuple[object, int, int]) -> tuple[int, int, float, float]:
+    params, case_index, seed = job
+    case = acceptance_cases(quick=True)[case_index]
+    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, seed=seed)
+    rms, delay = observer_errors(run)
+    return case_index, seed, rms, delay
+
+
+def _matrix(ex: ProcessPoolExecutor, variants: list[str], seeds: int) -> None:
+    cases = acceptance_cases(quick=True)
+    print(f"cases: {', '.join(c.label for c in cases)}; seeds 0-{seeds - 1}")
+    for name in variants:
+        params = _variant_params(name)
+        jobs = [(params, i, k) for i in range(len(cases)) for k in range(seeds)]
+        rms = np.full((len(cases), seeds), np.nan)
+        delay = np.full((len(cases), seeds), np.nan)
+        for i, k, r, d in ex.map(_matrix_run, jobs):
+            rms[i, k], delay[i, k] = r, d
+        per_seed = " ".join(f"{100 * v:.1f}" for v in rms.max(axis=0))
+        per_case = " ".join(f"{100 * v:.1f}" for v in np.median(rms, axis=1))
+        print(
+            f"{name}: position RMS median {100 * np.median(rms):.1f} %; runs over 10 %: "
+            f"{int(np.sum(rms > 0.10))}/{rms.size}; contact more than a cycle off: "
+            f"{int(np.sum(delay > 1.0))}/{delay.size}\n"
+            f"    worst per seed [%]: {per_seed}\n"
+            f"    median per case [%]: {per_case}"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="report", required=True)
@@ -66,9 +124,19 @@ def main() -> None:
     s.add_argument("--seeds", type=int, default=12)
     t = sub.add_parser("stiffness")
     t.add_argument("--factors", type=float, nargs="+", default=[0.9, 1.0, 1.1])
+    m = sub.add_parser("matrix")
+    m.add_argument("--seeds", type=int, default=8)
+    m.add_argument(
+        "--variants",
+        nargs="+",
+        default=["nominal"],
+        choices=[*VARIANTS, *(f"{v}_adapted" for v in VARIANTS[1:])],
+    )
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as ex:
-        if args.report == "seeds":
+        if args.report == "matrix":
+            _matrix(ex, args.variants, args.seeds)
+        elif args.report == "seeds":
             jobs = [(n, k) for n in SETTLED_FROM_S for k in range(args.seeds)]
             for name, seed, worst, median in ex.map(_seed_run, jobs):
                 print(
