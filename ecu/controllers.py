@@ -60,6 +60,9 @@ class ControlInputs:
     #: clutch carries once locked. A slipping clutch at that torque accelerates the input
     #: side as fast as the engine, so the slip derivative is zero (docs/ecu.md, hand-back)
     lock_share: float = 1.0
+    #: period of the slipping driveline's first mode (s): the input side and output side
+    #: against the vehicle through the shafts, the engine off the clutch (0: unknown)
+    slip_mode_period_s: float = 0.0
 
 
 class ClutchController(Protocol):
@@ -102,6 +105,7 @@ class ObserverController:
         self._timeout = params.cycles(self.p.crossing_timeout_s)
         self._last_nm = self.max_nm
         self._locked_cycles = 0
+        self._handback_cycles = 0
 
     def reset(self, side: int, request_nm: float) -> None:
         self.phase = Phase.CONTACT
@@ -128,6 +132,7 @@ class ObserverController:
             if inp.contact_side == self.target:
                 self.phase = Phase.HANDBACK
                 self._locked_cycles = 0
+                self._handback_cycles = 0
             elif (
                 inp.contact_side == self.side and self.target * inp.demand_nm < -p.trigger_demand_nm
             ):
@@ -140,6 +145,7 @@ class ObserverController:
                 self.timed_out = True
                 self.phase = Phase.HANDBACK
                 self._locked_cycles = 0
+                self._handback_cycles = 0
             else:
                 remaining = max(0.0, inp.half_gap_rad - self.target * inp.position_rad)
                 t = p.kp_nm_per_rad * remaining
@@ -156,13 +162,33 @@ class ObserverController:
         # the engine torque is only its drag: the share is left out there
         slip = self.target * inp.slip_rad_s
         share = inp.lock_share if self.target > 0 else 1.0
-        want = share * abs(inp.engine_torque_nm) + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
-        # the same drive-shaft torque rate in every gear: slower at the clutch in low gears
-        step = p.handback_rate_wheel_nm_per_s * self.dt_s / inp.total_ratio
-        out = min(want, self._last_nm + step)
+        lock_torque = share * abs(inp.engine_torque_nm)
+        want = lock_torque + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
+        k = self._handback_cycles
+        self._handback_cycles += 1
+        # shaped on the drive side where the slipping driveline's mode is slow (low gears):
+        # there a ramp at the calibrated rate reached 90 % of the acceleration 1.6x later
+        # than the baseline. Boost, dip, then the lock torque: the mode is pushed, then
+        # stopped again (docs/ecu.md, "Shaped hand-back")
+        period = inp.slip_mode_period_s
+        shaping = self.target > 0 and period >= p.handback_shape_min_period_s
+        boost = round(p.handback_boost_periods * period / self.dt_s) if shaping else 0
+        dip = round(p.handback_dip_periods * period / self.dt_s) if shaping else 0
+        if shaping and k < boost:
+            out = p.handback_boost * lock_torque
+        elif shaping and k < boost + dip:
+            out = p.handback_dip * lock_torque
+        elif shaping:
+            out = want
+        else:
+            # the same drive-shaft torque rate in every gear: slower at the clutch in low gears
+            step = p.handback_rate_wheel_nm_per_s * self.dt_s / inp.total_ratio
+            out = min(want, self._last_nm + step)
         out = max(out, p.min_torque_nm)
         self._last_nm = out
-        if abs(inp.slip_rad_s) < p.lock_slip_rad_s:
+        if k < boost + dip:
+            self._locked_cycles = 0  # the shape runs to its end before a lock-up counts
+        elif abs(inp.slip_rad_s) < p.lock_slip_rad_s:
             self._locked_cycles += 1
             if self._locked_cycles >= 2:
                 self.phase = Phase.CONTACT

@@ -127,6 +127,8 @@ class Ecu:
         # cannot round to a step (1 % rounding moves it by at most half a percent)
         self._adopt_near = params.position_observer.adopt_compliance_step - 0.005
         self._adopt_twist_gaps = params.size_observer.compliance_min_twist_gaps
+        self._period_key: tuple[float, float] = (math.nan, math.nan)  # _slip_mode_period_s memo
+        self._period_s = 0.0
         self._gear_value = math.nan  # _gear_ratio's memo (nan: nothing asked yet)
         self._gear_ratio_memo = 1.0
         # a stored compliance is adopted at the first step: build its model's matrices now,
@@ -416,6 +418,7 @@ class Ecu:
         n_gb = self._gear_ratio() if mon.valid("gear") else 1.0
         n_tot = self.params.driveline.final_drive_ratio * n_gb
         share = self._lock_share(n_gb)
+        period = self._slip_mode_period_s(n_gb)
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
@@ -427,13 +430,14 @@ class Ecu:
                 oracle.contact_side,
                 n_tot,
                 share,
+                period,
             )
         if self._observers_running:
             side = self.position.mode
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
-        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share)
+        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share, period)
 
     def _compliance_target(self, scale: float, std: float, adopted: float) -> float | None:
         """The scale to adopt for a λ known to ``std`` (1 % steps, within
@@ -495,6 +499,20 @@ class Ecu:
         return (m.upstream_inertia_kgm2(gear_ratio, False) + j2) / (
             m.upstream_inertia_kgm2(gear_ratio, True) + j2
         )
+
+    def _slip_mode_period_s(self, gear_ratio: float) -> float:
+        """Period of the slipping driveline's mode in this gear and mass (s): gearbox input
+        side and output side against the vehicle through the lumped shafts, the engine off
+        the clutch; the ECU's nominal model. 0.25 s in gear 4 at 40 t, 0.07 s in gear 10."""
+        mass = self._mass_kg()
+        key = (gear_ratio, mass)
+        if key != self._period_key:
+            m = self.model
+            j1 = m.upstream_inertia_kgm2(gear_ratio, False)
+            j2 = self.params.driveline.vehicle_inertia_kgm2(mass)
+            self._period_key = key
+            self._period_s = 2.0 * math.pi / math.sqrt(m.k * (1.0 / j1 + 1.0 / j2))
+        return self._period_s
 
     def _switch_controller(self, mode: ControllerMode) -> None:
         self._mode = mode

@@ -233,6 +233,16 @@ class ObserverControllerParams:
     max_crossing_torque_nm: float = 150.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
+    # shaped drive-side hand-back where the slipping driveline's mode is slow (period T of
+    # at least handback_shape_min_period_s: gears 1-7 at 40 t): the lock-share torque F
+    # times handback_boost for handback_boost_periods x T, times handback_dip for
+    # handback_dip_periods x T, then F and the slip term without the calibrated rate
+    # (docs/ecu.md, "Shaped hand-back"); shorter periods keep the calibrated ramp
+    handback_shape_min_period_s: float = 0.12
+    handback_boost: float = 1.6
+    handback_boost_periods: float = 0.24
+    handback_dip: float = 0.6
+    handback_dip_periods: float = 0.2
     lock_slip_rad_s: float = 2.0  # slip below this: clutch locked, back to contact mode
     crossing_timeout_s: float = 1.0
 

@@ -308,9 +308,12 @@ def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
     return f"""## The hand-back trade-off: one calibration value, both controller targets
 
 The p-p cut (≥ 60 %) and t90 (≤ 1.10× the baseline's) targets pull the same
-calibration value in opposite directions: the observer's hand-back rate
+calibration value in opposite directions: the observer's ramp hand-back rate
 (`observer_controller.handback_rate_wheel_nm_per_s`, drive-shaft torque rate of the
-slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). Observer runs at
+slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). The shaped
+hand-back, the default where the slipping driveline's mode is slow (gear 4 here), does
+not use that rate and is switched off for this sweep (docs/ecu.md, "Shaped hand-back":
+it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at a cut of ~50 %). Observer runs at
 {n_rates} rates, everything else at its calibration, against the
 baseline of the same situation (40 t, tip-in -150 → 1500 Nm, tip-out 1200 → -150 Nm, at
 1100 rpm). Each cell: p-p cut vs baseline / t90 ratio; ✅ = both targets met.

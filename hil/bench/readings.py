@@ -174,16 +174,21 @@ def t90(suite: Sequence[RunResult]) -> str:
         for o in r.manoeuvres[:1]
     ]
     dominated = sum(1 for h, t in handback if math.isfinite(h) and math.isfinite(t) and h > 0.5 * t)
+    longer = (
+        f"Longer than +10 % in {len(rows)} situations: {'; '.join(rows)}."
+        if rows
+        else "No situation takes more than +10 %."
+    )
     return (
-        f"Longer than +10 % in {len(rows)} situations: {'; '.join(rows)}. In {dominated} of "
-        f"{len(handback)} observer manoeuvres the hand-back phase (slip-controlled lock-up) "
-        "lasts more than half of t90: the clutch absorbs the engine's flare before the full "
-        "torque reaches the wheels, where the baseline's fast ramp closes the clutch at once "
-        "(and pays in oscillation). A faster constant rate is no fix: the hand-back sweep "
-        "below trades the cut for t90 one for one in gear 4. What could: a rise shaped on the "
-        "first driveline mode (passing more than the final torque at first, from the "
-        "slipping engine's flare), or an engine torque request during the crossing (TSC1) "
-        "so there is less flare to absorb."
+        f"{longer} In {dominated} of {len(handback)} observer manoeuvres the hand-back phase "
+        "(slip-controlled lock-up) lasts more than half of t90: the clutch absorbs the "
+        "engine's flare before the full torque reaches the wheels, where the baseline's fast "
+        "ramp closes the clutch at once (and pays in oscillation). In the low gears (the "
+        "slipping driveline's mode 0.12 s or slower: gears 1-7 at 40 t) the hand-back is "
+        'shaped on that mode (boost, dip, then the lock torque: docs/ecu.md, "Shaped '
+        "hand-back\"), which brings t90 to the baseline's at about half its oscillation; a "
+        "faster constant rate is no fix (the hand-back sweep below, ramp only, trades the cut "
+        "for t90 one for one in gear 4)."
     )
 
 

@@ -29,8 +29,8 @@ def test_cases_pair_every_rate_with_one_baseline_reference() -> None:
         mine = [c for c in cases if c.situation == situation]
         assert [c.controller for c in mine] == ["baseline", "observer", "observer"]
         assert [c.ecu_set for c in mine[1:]] == [
-            ((tradeoff.RATE_FIELD, 1e5),),
-            ((tradeoff.RATE_FIELD, 2e5),),
+            ((tradeoff.RATE_FIELD, 1e5), tradeoff.SHAPE_OFF),
+            ((tradeoff.RATE_FIELD, 2e5), tradeoff.SHAPE_OFF),
         ]
         assert mine[0].ecu_set == ()
 
@@ -47,13 +47,15 @@ def test_case_calibration_reaches_the_ecu_and_bad_values_are_refused() -> None:
 
 
 def test_rate_changes_the_closed_loop_hand_back() -> None:
-    """A faster hand-back locks up sooner in gear 4: t90 falls (the sweep measures something)."""
+    """A faster ramp hand-back locks up sooner in gear 4: t90 falls (the sweep measures
+    something; the shaped hand-back, gear 4's default, is off in the sweep)."""
     from hil.metrics import manoeuvre_metrics
 
     m = Manoeuvre("tip_in", 4, drive_nm=1500.0)
     t90 = []
     for rate in (120e3, 480e3):
-        c = Case(tradeoff.GROUP, "tip_in g4", m, "observer", ecu_set=((tradeoff.RATE_FIELD, rate),))
+        ecu_set = ((tradeoff.RATE_FIELD, rate), tradeoff.SHAPE_OFF)
+        c = Case(tradeoff.GROUP, "tip_in g4", m, "observer", ecu_set=ecu_set)
         t90.append(manoeuvre_metrics(simulate(c)).t90_s)
     assert t90[1] < 0.9 * t90[0]
 

@@ -84,11 +84,15 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert _reduction(matrix[label]) >= 0.60, label
         obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
         assert obs.t90_s <= 1.10 * base.t90_s, label
-    # gear 4: the hand-back aims at the torque a locked clutch carries (the lock share of the
-    # engine torque, 0.77 at 40 t and 0.57 at 15 t) so the lock-up has no torque step;
-    # measured 64 % and 58 % (aiming at the full engine torque: 53 % and 5 %)
-    assert _reduction(matrix["tip_in g4 40t"]) >= 0.60
-    assert _reduction(matrix["tip_in g4 15t"]) >= 0.55
+    # gear 4: the shaped hand-back (boost, dip, then the lock share of the engine torque,
+    # 0.77 at 40 t and 0.57 at 15 t) reaches the acceleration as fast as the baseline's fast
+    # ramp with half its oscillation: measured 54 % and 50 % at t90 1.01x and 1.03x (the
+    # calibrated ramp: 64 % and 58 % at 1.64x and 1.67x; aiming at the full engine torque:
+    # 53 % and 5 %)
+    for label, cut in (("tip_in g4 40t", 0.50), ("tip_in g4 15t", 0.47)):
+        assert _reduction(matrix[label]) >= cut, label
+        obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
+        assert obs.t90_s <= 1.10 * base.t90_s, label
 
 
 def test_observer_never_worse_than_baseline(
@@ -141,12 +145,6 @@ def test_target_wrong_size_beats_baseline_everywhere(
         assert pp < matrix[label]["baseline"][0].pp_torque_nm, (label, scale)
 
 
-@pytest.mark.xfail(
-    reason="measured: t90 up to ~1.7x baseline in gear 4 tip-in, <= 1.0x in gears 10 and 13; "
-    "a faster hand-back gives the cut away (hil bench hand-back sweep: 64 % at 1.64x, 20 % at "
-    "1.08x), see docs/results.md",
-    strict=False,
-)
 def test_target_t90_within_10_percent_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
