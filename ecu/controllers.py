@@ -172,12 +172,9 @@ class ObserverController:
         # stopped again (docs/ecu.md, "Shaped hand-back")
         period = inp.slip_mode_period_s
         shaping = self.target > 0 and period >= p.handback_shape_min_period_s
-        boost = round(p.handback_boost_periods * period / self.dt_s) if shaping else 0
-        dip = round(p.handback_dip_periods * period / self.dt_s) if shaping else 0
-        if shaping and k < boost:
-            out = p.handback_boost * lock_torque
-        elif shaping and k < boost + dip:
-            out = p.handback_dip * lock_torque
+        level = self._shape_level(k, period) if shaping else None
+        if level is not None:
+            out = level * lock_torque
         elif shaping:
             out = want
         else:
@@ -186,7 +183,7 @@ class ObserverController:
             out = min(want, self._last_nm + step)
         out = max(out, p.min_torque_nm)
         self._last_nm = out
-        if k < boost + dip:
+        if level is not None:
             self._locked_cycles = 0  # the shape runs to its end before a lock-up counts
         elif abs(inp.slip_rad_s) < p.lock_slip_rad_s:
             self._locked_cycles += 1
@@ -196,6 +193,18 @@ class ObserverController:
         else:
             self._locked_cycles = 0
         return out
+
+    def _shape_level(self, k: int, period_s: float) -> float | None:
+        """The shaped hand-back's level (x the lock torque) in its cycle ``k``, None once
+        the shape has run (each step handback_shape_periods[i] x the mode period, rounded to
+        whole cycles)."""
+        p = self.p
+        end = 0
+        for level, span in zip(p.handback_shape_levels, p.handback_shape_periods, strict=True):
+            end += round(span * period_s / self.dt_s)
+            if k < end:
+                return level
+        return None
 
 
 class BaselineController:

@@ -235,19 +235,28 @@ class ObserverControllerParams:
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     # shaped drive-side hand-back where the slipping driveline's mode is slow (period T of
     # at least handback_shape_min_period_s: gears 1-7 at 40 t): the lock-share torque F
-    # times handback_boost for handback_boost_periods x T, times handback_dip for
-    # handback_dip_periods x T, then F and the slip term without the calibrated rate
-    # (docs/ecu.md, "Shaped hand-back"); shorter periods keep the calibrated ramp
+    # times handback_shape_levels[i] for handback_shape_periods[i] x T each, in turn, then
+    # F and the slip term without the calibrated rate (docs/ecu.md, "Shaped hand-back");
+    # shorter periods keep the calibrated ramp
     handback_shape_min_period_s: float = 0.12
-    handback_boost: float = 1.6
-    handback_boost_periods: float = 0.24
-    handback_dip: float = 0.6
-    handback_dip_periods: float = 0.2
+    handback_shape_levels: tuple[float, ...] = (1.53, 0.35, 1.67, 0.78)
+    handback_shape_periods: tuple[float, ...] = (0.225, 0.334, 0.2, 0.15)
     lock_slip_rad_s: float = 2.0  # slip below this: clutch locked, back to contact mode
     crossing_timeout_s: float = 1.0
 
     def __post_init__(self) -> None:
         _check_all(self, "observer_controller")
+        levels, spans = self.handback_shape_levels, self.handback_shape_periods
+        if len(levels) != len(spans):
+            raise ConfigError(
+                "observer_controller.handback_shape_levels and handback_shape_periods must be "
+                f"the same length, got {len(levels)} and {len(spans)}"
+            )
+        if any(not (0.0 <= v <= 3.0) for v in levels) or any(not (0.0 < v <= 2.0) for v in spans):
+            raise ConfigError(
+                "observer_controller.handback_shape_levels must be within [0, 3] (x the lock "
+                "torque) and handback_shape_periods within (0, 2] (x the mode period)"
+            )
 
 
 @dataclass(frozen=True)

@@ -241,7 +241,7 @@ def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> 
 
 
 def _shaped(period_s: float, target: int = 1, slip: float = 5.0) -> list[float]:
-    """The first 20 hand-back requests at 1500 Nm engine torque, share 0.8, a constant slip,
+    """The first 30 hand-back requests at 1500 Nm engine torque, share 0.8, a constant slip,
     with the slipping driveline's mode period ``period_s``."""
     ctl = ObserverController(PARAMS)
     ctl.reset(-target, 150.0)
@@ -250,28 +250,29 @@ def _shaped(period_s: float, target: int = 1, slip: float = 5.0) -> list[float]:
         target * 1500.0, target * 1500.0, target * slip, 0.0, 0.02, target, 28.0, 0.8, period_s
     )
     out = [ctl.step(inp)]  # the contact: the hand-back starts in this cycle
-    out += [ctl.step(inp) for _ in range(19)]
+    out += [ctl.step(inp) for _ in range(29)]
     return out
 
 
 def test_a_slow_slipping_mode_gets_the_shaped_hand_back() -> None:
-    """Gear 4 (the slipping driveline's mode 0.25 s): boost to 1.6 x the lock torque for a
-    quarter period, dip to 0.6 x for a fifth, then the lock torque and the slip term at
-    once; no lock-up is counted while the shape runs (the slip is 0 here)."""
+    """Gear 4 (the slipping driveline's mode 0.25 s): the shape's levels x the lock torque,
+    each for its fraction of the period in whole cycles, then the lock torque and the slip
+    term at once; no lock-up is counted while the shape runs (the slip is 0 there)."""
     p = PARAMS.observer_controller
     f = 0.8 * 1500.0
     out = _shaped(0.25)
-    boost = round(p.handback_boost_periods * 0.25 / PARAMS.period_s)
-    dip = round(p.handback_dip_periods * 0.25 / PARAMS.period_s)
-    assert (boost, dip) == (6, 5)
-    assert out[:boost] == [pytest.approx(p.handback_boost * f)] * boost
-    assert out[boost : boost + dip] == [pytest.approx(p.handback_dip * f)] * dip
+    spans = [round(x * 0.25 / PARAMS.period_s) for x in p.handback_shape_periods]
+    assert spans == [6, 8, 5, 4]
+    expected = [
+        lv * f for lv, n in zip(p.handback_shape_levels, spans, strict=True) for _ in range(n)
+    ]
     want = f + p.handback_slip_gain_nms_per_rad * 5.0
-    assert out[boost + dip :] == [pytest.approx(want)] * (20 - boost - dip)
+    expected += [want] * (30 - len(expected))
+    assert out == [pytest.approx(x) for x in expected]
     ctl = ObserverController(PARAMS)
     ctl.phase, ctl.target = Phase.CROSSING, 1
     locked = ControlInputs(1500.0, 1500.0, 0.0, 0.0, 0.02, 1, 28.0, 0.8, 0.25)
-    for _ in range(boost + dip):
+    for _ in range(sum(spans)):
         ctl.step(locked)
         assert ctl.phase == Phase.HANDBACK  # zero slip does not end the shape
     ctl.step(locked)
@@ -284,8 +285,7 @@ def test_a_fast_slipping_mode_and_the_coast_side_keep_the_calibrated_ramp() -> N
     p = PARAMS.observer_controller
     step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 28.0
     out = _shaped(0.07)
-    assert out[1] - out[0] == pytest.approx(step)
-    assert max(out) < 0.8 * 1500.0  # still ramping after 20 cycles
+    assert [b - a for a, b in zip(out[:20], out[1:21], strict=True)] == [pytest.approx(step)] * 20
     coast = _shaped(0.25, target=-1)
     assert coast[1] - coast[0] == pytest.approx(step)
 

@@ -115,3 +115,24 @@ def test_a_broken_adaptation_file_is_a_one_line_error(
         load_adaptation(load_params(), path)
     assert needle in str(err.value) and str(path) in str(err.value)
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("levels", "periods", "needle"),
+    [
+        ("[1.5, 0.5]", "[0.2]", "the same length"),
+        ("[4.0]", "[0.2]", "within [0, 3]"),
+        ("[1.5]", "[0.0]", "within (0, 2]"),
+    ],
+)
+def test_a_broken_hand_back_shape_is_a_one_line_error(
+    tmp_path: Path, levels: str, periods: str, needle: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(
+        f"[observer_controller]\nhandback_shape_levels = {levels}\n"
+        f"handback_shape_periods = {periods}\n"
+    )
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert needle in str(err.value) and "\n" not in str(err.value)

@@ -84,12 +84,12 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert _reduction(matrix[label]) >= 0.60, label
         obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
         assert obs.t90_s <= 1.10 * base.t90_s, label
-    # gear 4: the shaped hand-back (boost, dip, then the lock share of the engine torque,
-    # 0.77 at 40 t and 0.57 at 15 t) reaches the acceleration as fast as the baseline's fast
-    # ramp with half its oscillation: measured 54 % and 50 % at t90 1.01x and 1.03x (the
-    # calibrated ramp: 64 % and 58 % at 1.64x and 1.67x; aiming at the full engine torque:
-    # 53 % and 5 %)
-    for label, cut in (("tip_in g4 40t", 0.50), ("tip_in g4 15t", 0.47)):
+    # gear 4: the shaped hand-back (two pushes on the slipping driveline's mode, then the
+    # lock share of the engine torque, 0.77 at 40 t and 0.57 at 15 t) reaches the
+    # acceleration as fast as the baseline's fast ramp: measured 61 % and 59 % at t90 1.01x
+    # (the calibrated ramp: 64 % and 58 % at 1.64x and 1.67x; aiming at the full engine
+    # torque: 53 % and 5 %)
+    for label, cut in (("tip_in g4 40t", 0.58), ("tip_in g4 15t", 0.56)):
         assert _reduction(matrix[label]) >= cut, label
         obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
         assert obs.t90_s <= 1.10 * base.t90_s, label
