@@ -313,7 +313,7 @@ calibration value in opposite directions: the observer's ramp hand-back rate
 slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). The shaped
 hand-back, the default where the slipping driveline's mode is slow (gear 4 here), does
 not use that rate and is switched off for this sweep (docs/ecu.md, "Shaped hand-back":
-it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at a cut of ~50 %). Observer runs at
+it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at the ramp's cut). Observer runs at
 {n_rates} rates, everything else at its calibration, against the
 baseline of the same situation (40 t, tip-in -150 → 1500 Nm, tip-out 1200 → -150 Nm, at
 1100 rpm). Each cell: p-p cut vs baseline / t90 ratio; ✅ = both targets met.

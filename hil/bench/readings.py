@@ -185,10 +185,10 @@ def t90(suite: Sequence[RunResult]) -> str:
         "engine's flare before the full torque reaches the wheels, where the baseline's fast "
         "ramp closes the clutch at once (and pays in oscillation). In the low gears (the "
         "slipping driveline's mode 0.12 s or slower: gears 1-7 at 40 t) the hand-back is "
-        'shaped on that mode (boost, dip, then the lock torque: docs/ecu.md, "Shaped '
-        "hand-back\"), which brings t90 to the baseline's at about half its oscillation; a "
-        "faster constant rate is no fix (the hand-back sweep below, ramp only, trades the cut "
-        "for t90 one for one in gear 4)."
+        "shaped on that mode (two pushes half a period apart, then the lock torque: "
+        'docs/ecu.md, "Shaped hand-back"), which brings t90 to the baseline\'s and keeps the '
+        "ramp's cut; a faster constant rate is no fix (the hand-back sweep below, ramp only, "
+        "trades the cut for t90 one for one in gear 4)."
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
@@ -285,7 +286,7 @@ def test_a_fast_slipping_mode_and_the_coast_side_keep_the_calibrated_ramp() -> N
     p = PARAMS.observer_controller
     step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 28.0
     out = _shaped(0.07)
-    assert [b - a for a, b in zip(out[:20], out[1:21], strict=True)] == [pytest.approx(step)] * 20
+    assert [b - a for a, b in itertools.pairwise(out[:21])] == [pytest.approx(step)] * 20
     coast = _shaped(0.25, target=-1)
     assert coast[1] - coast[0] == pytest.approx(step)
 
