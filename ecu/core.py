@@ -45,6 +45,25 @@ COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within th
 ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
 
 
+def _adoption_target(
+    scale: float,
+    std: float,
+    adopted: float,
+    max_std: float,
+    step: float,
+    bounds: tuple[float, float],
+) -> float | None:
+    """A learned scale (x nominal) as the model adopts it: rounded to 1 % and kept within
+    ``bounds``; None if it is not known to ``max_std`` or lies within ``step`` of the
+    ``adopted`` one (the shaft compliance and the engine inertia share this rule)."""
+    if not std <= max_std or not math.isfinite(scale):
+        return None
+    target = min(bounds[1], max(bounds[0], round(scale, 2)))
+    if abs(target - adopted) < step - 1e-9:
+        return None
+    return target
+
+
 class ClutchActuatorModel:
     """The ECU's estimate of the clutch capacity: its own request through dead time + lag."""
 
@@ -444,12 +463,9 @@ class Ecu:
         COMPLIANCE_RANGE), or None: not known to ``adopt_compliance_std``, or within
         ``adopt_compliance_step`` of the ``adopted`` one."""
         pp = self.params.position_observer
-        if not std <= pp.adopt_compliance_std or not math.isfinite(scale):
-            return None
-        target = min(COMPLIANCE_RANGE[1], max(COMPLIANCE_RANGE[0], round(scale, 2)))
-        if abs(target - adopted) < pp.adopt_compliance_step - 1e-9:
-            return None
-        return target
+        return _adoption_target(
+            scale, std, adopted, pp.adopt_compliance_std, pp.adopt_compliance_step, COMPLIANCE_RANGE
+        )
 
     def _adapt_compliance(self, scale: float, std: float) -> None:
         """Run the position observer on the learned shaft compliance λ (size observer, or a
@@ -483,12 +499,9 @@ class Ecu:
         """The engine inertia scale to adopt for one known to ``std`` (1 % steps, within
         ENGINE_INERTIA_RANGE), or None (as :meth:`_compliance_target`)."""
         ip = self.params.engine_inertia
-        if not std <= ip.adopt_std_fraction or not math.isfinite(scale):
-            return None
-        target = min(ENGINE_INERTIA_RANGE[1], max(ENGINE_INERTIA_RANGE[0], round(scale, 2)))
-        if abs(target - adopted) < ip.adopt_step - 1e-9:
-            return None
-        return target
+        return _adoption_target(
+            scale, std, adopted, ip.adopt_std_fraction, ip.adopt_step, ENGINE_INERTIA_RANGE
+        )
 
     def _lock_share(self, gear_ratio: float) -> float:
         """J_drv / (J_e + J_drv) in this gear and mass, J_drv everything behind the clutch:
