@@ -29,6 +29,7 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_PAGE = REPO_ROOT / "docs" / "results.md"
 DEFAULT_IMG = REPO_ROOT / "docs" / "img" / "results"
 NOMINAL_SITUATIONS = ("tip_in g10 (2.01) 40t", "tip_out g10 (2.01) 40t")
+SHAPED_SITUATION = "tip_in g4 (9.16) 40t, shaped hand-back"
 
 JSON_KEYS: dict[str, str] = {
     "command": "the command line that produced the page",
@@ -194,12 +195,20 @@ def representative_traces(img_dir: Path) -> list[tuple[str, Path | None, str]]:
     A situation whose run raises gets no figure (path None) and the error as its caption.
     """
     specs: list[tuple[str, str, list[Case], tuple[float, float]]] = []
-    for name, situation, m in (
-        ("tip_in_g10", NOMINAL_SITUATIONS[0], Manoeuvre("tip_in", 10)),
-        ("tip_out_g10", NOMINAL_SITUATIONS[1], Manoeuvre("tip_out", 10, drive_nm=1200.0)),
+    for name, situation, m, window in (
+        ("tip_in_g10", NOMINAL_SITUATIONS[0], Manoeuvre("tip_in", 10), (0.8, 2.8)),
+        (
+            "tip_out_g10",
+            NOMINAL_SITUATIONS[1],
+            Manoeuvre("tip_out", 10, drive_nm=1200.0),
+            (0.8, 2.8),
+        ),
+        # the shaped hand-back (two pushes on the slipping driveline's mode) against the
+        # baseline's fast ramp, where the ramp hand-back was 1.6x slower than the baseline
+        ("tip_in_g4", SHAPED_SITUATION, Manoeuvre("tip_in", 4, drive_nm=1500.0), (0.8, 3.3)),
     ):
         cases = [Case("gears", situation, m, c) for c in ("baseline", "observer", "oracle")]
-        specs.append((name, situation, cases, (0.8, 2.8)))
+        specs.append((name, situation, cases, window))
     for name, duration in (("load_reversals", 16.0), ("wear_step", 34.0)):
         case = Case("reversals", name, Manoeuvre(name), "observer")
         specs.append((name, f"{name} (observer)", [case], (0.0, duration)))
