@@ -146,8 +146,9 @@ class Ecu:
         # cannot round to a step (1 % rounding moves it by at most half a percent)
         self._adopt_near = params.position_observer.adopt_compliance_step - 0.005
         self._adopt_twist_gaps = params.size_observer.compliance_min_twist_gaps
-        self._period_key: tuple[float, float] = (math.nan, math.nan)  # _slip_mode_period_s memo
-        self._period_s = 0.0
+        # _gear_mass_terms' memo (nan: nothing asked yet)
+        self._terms_gear = self._terms_mass = math.nan
+        self._terms = (1.0, 0.0)
         self._gear_value = math.nan  # _gear_ratio's memo (nan: nothing asked yet)
         self._gear_ratio_memo = 1.0
         # a stored compliance is adopted at the first step: build its model's matrices now,
@@ -436,8 +437,7 @@ class Ecu:
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
         n_gb = self._gear_ratio() if mon.valid("gear") else 1.0
         n_tot = self.params.driveline.final_drive_ratio * n_gb
-        share = self._lock_share(n_gb)
-        period = self._slip_mode_period_s(n_gb)
+        share, period = self._gear_mass_terms(n_gb)
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
@@ -507,25 +507,27 @@ class Ecu:
         """J_drv / (J_e + J_drv) in this gear and mass, J_drv everything behind the clutch:
         at the wheel, (J1 unlocked + J2) / (J1 locked + J2) with the model's inertias.
         0.57 in gear 4 at 15 t, 0.99 in gear 13."""
-        j2 = self.params.driveline.vehicle_inertia_kgm2(self._mass_kg())
-        m = self.model
-        return (m.upstream_inertia_kgm2(gear_ratio, False) + j2) / (
-            m.upstream_inertia_kgm2(gear_ratio, True) + j2
-        )
+        return self._gear_mass_terms(gear_ratio)[0]
 
     def _slip_mode_period_s(self, gear_ratio: float) -> float:
         """Period of the slipping driveline's mode in this gear and mass (s): gearbox input
         side and output side against the vehicle through the lumped shafts, the engine off
         the clutch; the ECU's nominal model. 0.25 s in gear 4 at 40 t, 0.07 s in gear 10."""
+        return self._gear_mass_terms(gear_ratio)[1]
+
+    def _gear_mass_terms(self, gear_ratio: float) -> tuple[float, float]:
+        """(lock share, slipping mode period s) in this gear at the current mass, memoised:
+        asked every cycle, they change only with the gear or the mass estimate."""
         mass = self._mass_kg()
-        key = (gear_ratio, mass)
-        if key != self._period_key:
+        if gear_ratio != self._terms_gear or mass != self._terms_mass:
             m = self.model
-            j1 = m.upstream_inertia_kgm2(gear_ratio, False)
+            j_free = m.upstream_inertia_kgm2(gear_ratio, False)
             j2 = self.params.driveline.vehicle_inertia_kgm2(mass)
-            self._period_key = key
-            self._period_s = 2.0 * math.pi / math.sqrt(m.k * (1.0 / j1 + 1.0 / j2))
-        return self._period_s
+            share = (j_free + j2) / (m.upstream_inertia_kgm2(gear_ratio, True) + j2)
+            period = 2.0 * math.pi / math.sqrt(m.k * (1.0 / j_free + 1.0 / j2))
+            self._terms_gear, self._terms_mass = gear_ratio, mass
+            self._terms = (share, period)
+        return self._terms
 
     def _switch_controller(self, mode: ControllerMode) -> None:
         self._mode = mode

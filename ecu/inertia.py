@@ -44,6 +44,7 @@ class EngineInertiaEstimator:
         self.p = params
         self.nominal_kgm2 = nominal_kgm2
         self.value_kgm2 = nominal_kgm2 * params.initial_scale
+        self._scale = params.initial_scale
         self.var = (params.initial_std_fraction * self.value_kgm2) ** 2
         self._b = viscous_loss_nms_per_rad
         self._period = period_s
@@ -57,8 +58,8 @@ class EngineInertiaEstimator:
 
     @property
     def scale(self) -> float:
-        """J_e / the nominal J_e."""
-        return self.value_kgm2 / self.nominal_kgm2
+        """J_e / the nominal J_e (read every cycle: kept, not recomputed)."""
+        return self._scale
 
     @property
     def std_fraction(self) -> float:
@@ -94,6 +95,7 @@ class EngineInertiaEstimator:
             return
         k = self.var * a / s
         self.value_kgm2 = j + k * innovation
+        self._scale = self.value_kgm2 / self.nominal_kgm2
         self.var *= 1.0 - k * a
         self.samples += 1
 

@@ -482,14 +482,12 @@ class BacklashPositionObserver:
             # impact) with a torque share that hid the break-away stays locked, the engine
             # measuring its input side, and explains the output shaft by chattering its
             # gearbox gap
-            beyond = abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S)
-            self._slip_seen = self._slip_seen + 1 if beyond else 0
+            if abs(measured) <= max(evidence, _UNLOCK_SLIP_RAD_S):
+                self._slip_seen = 0  # the usual locked cycle: nothing more to test
+                return
+            self._slip_seen += 1
             into_flank = measured * self.gb_mode > 0.0
-            if (
-                beyond
-                and self.gb_mode != GAP
-                and (into_flank or self._slip_seen >= _SLIP_SEEN_CYCLES)
-            ):
+            if self.gb_mode != GAP and (into_flank or self._slip_seen >= _SLIP_SEEN_CYCLES):
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
                 self._slip_confirmed = True
