@@ -12,16 +12,16 @@ the acceptance matrix, observer controller, in process:
   contact delay (ECU cycles), the size error after each reversal (%) and the shaft
   compliance λ the size observer ends with;
 * ``matrix``: the twelve acceptance cases (tip-in/out, gears 4/10/13, 40/15 t) over
-  sensor-noise seeds 0..``--seeds``-1, per ECU variant (``nominal``, ``inertia+10``,
-  ``inertia-10``, ``stiffness+10``, ``stiffness-10``; ``_adapted``: started from the
-  engine inertia or shaft compliance learned on ``load_reversals``): the position RMS
+  sensor-noise seeds 0..``--seeds``-1, per ECU variant (``hil.closed_loop.ECU_VARIANTS``:
+  ``nominal``, ``stiffness_+10%``, ``inertia_-10%``, ...; ``_adapted``: started from the
+  shaft compliance or engine inertia learned on ``load_reversals``): the position RMS
   per seed (worst over the cases), per case (median over the seeds), and how many runs
   are over 10 % of the gap or flag a contact more than a cycle off. A single seed's
   worst is one draw of the bouncing gear 4 tip-outs; this says what is systematic.
 
     .venv/bin/python bench/long_runs.py seeds --seeds 12
     .venv/bin/python bench/long_runs.py stiffness --factors 0.9 1.0 1.1
-    .venv/bin/python bench/long_runs.py matrix --seeds 8 --variants nominal inertia+10_adapted
+    .venv/bin/python bench/long_runs.py matrix --seeds 8 --variants nominal inertia_+10%_adapted
 
 The "before" figures in the docs were measured with the same command on the commit
 they name. About 10 s (seeds, 12), 10 s (stiffness) and 15 s per variant (matrix, 8
@@ -35,8 +35,14 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from ecu.params import load_params
-from hil.closed_loop import acceptance_cases, mismatched_ecu, run_closed_loop
+from ecu.params import EcuParams, load_params
+from hil.closed_loop import (
+    ECU_VARIANTS,
+    acceptance_cases,
+    ecu_variant,
+    mismatched_ecu,
+    run_closed_loop,
+)
 from hil.metrics import observer_errors, size_errors_after_reversals
 from plant_sim.scenario import load_scenario
 
@@ -68,27 +74,7 @@ def _stiffness_run(job: tuple[str, float]) -> str:
     )
 
 
-VARIANTS = ("nominal", "inertia+10", "inertia-10", "stiffness+10", "stiffness-10")
-
-
-def _variant_params(name: str):  # type: ignore[no-untyped-def]
-    """The ECU parameters of a ``matrix`` variant (learning runs once per variant)."""
-    from hil import closed_loop as cl
-
-    base = load_params()
-    kind = name.removesuffix("_adapted")
-    if kind == "nominal":
-        return base
-    what, pct = ("inertia", kind[7:]) if kind.startswith("inertia") else ("stiffness", kind[9:])
-    params = mismatched_ecu(base, **{what: 1.0 + float(pct) / 100.0})
-    if kind == name:
-        return params
-    if what == "inertia":
-        return cl.with_stored_engine_inertia(params, cl.learned_engine_inertia_scale(params))
-    return cl.with_stored_compliance(params, cl.learned_compliance_scale(params))
-
-
-def _matrix_run(job: tuple[object, int, int]) -> tuple[int, int, float, float]:
+def _matrix_run(job: tuple[EcuParams, int, int]) -> tuple[int, int, float, float]:
     params, case_index, seed = job
     case = acceptance_cases(quick=True)[case_index]
     run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, seed=seed)
@@ -100,7 +86,7 @@ def _matrix(ex: ProcessPoolExecutor, variants: list[str], seeds: int) -> None:
     cases = acceptance_cases(quick=True)
     print(f"cases: {', '.join(c.label for c in cases)}; seeds 0-{seeds - 1}")
     for name in variants:
-        params = _variant_params(name)
+        params, _ = ecu_variant(name)
         jobs = [(params, i, k) for i in range(len(cases)) for k in range(seeds)]
         rms = np.full((len(cases), seeds), np.nan)
         delay = np.full((len(cases), seeds), np.nan)
@@ -130,7 +116,7 @@ def main() -> None:
         "--variants",
         nargs="+",
         default=["nominal"],
-        choices=[*VARIANTS, *(f"{v}_adapted" for v in VARIANTS[1:])],
+        choices=[*ECU_VARIANTS, *(f"{v}_adapted" for v in ECU_VARIANTS[1:])],
     )
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as ex:

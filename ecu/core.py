@@ -478,7 +478,7 @@ class Ecu:
         model = adapted_driveline(
             self.params.driveline, self.params.period_s, target, self._inertia_scale
         )
-        self.position.adopt_compliance(target, model)
+        self.position.adopt_model(model, target)
 
     def _adapt_inertia(self, scale: float, std: float) -> None:
         """Run the position observer on the learned engine inertia (or a stored one at
@@ -492,7 +492,7 @@ class Ecu:
         model = adapted_driveline(
             self.params.driveline, self.params.period_s, pos.compliance_scale, target
         )
-        pos.adopt_compliance(pos.compliance_scale, model)
+        pos.adopt_model(model, pos.compliance_scale)
         self._inertia_scale = target
 
     def _inertia_target(self, scale: float, std: float, adopted: float) -> float | None:
@@ -509,15 +509,12 @@ class Ecu:
         0.57 in gear 4 at 15 t, 0.99 in gear 13."""
         return self._gear_mass_terms(gear_ratio)[0]
 
-    def _slip_mode_period_s(self, gear_ratio: float) -> float:
-        """Period of the slipping driveline's mode in this gear and mass (s): gearbox input
-        side and output side against the vehicle through the lumped shafts, the engine off
-        the clutch; the ECU's nominal model. 0.25 s in gear 4 at 40 t, 0.07 s in gear 10."""
-        return self._gear_mass_terms(gear_ratio)[1]
-
     def _gear_mass_terms(self, gear_ratio: float) -> tuple[float, float]:
         """(lock share, slipping mode period s) in this gear at the current mass, memoised:
-        asked every cycle, they change only with the gear or the mass estimate."""
+        asked every cycle, they change only with the gear or the mass estimate. The period
+        is the slipping driveline's first mode (gearbox input and output side against the
+        vehicle through the lumped shafts, the engine off the clutch; nominal model): 0.25 s
+        in gear 4 at 40 t, 0.07 s in gear 10."""
         mass = self._mass_kg()
         if gear_ratio != self._terms_gear or mass != self._terms_mass:
             m = self.model

@@ -139,7 +139,7 @@ class BacklashPositionObserver:
         self._x_keep = np.zeros(N_FULL)
         self._initialised = False
         #: the compliance scale λ the model runs on (1: the nominal shafts), see
-        #: :meth:`adopt_compliance`
+        #: :meth:`adopt_model`
         self.compliance_scale = 1.0
 
     # ------------------------------------------------------------------ api
@@ -149,11 +149,11 @@ class BacklashPositionObserver:
         x = self.ekf.kf.x
         return abs(float(x[W1] - x[W2])) <= _SETTLED_RATE_RAD_S
 
-    def adopt_compliance(self, scale: float, model: ReducedDriveline) -> None:
-        """Run on ``model``, the driveline with shafts ``scale`` times as compliant as
-        nominal (:func:`ecu.model.adapted_driveline`; its engine inertia may be a learned
-        one too). The twist state (and its covariance) is rescaled by the ratio of the
-        scales, so the shaft torque k s carries over unchanged."""
+    def adopt_model(self, model: ReducedDriveline, scale: float) -> None:
+        """Run on ``model`` (:func:`ecu.model.adapted_driveline`): shafts ``scale`` times as
+        compliant as nominal, its engine inertia perhaps a learned one. The twist state
+        (and its covariance) is rescaled by the ratio of the compliance scales, so the shaft
+        torque k s carries over unchanged; the engine inertia is the lock share's too."""
         f = scale / self.compliance_scale
         kf = self.ekf.kf
         kf.x[TWIST] *= f

@@ -204,6 +204,42 @@ def with_stored_engine_inertia(params: EcuParams, scale: float, std: float = 0.0
     return replace(params, engine_inertia=ei)
 
 
+#: the ECU variants the acceptance runs use: nominal, and the ECU's shafts or gap-side
+#: inertias 10 % off the truck's; each mismatched one also as ``<name>_adapted``
+ECU_VARIANTS: tuple[str, ...] = (
+    "nominal",
+    "stiffness_+10%",
+    "stiffness_-10%",
+    "inertia_+10%",
+    "inertia_-10%",
+)
+
+
+def ecu_variant(name: str, base: EcuParams | None = None) -> tuple[EcuParams, float | None]:
+    """The ECU parameters of an acceptance variant (:data:`ECU_VARIANTS`, or a mismatched one
+    with ``_adapted``: started from what it learned driving ``load_reversals`` on the truck,
+    the shaft compliance λ for a stiffness mismatch, the engine inertia scale for an
+    inertia one, as a stored adaptation value). Returns (params, the learned value or
+    None)."""
+    base = base or load_params()
+    kind = name.removesuffix("_adapted")
+    if kind not in ECU_VARIANTS:
+        raise ValueError(f"unknown ECU variant {name!r} (known: {', '.join(ECU_VARIANTS)})")
+    if kind == "nominal":
+        if kind != name:
+            raise ValueError("the nominal ECU has nothing to adapt")
+        return base, None
+    what, pct = kind.rstrip("%").split("_")
+    params = mismatched_ecu(base, **{what: 1.0 + float(pct) / 100.0})
+    if kind == name:
+        return params, None
+    if what == "inertia":
+        learned = learned_engine_inertia_scale(params)
+        return with_stored_engine_inertia(params, learned), learned
+    learned = learned_compliance_scale(params)
+    return with_stored_compliance(params, learned), learned
+
+
 def with_stored_compliance(params: EcuParams, scale: float, std: float = 0.01) -> EcuParams:
     """``params`` starting from a stored compliance scale, trusted to ``std``."""
     so = replace(

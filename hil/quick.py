@@ -42,15 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from hil.closed_loop import (
-    acceptance_cases,
-    learned_compliance_scale,
-    learned_engine_inertia_scale,
-    mismatched_ecu,
-    run_closed_loop,
-    with_stored_compliance,
-    with_stored_engine_inertia,
-)
+from hil.closed_loop import ECU_VARIANTS, acceptance_cases, ecu_variant, run_closed_loop
 from hil.metrics import contacts, manoeuvre_metrics, observer_errors, size_errors_after_reversals
 
 CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
@@ -102,32 +94,15 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def position_observer_figures() -> dict[str, dict[str, float | None]]:
-    """Worst RMS / contact delay over the tip-in/tip-out matrix, nominal and mismatched ECU."""
-    from ecu.params import load_params
-
-    base = load_params()
-    variants = {
-        "nominal": base,
-        "stiffness_+10%": mismatched_ecu(base, stiffness=1.1),
-        "stiffness_-10%": mismatched_ecu(base, stiffness=0.9),
-        "inertia_+10%": mismatched_ecu(base, inertia=1.1),
-        "inertia_-10%": mismatched_ecu(base, inertia=0.9),
-    }
+    """Worst RMS / contact delay over the tip-in/tip-out matrix, nominal and mismatched ECU;
+    the mismatched ones again started from what they learned on ``load_reversals`` (the
+    shaft compliance or the engine inertia, as a stored adaptation value)."""
+    names = [*ECU_VARIANTS, *(f"{v}_adapted" for v in ECU_VARIANTS[1:3])]
+    names += [f"{v}_adapted" for v in ECU_VARIANTS[3:]]
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
-    runs = dict(variants)
-    # an ECU that has driven the mismatched truck before starts from the compliance it
-    # learned then (its stored adaptation value), measured here on load_reversals
-    learned: dict[str, float] = {}
-    for name in ("stiffness_+10%", "stiffness_-10%"):
-        learned[name] = learned_compliance_scale(runs[name])
-        runs[f"{name}_adapted"] = with_stored_compliance(runs[name], learned[name])
-    # likewise the engine inertia it learned in the hand-backs (J_e / its nominal J_e)
-    learned_j: dict[str, float] = {}
-    for name in ("inertia_+10%", "inertia_-10%"):
-        learned_j[name] = learned_engine_inertia_scale(runs[name])
-        runs[f"{name}_adapted"] = with_stored_engine_inertia(runs[name], learned_j[name])
-    for name, params in runs.items():
+    for name in names:
+        params, learned = ecu_variant(name)
         rms, delay = [], []
         for case in cases:
             r, dly = observer_errors(
@@ -140,13 +115,9 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
             "rms_fraction_median": _finite(float(np.nanmedian(rms))),
             "contact_delay_cycles_worst": _finite(float(np.max(delay))),
         }
-        base_name = name.removesuffix("_adapted")
-        if base_name == name:
-            continue
-        if base_name in learned:
-            out[name]["stored_compliance_scale"] = learned[base_name]
-        elif base_name in learned_j:
-            out[name]["stored_engine_inertia_scale"] = learned_j[base_name]
+        if learned is not None:
+            key = "stored_engine_inertia_scale" if "inertia" in name else "stored_compliance_scale"
+            out[name][key] = learned
     return out
 
 

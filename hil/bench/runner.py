@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecu.params import EcuParams
 from hil.bench.bound import two_inertia_bound
 from hil.bench.progress import Progress
 from hil.bench.suite import Case, build_params, build_scenario, build_truck
@@ -234,14 +235,17 @@ def _reconvergence(run: ClosedLoopRun, t_change: float) -> float:
     return math.inf
 
 
-def simulate(case: Case) -> ClosedLoopRun:
-    """The closed-loop run of a case (also used to draw representative traces)."""
+def simulate(case: Case, params: EcuParams | None = None) -> ClosedLoopRun:
+    """The closed-loop run of a case (also used to draw representative traces); ``params``
+    replaces the case's ECU calibration (experiments with values ``ecu_set`` cannot hold)."""
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
+    if params is None and case.ecu_set:
+        params = build_params(case)
     return run_closed_loop(
         scenario,
         case.controller,  # type: ignore[arg-type]
-        params=build_params(case) if case.ecu_set else None,
+        params=params,
         truck=truck,
         seed=case.seed,
         size_scale=case.size_scale,

@@ -136,13 +136,13 @@ def test_adopting_a_compliance_keeps_the_shaft_torque_and_scales_the_twist() -> 
     obs.initialise(10.0, 10.0, 10.0, 1, 0.0065, 0.02)
     torque, twist = obs.shaft_torque_nm, obs.twist_rad
     var = float(obs.ekf.kf.P[TWIST, TWIST])
-    obs.adopt_compliance(1.1, adapted_driveline(p.driveline, p.period_s, 1.1))
+    obs.adopt_model(adapted_driveline(p.driveline, p.period_s, 1.1), 1.1)
     assert obs.compliance_scale == 1.1
     assert obs.twist_rad == pytest.approx(1.1 * twist, rel=1e-12)
     assert obs.shaft_torque_nm == pytest.approx(torque, rel=1e-12)
     assert float(obs.ekf.kf.P[TWIST, TWIST]) == pytest.approx(1.21 * var, rel=1e-12)
     # and back: relative to the scale in use, not to nominal
-    obs.adopt_compliance(1.0, shared_driveline(p.driveline, p.period_s))
+    obs.adopt_model(shared_driveline(p.driveline, p.period_s), 1.0)
     assert obs.twist_rad == pytest.approx(twist, rel=1e-12)
 
 
