@@ -11,6 +11,7 @@ Truth reaches it only through the explicit evaluation hooks (oracle).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -101,11 +102,16 @@ def run_closed_loop(
     size_scale: float = 1.0,
     send_mass: bool = True,
     fault: object | None = None,
+    engine_request: Callable[[float], float | None] | None = None,
 ) -> ClosedLoopRun:
     """Run ``scenario`` with the ECU closing the clutch loop.
 
     ``fault`` is an optional callable ``(cycle, EcuInputs) -> EcuInputs`` that
-    corrupts the bus view (fault-injection tests).
+    corrupts the bus view (fault-injection tests). ``engine_request`` is an
+    optional study input: plant time (s) -> engine torque request (Nm, or None
+    for the driver's demand), set before every plant step
+    (:meth:`plant_sim.plant.Plant.set_engine_torque_request`; what a TSC1
+    torque request could do, bench/engine_torque_shapes.py).
     """
     ecu, feed = build_ecu(controller, params, size_scale)
     plant = scenario.build_plant(truck, seed)
@@ -137,6 +143,8 @@ def run_closed_loop(
         if k == n:
             break
         scenario.apply(plant)
+        if engine_request is not None:
+            plant.set_engine_torque_request(engine_request(plant.cycle * plant.dt_s))
         plant.step(request)
     trace = Trace(TRACE_CHANNELS, data, scenario.name, truck_used.name, seed or scenario.seed)
     ecu_ch = {name: out[:j, i].copy() for i, name in enumerate(ECU_CHANNELS)}

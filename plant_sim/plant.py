@@ -152,6 +152,7 @@ class Plant:
         self.gb_half_gap_rad = truck.gearbox.backlash_half_gap_rad
         self.fd_half_gap_rad = truck.final_drive.backlash_half_gap_rad
         self.demand_nm = demand_nm
+        self.engine_request_nm: float | None = None
         self.grade_percent = grade_percent
         self.brake_nm = brake_nm
         self.events_located = 0
@@ -236,6 +237,19 @@ class Plant:
     def set_demand(self, demand_nm: float) -> None:
         """Driver demand torque at the engine (Nm); limited by the engine curves."""
         self.demand_nm = demand_nm
+
+    def set_engine_torque_request(self, torque_nm: float | None) -> None:
+        """An external engine torque request (Nm), as a TSC1 in torque-control mode would set.
+
+        While set, the engine aims at this torque instead of the driver's demand,
+        through the same torque lag and within the same full-load / motoring curves
+        and idle governor; ``None`` hands the engine back to the driver's demand.
+        The demand the plant reports (EEC1's driver's demand) stays the driver's.
+        No bus message carries it yet: it is a study input (bench/engine_torque_shapes.py).
+        """
+        if torque_nm is not None and not math.isfinite(torque_nm):
+            raise ConfigError(f"engine torque request must be finite, got {torque_nm}")
+        self.engine_request_nm = torque_nm
 
     def set_grade(self, grade_percent: float) -> None:
         self.grade_percent = grade_percent
@@ -339,7 +353,8 @@ class Plant:
         x = self.x
         m = self._model
         u = self._u
-        u[U_TCMD] = self._engine_command(float(x[W_E]), self.demand_nm)
+        aim = self.demand_nm if self.engine_request_nm is None else self.engine_request_nm
+        u[U_TCMD] = self._engine_command(float(x[W_E]), aim)
         u[U_CREQ] = delayed
         u[U_LOAD] = self._load_torque(float(x[W_W]))
         if m.tau_e == 0.0:

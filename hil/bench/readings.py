@@ -146,8 +146,9 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
         f"contact in gear 10 ({floor4:.1f} in gear 4). What would close the gap: a law shaped "
         "like the bound — push, then release to ~0 Nm at a switching point from α̂ and θ̂b — "
         "instead of a minimum torque held to contact; where the capacity cannot come down in "
-        "time, authority before the gap opens (an engine torque request, TSC1, or a clutch in "
-        "micro-slip while coasting), as docs/ecu.md proposes."
+        "time, authority before the gap opens: a clutch in micro-slip while coasting, or an "
+        'engine torque request (TSC1; measured in docs/ecu.md, "An engine torque request, '
+        'measured": it lifts the high-gear tip-ins, not the tip-outs inside the t90 box).'
     )
 
 

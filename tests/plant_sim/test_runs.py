@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from plant_sim.cli import main
+from plant_sim.errors import ConfigError
 from plant_sim.params import TruckParams
 from plant_sim.plant import Plant, with_overrides
 from plant_sim.runner import crossings, run_open_loop, summary
@@ -173,3 +174,42 @@ def test_summary_has_the_headline_figures() -> None:
     s = summary(run_open_loop(load_scenario("tip_in_coast")))
     assert s["crossings"] == 1
     assert 0.0 < float(s["first_crossing_duration_s"]) < 0.2
+
+
+def test_engine_torque_request_overrides_the_demand_through_the_lag_and_hands_back() -> None:
+    # a TSC1-style torque request: the engine aims at it instead of the driver's demand,
+    # through its own first-order lag, and follows the demand again once it is cleared
+    plant = Plant(TruckParams(), gear=10, speed_m_s=10.0, demand_nm=1200.0)
+    lag = plant.truck.engine.torque_lag_s
+    plant.set_engine_torque_request(300.0)
+    for _ in range(round(lag / plant.dt_s)):
+        plant.step(3600.0)
+    # one time constant: 63 % of the way from 1200 to 300 Nm (the noise-free truth)
+    assert plant.truth().engine_torque_nm == pytest.approx(1200.0 - 0.632 * 900.0, abs=15.0)
+    assert plant.measure().demand_nm == 1200.0  # EEC1 still reports the driver's demand
+    for _ in range(round(5 * lag / plant.dt_s)):
+        plant.step(3600.0)
+    assert plant.truth().engine_torque_nm == pytest.approx(300.0, abs=5.0)
+    plant.set_engine_torque_request(None)
+    for _ in range(round(6 * lag / plant.dt_s)):
+        plant.step(3600.0)
+    assert plant.truth().engine_torque_nm == pytest.approx(1200.0, abs=10.0)
+
+
+def test_engine_torque_request_stays_inside_the_engine_curves() -> None:
+    plant = Plant(TruckParams(), gear=10, speed_m_s=10.0, demand_nm=500.0)
+    plant.set_engine_torque_request(-5000.0)  # far below the motoring curve
+    for _ in range(400):
+        plant.step(3600.0)
+    eng = plant.truck.engine
+    assert (
+        min(eng.motoring_torque_nm) <= plant.truth().engine_torque_nm <= max(eng.motoring_torque_nm)
+    )
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_engine_torque_request_must_be_finite(bad: float) -> None:
+    plant = Plant(TruckParams(), gear=10, speed_m_s=10.0, demand_nm=500.0)
+    with pytest.raises(ConfigError, match="engine torque request must be finite"):
+        plant.set_engine_torque_request(bad)
+    assert plant.engine_request_nm is None
