@@ -14,7 +14,10 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
   with s the share of the engine torque a locked clutch carries (drive side;
   1 in coast, see :attr:`ControlInputs.lock_share`), so the clutch locks with
   zero slip derivative instead of throwing the engine's flare into the
-  driveline; back to contact once slip < lock.
+  driveline; back to contact once slip < lock (drive side ``lock_slip_rad_s``;
+  coast side ``coast_lock_slip_rad_s``, near zero, because the contact capacity
+  sticks the clutch at once and the slip left is a torque step); a demand that
+  reverses during the hand-back starts a new crossing from the side just reached.
 * :class:`BaselineController`: the production two ramps, slow for a fixed
   (calibrated) time, then fast, up to the fully engaged clutch; then the
   shared contact capacity.
@@ -103,6 +106,7 @@ class ObserverController:
         self.timed_out = False
         self._cycles = 0
         self._timeout = params.cycles(self.p.crossing_timeout_s)
+        self._handback_timeout = params.cycles(self.p.handback_timeout_s)
         self._last_nm = self.max_nm
         self._locked_cycles = 0
         self._handback_cycles = 0
@@ -153,7 +157,17 @@ class ObserverController:
                 t = min(upper, max(p.min_torque_nm, t))
                 self._last_nm = t
                 return t
-        # HANDBACK: lock up with the slip going smoothly to zero. On the drive side the
+        # HANDBACK
+        if self.target * inp.demand_nm < -p.trigger_demand_nm:
+            # the driver reversed again before the clutch locked: the teeth are on the
+            # target side, so this is a new crossing from there (the coast hand-back, which
+            # locks up only at near-zero slip, can last a second)
+            self.side, self.target = self.target, -self.target
+            self.phase = Phase.CROSSING
+            self._cycles = 0
+            self.timed_out = False
+            return self.step(inp)
+        # lock up with the slip going smoothly to zero. On the drive side the
         # clutch aims at the torque it carries once locked (the lock share of the engine
         # torque) plus a slip term, so the slip decays to zero with zero derivative
         # (dslip/dt = -K slip / J_eff); aiming at the full engine torque instead decelerates
@@ -185,13 +199,18 @@ class ObserverController:
         self._last_nm = out
         if level is not None:
             self._locked_cycles = 0  # the shape runs to its end before a lock-up counts
-        elif abs(inp.slip_rad_s) < p.lock_slip_rad_s:
+        elif abs(inp.slip_rad_s) < (
+            p.lock_slip_rad_s if self.target > 0 else p.coast_lock_slip_rad_s
+        ):
             self._locked_cycles += 1
             if self._locked_cycles >= 2:
                 self.phase = Phase.CONTACT
                 self.side = self.target
         else:
             self._locked_cycles = 0
+        if self.phase == Phase.HANDBACK and self._handback_cycles >= self._handback_timeout:
+            self.phase = Phase.CONTACT
+            self.side = self.target
         return out
 
     def _shape_level(self, k: int, period_s: float) -> float | None:

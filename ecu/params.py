@@ -241,8 +241,16 @@ class ObserverControllerParams:
     handback_shape_min_period_s: float = 0.12
     handback_shape_levels: tuple[float, ...] = (1.53, 0.35, 1.67, 0.78)
     handback_shape_periods: tuple[float, ...] = (0.225, 0.334, 0.2, 0.15)
-    lock_slip_rad_s: float = 2.0  # slip below this: clutch locked, back to contact mode
+    lock_slip_rad_s: float = 2.0  # drive side: slip below this: clutch locked, contact mode
+    # coast side: the hand-back ends only below this slip. The contact capacity that
+    # follows sticks the clutch at once, so the slip left is a torque step into the
+    # driveline (J_eff x slip); at 2 rad/s it re-excited the shafts after tip-outs and
+    # reopened the gap in the gear 4 bounces (docs/ecu.md, "Coast lock-up")
+    coast_lock_slip_rad_s: float = 0.25
     crossing_timeout_s: float = 1.0
+    # a hand-back that has not locked up by then ends anyway: the contact capacity locks
+    # the clutch (a slip held that long is a clutch or sensor fault, not a lock-up)
+    handback_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         _check_all(self, "observer_controller")

@@ -241,6 +241,54 @@ def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> 
     assert math.isclose(_handback(-1, -150.0, 0.57), 150.0, rel_tol=1e-9)
 
 
+def _handback_phase_after(target: int, slips: list[float]) -> Phase:
+    """The observer controller's phase after hand-back cycles at the given slips (rad/s,
+    counted in the target's direction), fast slipping mode (the calibrated ramp)."""
+    ctl = ObserverController(PARAMS)
+    ctl.reset(-target, 0.0)
+    ctl.phase, ctl.target = Phase.HANDBACK, target
+    for s in slips:
+        ctl.step(ControlInputs(target * 150.0, target * 150.0, target * s, 0.0, 0.02, target))
+    return ctl.phase
+
+
+def test_the_coast_hand_back_locks_up_only_at_near_zero_slip() -> None:
+    """Drive side: two cycles below lock_slip_rad_s (2 rad/s) end the hand-back. Coast side:
+    the contact capacity that follows sticks the clutch at once, so the hand-back waits for
+    coast_lock_slip_rad_s (0.25 rad/s): at 1 rad/s that would be a torque step."""
+    p = PARAMS.observer_controller
+    assert p.lock_slip_rad_s == 2.0 and p.coast_lock_slip_rad_s == 0.25
+    assert _handback_phase_after(1, [1.0, 1.0]) == Phase.CONTACT
+    assert _handback_phase_after(-1, [1.0] * 50) == Phase.HANDBACK
+    assert _handback_phase_after(-1, [1.0, 0.2]) == Phase.HANDBACK  # two cycles in a row
+    assert _handback_phase_after(-1, [1.0, 0.2, 0.2]) == Phase.CONTACT
+
+
+def test_a_hand_back_that_never_locks_up_ends_at_its_timeout() -> None:
+    p = PARAMS.observer_controller
+    n = PARAMS.cycles(p.handback_timeout_s)
+    assert _handback_phase_after(-1, [1.0] * (n - 1)) == Phase.HANDBACK
+    assert _handback_phase_after(-1, [1.0] * n) == Phase.CONTACT
+
+
+@pytest.mark.parametrize("target", [1, -1])
+def test_a_demand_reversed_during_the_hand_back_starts_a_new_crossing(target: int) -> None:
+    """The teeth are on the target side: the new crossing goes back from there, at the
+    crossing law's torque (within [min, max crossing torque]), not at the lock torque."""
+    p = PARAMS.observer_controller
+    ctl = ObserverController(PARAMS)
+    ctl.reset(-target, 0.0)
+    ctl.phase, ctl.target = Phase.HANDBACK, target
+    slipping = ControlInputs(target * 1500.0, target * 1500.0, target * 5.0, 0.0, 0.02, target)
+    ctl.step(slipping)
+    assert ctl.phase == Phase.HANDBACK
+    reversed_ = ControlInputs(-target * 400.0, target * 1500.0, target * 5.0, 0.0, 0.02, target)
+    out = ctl.step(reversed_)
+    assert ctl.phase == Phase.CROSSING
+    assert (ctl.side, ctl.target) == (target, -target)
+    assert p.min_torque_nm <= out <= p.max_crossing_torque_nm
+
+
 def _shaped(period_s: float, target: int = 1, slip: float = 5.0) -> list[float]:
     """The first 30 hand-back requests at 1500 Nm engine torque, share 0.8, a constant slip,
     with the slipping driveline's mode period ``period_s``."""

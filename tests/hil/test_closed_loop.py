@@ -95,6 +95,25 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert obs.t90_s <= 1.10 * base.t90_s, label
 
 
+def test_tip_outs_lock_up_at_near_zero_slip(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    """The coast hand-back ends below 0.25 rad/s of slip, so the contact capacity that
+    sticks the clutch is no torque step: measured cuts 10.9 / 10.5 % in gear 10 and 50 /
+    52 % in gear 13 (40 / 15 t); ending at 2 rad/s gave 5-6 % and 45-46 %, and the gear 4
+    tip-outs bounced their gap open again (contact delay 6.7 cycles, now 1.9)."""
+    for label, cut in (
+        ("tip_out g10 40t", 0.09),
+        ("tip_out g10 15t", 0.09),
+        ("tip_out g13 40t", 0.48),
+        ("tip_out g13 15t", 0.48),
+    ):
+        assert _reduction(matrix[label]) >= cut, label
+    for label in ("tip_out g4 40t", "tip_out g4 15t"):
+        _, delay = observer_errors(matrix[label]["observer"][1])
+        assert delay <= 2.5, label
+
+
 def test_observer_never_worse_than_baseline(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
@@ -103,7 +122,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 5-73 % (median 43 %); time to contact and impact speed are "
+    reason="measured: p-p cut 5-73 % (median 49 %); time to contact and impact speed are "
     "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
     "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
     "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
@@ -181,16 +200,18 @@ def test_position_observer_on_tip_ins(
 def test_target_position_rms_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
-    """Measured: worst 6.2 % (gear 4 tip-out at 15 t, bouncing in and out of the gap for
-    seconds; 10.1 % before half the overtravel at a contact was credited to the twist)."""
+    """Measured: worst 9.0 % (gear 4 tip-out at 15 t, bouncing in and out of the gap; 6.2 %
+    before the coast lock-up at near-zero slip, 10.1 % before half the overtravel at a
+    contact was credited to the twist)."""
     for label, m in matrix.items():
         r, _ = observer_errors(m["observer"][1])
         assert r <= 0.10, label
 
 
 @pytest.mark.xfail(
-    reason="measured: contact delay up to ~7 cycles in the gear 4 tip-out bounces (short "
-    "re-contacts inside the bouncing); <= 0.6 cycle everywhere else",
+    reason="measured: contact delay 1.9 cycles in the gear 4 tip-out at 15 t (a re-contact "
+    "inside its bouncing; 6.7 cycles before the coast lock-up at near-zero slip); <= 0.6 "
+    "cycle everywhere else",
     strict=False,
 )
 def test_target_contact_within_one_cycle_everywhere(
@@ -335,7 +356,11 @@ def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     e = run.ecu
     late = e["ecu_t_s"] > 1.5
     assert np.all(e["ecu_contact_side"][late] == -1)
-    assert np.all(e["ecu_phase"][late] == 0)  # handed back: not crossing again and again
+    # handed back (the coast hand-back locks up at near-zero slip: 0.7 s here), one crossing,
+    # not crossing again and again
+    assert np.all(e["ecu_phase"][e["ecu_t_s"] > 2.0] == 0)
+    phase = e["ecu_phase"]
+    assert int(np.sum((phase[1:] == 1) & (phase[:-1] != 1))) == 1
 
 
 def test_size_observer_within_5_percent_after_5_reversals() -> None:
