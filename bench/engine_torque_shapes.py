@@ -47,6 +47,7 @@ def named_shapes() -> dict[str, list[tuple[float | str, float | str, float]]]:
     return {
         "ramp T/2": [(1.0, 0.0, 0.5)],
         "ramp T": [(1.0, 0.0, 1.0)],
+        "ramp 2T": [(1.0, 0.0, 2.0)],
         "posicast T/2": [(0.5, 0.5, 0.5)],
         "zero T/2, ramp T": [(ZERO, ZERO, 0.5), (ZERO, 0.0, 1.0)],
         "zero T/4, ramp T/2": [(ZERO, ZERO, 0.25), (ZERO, 0.0, 0.5)],
