@@ -33,7 +33,7 @@ from hil.metrics import (
     size_errors_after_reversals,
 )
 from plant_sim.params import load_truck
-from plant_sim.scenario import load_scenario
+from plant_sim.scenario import Timeline, load_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -460,3 +460,22 @@ def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
     errs = size_errors_after_reversals(run)
     assert max(errs[4:]) <= 0.10
     assert errs[-1] <= 0.05
+
+
+def test_a_tip_in_during_the_coast_hand_back_is_crossed_at_once() -> None:
+    """Lift off at 1 s, tip in again 0.3 s later, gear 10, 40 t: the coast hand-back (it
+    locks up at near-zero slip) is still running. The ECU starts a new crossing on the
+    first cycle that sees the demand, at the crossing law's torque, rather than carrying
+    on with a hand-back aimed at the drive torque."""
+    sc = load_scenario("tip_in_coast")
+    demand = Timeline((0.0, 1.0, 1.0, 1.3, 1.3), (1200.0, 1200.0, -150.0, -150.0, 1500.0))
+    run = run_closed_loop(replace(sc, name="tip_out_then_in", demand=demand, duration_s=2.5))
+    e = run.ecu
+    t, phase, req = e["ecu_t_s"], e["ecu_phase"], e["ecu_request_nm"]
+    k = int(np.searchsorted(t, 1.3 + 1e-9))  # the first cycle that sees the new demand
+    assert phase[k - 1] == 2  # still handing back the coast side
+    assert phase[k] == 1
+    crossing = np.flatnonzero(phase[k:] == 1) + k
+    cap = load_params().observer_controller.max_crossing_torque_nm
+    assert np.all(req[crossing[1:]] <= cap + 1e-9)  # after the rate-limited first cycle
+    assert np.any(phase[crossing[-1] + 1 :] == 2)  # ... and hands back after the contact
