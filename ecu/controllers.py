@@ -11,8 +11,8 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
 * :class:`ObserverController`: the thesis's switching controller. Crossing:
   capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side;
   hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited,
-  with s the share of the engine torque a locked clutch carries (drive side;
-  1 in coast, see :attr:`ControlInputs.lock_share`), so the clutch locks with
+  with s the share of the engine torque a locked clutch carries (both sides,
+  see :attr:`ControlInputs.lock_share`), so the clutch locks with
   zero slip derivative instead of throwing the engine's flare into the
   driveline; back to contact once slip < lock (drive side ``lock_slip_rad_s``;
   coast side ``coast_lock_slip_rad_s``, near zero, because the contact capacity
@@ -167,15 +167,16 @@ class ObserverController:
             self._cycles = 0
             self.timed_out = False
             return self.step(inp)
-        # lock up with the slip going smoothly to zero. On the drive side the
-        # clutch aims at the torque it carries once locked (the lock share of the engine
-        # torque) plus a slip term, so the slip decays to zero with zero derivative
-        # (dslip/dt = -K slip / J_eff); aiming at the full engine torque instead decelerates
-        # the engine at lock-up and drops the torque by (1 - share) at once: 43 % of it in
-        # gear 4 at 15 t, where that step was most of the post-contact oscillation. In coast
-        # the engine torque is only its drag: the share is left out there
+        # lock up with the slip going smoothly to zero. The clutch aims at the torque it
+        # carries once locked (the lock share of the engine torque) plus a slip term, so
+        # the slip decays to zero with zero derivative (dslip/dt = -K slip / J_eff); aiming
+        # at the full engine torque instead decelerates the engine at lock-up and drops the
+        # torque by (1 - share) at once: 43 % of it in gear 4 at 15 t, where that step was
+        # most of the post-contact oscillation. In coast too (the engine's drag): with the
+        # lock-up at near-zero slip the (1 - share) step was what was left of the tip-outs'
+        # lock-up bump (docs/ecu.md, "Coast lock-up")
         slip = self.target * inp.slip_rad_s
-        share = inp.lock_share if self.target > 0 else 1.0
+        share = inp.lock_share
         lock_torque = share * abs(inp.engine_torque_nm)
         want = lock_torque + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
         k = self._handback_cycles

@@ -231,14 +231,15 @@ def _handback(target: int, engine_nm: float, share: float, slip: float = 0.0) ->
 
 
 def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> None:
-    """At zero slip a tip-in hand-back requests share x engine torque: the torque a locked
-    clutch carries, so the slip derivative is zero and lock-up is no torque step."""
+    """At zero slip a hand-back requests share x engine torque: the torque a locked clutch
+    carries, so the slip derivative is zero and lock-up is no torque step."""
     assert math.isclose(_handback(1, 1500.0, 0.57), 0.57 * 1500.0, rel_tol=1e-9)
     # with slip the slip term adds on top
     gain = PARAMS.observer_controller.handback_slip_gain_nms_per_rad
     assert math.isclose(_handback(1, 1500.0, 0.57, 10.0), 0.57 * 1500.0 + gain * 10.0)
-    # coast: the engine torque is its drag, the share is not applied
-    assert math.isclose(_handback(-1, -150.0, 0.57), 150.0, rel_tol=1e-9)
+    # coast: the same share of the engine's drag (applied since the coast lock-up at
+    # near-zero slip, where (1 - share) x drag was the step left at lock-up)
+    assert math.isclose(_handback(-1, -150.0, 0.57), 0.57 * 150.0, rel_tol=1e-9)
 
 
 def _handback_phase_after(target: int, slips: list[float]) -> Phase:

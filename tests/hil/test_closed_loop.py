@@ -98,11 +98,14 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
 def test_tip_outs_lock_up_at_near_zero_slip(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
-    """The coast hand-back ends below 0.25 rad/s of slip, so the contact capacity that
-    sticks the clutch is no torque step: measured cuts 10.9 / 10.5 % in gear 10 and 50 /
-    52 % in gear 13 (40 / 15 t); ending at 2 rad/s gave 5-6 % and 45-46 %, and the gear 4
-    tip-outs bounced their gap open again (contact delay 6.7 cycles, now 1.9)."""
+    """The coast hand-back ends below 0.25 rad/s of slip and aims at the lock share of the
+    drag, so the contact capacity that sticks the clutch is no torque step: measured cuts
+    41 / 55 % in gear 4, 10.8 / 10.4 % in gear 10 and 50 / 51 % in gear 13 (40 / 15 t);
+    ending at 2 rad/s on the full drag gave 35 / 42 %, 5-6 % and 45-46 %, and the gear 4
+    tip-outs bounced their gap open again (contact delay 6.7 cycles, now 0.5 and 0.1)."""
     for label, cut in (
+        ("tip_out g4 40t", 0.38),
+        ("tip_out g4 15t", 0.50),
         ("tip_out g10 40t", 0.09),
         ("tip_out g10 15t", 0.09),
         ("tip_out g13 40t", 0.48),
@@ -111,7 +114,7 @@ def test_tip_outs_lock_up_at_near_zero_slip(
         assert _reduction(matrix[label]) >= cut, label
     for label in ("tip_out g4 40t", "tip_out g4 15t"):
         _, delay = observer_errors(matrix[label]["observer"][1])
-        assert delay <= 2.5, label
+        assert delay <= 1.0, label
 
 
 def test_observer_never_worse_than_baseline(
@@ -122,7 +125,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 5-73 % (median 49 %); time to contact and impact speed are "
+    reason="measured: p-p cut 5-73 % (median 51 %); time to contact and impact speed are "
     "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
     "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
     "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
@@ -200,23 +203,22 @@ def test_position_observer_on_tip_ins(
 def test_target_position_rms_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
-    """Measured: worst 9.0 % (gear 4 tip-out at 15 t, bouncing in and out of the gap; 6.2 %
-    before the coast lock-up at near-zero slip, 10.1 % before half the overtravel at a
-    contact was credited to the twist)."""
+    """Measured: worst 5.6 % (gear 4 tip-in at 40 t; the gear 4 tip-out at 15 t, which
+    bounced in and out of the gap, 4.7 %: 6.2 % before the coast lock-up, 10.1 % before
+    half the overtravel at a contact was credited to the twist)."""
     for label, m in matrix.items():
         r, _ = observer_errors(m["observer"][1])
         assert r <= 0.10, label
 
 
-@pytest.mark.xfail(
-    reason="measured: contact delay 1.9 cycles in the gear 4 tip-out at 15 t (a re-contact "
-    "inside its bouncing; 6.7 cycles before the coast lock-up at near-zero slip); <= 0.6 "
-    "cycle everywhere else",
-    strict=False,
-)
 def test_target_contact_within_one_cycle_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
+    """Measured: <= 0.6 cycle everywhere. Before the coast hand-back locked up at near-zero
+    slip and aimed at the lock share of the drag, the gear 4 tip-outs bounced their gap
+    open again after the lock-up: 6.7 cycles (1.9 with the near-zero-slip lock-up alone).
+    Over sensor seeds 0-7, 4 of 96 runs flag a contact more than a cycle off (docs/ecu.md,
+    "Coast lock-up")."""
     for label, m in matrix.items():
         _, d = observer_errors(m["observer"][1])
         assert d <= 1.0, label
