@@ -45,6 +45,7 @@ GAP = 0
 #: relative speed under the output-shaft sensor's 0.013 rad/s resolution); the shallowest
 #: real excursions the observer misses are 7-10 % deep and still count
 MIN_GAP_DEPTH_FRACTION = 0.02
+_DELAY_DIGITS = 9  # contact delays in ECU cycles, rounded to this many decimals
 
 
 def first_mode_period_s(truck: TruckParams, gear: int) -> float:
@@ -153,7 +154,9 @@ def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
         if not cands:
             return rms, math.inf
         k = min(cands, key=lambda i: abs(t_e[i] - t_c))
-        worst = max(worst, abs(t_e[k] - t_c) / run.ecu_period_s)
+        # both clocks run on the plant's step grid: round off the float noise, so a flag
+        # exactly one cycle after a contact on a cycle boundary reads 1, not 1 + 1e-15
+        worst = max(worst, round(abs(t_e[k] - t_c) / run.ecu_period_s, _DELAY_DIGITS))
     return rms, worst
 
 

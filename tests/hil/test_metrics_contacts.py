@@ -49,3 +49,30 @@ def test_a_graze_is_not_a_contact_for_the_delay_but_a_parting_is(tip_in: ClosedL
     assert observer_errors(graze)[1] == delay
     parted = _with_bounce(tip_in, t_end - 1.0, 0.10)
     assert observer_errors(parted)[1] == np.inf
+
+
+def test_a_flag_exactly_one_cycle_after_a_contact_is_within_one_cycle(
+    tip_in: ClosedLoopRun,
+) -> None:
+    """A true contact on an ECU cycle boundary (1.080 s) flagged at the next cycle (1.090 s)
+    is one cycle late, which is within one cycle; in floats 0.01 / 0.01 came out as
+    1.0000000000000009 and the bench's gear 7 and 13 tip-ins read as misses."""
+    tr = tip_in.trace
+    data = tr.data.copy()
+    t = data[:, tr.channels.index("t_s")]
+    mode, pos = tr.channels.index("fd_mode"), tr.channels.index("fd_gap_position_rad")
+    half = data[:, tr.channels.index("fd_half_gap_rad")]
+    k_open, k_contact = int(np.searchsorted(t, 1.0)), int(np.searchsorted(t, 1.08 - 1e-9))
+    data[:k_open, mode], data[:k_open, pos] = -1, -half[:k_open]
+    gap = slice(k_open, k_contact)
+    data[gap, mode] = 0
+    data[gap, pos] = half[gap] * np.linspace(-1.0, 1.0, k_contact - k_open, endpoint=False)
+    data[k_contact:, mode], data[k_contact:, pos] = 1, half[k_contact:]
+    e = dict(tip_in.ecu)
+    t_e = e["ecu_t_s"]
+    side = np.where(t_e < 1.0 - 1e-9, -1.0, 0.0)
+    side[t_e > 1.09 - 1e-9] = 1.0
+    e["ecu_contact_side"] = side
+    run = replace(tip_in, trace=replace(tr, data=data), ecu=e)
+    assert float(t_e[int(np.argmax(side > 0))]) - 1.08 > tip_in.ecu_period_s  # in floats
+    assert observer_errors(run)[1] == 1.0
