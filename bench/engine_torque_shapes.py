@@ -24,7 +24,7 @@ with the last segment (the engine then follows the driver's demand).
     .venv/bin/python bench/engine_torque_shapes.py search --case "tip_out g10 40t"
     .venv/bin/python bench/engine_torque_shapes.py search --case "tip_in g13 40t"
 
-About 30 s (table) and 20 s (search, 80 samples) on 2 cores. Deterministic: the same
+About 15 s (table) and 10 s (search, 80 samples) on 2 cores. Deterministic: the same
 arguments print the same figures.
 """
 
