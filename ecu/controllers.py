@@ -117,26 +117,42 @@ class ObserverController:
         self._last_nm = request_nm
         self.timed_out = False
 
+    def _start_crossing(self, side: int) -> None:
+        """From contact on ``side`` towards the other flank."""
+        self.phase = Phase.CROSSING
+        self.side, self.target = side, -side
+        self._cycles = 0
+        self.timed_out = False
+
+    def _start_handback(self) -> None:
+        self.phase = Phase.HANDBACK
+        self._locked_cycles = 0
+        self._handback_cycles = 0
+
+    def _lock_up(self) -> None:
+        self.phase = Phase.CONTACT
+        self.side = self.target
+
     def step(self, inp: ControlInputs) -> float:
         p = self.p
         if self.phase == Phase.CONTACT:
             if inp.contact_side != 0:
                 self.side = inp.contact_side
             if self.side * inp.demand_nm < -p.trigger_demand_nm:
-                self.phase = Phase.CROSSING
-                self.target = -self.side
-                self._cycles = 0
-                self.timed_out = False
+                self._start_crossing(self.side)
             else:
                 out = contact_capacity_nm(p, inp)
                 self._last_nm = out
                 return out
+        elif self.phase == Phase.HANDBACK and self.target * inp.demand_nm < -p.trigger_demand_nm:
+            # the driver reversed again before the clutch locked: the teeth are on the
+            # target side, so this is a new crossing from there (the coast hand-back, which
+            # locks up only at near-zero slip, can last a second)
+            self._start_crossing(self.target)
         if self.phase == Phase.CROSSING:
             self._cycles += 1
             if inp.contact_side == self.target:
-                self.phase = Phase.HANDBACK
-                self._locked_cycles = 0
-                self._handback_cycles = 0
+                self._start_handback()
             elif (
                 inp.contact_side == self.side and self.target * inp.demand_nm < -p.trigger_demand_nm
             ):
@@ -147,9 +163,7 @@ class ObserverController:
                 return out
             elif self._cycles >= self._timeout:
                 self.timed_out = True
-                self.phase = Phase.HANDBACK
-                self._locked_cycles = 0
-                self._handback_cycles = 0
+                self._start_handback()
             else:
                 remaining = max(0.0, inp.half_gap_rad - self.target * inp.position_rad)
                 t = p.kp_nm_per_rad * remaining
@@ -157,17 +171,7 @@ class ObserverController:
                 t = min(upper, max(p.min_torque_nm, t))
                 self._last_nm = t
                 return t
-        # HANDBACK
-        if self.target * inp.demand_nm < -p.trigger_demand_nm:
-            # the driver reversed again before the clutch locked: the teeth are on the
-            # target side, so this is a new crossing from there (the coast hand-back, which
-            # locks up only at near-zero slip, can last a second)
-            self.side, self.target = self.target, -self.target
-            self.phase = Phase.CROSSING
-            self._cycles = 0
-            self.timed_out = False
-            return self.step(inp)
-        # lock up with the slip going smoothly to zero. The clutch aims at the torque it
+        # HANDBACK: lock up with the slip going smoothly to zero. The clutch aims at the torque it
         # carries once locked (the lock share of the engine torque) plus a slip term, so
         # the slip decays to zero with zero derivative (dslip/dt = -K slip / J_eff); aiming
         # at the full engine torque instead decelerates the engine at lock-up and drops the
@@ -205,13 +209,11 @@ class ObserverController:
         ):
             self._locked_cycles += 1
             if self._locked_cycles >= 2:
-                self.phase = Phase.CONTACT
-                self.side = self.target
+                self._lock_up()
         else:
             self._locked_cycles = 0
         if self.phase == Phase.HANDBACK and self._handback_cycles >= self._handback_timeout:
-            self.phase = Phase.CONTACT
-            self.side = self.target
+            self._lock_up()
         return out
 
     def _shape_level(self, k: int, period_s: float) -> float | None:
