@@ -75,11 +75,11 @@ def request_function(
 
 def _run(job: tuple[str, str, list[Segment] | None, int]) -> tuple[float, float]:
     """(p-p Nm, t90 s) of one acceptance manoeuvre with an optional engine request shape."""
-    from hil.closed_loop import acceptance_cases, run_closed_loop
+    from hil.closed_loop import acceptance_case, run_closed_loop
     from hil.metrics import first_mode_period_s, manoeuvre_metrics
 
     label, controller, shape, delay_cycles = job
-    case = next(c for c in acceptance_cases(quick=True) if c.label == label)
+    case = acceptance_case(label)
     sc = case.scenario
     hook = None
     if shape is not None:
@@ -96,9 +96,9 @@ def _run(job: tuple[str, str, list[Segment] | None, int]) -> tuple[float, float]
 
 
 def _resolve(shape: list[tuple[float | str, float | str, float]], label: str) -> list[Segment]:
-    from hil.closed_loop import acceptance_cases
+    from hil.closed_loop import acceptance_case
 
-    case = next(c for c in acceptance_cases(quick=True) if c.label == label)
+    case = acceptance_case(label)
     before, after = case.scenario.demand.values[0], case.scenario.demand.values[-1]
     zero = after / (after - before)  # request = 0 Nm
 
@@ -183,11 +183,13 @@ def main() -> None:
     args = ap.parse_args()
     if args.delay_cycles < 0:
         ap.error("--delay-cycles must be >= 0")
-    from hil.closed_loop import acceptance_cases
+    from hil.closed_loop import acceptance_case
 
-    labels = [c.label for c in acceptance_cases(quick=True)]
-    if args.cmd == "search" and args.case not in labels:
-        ap.error(f"unknown --case {args.case!r}; one of: {', '.join(labels)}")
+    if args.cmd == "search":
+        try:
+            acceptance_case(args.case)
+        except ValueError as exc:
+            ap.error(f"--case: {exc}")
     with ProcessPoolExecutor(2) as ex:
         if args.cmd == "table":
             table(ex, args.delay_cycles)

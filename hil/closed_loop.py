@@ -334,3 +334,13 @@ def acceptance_cases(quick: bool = False) -> list[AcceptanceCase]:
             cases.append(AcceptanceCase(f"tip_in {gear} {mass}", sc, truck))
             cases.append(AcceptanceCase(f"tip_out {gear} {mass}", tip_out_variant(sc), truck))
     return cases
+
+
+def acceptance_case(label: str) -> AcceptanceCase:
+    """The acceptance manoeuvre labelled ``label`` (e.g. ``"tip_out g10 40t"``)."""
+    cases = acceptance_cases(quick=True)
+    for case in cases:
+        if case.label == label:
+            return case
+    known = ", ".join(c.label for c in cases)
+    raise ValueError(f"unknown acceptance case {label!r} (known: {known})")

@@ -15,7 +15,7 @@ from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import load_params
 from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
-from hil.closed_loop import acceptance_cases, ecu_inputs_from, with_stored_compliance
+from hil.closed_loop import acceptance_case, ecu_inputs_from, with_stored_compliance
 from plant_sim.scenario import load_scenario
 
 PARAMS = load_params()
@@ -401,7 +401,7 @@ def test_steady_driving_teaches_nothing_about_the_compliance() -> None:
     storing. (Until the size observer's start covariance carried λ's share of the offset,
     λ's std fell from 0.2 to 0.01 here within a cycle, which would have stored a value
     learned from nothing and frozen the next drive's learning.)"""
-    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    case = acceptance_case("tip_out g10 40t")
     sc = replace(case.scenario, duration_s=1.0)
     ecu = Ecu(PARAMS)
     plant = sc.build_plant(case.truck)

@@ -17,6 +17,7 @@ from ecu.params import EcuParams, load_params
 from ecu.signals import EcuInputs
 from hil.closed_loop import (
     ClosedLoopRun,
+    acceptance_case,
     acceptance_cases,
     calibrate_baseline,
     learned_compliance_scale,
@@ -254,7 +255,7 @@ def test_stored_compliance_takes_the_stiffness_error_out_of_the_tip_out(scale: f
     the opening the position is 19 % of the gap off (cold start, nothing learned yet);
     started from the compliance it learned on an earlier drive, the position observer
     runs on the corrected stiffness (measured 0.4 % and 1.5 %, nominal 0.4 %)."""
-    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    case = acceptance_case("tip_out g10 40t")
     params = _stiffness_mismatch(scale)
     cold, _ = observer_errors(
         run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
@@ -325,7 +326,7 @@ def test_tip_out_with_a_heavier_ecu_model_follows_the_slipping_clutch() -> None:
     the gap into a false crossing to the drive side and missed the next coast contact
     (53 % RMS). Measured slip that no gearbox opening explains now unlocks it: 19 %, the
     rest mostly the heavier model's deeper excursion into the gap at 2.6 s."""
-    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g4 40t")
+    case = acceptance_case("tip_out g4 40t")
     params = mismatched_ecu(load_params(), inertia=1.1)
     run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
     rms, delay = observer_errors(run)
@@ -348,7 +349,7 @@ def test_tip_out_with_a_softer_ecu_model_still_finds_the_coast_side() -> None:
     truck's held, and the filter diverged. Now a break-away needs 5 % over the capacity
     and one the speeds never show is undone: contact 1.3 cycles late, RMS 19 % (the
     twist split T(1/k - 1/k̂) at the opening, docs/observer-model.md)."""
-    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_out g10 40t")
+    case = acceptance_case("tip_out g10 40t")
     run = run_closed_loop(
         case.scenario, "observer", params=_stiffness_mismatch(0.9), truck=case.truck
     )
@@ -481,3 +482,9 @@ def test_a_tip_in_during_the_coast_hand_back_is_crossed_at_once() -> None:
     cap = load_params().observer_controller.max_crossing_torque_nm
     assert np.all(req[crossing[1:]] <= cap + 1e-9)  # after the rate-limited first cycle
     assert np.any(phase[crossing[-1] + 1 :] == 2)  # ... and hands back after the contact
+
+
+def test_an_unknown_acceptance_case_is_a_one_line_error() -> None:
+    with pytest.raises(ValueError, match=r"unknown acceptance case 'tip_in g99 40t' \(known: "):
+        acceptance_case("tip_in g99 40t")
+    assert acceptance_case("tip_out g10 40t").label == "tip_out g10 40t"

@@ -10,7 +10,7 @@ from types import ModuleType
 import numpy as np
 import pytest
 
-from hil.closed_loop import acceptance_cases, run_closed_loop
+from hil.closed_loop import acceptance_case, run_closed_loop
 from hil.metrics import first_mode_period_s, manoeuvre_metrics
 from plant_sim.scenario import load_scenario
 
@@ -57,7 +57,7 @@ def test_an_engine_ramp_over_one_mode_period_lifts_the_gear_13_tip_in_cut() -> N
     # docs/ecu.md, "An engine torque request": 5 % -> 47 %, t90 0.54x -> 0.78x, from one
     # ECU cycle after the demand step; the clutch law is unchanged
     mod = _shapes_module()
-    case = next(c for c in acceptance_cases(quick=True) if c.label == "tip_in g13 40t")
+    case = acceptance_case("tip_in g13 40t")
     sc = case.scenario
     base = manoeuvre_metrics(run_closed_loop(sc, "baseline", truck=case.truck))
     period = first_mode_period_s(case.truck, sc.gear)
