@@ -350,6 +350,12 @@ class Ecu:
             self._odometry_rad = 0.0
         engine_mean = 0.5 * (engine + self._prev_engine_nm)
         was_locked = self.position.locked
+        # how well the observer's model knows the engine inertia: the learned value's std
+        # and the step left to the adopted one (the settled twist's J·a term)
+        est = self.inertia
+        self.position.engine_inertia_std_fraction = math.hypot(
+            est.std_fraction, est.scale / self._inertia_scale - 1.0
+        )
         self.position.step(
             w1,
             w2,

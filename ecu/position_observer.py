@@ -35,6 +35,7 @@ import math
 from typing import Final
 
 import numpy as np
+from scipy.stats import chi2
 
 from ecu.kalman import GuardedEkf
 from ecu.model import (
@@ -70,6 +71,9 @@ _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
 _SLIP_SEEN_CYCLES: Final = 3  # locked, measured slip beyond its noise this many cycles: slips
 _IMPACT_WINDUP_FRACTION: Final = 0.5  # of the overtravel past α̂ at a contact: twist (0..1)
+_ODO_SETTLED_CYCLES: Final = 10  # contact cycles settled: the twist is the torque's
+_GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
+_ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 
 
@@ -81,6 +85,22 @@ def _nis2(y: FloatArray, s: FloatArray) -> float:
         return math.inf
     y0, y1 = float(y[0]), float(y[1])
     return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / det
+
+
+class _OdometryReference:
+    """θ̂b + ŝ - θd at a contact cycle (rad, wheel frame), its variance, its flank (GAP:
+    none) and the cycles since."""
+
+    __slots__ = ("cycles", "offset_rad", "side", "var_rad2")
+
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        self.offset_rad, self.var_rad2, self.side, self.cycles = 0.0, 0.0, GAP, 0
+
+    def set(self, offset_rad: float, var_rad2: float, side: int) -> None:
+        self.offset_rad, self.var_rad2, self.side, self.cycles = offset_rad, var_rad2, side, 0
 
 
 class BacklashPositionObserver:
@@ -141,6 +161,23 @@ class BacklashPositionObserver:
         #: the compliance scale λ the model runs on (1: the nominal shafts), see
         #: :meth:`adopt_model`
         self.compliance_scale = 1.0
+        # the measured odometry θd = Σ (w̄1 - w̄2)·T of the pulse-timing speeds, and in
+        # final-drive contact the offset of θ̂b + ŝ from it: in the gap θb + s = θd + offset,
+        # read off the sensors whatever the model's inertias (docs/observer-model.md)
+        self._odo_rad = 0.0
+        self._odo_edge_var = 0.0  # this cycle's speed noise in the angle, rad²
+        self._odo_last = _OdometryReference()  # the last contact cycle: for the gap
+        self._odo_settled = _OdometryReference()  # settled contact: for its unloading
+        self._odo_calm = 0  # contact cycles running with the shafts settled
+        #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
+        #: set by the ECU (the learned value's std and its distance from the adopted one)
+        self.engine_inertia_std_fraction = params.engine_inertia.initial_std_fraction
+        self._h_odo = np.zeros((1, N_FULL))
+        self._h_odo[0, ANGLE] = self._h_odo[0, TWIST] = 1.0
+        self._z_odo, self._r_odo = np.zeros(1), np.zeros((1, 1))
+        self.odometry_rebases = 0  # contact readings beyond the gate (diagnostics)
+        self._odo_gate = float(chi2.ppf(1.0 - params.guards.gate_probability, 1))
+        self.odometry_outliers = 0  # speed samples the odometry replaced (diagnostics)
 
     # ------------------------------------------------------------------ api
     def settled(self) -> bool:
@@ -192,6 +229,9 @@ class BacklashPositionObserver:
         self.mode = self.gb_mode = self._gb_opened_from = side
         self.locked = True
         self._slip_seen = 0
+        self._odo_rad, self._odo_calm = 0.0, 0
+        self._odo_last.clear()
+        self._odo_settled.clear()
         self._initialised = True
 
     @property
@@ -245,6 +285,11 @@ class BacklashPositionObserver:
         n_tot = gear_ratio * self.n_fd
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
+        if self._period_means:
+            self._odo_rad += (w1 - w2) * self.params.period_s
+            self._odo_last.cycles += 1
+            self._odo_settled.cycles += 1
+            self._odo_edge_var = (w1_var + w2_var) * self.params.period_s**2
         # the clutch slip the speeds show, engine against the output shaft (meaningful with
         # the gearbox mesh closed), and what "far beyond their noise" is for it
         measured = engine_speed_rad_s - w1 * n_tot
@@ -321,10 +366,22 @@ class BacklashPositionObserver:
         # while a gap is open the switching model is expected to be off at the instants
         # of switching: do not gate those innovations (outliers matter in steady contact)
         crossing = fd_gap or gb_gap
-        if not ekf.update(z, h, r, gated=not crossing) and not ekf.valid:
+        if self._period_means:
+            self._screen_odometry(z, h, r, 1)
+            if not crossing:
+                self._screen_odometry(z, h, r, 0)
+        accepted = ekf.update(z, h, r, gated=not crossing)
+        if not accepted and not ekf.valid:
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, alpha)
             self.relative_angle_increment_rad = math.nan
             return
+        if fd_gap:
+            self._odometry_update(self._odo_last)
+        elif self.mode == self._odo_settled.side and self._odo_calm < _ODO_SETTLED_CYCLES:
+            # in contact, winding or unwinding from a settled reference on the same flank:
+            # the twist follows the measured angle, not the model's inertias, so the torque
+            # reaches zero (the gap opens) where the truck's does
+            self._odometry_update(self._odo_settled, gated=True)
         was_fd, was_gb = self.mode, self.gb_mode
         gb_end = float(kf.x_prior[GB_ANGLE])  # where the prediction took the gearbox gap
         self._switch(alpha)
@@ -359,6 +416,8 @@ class BacklashPositionObserver:
             q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
             ekf.predict(phi, gamma, u, q * (1.0 - frac))
             ekf.update(z, h, r, gated=False)
+            if fd_gap:
+                self._odometry_update(self._odo_last)
             # the redone cycle starts before the opening, so the twist relaxation can push
             # the position past the side just left: clamp there instead of re-contacting
             self._switch(alpha, was_fd if fd_gap else GAP, was_gb if gb_gap else GAP)
@@ -372,6 +431,78 @@ class BacklashPositionObserver:
                 gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
             )
         self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
+        if self.mode != GAP and self._period_means:
+            self._odometry_references(gear_ratio)
+        else:
+            self._odo_calm = 0
+
+    def _screen_odometry(self, z: FloatArray, h: FloatArray, r: FloatArray, i: int) -> None:
+        """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``
+        of the prediction is an outlier: the odometry takes the model's cycle mean for it,
+        else it would stay in θd, and so in every reading from the same reference.
+        The wheels always (they carry the vehicle: the model predicts them to a few
+        hundredths of a rad/s through any crossing), the output shaft in contact only
+        (in a crossing its departures from the model are what the odometry is for)."""
+        kf = self.ekf.kf
+        row = h[i]
+        y = float(z[i] - row @ kf.x)
+        s = float(row @ kf.P @ row) + float(r[i, i])
+        if y * y > _ODO_OUTLIER_SIGMAS**2 * s:
+            # back out the excess: θd sums (w1 - w2)·T
+            self._odo_rad += (y if i == 1 else -y) * self.params.period_s
+            self.odometry_outliers += 1
+
+    def _odometry_references(self, gear_ratio: float) -> None:
+        """In contact: where θ̂b + ŝ sits against the measured odometry θd, every cycle for
+        the gap, and after ``_ODO_SETTLED_CYCLES`` settled cycles for the next unloading.
+
+        The settled reference's twist is the torque's, only as good as the model's
+        inertias while the truck accelerates (the upstream side takes J·a of the engine
+        torque): its variance carries (σ_J·J·a / k)², the engine inertia's uncertainty
+        from :attr:`engine_inertia_std_fraction`, the gearbox's ``_GEARBOX_INERTIA_STD``.
+        """
+        kf = self.ekf.kf
+        x, pp = kf.x, kf.P
+        offset = float(x[ANGLE] + x[TWIST]) - self._odo_rad
+        var = float(pp[ANGLE, ANGLE] + pp[TWIST, TWIST] + 2.0 * pp[ANGLE, TWIST])
+        self._odo_last.set(offset, var, self.mode)
+        self._odo_calm = self._odo_calm + 1 if self.settled() else 0
+        if self._odo_calm >= _ODO_SETTLED_CYCLES:
+            d = self.model.nominal
+            accel = (float(x[W2]) - float(self._x_keep[W2])) / self.params.period_s
+            n2 = (gear_ratio * self.n_fd) ** 2
+            sj = self.engine_inertia_std_fraction * self._j_e * (n2 if self.locked else 0.0)
+            sg = _GEARBOX_INERTIA_STD * (
+                d.gearbox_input_inertia_kgm2 * n2 + d.output_side_inertia_kgm2 * self.n_fd**2
+            )
+            twist_sd = accel * math.hypot(sj, sg) / self.model.k
+            self._odo_settled.set(offset, var + twist_sd * twist_sd, self.mode)
+
+    def _odometry_update(self, ref: _OdometryReference, gated: bool = False) -> None:
+        """θb + s = θd + the reference's offset: the angle travelled since, as measured
+        (speed outliers screened out of θd, :meth:`_screen_odometry`).
+
+        ``gated`` (contact): a reading beyond the innovation gate re-bases the reference
+        on the estimate instead of pulling it (the angle and the model disagree beyond
+        both their errors: a reference gone bad, or speeds no truck can have, such as a
+        relative speed held while in contact); in the gap nothing is gated, as for the
+        speeds."""
+        if ref.side == GAP:
+            return
+        kf = self.ekf.kf
+        drift = self.params.size_observer.offset_drift_noise_rad
+        z = self._odo_rad + ref.offset_rad
+        r = ref.var_rad2 + ref.cycles * drift * drift + self._odo_edge_var
+        if gated:
+            y = z - float(kf.x[ANGLE] + kf.x[TWIST])
+            p = kf.P
+            s = float(p[ANGLE, ANGLE] + p[TWIST, TWIST] + 2.0 * p[ANGLE, TWIST]) + r
+            if y * y > self._odo_gate * s:
+                ref.offset_rad -= y
+                self.odometry_rebases += 1
+                return
+        self._z_odo[0], self._r_odo[0, 0] = z, r
+        self.ekf.update(self._z_odo, self._h_odo, self._r_odo, gated=False)
 
     # ------------------------------------------------------------ internals
     def _redo_gb_contact(
@@ -435,6 +566,8 @@ class BacklashPositionObserver:
             )
             self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
         self.ekf.update(z, h, r, gated=False)
+        if fd_gap:
+            self._odometry_update(self._odo_last)
         self._pin(GB_ANGLE, target)
 
     def _mean_rows(
@@ -523,6 +656,8 @@ class BacklashPositionObserver:
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
         x = self.ekf.kf.x
         x[W1], x[W2], x[WU] = w1, w2, wu
+        self._odo_last.clear()  # the reset position is no reference
+        self._odo_settled.clear()
         x[ANGLE] = self.mode * alpha if self.mode != GAP else 0.0
         x[GB_ANGLE] = self.gb_mode * self.gb_alpha_wheel if self.gb_mode != GAP else 0.0
 

@@ -20,6 +20,7 @@ from hil.closed_loop import (
     acceptance_case,
     acceptance_cases,
     calibrate_baseline,
+    ecu_variant,
     learned_compliance_scale,
     learned_engine_inertia_scale,
     mismatched_ecu,
@@ -299,11 +300,12 @@ def test_the_engine_inertia_is_learned_in_the_hand_backs(scale: float) -> None:
     assert abs(learned * scale - 1.0) <= 0.02
 
 
-def test_a_stored_engine_inertia_takes_most_of_the_inertia_error_out() -> None:
+def test_a_stored_engine_inertia_brings_every_case_inside_the_target() -> None:
     """ECU inertias 10 % above the truck's, the acceptance matrix: started from the engine
-    inertia it learned on an earlier drive, the position error's median is the nominal
-    one (measured 4.5 % cold, 2.6 % adapted and nominal). The gearbox's inertias stay 10 %
-    off (only the engine's is learned): the gear 4 tip-outs keep most of their error."""
+    inertia it learned on an earlier drive, every case's position error is inside the
+    10 % target (measured worst 4.5 %), where the cold ECU's worst is not (14.7 %, a gear
+    13 tip-out's rebound). The gearbox's inertias stay 10 % off (only the engine's is
+    learned); the measured odometry carries the gaps (docs/observer-model.md)."""
     params = mismatched_ecu(load_params(), inertia=1.1)
     stored = with_stored_engine_inertia(params, learned_engine_inertia_scale(params))
     cases = acceptance_cases(quick=True)
@@ -314,8 +316,27 @@ def test_a_stored_engine_inertia_takes_most_of_the_inertia_error_out() -> None:
         ]
         for p in (params, stored)
     )
-    assert float(np.median(cold)) >= 0.04
-    assert float(np.median(adapted)) <= 0.032
+    assert max(adapted) <= 0.08
+    assert max(cold) > 0.10
+
+
+def test_gap_positions_follow_the_measured_odometry_not_the_model_inertias() -> None:
+    """The gear 4 crossings of one to four ECU samples with the ECU's inertias 10 % off
+    (engine inertia adapted, gearbox inertias not): the position in the gap is read off
+    the pulse-timing odometry from the last contact cycle, and the unloading before the
+    opening from a settled contact, so the model's inertias no longer set it. Before:
+    10.3 % (tip-in, +10 %) and 15.9 % (tip-out, -10 %, the gap opened a cycle early)."""
+    for variant, label in (
+        ("inertia_+10%_adapted", "tip_in g4 40t"),
+        ("inertia_-10%_adapted", "tip_out g4 40t"),
+    ):
+        params, _ = ecu_variant(variant)
+        case = acceptance_case(label)
+        rms, delay = observer_errors(
+            run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+        )
+        assert rms <= 0.07, (variant, label, rms)
+        assert delay <= 1.0, (variant, label, delay)
 
 
 def test_tip_out_with_a_heavier_ecu_model_follows_the_slipping_clutch() -> None:
@@ -488,3 +509,32 @@ def test_an_unknown_acceptance_case_is_a_one_line_error() -> None:
     with pytest.raises(ValueError, match=r"unknown acceptance case 'tip_in g99 40t' \(known: "):
         acceptance_case("tip_in g99 40t")
     assert acceptance_case("tip_out g10 40t").label == "tip_out g10 40t"
+
+
+def test_a_wheel_speed_outlier_in_an_unloading_does_not_move_the_opening() -> None:
+    """Gear 4 tip-out, 40 t, ECU inertias 10 % low (engine inertia adapted): the twist
+    follows the measured odometry from the settled drive contact while the shafts unload.
+    A one-cycle +0.5 rad/s wheel-speed outlier in the unloading is gated out of the speed
+    update, and the odometry takes the model's cycle means for that sample instead: kept,
+    it would pull the twist 10 ms x 0.5 rad/s off (the gap opened early: 17 % RMS against
+    6 %, measured with the outlier kept)."""
+    params, _ = ecu_variant("inertia_-10%_adapted")
+    case = acceptance_case("tip_out g4 40t")
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if cycle != 106:  # 1.06 s: the drive shafts unloading after the lift-off at 1.0 s
+            return inputs
+        assert inputs.wheel_speed_left_rad_s is not None
+        assert inputs.wheel_speed_right_rad_s is not None
+        return replace(
+            inputs,
+            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + 0.5,
+            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + 0.5,
+        )
+
+    clean = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    hit = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, fault=spike)
+    rms_clean, _ = observer_errors(clean)
+    rms, delay = observer_errors(hit)
+    assert rms <= rms_clean + 0.03
+    assert delay <= 1.0
