@@ -26,7 +26,15 @@ between two cycles or is below 0.3 rad/s), or when a break-away inferred
 from the torque never shows in the measured slip. Locked: the engine torque
 drives the upstream inertia (engine included) and the engine speed is a
 measurement of it; slipping: the clutch transmits ±capacity.
-Positions are reported at the pinion (× n_fd), like the plant's truth.
+
+Odometry (pulse-timing speeds only): θd = Σ (w̄1 - w̄2)·T is the measured relative
+angle, and θb + s - θd is constant in every mode. In the final-drive gap one more
+scalar row reads θb + s off θd from the last contact cycle; while the shafts wind or
+unwind after a settled contact, the same row from that contact (gated; a reading
+beyond the gate re-bases it). Speed samples far off the prediction are kept out of θd.
+
+Positions are reported at the pinion (× n_fd), like the plant's truth. Units: rad and
+rad/s in the wheel frame inside, Nm at the wheel; positive = drive side.
 """
 
 from __future__ import annotations
