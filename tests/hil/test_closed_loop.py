@@ -8,6 +8,7 @@ regression floor at the measured level is asserted instead.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -462,6 +463,23 @@ def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
     assert Ecu(load_params()).supervisor.preferred.name == "OBSERVER"
 
 
+def _wheel_speed_spike(at_cycle: int, rad_s: float = 0.5) -> Callable[[int, EcuInputs], EcuInputs]:
+    """A fault: both wheel speeds ``rad_s`` high in ECU cycle ``at_cycle`` only."""
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if cycle != at_cycle:
+            return inputs
+        assert inputs.wheel_speed_left_rad_s is not None
+        assert inputs.wheel_speed_right_rad_s is not None
+        return replace(
+            inputs,
+            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + rad_s,
+            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + rad_s,
+        )
+
+    return spike
+
+
 def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
     """A +0.5 rad/s wheel-speed sample (250 sigma) enters the pulse-timing odometry once.
 
@@ -469,17 +487,7 @@ def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
     contact, 2.7 % five reversals later, against 2.9-3.3 % without it).
     """
 
-    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
-        if cycle != 620:  # 6.2 s: steady drive contact
-            return inputs
-        assert inputs.wheel_speed_left_rad_s is not None
-        assert inputs.wheel_speed_right_rad_s is not None
-        return replace(
-            inputs,
-            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + 0.5,
-            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + 0.5,
-        )
-
+    spike = _wheel_speed_spike(620)  # 6.2 s: steady drive contact
     run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=spike)
     errs = size_errors_after_reversals(run)
     assert max(errs[4:]) <= 0.10
@@ -514,24 +522,14 @@ def test_an_unknown_acceptance_case_is_a_one_line_error() -> None:
 def test_a_wheel_speed_outlier_in_an_unloading_does_not_move_the_opening() -> None:
     """Gear 4 tip-out, 40 t, ECU inertias 10 % low (engine inertia adapted): the twist
     follows the measured odometry from the settled drive contact while the shafts unload.
-    A one-cycle +0.5 rad/s wheel-speed outlier in the unloading is gated out of the speed
-    update, and the odometry takes the model's cycle means for that sample instead: kept,
-    it would pull the twist 10 ms x 0.5 rad/s off (the gap opened early: 17 % RMS against
+    A one-cycle +0.5 rad/s wheel-speed outlier in the unloading is beyond 8 sigma of its
+    prediction, so the odometry takes the model's cycle mean for that sample: kept, it
+    would pull the twist 10 ms x 0.5 rad/s off (the gap opened early: 17 % RMS against
     6 %, measured with the outlier kept)."""
     params, _ = ecu_variant("inertia_-10%_adapted")
     case = acceptance_case("tip_out g4 40t")
 
-    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
-        if cycle != 106:  # 1.06 s: the drive shafts unloading after the lift-off at 1.0 s
-            return inputs
-        assert inputs.wheel_speed_left_rad_s is not None
-        assert inputs.wheel_speed_right_rad_s is not None
-        return replace(
-            inputs,
-            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + 0.5,
-            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + 0.5,
-        )
-
+    spike = _wheel_speed_spike(106)  # 1.06 s: the shafts unloading after the lift-off at 1 s
     clean = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
     hit = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, fault=spike)
     rms_clean, _ = observer_errors(clean)
