@@ -91,6 +91,10 @@ class GuardedEkf:
         # NIS gates with the same false-reject probability for 1..3 measurement rows
         self._gates = {n: float(chi2.ppf(1.0 - guards.gate_probability, n)) for n in (1, 2, 3)}
 
+    def gate(self, rows: int) -> float:
+        """The NIS gate for a measurement of ``rows`` (1..3) rows."""
+        return self._gates[rows]
+
     def initialise(self, x0: FloatArray, p0: FloatArray) -> None:
         """Set the state and covariance (also remembered for divergence resets)."""
         self._x0 = x0.copy()

@@ -43,7 +43,6 @@ import math
 from typing import Final
 
 import numpy as np
-from scipy.stats import chi2
 
 from ecu.kalman import GuardedEkf
 from ecu.model import (
@@ -93,6 +92,11 @@ def _nis2(y: FloatArray, s: FloatArray) -> float:
         return math.inf
     y0, y1 = float(y[0]), float(y[1])
     return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / det
+
+
+def _angle_sum_var(p: FloatArray) -> float:
+    """Variance of θb + s (the odometry's quantity) in covariance ``p``."""
+    return float(p[ANGLE, ANGLE] + p[TWIST, TWIST] + 2.0 * p[ANGLE, TWIST])
 
 
 class _OdometryReference:
@@ -184,7 +188,6 @@ class BacklashPositionObserver:
         self._h_odo[0, ANGLE] = self._h_odo[0, TWIST] = 1.0
         self._z_odo, self._r_odo = np.zeros(1), np.zeros((1, 1))
         self.odometry_rebases = 0  # contact readings beyond the gate (diagnostics)
-        self._odo_gate = float(chi2.ppf(1.0 - params.guards.gate_probability, 1))
         self.odometry_outliers = 0  # speed samples the odometry replaced (diagnostics)
 
     # ------------------------------------------------------------------ api
@@ -472,7 +475,7 @@ class BacklashPositionObserver:
         kf = self.ekf.kf
         x, pp = kf.x, kf.P
         offset = float(x[ANGLE] + x[TWIST]) - self._odo_rad
-        var = float(pp[ANGLE, ANGLE] + pp[TWIST, TWIST] + 2.0 * pp[ANGLE, TWIST])
+        var = _angle_sum_var(pp)
         self._odo_last.set(offset, var, self.mode)
         self._odo_calm = self._odo_calm + 1 if self.settled() else 0
         if self._odo_calm >= _ODO_SETTLED_CYCLES:
@@ -503,9 +506,8 @@ class BacklashPositionObserver:
         r = ref.var_rad2 + ref.cycles * drift * drift + self._odo_edge_var
         if gated:
             y = z - float(kf.x[ANGLE] + kf.x[TWIST])
-            p = kf.P
-            s = float(p[ANGLE, ANGLE] + p[TWIST, TWIST] + 2.0 * p[ANGLE, TWIST]) + r
-            if y * y > self._odo_gate * s:
+            s = _angle_sum_var(kf.P) + r
+            if y * y > self.ekf.gate(1) * s:
                 ref.offset_rad -= y
                 self.odometry_rebases += 1
                 return
