@@ -80,6 +80,8 @@ class GuardedEkf:
         self.valid = True
         self.resets = 0
         self.last_nis = 0.0
+        self.last_y: FloatArray = np.zeros(0)
+        self.last_s: FloatArray = np.zeros((0, 0))
         self.rejects = 0
         self._consecutive_rejects = 0
         self._divergent_cycles = 0
@@ -149,6 +151,7 @@ class GuardedEkf:
         si = _small_inverse(s)
         nis = float(y @ si @ y) if si is not None else math.inf
         self.last_nis = nis
+        self.last_y, self.last_s = y, s  # this update's innovation and its covariance
         g = self.guards
         if not math.isfinite(nis):
             self._diverged()

@@ -187,8 +187,6 @@ class BacklashPositionObserver:
         self._h_odo = np.zeros((1, N_FULL))
         self._h_odo[0, ANGLE] = self._h_odo[0, TWIST] = 1.0
         self._z_odo, self._r_odo = np.zeros(1), np.zeros((1, 1))
-        self.odometry_rebases = 0  # contact readings beyond the gate (diagnostics)
-        self.odometry_outliers = 0  # speed samples the odometry replaced (diagnostics)
 
     # ------------------------------------------------------------------ api
     def settled(self) -> bool:
@@ -377,11 +375,11 @@ class BacklashPositionObserver:
         # while a gap is open the switching model is expected to be off at the instants
         # of switching: do not gate those innovations (outliers matter in steady contact)
         crossing = fd_gap or gb_gap
-        if self._period_means:
-            self._screen_odometry(z, h, r, 1)
-            if not crossing:
-                self._screen_odometry(z, h, r, 0)
         accepted = ekf.update(z, h, r, gated=not crossing)
+        if self._period_means:
+            self._screen_odometry(1)
+            if not crossing:
+                self._screen_odometry(0)
         if not accepted and not ekf.valid:
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, alpha)
             self.relative_angle_increment_rad = math.nan
@@ -447,21 +445,18 @@ class BacklashPositionObserver:
         else:
             self._odo_calm = 0
 
-    def _screen_odometry(self, z: FloatArray, h: FloatArray, r: FloatArray, i: int) -> None:
+    def _screen_odometry(self, i: int) -> None:
         """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``
-        of the prediction is an outlier: the odometry takes the model's cycle mean for it,
-        else it would stay in θd, and so in every reading from the same reference.
+        of the prediction (the speed update's own innovation) is an outlier: the odometry
+        takes the model's cycle mean for it, else it would stay in θd, and so in every
+        reading from the same reference.
         The wheels always (they carry the vehicle: the model predicts them to a few
         hundredths of a rad/s through any crossing), the output shaft in contact only
         (in a crossing its departures from the model are what the odometry is for)."""
-        kf = self.ekf.kf
-        row = h[i]
-        y = float(z[i] - row @ kf.x)
-        s = float(row @ kf.P @ row) + float(r[i, i])
-        if y * y > _ODO_OUTLIER_SIGMAS**2 * s:
+        y = float(self.ekf.last_y[i])
+        if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[i, i]):
             # back out the excess: θd sums (w1 - w2)·T
             self._odo_rad += (y if i == 1 else -y) * self.params.period_s
-            self.odometry_outliers += 1
 
     def _odometry_references(self, gear_ratio: float) -> None:
         """In contact: where θ̂b + ŝ sits against the measured odometry θd, every cycle for
@@ -509,7 +504,6 @@ class BacklashPositionObserver:
             s = _angle_sum_var(kf.P) + r
             if y * y > self.ekf.gate(1) * s:
                 ref.offset_rad -= y
-                self.odometry_rebases += 1
                 return
         self._z_odo[0], self._r_odo[0, 0] = z, r
         self.ekf.update(self._z_odo, self._h_odo, self._r_odo, gated=False)
