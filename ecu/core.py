@@ -239,7 +239,7 @@ class Ecu:
             fd_position_rad=self.position.position_rad if running else math.nan,
             fd_half_gap_rad=half_gap,
             fd_half_gap_estimate_rad=self.size.half_gap_rad if running else math.nan,
-            contact_side=self.position.mode if running else 0,
+            contact_side=self.position.contact_side if running else 0,
             position_valid=pos_ok,
             size_valid=running and self.size.valid,
             faults=faults,
@@ -458,7 +458,7 @@ class Ecu:
                 period,
             )
         if self._observers_running:
-            side = self.position.mode
+            side = self.position.contact_side
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0

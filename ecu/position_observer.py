@@ -82,6 +82,7 @@ _ODO_SETTLED_CYCLES: Final = 10  # contact cycles settled: the twist is the torq
 _GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
 _ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
+_CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
 
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
@@ -134,6 +135,9 @@ class BacklashPositionObserver:
         self.locked = True
         self.source_torque_nm = 0.0  # gearbox-input torque used over the last cycle
         self.contact_event = False
+        #: the flank the final-drive gap is due to close on within half a cycle (GAP: none),
+        #: see :attr:`contact_side`
+        self.contact_due = GAP
         # θd = θb + s moved by the model over the last cycle (relative motion across
         # shafts and gap, integrated through the exact discretisation): the size observer's
         # odometry. Artificial jumps (α̂ changes, the contact hypothesis) are excluded.
@@ -236,6 +240,7 @@ class BacklashPositionObserver:
         p0[LOAD, LOAD] = 3000.0**2
         self.ekf.initialise(x0, p0)
         self.mode = self.gb_mode = self._gb_opened_from = side
+        self.contact_due = GAP
         self.locked = True
         self._slip_seen = 0
         self._odo_rad, self._odo_calm = 0.0, 0
@@ -255,6 +260,17 @@ class BacklashPositionObserver:
     def position_rad(self) -> float:
         """Final-drive gap position at the pinion, rad, in [-α̂, α̂]."""
         return float(self.ekf.kf.x[ANGLE]) * self.n_fd
+
+    @property
+    def contact_side(self) -> int:
+        """The contact flag the ECU acts on and reports: the final-drive contact side, or in
+        the gap the flank the teeth meet within the next half cycle at the estimate's
+        speed (:attr:`contact_due`). Sampled every 10 ms, a contact is flagged at the
+        sample nearest to it, not at the first one after it: a contact 2 ms after a
+        sample with the estimate 1 % of the gap short is flagged 8 ms early instead of
+        12 ms late. The estimate itself is not pinned before the flank (its position and
+        mode are the filter's)."""
+        return self.mode if self.mode != GAP else self.contact_due
 
     @property
     def gb_position_rad(self) -> float:
@@ -291,6 +307,7 @@ class BacklashPositionObserver:
         ekf = self.ekf
         kf = ekf.kf
         self.contact_event = False
+        self.contact_due = GAP
         n_tot = gear_ratio * self.n_fd
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
@@ -440,10 +457,22 @@ class BacklashPositionObserver:
                 gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
             )
         self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
+        if self.mode == GAP:
+            self.contact_due = self._contact_due(alpha)
         if self.mode != GAP and self._period_means:
             self._odometry_references(gear_ratio)
         else:
             self._odo_calm = 0
+
+    def _contact_due(self, alpha: float) -> int:
+        """In the final-drive gap: the flank the estimate reaches within
+        ``_CONTACT_DUE_FRACTION`` of the next cycle at this cycle's travel, GAP if none.
+        Past the flank (overtravel, α̂ too small) the contact is the measurements' call."""
+        x = float(self.ekf.kf.x[ANGLE])
+        travel = x - float(self._x_keep[ANGLE])
+        side = 1 if travel > 0.0 else -1
+        left = alpha - side * x
+        return side if 0.0 <= left < _CONTACT_DUE_FRACTION * side * travel else GAP
 
     def _screen_odometry(self, i: int) -> None:
         """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``

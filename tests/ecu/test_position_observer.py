@@ -162,6 +162,36 @@ def test_half_the_overtravel_at_a_contact_winds_the_shaft() -> None:
     assert x[TWIST] == pytest.approx(-0.1 * alpha)
 
 
+@pytest.mark.parametrize(
+    ("start", "end", "flag"),
+    [
+        (0.6, 0.9, 1),  # 0.1 α̂ left, a third of the last cycle's 0.3 α̂: due
+        (0.5, 0.8, 0),  # 0.2 α̂ left, two thirds of it: the next sample is nearer
+        (-0.6, -0.95, -1),  # the coast flank alike
+        (0.99, 0.95, 0),  # moving away from the flank it is next to
+        (0.9, 1.02, 0),  # past α̂ (overtravel): the measurements' call
+    ],
+)
+def test_a_contact_due_within_half_a_cycle_is_flagged_and_nothing_is_pinned(
+    start: float, end: float, flag: int
+) -> None:
+    """In the gap the ECU's contact flag is the flank the estimate reaches within half
+    the next cycle at the last cycle's travel; mode and position stay the filter's."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    alpha = 0.0065
+    obs.initialise(10.0, 10.0, 10.0, 1, alpha)
+    obs.mode = 0
+    obs._x_keep[ANGLE] = start * alpha
+    obs.ekf.kf.x[ANGLE] = end * alpha
+    obs.contact_due = obs._contact_due(alpha)
+    assert obs.contact_side == flag
+    assert obs.mode == 0
+    assert obs.ekf.kf.x[ANGLE] == end * alpha
+    obs.mode = 1  # in contact the flag is the mode's
+    assert obs.contact_side == 1
+
+
 def _locked_in_gear_7(gb_side: int) -> tuple[BacklashPositionObserver, float]:
     """Locked in gear 7, the gearbox mesh closed on ``gb_side``, a capacity well above what
     the locked pair needs (no break-away by torque)."""

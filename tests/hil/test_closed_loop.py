@@ -292,6 +292,27 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     assert delay <= 1.0
 
 
+def test_a_contact_just_after_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
+    """Gear 2 tip-in, 40 t, and the gear 10 tip-out with the truck's shafts 10 % stiffer
+    than the ECU's (bench-suite cases). The teeth met 2 ms and 4 ms after a sample with the
+    estimate 0.8 % and 8 % of the gap short of the flank: flagged at the next sample, 1.2
+    and 1.4 cycles late. The flag now goes up where the estimate's speed reaches the flank
+    within half a cycle: 0.2 and 0.4 cycle. The positions are the filter's either way
+    (the RMS errors do not move)."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import full_suite
+
+    keys = (
+        "gears/tip_in g2 (crawl 13.28) 40t/observer",
+        "mismatch/tip_out g10 stiffness +10 %/observer",
+    )
+    cases = {c.key: c for c in full_suite()}
+    for key, rms_before in zip(keys, (0.0512, 0.1743), strict=True):
+        rms, delay = observer_errors(simulate(cases[key]))
+        assert delay <= 0.5, key
+        assert rms == pytest.approx(rms_before, abs=5e-4), key
+
+
 @pytest.mark.parametrize("scale", [0.9, 1.0, 1.1])
 def test_the_engine_inertia_is_learned_in_the_hand_backs(scale: float) -> None:
     """ECU inertias ``scale`` x the truck's: the engine flaring against the slipping clutch
