@@ -458,7 +458,10 @@ class Ecu:
                 period,
             )
         if self._observers_running:
-            side = self.position.contact_side
+            # the hand-back starts on the filter's own contact, not on the reported flag
+            # that goes up half a cycle early: ramping the clutch up before the teeth meet
+            # pushes torque into the impact (docs/observer-model.md, "Contact flag")
+            side = self.position.mode
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0

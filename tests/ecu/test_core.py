@@ -70,6 +70,22 @@ def test_normal_run_uses_the_observer_and_crosses(recorded: list[EcuInputs]) -> 
     assert outs[-1].contact_side == 1
 
 
+def test_the_hand_back_waits_for_the_filters_contact_not_the_early_flag(
+    recorded: list[EcuInputs],
+) -> None:
+    """The reported flag may go up half a cycle before the filter reaches the flank
+    (nearest-sample flag); the controller is handed the filter's mode (a hand-back ramped
+    up before the teeth meet pushes torque into the impact: the worn reversals' size error
+    went 2 -> 4.5 % over seeds when the controller took the flag)."""
+    ecu = Ecu(PARAMS)
+    _replay(recorded[:100], ecu)
+    pos = ecu.position
+    pos.mode, pos.contact_due = 0, 1  # in the gap, the drive flank due within half a cycle
+    assert pos.contact_side == 1  # what the ECU reports
+    inputs = ecu._control_inputs(ecu._half_gap_rad())
+    assert inputs is not None and inputs.contact_side == 0  # what the controller acts on
+
+
 def _corrupt(
     inputs: list[EcuInputs], start: int, stop: int, **fields: float | None
 ) -> list[EcuInputs]:
