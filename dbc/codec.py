@@ -518,17 +518,22 @@ def create_backlash_ecu_status(
     observer_fault: bool,
     overrun_count: int,
     lag_ms: float,
+    contact_side: int = 0,
 ) -> can.Message:
     """BacklashEcuStatus: mode, final-drive backlash position/half gap (rad at the wheel side,
-    + = traction contact), flags, overruns (saturating at 250) and cycle lag in ms (<= 25)."""
+    + = traction contact), flags, overruns (saturating at 250) and cycle lag in ms (<= 25);
+    ``contact_side`` the position observer's contact flag (+1 traction, -1 coast, 0 gap)."""
     try:
         controller_mode = ControllerMode(controller_mode)
     except ValueError:
         raise EncodeError(f"BacklashEcuStatus: controller mode {controller_mode!r}") from None
+    if isinstance(contact_side, bool) or contact_side not in (-1, 0, 1):
+        raise EncodeError(f"BacklashEcuStatus: contact side {contact_side!r} is not -1, 0 or 1")
     return encode_message(
         "BacklashEcuStatus",
         {
             "ControllerMode": int(controller_mode),
+            "ContactSide": int(contact_side),
             "PositionEstimateValid": _flag("PositionEstimateValid", position_estimate_valid),
             "SizeEstimateValid": _flag("SizeEstimateValid", size_estimate_valid),
             "InputFault": _flag("InputFault", input_fault),
@@ -988,6 +993,7 @@ class BacklashEcuStatusRecord(MessageRecord):
 
     MESSAGE: ClassVar[str] = "BacklashEcuStatus"
     controller_mode: SignalValue = field(kw_only=True)
+    contact_side: SignalValue = field(kw_only=True)
     position_estimate_valid: SignalValue = field(kw_only=True)
     size_estimate_valid: SignalValue = field(kw_only=True)
     input_fault: SignalValue = field(kw_only=True)

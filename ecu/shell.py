@@ -164,6 +164,7 @@ def pack_outputs(
     to_wheel = 1.0 / final_drive_ratio
     status = create_backlash_ecu_status(
         controller_mode=bus_controller_mode(outputs),
+        contact_side=int(outputs.contact_side),
         backlash_position_rad=_finite_or_none(outputs.fd_position_rad, to_wheel),
         backlash_half_gap_rad=_finite_or_none(outputs.fd_half_gap_rad, to_wheel),
         position_estimate_valid=bool(outputs.position_valid),

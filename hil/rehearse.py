@@ -330,6 +330,7 @@ ECU_CSV_COLUMNS = (
     "request_nm",
     "request_mode",
     "controller_mode",
+    "contact_side",
     "position_rad",
     "half_gap_rad",
     "position_valid",
@@ -356,6 +357,7 @@ def ecu_table(decoded: DecodedLog, period_s: float = 0.01) -> dict[str, np.ndarr
                 req["ClutchTorqueReq_Nm"],
                 req["ClutchTorqueReqMode"],
                 st["ControllerMode"],
+                st.get("ContactSide", 0),
                 st["BacklashPosition_rad"],
                 st["BacklashHalfGap_rad"],
                 st["PositionEstimateValid"],
@@ -411,9 +413,7 @@ def _closed_loop_run(
     idx = np.clip(cycles * 10, 0, len(data) - 1)
     pos = table["position_rad"] * n_fd
     gap = table["half_gap_rad"] * n_fd
-    tol = 3e-5 * n_fd
-    side = np.where(pos >= gap - tol, 1.0, np.where(pos <= -gap + tol, -1.0, 0.0))
-    side[~np.isfinite(pos)] = 0.0
+    side = np.nan_to_num(table["contact_side"], nan=0.0)  # the status frame's ContactSide
     ecu = {
         "ecu_t_s": table["t_s"],
         "ecu_request_nm": table["request_nm"],

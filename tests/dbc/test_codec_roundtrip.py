@@ -143,6 +143,7 @@ def test_create_functions_round_trip_typical_values() -> None:
         ),
         create_backlash_ecu_status(
             controller_mode=ControllerMode.CROSSING,
+            contact_side=-1,
             backlash_position_rad=-0.00321,
             backlash_half_gap_rad=0.0065,
             position_estimate_valid=True,
@@ -177,6 +178,7 @@ def test_create_functions_round_trip_typical_values() -> None:
     assert r["ClutchTorqueRequest"].mode is ClutchRequestMode.CONTROLLED
     status = r["BacklashEcuStatus"]
     assert status.controller_mode.value == ControllerMode.CROSSING
+    assert status.contact_side.value == -1
     assert status.backlash_position_rad.value == pytest.approx(-0.00321, abs=5e-6)
     assert (status.position_estimate_valid.value, status.observer_fault.value) == (1, 1)
     assert status.size_estimate_valid.value == 0
@@ -211,18 +213,22 @@ def test_encoders_refuse_bad_counters_modes_and_cycles() -> None:
         create_wheel_speed_hi_res(left_radps=0, right_radps=0, counter=-1)
     with pytest.raises(EncodeError):
         create_sim_tick(cycle=-1)
-    with pytest.raises(EncodeError):
-        create_backlash_ecu_status(
-            controller_mode=9,
-            backlash_position_rad=0,
-            backlash_half_gap_rad=0,
-            position_estimate_valid=True,
-            size_estimate_valid=True,
-            input_fault=False,
-            observer_fault=False,
-            overrun_count=0,
-            lag_ms=0,
-        )
+    status = dict(
+        controller_mode=1,
+        backlash_position_rad=0,
+        backlash_half_gap_rad=0,
+        position_estimate_valid=True,
+        size_estimate_valid=True,
+        input_fault=False,
+        observer_fault=False,
+        overrun_count=0,
+        lag_ms=0,
+    )
+    with pytest.raises(EncodeError, match="controller mode 9"):
+        create_backlash_ecu_status(**{**status, "controller_mode": 9})
+    for side in (2, -2, True):
+        with pytest.raises(EncodeError, match="contact side"):
+            create_backlash_ecu_status(**status, contact_side=side)
 
 
 def test_pass_through_request_may_carry_no_torque() -> None:

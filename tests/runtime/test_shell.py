@@ -103,12 +103,30 @@ def test_outputs_pack_to_wheel_side_frames():
     assert req.mode is ClutchRequestMode.CONTROLLED
     assert req.clutch_torque_req_nm.value == pytest.approx(812.25)
     assert st.controller_mode.value == ControllerMode.CROSSING
+    assert st.contact_side.value == 0
     assert st.backlash_position_rad.value == pytest.approx(0.0308 / 3.08, abs=1e-5)
     assert st.backlash_half_gap_rad.value == pytest.approx(0.0616 / 3.08, abs=1e-5)
     assert st.position_estimate_valid.value == 1
     assert st.size_estimate_valid.value == 0
     assert st.overrun_count.value == 250  # saturates
     assert st.lag_ms.value == pytest.approx(1.2)
+
+
+@pytest.mark.parametrize("side", [-1, 0, 1])
+def test_the_contact_flag_is_on_the_status_frame(side: int) -> None:
+    """The position observer's contact flag travels as ContactSide (candump, rehearsals);
+    the position alone cannot show it: it is raised half a cycle before the flank."""
+    _, st = _decode_pair(
+        *pack_outputs(
+            _outputs(contact_side=side, fd_position_rad=0.05 * side),
+            counter=0,
+            final_drive_ratio=3.08,
+            lag_s=0.0,
+            overruns=0,
+        )
+    )
+    assert st.contact_side.value == side
+    assert st.controller_mode.value == ControllerMode.CROSSING
 
 
 @pytest.mark.parametrize(
