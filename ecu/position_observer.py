@@ -338,12 +338,17 @@ class BacklashPositionObserver:
                 self.gb_mode != GAP
                 and measured * self._slip_side < 0.0
                 and abs(measured) > evidence
+                and self._other_side_fits(gear_ratio, mass_kg, capacity_nm, w1, w2, w1_var, w2_var)
             ):
                 # ... unless the speeds themselves say otherwise: engine against the output
                 # shaft, far beyond their noise (a break-away inferred from a model torque
                 # that lags a mismatched truck can take the wrong side, and the filter then
-                # gates out the very measurements that would correct it)
-                self._slip_side = 1 if measured > 0.0 else -1
+                # gates out the very measurements that would correct it), and this cycle's
+                # speeds are explained better by the other side's clutch torque: one
+                # output-shaft sample 0.5 rad/s off reads as a slip far the other way
+                # through the gear ratio, and the side it flipped to threw the filters off
+                # for good (the size observer reset, the ECU fell back to the baseline)
+                self._slip_side = -self._slip_side
             u = self._slip_side * capacity_nm
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
@@ -474,6 +479,38 @@ class BacklashPositionObserver:
         side = 1 if travel > 0.0 else -1
         left = alpha - side * x
         return side if 0.0 <= left < _CONTACT_DUE_FRACTION * side * travel else GAP
+
+    def _other_side_fits(
+        self,
+        gear_ratio: float,
+        mass_kg: float,
+        cap: float,
+        w1: float,
+        w2: float,
+        w1_var: float,
+        w2_var: float,
+    ) -> bool:
+        """Slipping: do this cycle's speeds fit the clutch slipping the other way better, by
+        ``likelihood_margin`` in NIS, than the side the model slips on? Both hypotheses
+        share the predicted covariance (the input does not enter it); they differ by
+        2·capacity through the gear ratio, far more than a speed spike moves a sample."""
+        kf = self.ekf.kf
+        fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
+        phi, gamma = self.model.full_matrices(gear_ratio, False, fd_gap, gb_gap, mass_kg)
+        if self._period_means:
+            h, _, ub0, ub1 = self._mean_rows(gear_ratio, False, fd_gap, gb_gap, mass_kg)
+        else:
+            h, ub0, ub1 = self._h2, 0.0, 0.0
+        x_free = h @ (phi @ kf.x)  # the speeds with no clutch torque
+        du = h @ gamma[:, 0] + np.array([ub0, ub1])  # ... and per Nm of it
+        s = h @ (phi @ kf.P @ phi.T + self._q) @ h.T
+        s[0, 0] += w1_var
+        s[1, 1] += w2_var
+        z = np.array([w1, w2]) - x_free
+        side = self._slip_side
+        own = _nis2(z - du * (side * cap), s)
+        other = _nis2(z + du * (side * cap), s)
+        return other + self.p.likelihood_margin < own
 
     def _screen_odometry(self, i: int) -> None:
         """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``

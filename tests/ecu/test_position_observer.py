@@ -86,13 +86,32 @@ def test_a_clutch_that_breaks_away_slips_the_way_the_torque_pushed_it() -> None:
 
 def test_a_break_away_side_the_speeds_clearly_contradict_is_corrected() -> None:
     """The torque test can take the wrong side when the model's torque lags the truck (a
-    softer model): a measured slip far beyond the speed noise the other way wins."""
+    softer model): a measured slip far beyond the speed noise the other way wins, when
+    the output shaft moves the way the other side's clutch torque pushes it."""
     obs, n_tot, side = _broken_away_observer()
-    # the engine runs 3 rad/s the other way from the output shaft (noise: ~0.05 rad/s)
-    obs.step(10.0, 10.0, 1e-6, 1e-6, 10.0 * n_tot - 3.0 * side, 0.05**2, 350.0, 600.0,
+    # the clutch braked the input side (output shaft 0.1 rad/s down at the wheel) and the
+    # engine runs 3 rad/s the other way from it (noise: ~0.05 rad/s)
+    w1 = 10.0 - 0.1 * side
+    obs.step(w1, 10.0, 1e-6, 1e-6, w1 * n_tot - 3.0 * side, 0.05**2, 350.0, 600.0,
              4.57, 40000.0, 0.0065)  # fmt: skip
     assert not obs.locked
     assert obs.source_torque_nm == -side * 600.0
+
+
+@pytest.mark.parametrize("spike", [0.16, 1.0])
+def test_an_output_shaft_spike_does_not_flip_the_slip_side(spike: float) -> None:
+    """One output-shaft sample high (0.5 and 3 rad/s at the shaft) reads, through the gear
+    ratio, as a slip far the other way; but the sample moved the way this side's clutch
+    torque pushes the output shaft, not the other side's: the side is kept (it flipped,
+    and a gear 4 tip-out went to the baseline fallback: 50 % RMS)."""
+    obs, n_tot, side = _broken_away_observer()
+    w1 = 10.0 + spike * side
+    w_e = 10.0 * n_tot + 1.0 * side  # the engine 1 rad/s ahead of the input side, this side
+    obs.step(w1, 10.0, 1e-6, 1e-6, w_e, 0.05**2, 350.0, 600.0,
+             4.57, 40000.0, 0.0065)  # fmt: skip
+    assert (w_e - w1 * n_tot) * side < -EVIDENCE  # the measured slip says the other side
+    assert not obs.locked
+    assert obs.source_torque_nm == side * 600.0
 
 
 def test_a_locked_pair_a_hair_over_the_capacity_does_not_break_away() -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ecu.params import EcuParams, load_params
-from ecu.signals import EcuInputs
+from ecu.signals import EcuInputs, Fault
 from hil.closed_loop import (
     ClosedLoopRun,
     acceptance_case,
@@ -484,12 +484,18 @@ def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
     assert Ecu(load_params()).supervisor.preferred.name == "OBSERVER"
 
 
-def _wheel_speed_spike(at_cycle: int, rad_s: float = 0.5) -> Callable[[int, EcuInputs], EcuInputs]:
-    """A fault: both wheel speeds ``rad_s`` high in ECU cycle ``at_cycle`` only."""
+def _speed_spike(
+    at_cycle: int, rad_s: float = 0.5, signal: str = "wheels"
+) -> Callable[[int, EcuInputs], EcuInputs]:
+    """A fault: ``signal`` ("wheels": both wheel speeds, "output_shaft") ``rad_s`` high in
+    ECU cycle ``at_cycle`` only."""
 
     def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
         if cycle != at_cycle:
             return inputs
+        if signal == "output_shaft":
+            assert inputs.output_shaft_speed_rad_s is not None
+            return replace(inputs, output_shaft_speed_rad_s=inputs.output_shaft_speed_rad_s + rad_s)
         assert inputs.wheel_speed_left_rad_s is not None
         assert inputs.wheel_speed_right_rad_s is not None
         return replace(
@@ -508,7 +514,7 @@ def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
     contact, 2.7 % five reversals later, against 2.9-3.3 % without it).
     """
 
-    spike = _wheel_speed_spike(620)  # 6.2 s: steady drive contact
+    spike = _speed_spike(620)  # 6.2 s: steady drive contact
     run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=spike)
     errs = size_errors_after_reversals(run)
     assert max(errs[4:]) <= 0.10
@@ -550,10 +556,31 @@ def test_a_wheel_speed_outlier_in_an_unloading_does_not_move_the_opening() -> No
     params, _ = ecu_variant("inertia_-10%_adapted")
     case = acceptance_case("tip_out g4 40t")
 
-    spike = _wheel_speed_spike(106)  # 1.06 s: the shafts unloading after the lift-off at 1 s
+    spike = _speed_spike(106)  # 1.06 s: the shafts unloading after the lift-off at 1 s
     clean = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
     hit = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, fault=spike)
     rms_clean, _ = observer_errors(clean)
     rms, delay = observer_errors(hit)
     assert rms <= rms_clean + 0.03
+    assert delay <= 1.0
+
+
+@pytest.mark.parametrize("rad_s", [0.5, 3.0])
+def test_an_output_shaft_spike_in_an_unloading_keeps_the_observers(rad_s: float) -> None:
+    """The same unloading, one output-shaft sample high. Through the gear ratio it reads
+    as a slip far the other way from the one the clutch broke away on; taken at its word
+    the model's clutch slipped the wrong way for a cycle, the size observer reset and the
+    ECU crossed on its baseline fallback (50 % RMS, measured before the slip side had to
+    fit the speeds too). Now nothing is invalid and the crossing is the clean run's."""
+    params, _ = ecu_variant("inertia_-10%_adapted")
+    case = acceptance_case("tip_out g4 40t")
+    spike = _speed_spike(106, rad_s, "output_shaft")
+    clean = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    hit = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck, fault=spike)
+    faults = hit.ecu["ecu_faults"].astype(int)
+    invalid = int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID)
+    assert not np.any(faults & invalid)
+    assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])  # never the fallback
+    rms, delay = observer_errors(hit)
+    assert rms <= observer_errors(clean)[0] + 0.03
     assert delay <= 1.0
