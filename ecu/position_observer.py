@@ -367,10 +367,12 @@ class BacklashPositionObserver:
         use_engine = self.locked and self.p.engine_speed_as_measurement
         run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot
         if self.locked and abs(run_away) > _UNLOCK_SLIP_RAD_S:
-            # the engine runs away from the locked model: the clutch slips (impact, flare)
+            # the engine runs away from the locked model: the clutch slips (impact, flare).
+            # One sample is no confirmation (an engine-speed spike reads the same): unless
+            # the measured slip shows it in the cycles after, the truck's clutch held
             self.locked = False
             self._slip_side = 1 if run_away > 0.0 else -1
-            self._slip_confirmed = True
+            self._slip_confirmed = False
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -694,7 +696,9 @@ class BacklashPositionObserver:
             if self.gb_mode != GAP and (into_flank or self._slip_seen >= _SLIP_SEEN_CYCLES):
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
-                self._slip_confirmed = True
+                # at once on one sample: confirmed only if the next ones show it too (a
+                # speed spike reads the same); three cycles running are a confirmation
+                self._slip_confirmed = self._slip_seen >= _SLIP_SEEN_CYCLES
                 self._slip_seen = 0
         else:
             slip = w_e - float(x[WU]) * n_tot

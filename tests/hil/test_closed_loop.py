@@ -584,3 +584,33 @@ def test_an_output_shaft_spike_in_an_unloading_keeps_the_observers(rad_s: float)
     rms, delay = observer_errors(hit)
     assert rms <= observer_errors(clean)[0] + 0.03
     assert delay <= 1.0
+
+
+@pytest.mark.parametrize(
+    ("signal", "rad_s"), [("engine_speed_rad_s", -5.0), ("output_shaft_speed_rad_s", 0.5)]
+)
+def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
+    signal: str, rad_s: float
+) -> None:
+    """Gear 4 tip-in, 40 t, coasting locked 0.1 s before the demand step: one engine-speed
+    sample 5 rad/s low reads as the engine running away from the locked pair, one
+    output-shaft sample 0.5 rad/s high as a slip into the mesh flank. Either unlocked the
+    model's clutch on that one sample and took it as shown by the speeds, so the next
+    samples (no slip) could not lock it again: 59 % RMS in the crossing, and the
+    output-shaft one sent the ECU to its baseline fallback. Now the slip must show in the
+    cycles after too: 3.6 % and 5.7 % (clean 2.1 %)."""
+    case = acceptance_case("tip_in g4 40t")
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        return (
+            replace(inputs, **{signal: getattr(inputs, signal) + rad_s}) if cycle == 90 else inputs
+        )
+
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
+    faults = hit.ecu["ecu_faults"].astype(int)
+    assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID))
+    assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])
+    rms, delay = observer_errors(hit)
+    assert rms <= 0.08
+    assert delay <= 1.0
