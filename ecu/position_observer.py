@@ -167,6 +167,7 @@ class BacklashPositionObserver:
         self._slip_seen = 0  # locked: cycles running the measured slip has been beyond its noise
         # the speeds have shown the slip of the break-away the model inferred from its torque
         self._slip_confirmed = True
+        self._one_sample_slip = False  # unlocked on one speed sample, not seen again yet
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -373,6 +374,7 @@ class BacklashPositionObserver:
             self.locked = False
             self._slip_side = 1 if run_away > 0.0 else -1
             self._slip_confirmed = False
+            self._one_sample_slip = True
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -699,6 +701,7 @@ class BacklashPositionObserver:
                 # at once on one sample: confirmed only if the next ones show it too (a
                 # speed spike reads the same); three cycles running are a confirmation
                 self._slip_confirmed = self._slip_seen >= _SLIP_SEEN_CYCLES
+                self._one_sample_slip = not self._slip_confirmed
                 self._slip_seen = 0
         else:
             slip = w_e - float(x[WU]) * n_tot
@@ -713,6 +716,14 @@ class BacklashPositionObserver:
             # a model torque a hair over a falling capacity, with shafts softer than the
             # truck's: the model then diverged with its speed innovations gated out)
             meshed = self.gb_mode != GAP  # the measured slip means something only then
+            one_sample, self._one_sample_slip = self._one_sample_slip, False
+            if one_sample and meshed and abs(measured) < evidence:
+                # unlocked on one sample and the next shows no slip: it was a speed spike
+                # (a run-away or a slip into the flank persists); a cycle slipping on the
+                # wrong side's capacity opened a gear 10 model's gaps under a truck still
+                # in contact (61 % RMS)
+                self._relock(w_e, n_tot)
+                return
             if meshed and abs(measured) >= evidence:
                 self._slip_confirmed = True
             held = (
@@ -722,11 +733,15 @@ class BacklashPositionObserver:
                 and abs(slip - measured) > evidence
             )
             if abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
-                self.locked = True
-                self._prev_slip = None
-                self._slip_side = 0
-                self._slip_seen = 0
-                x[WU] = w_e / n_tot
+                self._relock(w_e, n_tot)
+
+    def _relock(self, w_e: float, n_tot: float) -> None:
+        """The clutch sticks: the input side runs with the engine."""
+        self.locked = True
+        self._prev_slip = None
+        self._slip_side = 0
+        self._slip_seen = 0
+        self.ekf.kf.x[WU] = w_e / n_tot
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
         x = self.ekf.kf.x

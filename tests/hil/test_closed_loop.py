@@ -614,3 +614,23 @@ def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
     rms, delay = observer_errors(hit)
     assert rms <= 0.08
     assert delay <= 1.0
+
+
+def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip() -> None:
+    """Gear 10 tip-out, 40 t, 20 ms after the lift-off: one engine-speed sample 5 rad/s
+    low reads as the engine running away from the locked pair. The model slipped for a
+    cycle on the wrong side's capacity (-1.4 kNm at the clutch instead of the engine's
+    +0.7), which opened its gaps under a truck still in drive contact: 61 % RMS. The next
+    sample shows no slip, so it locks again at once: 7.7 %."""
+    case = acceptance_case("tip_out g10 40t")
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if cycle != 102:
+            return inputs
+        assert inputs.engine_speed_rad_s is not None
+        return replace(inputs, engine_speed_rad_s=inputs.engine_speed_rad_s - 5.0)
+
+    hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
+    rms, delay = observer_errors(hit)
+    assert rms <= 0.10
+    assert delay <= 1.0
