@@ -634,3 +634,22 @@ def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip() -> None:
     rms, delay = observer_errors(hit)
     assert rms <= 0.10
     assert delay <= 1.0
+
+
+@pytest.mark.parametrize(("label", "cycle"), [("tip_in g10 40t", 104), ("tip_in g4 40t", 108)])
+@pytest.mark.parametrize("rad_s", [1.0, -1.0])
+def test_a_wheel_speed_spike_in_a_crossing_is_left_out(
+    label: str, cycle: int, rad_s: float
+) -> None:
+    """A 1 rad/s wheel-speed sample in the gap (gear 10) and in the opening cycle (gear 4,
+    redone inside the cycle, not gated). The innovations of a crossing are not gated,
+    so it pulled the gap position: 24-34 % and 39-42 % RMS. The wheels' prediction is
+    good to a few hundredths of a rad/s in any crossing, so the sample is left out of
+    the cycle's updates and of θd: 0.3 % and 2.0 % (clean 0.5 % and 2.1 %)."""
+    case = acceptance_case(label)
+    spike = _speed_spike(cycle, rad_s)
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
+    rms, delay = observer_errors(hit)
+    assert rms <= observer_errors(clean)[0] + 0.01
+    assert delay <= 1.0
