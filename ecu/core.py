@@ -394,7 +394,9 @@ class Ecu:
         elif not math.isfinite(increment):
             increment = 0.5 * (rel + self._prev_rel_speed) * self.params.period_s
         self._prev_rel_speed = rel
-        self._odometry_rad += increment
+        # a wheel sample the position observer left out as an outlier stays out of θd here
+        # too: kept, it is a step in both offsets for good, and the size observer diverged
+        self._odometry_rad += increment + self.position.wheel_outlier_rad
         self.size.step(
             w1,
             w2,

@@ -187,6 +187,9 @@ class BacklashPositionObserver:
         self._odo_last = _OdometryReference()  # the last contact cycle: for the gap
         self._odo_settled = _OdometryReference()  # settled contact: for its unloading
         self._odo_calm = 0  # contact cycles running with the shafts settled
+        #: θd correction (rad, wheel frame) for this cycle's wheel-speed outlier, 0 if none
+        #: (:meth:`_drop_wheel_outlier`), for the size observer's odometry too
+        self.wheel_outlier_rad = 0.0
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
         #: set by the ECU (the learned value's std and its distance from the adopted one)
         self.engine_inertia_std_fraction = params.engine_inertia.initial_std_fraction
@@ -311,6 +314,7 @@ class BacklashPositionObserver:
         kf = ekf.kf
         self.contact_event = False
         self.contact_due = GAP
+        self.wheel_outlier_rad = 0.0
         n_tot = gear_ratio * self.n_fd
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
@@ -532,7 +536,8 @@ class BacklashPositionObserver:
             return False
         r[1, 1] = _DROPPED_VAR
         if self._period_means:
-            self._odo_rad += y * self.params.period_s  # θd sums (w1 - w2)·T
+            self.wheel_outlier_rad = y * self.params.period_s
+            self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
         return True
 
     def _screen_odometry(self, i: int) -> None:

@@ -508,17 +508,18 @@ def _speed_spike(
 
 
 def test_one_corrupted_wheel_speed_sample_does_not_ruin_the_size() -> None:
-    """A +0.5 rad/s wheel-speed sample (250 sigma) enters the pulse-timing odometry once.
+    """A +0.5 rad/s wheel-speed sample (250 sigma) in steady drive contact.
 
-    The gates bound its effect and the offsets re-learn (measured: 6.4 % at the next
-    contact, 2.7 % five reversals later, against 2.9-3.3 % without it).
+    The position observer leaves it out of its updates and of θd, and the size
+    observer's odometry drops it too: the size reads as without it at every contact
+    (kept in that odometry it was a step in both offsets: 9.9 % at the next contact,
+    against 3.5 % clean; the gates bound it and the offsets re-learned from there).
     """
-
-    spike = _speed_spike(620)  # 6.2 s: steady drive contact
-    run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=spike)
-    errs = size_errors_after_reversals(run)
-    assert max(errs[4:]) <= 0.10
-    assert errs[-1] <= 0.05
+    sc = load_scenario("load_reversals")
+    clean = size_errors_after_reversals(run_closed_loop(sc, "observer"))
+    errs = size_errors_after_reversals(run_closed_loop(sc, "observer", fault=_speed_spike(620)))
+    assert len(errs) == len(clean)
+    assert max(abs(a - b) for a, b in zip(errs, clean, strict=True)) <= 0.005
 
 
 def test_a_tip_in_during_the_coast_hand_back_is_crossed_at_once() -> None:
