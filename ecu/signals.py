@@ -72,7 +72,7 @@ class EcuOutputs:
     fd_position_rad: float  # estimated final-drive gap position at the pinion (nan = none)
     fd_half_gap_rad: float  # half-gap in use at the pinion
     fd_half_gap_estimate_rad: float  # size observer's estimate at the pinion
-    contact_side: int  # +1 / -1 contact, 0 gap (position observer)
+    contact_side: int  # +1 / -1 contact, 0 gap (position observer's flag: nearest sample)
     position_valid: bool
     size_valid: bool
     faults: Fault
