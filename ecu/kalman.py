@@ -33,6 +33,7 @@ from ecu.params import FilterGuards
 
 _FULL_CHECK_CYCLES = 10
 _MAX_INFLATION = 10.0
+DROPPED_VAR = 1.0e6  # a measurement row's variance once it is left out of an update
 
 
 def _small_inverse(s: FloatArray) -> FloatArray | None:
@@ -82,6 +83,8 @@ class GuardedEkf:
         self.last_nis = 0.0
         self.last_y: FloatArray = np.zeros(0)
         self.last_s: FloatArray = np.zeros((0, 0))
+        #: the innovation of the row the last update left out as an outlier, 0.0 if none
+        self.last_dropped = 0.0
         self.rejects = 0
         self._consecutive_rejects = 0
         self._divergent_cycles = 0
@@ -135,6 +138,7 @@ class GuardedEkf:
         r: FloatArray,
         gated: bool = True,
         frozen: tuple[int, ...] = (),
+        screen: tuple[int, float] | None = None,
     ) -> bool:
         """Gated update with measurement matrix ``h`` (rows <= 3); True if accepted.
 
@@ -143,11 +147,25 @@ class GuardedEkf:
         their covariance and cross-covariances consistent with the correction of
         the others. For a parameter this measurement carries no trustworthy
         information about (the compliance scale at low twist).
+
+        ``screen`` (row, sigmas): that row, when its innovation is beyond ``sigmas``
+        of its own variance, is left out (``r`` is diagonal: its variance becomes
+        :data:`DROPPED_VAR`, in ``r`` itself, so later updates with the same ``r`` leave
+        it out too) and its innovation kept in :attr:`last_dropped`; the other rows
+        still count, gated or not.
         """
         kf = self.kf
         y = z - h @ kf.x
         pht = kf.P @ h.T
         s = h @ pht + r
+        self.last_dropped = 0.0
+        if screen is not None:
+            i, sigmas = screen
+            yi = float(y[i])
+            if yi * yi > sigmas * sigmas * float(s[i, i]):
+                s[i, i] += DROPPED_VAR - r[i, i]
+                r[i, i] = DROPPED_VAR
+                self.last_dropped = yi
         si = _small_inverse(s)
         nis = float(y @ si @ y) if si is not None else math.inf
         self.last_nis = nis

@@ -81,7 +81,6 @@ _IMPACT_WINDUP_FRACTION: Final = 0.5  # of the overtravel past α̂ at a contact
 _ODO_SETTLED_CYCLES: Final = 10  # contact cycles settled: the twist is the torque's
 _GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
 _ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
-_DROPPED_VAR: Final = 1.0e6  # (rad/s)²: a measurement row left out of an update
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
 
@@ -188,7 +187,7 @@ class BacklashPositionObserver:
         self._odo_settled = _OdometryReference()  # settled contact: for its unloading
         self._odo_calm = 0  # contact cycles running with the shafts settled
         #: θd correction (rad, wheel frame) for this cycle's wheel-speed outlier, 0 if none
-        #: (:meth:`_drop_wheel_outlier`), for the size observer's odometry too
+        #: (left out of the speed update, :meth:`step`), for the size observer's odometry too
         self.wheel_outlier_rad = 0.0
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
         #: set by the ECU (the learned value's std and its distance from the adopted one)
@@ -407,8 +406,15 @@ class BacklashPositionObserver:
         # while a gap is open the switching model is expected to be off at the instants
         # of switching: do not gate those innovations (outliers matter in steady contact)
         crossing = fd_gap or gb_gap
-        self._drop_wheel_outlier(z, h, r)  # for every update of this cycle, redos too
-        accepted = ekf.update(z, h, r, gated=not crossing)
+        # a wheel sample beyond 8σ is left out of every update of this cycle (redos too,
+        # through r) and out of θd: the wheels carry the vehicle, the model predicts them to
+        # a few hundredths of a rad/s through any crossing, so such a sample is the
+        # sensor's. In a crossing, where nothing is gated, it pulled the gap position as it
+        # came (a 1 rad/s wheel spike in a gear 10 tip-in's gap: 34 % RMS)
+        accepted = ekf.update(z, h, r, gated=not crossing, screen=(1, _ODO_OUTLIER_SIGMAS))
+        if ekf.last_dropped != 0.0 and self._period_means:
+            self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
+            self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
         if self._period_means and not crossing:
             self._screen_odometry(0)
         if not accepted and not ekf.valid:
@@ -520,33 +526,13 @@ class BacklashPositionObserver:
         other = _nis2(z + du * (side * cap), s)
         return other + self.p.likelihood_margin < own
 
-    def _drop_wheel_outlier(self, z: FloatArray, h: FloatArray, r: FloatArray) -> bool:
-        """A wheel sample beyond ``_ODO_OUTLIER_SIGMAS`` of its prediction is left out of
-        this cycle's updates (its variance made huge in ``r``: the other rows still count,
-        and a redone cycle, not gated, cannot take it either) and out of θd. The wheels
-        carry the vehicle: the model predicts them to a few hundredths of a rad/s through
-        any crossing, so such a sample is the sensor's. In a crossing, where nothing is
-        gated, it pulled the gap position as it came (a 1 rad/s wheel spike in a gear 10
-        tip-in's gap: 34 % RMS). True if dropped."""
-        kf = self.ekf.kf
-        row = h[1]
-        y = float(z[1] - row @ kf.x)
-        var = float(row @ kf.P @ row) + float(r[1, 1])
-        if y * y <= _ODO_OUTLIER_SIGMAS**2 * var:
-            return False
-        r[1, 1] = _DROPPED_VAR
-        if self._period_means:
-            self.wheel_outlier_rad = y * self.params.period_s
-            self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
-        return True
-
     def _screen_odometry(self, i: int) -> None:
         """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``
         of the prediction (the speed update's own innovation) is an outlier: the odometry
         takes the model's cycle mean for it, else it would stay in θd, and so in every
         reading from the same reference. The output shaft in contact only (in a crossing
         its departures from the model are what the odometry is for); the wheels always,
-        before the update (:meth:`_drop_wheel_outlier`)."""
+        screened in the speed update itself (:meth:`step`)."""
         y = float(self.ekf.last_y[i])
         if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[i, i]):
             # back out the excess: θd sums (w1 - w2)·T

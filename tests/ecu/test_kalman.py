@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ecu.kalman import GuardedEkf
+from ecu.kalman import DROPPED_VAR, GuardedEkf
 from ecu.params import FilterGuards
 
 
@@ -59,6 +59,30 @@ def test_single_outlier_is_gated() -> None:
     assert not f.update(np.array([5.0]), H, R)
     assert f.rejects == 1
     assert np.allclose(f.kf.x, PHI @ x_before)
+
+
+def test_a_screened_row_beyond_its_sigmas_is_left_out_and_the_others_still_count() -> None:
+    """Two rows measure the two states; the second reads 5 (its noise is 0.01): it is
+    left out of this update (and of any later one with the same ``r``) and the state
+    moves as with the first row alone; a sane second row is kept."""
+    f, alone = _filter(), _filter()
+    _run(f, 50)
+    _run(alone, 50)
+    h2 = np.eye(2)
+    r = np.diag([1e-4, 1e-4])
+    f.predict(PHI, GAMMA, 0.0, Q)
+    alone.predict(PHI, GAMMA, 0.0, Q)
+    assert f.update(np.array([0.02, 5.0]), h2, r, screen=(1, 8.0))
+    assert alone.update(np.array([0.02]), H, R)
+    assert f.last_dropped == pytest.approx(5.0, abs=0.1)
+    assert r[1, 1] == DROPPED_VAR
+    assert np.allclose(f.kf.x, alone.kf.x, rtol=0.0, atol=1e-6)
+    assert f.kf.x[0] > 0.001  # the first row moved the state (from ~0)
+    r = np.diag([1e-4, 1e-4])
+    f.predict(PHI, GAMMA, 0.0, Q)
+    f.update(np.array([0.02, 0.0]), h2, r, screen=(1, 8.0))
+    assert f.last_dropped == 0.0
+    assert r[1, 1] == 1e-4
 
 
 def test_persistent_change_reopens_the_gate_and_is_followed() -> None:
