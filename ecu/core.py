@@ -33,6 +33,7 @@ from ecu.signals import (
 from ecu.size_observer import BacklashSizeObserver
 from ecu.supervisor import Supervisor
 
+_SLIP_SIGNALS = ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")
 _OBSERVER_SIGNALS = (
     "engine_speed_rad_s",
     "output_shaft_speed_rad_s",
@@ -441,7 +442,7 @@ class Ecu:
         demand = v["demand_torque_nm"]
         engine = v["engine_torque_nm"] if mon.valid("engine_torque_nm") else demand
         slip = 0.0
-        if all(mon.valid(n) for n in ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")):
+        if mon.all_valid(_SLIP_SIGNALS):
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
         n_gb = self._gear_ratio() if mon.valid("gear") else 1.0
         n_tot = self.params.driveline.final_drive_ratio * n_gb

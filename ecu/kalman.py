@@ -34,6 +34,8 @@ from ecu.params import FilterGuards
 _FULL_CHECK_CYCLES = 10
 _MAX_INFLATION = 10.0
 DROPPED_VAR = 1.0e6  # a measurement row's variance once it is left out of an update
+_SUM = np.add.reduce  # ndarray.sum / .min without their Python wrappers (same results)
+_MIN = np.minimum.reduce
 
 
 def _small_inverse(s: FloatArray) -> FloatArray | None:
@@ -222,8 +224,9 @@ class GuardedEkf:
         """Finite state and covariance; resets (and returns False) if not."""
         kf = self.kf
         # one reduction each: a sum is finite only if every element is (a sum that
-        # overflows from finite elements of ~1e308 is a divergence too)
-        if not (math.isfinite(float(kf.x.sum())) and math.isfinite(float(kf.P.sum()))):
+        # overflows from finite elements of ~1e308 is a divergence too); the ufunc's own
+        # reduce, what ndarray.sum calls through a Python wrapper, once a step per filter
+        if not (math.isfinite(_SUM(kf.x, None)) and math.isfinite(_SUM(kf.P, None))):
             self._diverged()
             return False
         return True
@@ -242,7 +245,7 @@ class GuardedEkf:
         p += p.T
         p *= 0.5
         self._since_check += 1
-        if self._since_check < _FULL_CHECK_CYCLES and p.diagonal().min() > 0.0:
+        if self._since_check < _FULL_CHECK_CYCLES and _MIN(p.diagonal()) > 0.0:
             return
         self._since_check = 0
         try:
