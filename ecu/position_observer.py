@@ -270,11 +270,12 @@ class BacklashPositionObserver:
         """The contact flag the ECU reports (+1 / -1, 0 gap): the final-drive contact side,
         or in the gap the flank the teeth meet within the next half cycle at the
         estimate's speed (:attr:`contact_due`). Sampled every 10 ms, a contact is flagged
-        at the sample nearest to it, not at the first one after it: a contact 2 ms after
-        a sample with the estimate 1 % of the gap short is flagged 2 ms early instead of
-        12 ms late. Nothing else moves with it: the position is not pinned before the
-        flank, and :attr:`mode` (the filter's switching, and the controller's hand-back)
-        changes when the filter reaches the flank."""
+        at the sample nearest to it, not at the first one after the filter reaches the
+        flank: a contact 2 ms before a sample whose estimate stands 1 % of the gap short is
+        flagged at that sample, 2 ms after it, not 12 ms after it at the next one. Nothing
+        else moves with it: the position is not pinned before the flank, and :attr:`mode`
+        (the filter's switching, and the controller's hand-back) changes when the filter
+        reaches the flank."""
         return self.mode if self.mode != GAP else self.contact_due
 
     @property

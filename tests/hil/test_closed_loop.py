@@ -292,13 +292,14 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     assert delay <= 1.0
 
 
-def test_a_contact_just_after_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
+def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
     """Gear 2 tip-in, 40 t, and the gear 10 tip-out with the truck's shafts 10 % stiffer
-    than the ECU's (bench-suite cases). The teeth met 2 ms and 4 ms after a sample with the
-    estimate 0.8 % and 8 % of the gap short of the flank: flagged at the next sample, 1.2
-    and 1.4 cycles late. The flag now goes up where the estimate's speed reaches the flank
-    within half a cycle: 0.2 and 0.4 cycle. The positions and the control are the
-    filter's either way (the RMS errors and the clutch requests do not move)."""
+    than the ECU's (bench-suite cases). The teeth met 2 ms and 4 ms before a sample whose
+    estimate stood 0.8 % and 8 % of the gap short of the flank: flagged at the sample
+    after, 1.2 and 1.4 cycles late. The flag now goes up where the estimate's speed
+    reaches the flank within half a cycle: 0.2 and 0.4 cycle. The positions and the
+    control are the filter's either way (the RMS errors and the clutch requests do not
+    move)."""
     from hil.bench.runner import simulate
     from hil.bench.suite import full_suite
 
