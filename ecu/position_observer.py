@@ -417,7 +417,7 @@ class BacklashPositionObserver:
             self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
             self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
         if self._period_means and not crossing:
-            self._screen_odometry(0)
+            self._screen_output_shaft()
         if not accepted and not ekf.valid:
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, alpha)
             self.relative_angle_increment_rad = math.nan
@@ -527,17 +527,16 @@ class BacklashPositionObserver:
         other = _nis2(z + du * (side * cap), s)
         return other + self.p.likelihood_margin < own
 
-    def _screen_odometry(self, i: int) -> None:
-        """A speed sample (``i``: 0 output shaft, 1 wheels) beyond ``_ODO_OUTLIER_SIGMAS``
-        of the prediction (the speed update's own innovation) is an outlier: the odometry
-        takes the model's cycle mean for it, else it would stay in θd, and so in every
-        reading from the same reference. The output shaft in contact only (in a crossing
-        its departures from the model are what the odometry is for); the wheels always,
-        screened in the speed update itself (:meth:`step`)."""
-        y = float(self.ekf.last_y[i])
-        if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[i, i]):
-            # back out the excess: θd sums (w1 - w2)·T
-            self._odo_rad += (y if i == 1 else -y) * self.params.period_s
+    def _screen_output_shaft(self) -> None:
+        """In contact: an output-shaft sample beyond ``_ODO_OUTLIER_SIGMAS`` of the
+        prediction (the speed update's own innovation) is an outlier: the odometry takes
+        the model's cycle mean for it, else it would stay in θd, and so in every reading
+        from the same reference. Not in a crossing, where its departures from the model
+        are what the odometry is for. (The wheels are screened in the speed update
+        itself, :meth:`step`.)"""
+        y = float(self.ekf.last_y[0])
+        if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[0, 0]):
+            self._odo_rad -= y * self.params.period_s  # θd sums (w1 - w2)·T
 
     def _odometry_references(self, gear_ratio: float) -> None:
         """In contact: where θ̂b + ŝ sits against the measured odometry θd, every cycle for
@@ -567,7 +566,7 @@ class BacklashPositionObserver:
 
     def _odometry_update(self, ref: _OdometryReference, gated: bool = False) -> None:
         """θb + s = θd + the reference's offset: the angle travelled since, as measured
-        (speed outliers screened out of θd, :meth:`_screen_odometry`).
+        (speed outliers screened out of θd, :meth:`_screen_output_shaft` and :meth:`step`).
 
         ``gated`` (contact): a reading beyond the innovation gate re-bases the reference
         on the estimate instead of pulling it (the angle and the model disagree beyond

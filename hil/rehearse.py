@@ -357,7 +357,7 @@ def ecu_table(decoded: DecodedLog, period_s: float = 0.01) -> dict[str, np.ndarr
                 req["ClutchTorqueReq_Nm"],
                 req["ClutchTorqueReqMode"],
                 st["ControllerMode"],
-                st.get("ContactSide", 0),
+                st["ContactSide"],
                 st["BacklashPosition_rad"],
                 st["BacklashHalfGap_rad"],
                 st["PositionEstimateValid"],

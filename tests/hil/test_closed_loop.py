@@ -485,25 +485,25 @@ def test_oracle_is_only_reachable_through_the_evaluation_hook() -> None:
     assert Ecu(load_params()).supervisor.preferred.name == "OBSERVER"
 
 
+_SPIKE_FIELDS = {
+    "wheels": ("wheel_speed_left_rad_s", "wheel_speed_right_rad_s"),
+    "output_shaft": ("output_shaft_speed_rad_s",),
+    "engine": ("engine_speed_rad_s",),
+}
+
+
 def _speed_spike(
     at_cycle: int, rad_s: float = 0.5, signal: str = "wheels"
 ) -> Callable[[int, EcuInputs], EcuInputs]:
-    """A fault: ``signal`` ("wheels": both wheel speeds, "output_shaft") ``rad_s`` high in
-    ECU cycle ``at_cycle`` only."""
+    """A fault: ``signal`` ("wheels": both wheel speeds, "output_shaft", "engine")
+    ``rad_s`` high in ECU cycle ``at_cycle`` only."""
+    fields = _SPIKE_FIELDS[signal]
 
     def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
         if cycle != at_cycle:
             return inputs
-        if signal == "output_shaft":
-            assert inputs.output_shaft_speed_rad_s is not None
-            return replace(inputs, output_shaft_speed_rad_s=inputs.output_shaft_speed_rad_s + rad_s)
-        assert inputs.wheel_speed_left_rad_s is not None
-        assert inputs.wheel_speed_right_rad_s is not None
-        return replace(
-            inputs,
-            wheel_speed_left_rad_s=inputs.wheel_speed_left_rad_s + rad_s,
-            wheel_speed_right_rad_s=inputs.wheel_speed_right_rad_s + rad_s,
-        )
+        assert all(getattr(inputs, f) is not None for f in fields)
+        return replace(inputs, **{f: getattr(inputs, f) + rad_s for f in fields})
 
     return spike
 
@@ -588,9 +588,7 @@ def test_an_output_shaft_spike_in_an_unloading_keeps_the_observers(rad_s: float)
     assert delay <= 1.0
 
 
-@pytest.mark.parametrize(
-    ("signal", "rad_s"), [("engine_speed_rad_s", -5.0), ("output_shaft_speed_rad_s", 0.5)]
-)
+@pytest.mark.parametrize(("signal", "rad_s"), [("engine", -5.0), ("output_shaft", 0.5)])
 def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
     signal: str, rad_s: float
 ) -> None:
@@ -602,12 +600,7 @@ def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
     output-shaft one sent the ECU to its baseline fallback. Now the slip must show in the
     cycles after too: 3.6 % and 5.7 % (clean 2.1 %)."""
     case = acceptance_case("tip_in g4 40t")
-
-    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
-        return (
-            replace(inputs, **{signal: getattr(inputs, signal) + rad_s}) if cycle == 90 else inputs
-        )
-
+    spike = _speed_spike(90, rad_s, signal)
     clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
     hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
     faults = hit.ecu["ecu_faults"].astype(int)
@@ -625,13 +618,7 @@ def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip() -> None:
     +0.7), which opened its gaps under a truck still in drive contact: 61 % RMS. The next
     sample shows no slip, so it locks again at once: 7.7 %."""
     case = acceptance_case("tip_out g10 40t")
-
-    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
-        if cycle != 102:
-            return inputs
-        assert inputs.engine_speed_rad_s is not None
-        return replace(inputs, engine_speed_rad_s=inputs.engine_speed_rad_s - 5.0)
-
+    spike = _speed_spike(102, -5.0, "engine")
     hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
     rms, delay = observer_errors(hit)
     assert rms <= 0.10
