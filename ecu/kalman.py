@@ -17,7 +17,9 @@ P = (I-KH) P (I-KH)ᵀ + K R Kᵀ) in place, because ``EKF.update`` allocates a
 dozen arrays, inverts S explicitly and deep-copies z on every call (about
 4x the cost, measured with ``ecu bench``). ``x``/``P`` stay in the filterpy
 object, so its attributes (``x``, ``P``, ``y``, ``S``, ``K``) mean what they
-always mean.
+always mean. Products are ``ndarray.dot``, as filterpy writes them, not ``@``:
+the same BLAS call with the same results, at half the call cost on 8x8 arrays
+(0.34 against 0.69 us), which is most of a product this small.
 """
 
 from __future__ import annotations
@@ -157,9 +159,9 @@ class GuardedEkf:
         still count, gated or not.
         """
         kf = self.kf
-        y = z - h @ kf.x
-        pht = kf.P @ h.T
-        s = h @ pht + r
+        y = z - h.dot(kf.x)
+        pht = kf.P.dot(h.T)
+        s = h.dot(pht) + r
         self.last_dropped = 0.0
         if screen is not None:
             i, sigmas = screen
@@ -169,7 +171,7 @@ class GuardedEkf:
                 r[i, i] = DROPPED_VAR
                 self.last_dropped = yi
         si = _small_inverse(s)
-        nis = float(y @ si @ y) if si is not None else math.inf
+        nis = float(y.dot(si).dot(y)) if si is not None else math.inf
         self.last_nis = nis
         self.last_y, self.last_s = y, s  # this update's innovation and its covariance
         g = self.guards
@@ -212,12 +214,12 @@ class GuardedEkf:
         frozen: tuple[int, ...] = (),
     ) -> None:
         kf = self.kf
-        k = pht @ si
+        k = pht.dot(si)
         for i in frozen:
             k[i, :] = 0.0
-        kf.x += k @ y
-        i_kh = self._eye - k @ h
-        kf.P = i_kh @ kf.P @ i_kh.T + k @ r @ k.T
+        kf.x += k.dot(y)
+        i_kh = self._eye - k.dot(h)
+        kf.P = i_kh.dot(kf.P).dot(i_kh.T) + k.dot(r).dot(k.T)
         kf.y, kf.S, kf.K = y, s, k
 
     def check(self) -> bool:

@@ -516,9 +516,9 @@ class BacklashPositionObserver:
             h, _, ub0, ub1 = self._mean_rows(gear_ratio, False, fd_gap, gb_gap, mass_kg)
         else:
             h, ub0, ub1 = self._h2, 0.0, 0.0
-        x_free = h @ (phi @ kf.x)  # the speeds with no clutch torque
-        du = h @ gamma[:, 0] + np.array([ub0, ub1])  # ... and per Nm of it
-        s = h @ (phi @ kf.P @ phi.T + self._q) @ h.T
+        x_free = h.dot(phi.dot(kf.x))  # the speeds with no clutch torque
+        du = h.dot(gamma[:, 0]) + np.array([ub0, ub1])  # ... and per Nm of it
+        s = h.dot(phi.dot(kf.P).dot(phi.T) + self._q).dot(h.T)
         s[0, 0] += w1_var
         s[1, 1] += w2_var
         z = np.array([w1, w2]) - x_free
@@ -788,20 +788,20 @@ class BacklashPositionObserver:
         at = max(alpha, side * float(x_alt[ANGLE]))
         delta = side * at - float(x_alt[ANGLE])
         x_alt[ANGLE] = side * at
-        xc = phi_c @ x_alt + gamma_c[:, 0] * u
+        xc = phi_c.dot(x_alt) + gamma_c[:, 0] * u
         if self._period_means:
             hg, ug = self.model.full_mean_speed_rows(gear_ratio, self.locked, True, gb_gap, mass_kg)
             hc, uc = self.model.full_mean_speed_rows(
                 gear_ratio, self.locked, False, gb_gap, mass_kg
             )
             h = hg
-            y_gap = np.array([w1, w2]) - (hg @ kf.x + ug * u)
-            y_con = np.array([w1, w2]) - (hc @ xc + uc * u)
+            y_gap = np.array([w1, w2]) - (hg.dot(kf.x) + ug * u)
+            y_con = np.array([w1, w2]) - (hc.dot(xc) + uc * u)
         else:
             h = self._h2
             y_gap = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])
             y_con = np.array([w1 - xc[W1], w2 - xc[W2]])
-        s = h @ kf.P @ h.T
+        s = h.dot(kf.P).dot(h.T)
         s[0, 0] += w1_var
         s[1, 1] += w2_var
         if _nis2(y_gap, s) - _nis2(y_con, s) > self.p.likelihood_margin:
@@ -827,9 +827,9 @@ class BacklashPositionObserver:
         """
         kf = self.ekf.kf
         phi_g, gamma_g = self.model.full_matrices(gear_ratio, self.locked, True, gb_gap, mass_kg)
-        xg = phi_g @ self._x_keep + gamma_g[:, 0] * u
+        xg = phi_g.dot(self._x_keep) + gamma_g[:, 0] * u
         h = self._h2
-        s = h @ kf.P @ h.T
+        s = h.dot(kf.P).dot(h.T)
         s[0, 0] += w1_var
         s[1, 1] += w2_var
         y_con = np.array([w1 - kf.x[W1], w2 - kf.x[W2]])

@@ -327,7 +327,7 @@ class BacklashSizeObserver:
         if self._fresh_cycles == _UNGATED_CYCLES:
             y = relative_angle_rad - (lam * twist + float(kf.x[own]))
             row = h[2]
-            s_row = float(row @ kf.P @ row) + r[2, 2]
+            s_row = float(row.dot(kf.P).dot(row)) + r[2, 2]
             if y * y > _CHANGE_SIGMAS**2 * s_row:
                 kf.P[own, own] += y * y
                 self.changes_detected += 1
