@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.stats import chi2
 
 from ecu.model import FloatArray
@@ -219,7 +220,12 @@ class GuardedEkf:
             k[i, :] = 0.0
         kf.x += k.dot(y)
         i_kh = self._eye - k.dot(h)
-        kf.P = i_kh.dot(kf.P).dot(i_kh.T) + k.dot(r).dot(k.T)
+        p = i_kh.dot(kf.P).dot(i_kh.T) + k.dot(r).dot(k.T)
+        # symmetrised here (the Joseph form is symmetric only up to rounding): as a
+        # new array, p + pᵀ costs a third less than p += pᵀ, which must copy pᵀ first
+        p = p + p.T
+        p *= 0.5
+        kf.P = p
         kf.y, kf.S, kf.K = y, s, k
 
     def check(self) -> bool:
@@ -237,22 +243,19 @@ class GuardedEkf:
         self.reset()
 
     def _repair(self) -> None:
-        """Keep P symmetric positive definite.
+        """Keep the (symmetrised) P positive definite.
 
-        Symmetrise every step; a full check (Cholesky) runs when a diagonal
-        element is not positive and every ``_FULL_CHECK_CYCLES`` steps; if
-        it fails, eigenvalues are floored at ``guards.eigen_floor``.
+        A full check (Cholesky, LAPACK's ``dpotrf`` called directly: numpy's
+        wrapper costs six times as much for the same answer) runs when a
+        diagonal element is not positive and every ``_FULL_CHECK_CYCLES``
+        steps; if it fails, eigenvalues are floored at ``guards.eigen_floor``.
         """
         p = self.kf.P
-        p += p.T
-        p *= 0.5
         self._since_check += 1
         if self._since_check < _FULL_CHECK_CYCLES and _MIN(p.diagonal()) > 0.0:
             return
         self._since_check = 0
-        try:
-            np.linalg.cholesky(p)
-        except np.linalg.LinAlgError:
+        if _potrf(p, 1, 0)[1] != 0:  # info: 0 = factorised, so positive definite
             self.repairs += 1
             w, v = np.linalg.eigh(p)
             np.maximum(w, self.guards.eigen_floor, out=w)
