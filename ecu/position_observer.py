@@ -83,6 +83,7 @@ _GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
 _ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
+_REACH_SIGMAS: Final = 3.0  # a re-contact on the flank just left: within this σ of the estimate
 
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
@@ -132,6 +133,7 @@ class BacklashPositionObserver:
         self.mode = CONTACT_POS  # final drive
         self.gb_mode = CONTACT_POS
         self._gb_opened_from = CONTACT_POS  # the side the gearbox gap last opened from
+        self._fd_opened_from = CONTACT_POS  # ... and the final-drive gap
         self.locked = True
         self.source_torque_nm = 0.0  # gearbox-input torque used over the last cycle
         self.contact_event = False
@@ -243,7 +245,7 @@ class BacklashPositionObserver:
         p0[ANGLE, ANGLE] = p0[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
         p0[LOAD, LOAD] = 3000.0**2
         self.ekf.initialise(x0, p0)
-        self.mode = self.gb_mode = self._gb_opened_from = side
+        self.mode = self.gb_mode = self._gb_opened_from = self._fd_opened_from = side
         self.contact_due = GAP
         self.locked = True
         self._slip_seen = 0
@@ -783,6 +785,15 @@ class BacklashPositionObserver:
             # cycle (right after an opening the test re-contacted the side just left, the
             # torque test re-opened it, and the estimate sat at the old flank for a cycle)
             return
+        if side == self._fd_opened_from and alpha - side * float(kf.x[ANGLE]) > (
+            _REACH_SIGMAS * math.sqrt(float(kf.P[ANGLE, ANGLE]))
+        ):
+            # back on the flank the gap opened from, which the position was pinned at when
+            # it opened: its distance from there is the odometry's, not the size estimate's,
+            # so a flank beyond the estimate's reach was not touched. A crossing that stalls
+            # near it (gear 13 tip-out at 15 t) has speeds that fit either hypothesis, and a
+            # 2.4σ output-shaft sample made a contact 0.27 α̂ short of it (12 % RMS)
+            return
         phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
         # the contact hypothesis: touched at α̂ (or, past α̂ in overtravel, about here)
         at = max(alpha, side * float(x_alt[ANGLE]))
@@ -910,6 +921,7 @@ class BacklashPositionObserver:
                 self._enter_contact(CONTACT_NEG, a_neg)
             return
         if self.mode * self.model.shaft_torque_nm(x) < -self.p.open_torque_nm:
+            self._fd_opened_from = self.mode
             self.mode = GAP
             return
         # the pinned side follows a changing α̂ (size estimate) while in contact

@@ -323,11 +323,12 @@ def test_the_engine_inertia_is_learned_in_the_hand_backs(scale: float) -> None:
     assert abs(learned * scale - 1.0) <= 0.02
 
 
-def test_a_stored_engine_inertia_brings_every_case_inside_the_target() -> None:
+def test_ecu_inertias_10_percent_heavy_stay_inside_the_target_cold_and_adapted() -> None:
     """ECU inertias 10 % above the truck's, the acceptance matrix: started from the engine
     inertia it learned on an earlier drive, every case's position error is inside the
-    10 % target (measured worst 4.5 %), where the cold ECU's worst is not (14.7 %, a gear
-    13 tip-out's rebound). The gearbox's inertias stay 10 % off (only the engine's is
+    10 % target (measured worst 4.5 %), and cold too (worst 5.9 %; 12.1 % before a
+    re-contact on the flank just left had to lie within the estimate's reach, the gear 13
+    tip-out at 15 t). The gearbox's inertias stay 10 % off (only the engine's is
     learned); the measured odometry carries the gaps (docs/observer-model.md)."""
     params = mismatched_ecu(load_params(), inertia=1.1)
     stored = with_stored_engine_inertia(params, learned_engine_inertia_scale(params))
@@ -340,7 +341,27 @@ def test_a_stored_engine_inertia_brings_every_case_inside_the_target() -> None:
         for p in (params, stored)
     )
     assert max(adapted) <= 0.08
-    assert max(cold) > 0.10
+    assert max(cold) <= 0.10
+
+
+def test_a_stalled_tip_out_is_not_put_back_on_the_flank_it_left() -> None:
+    """Gear 13 tip-out at 15 t, ECU inertias 10 % heavy (cold): the crossing stalls 0.6 of
+    the half gap from the drive flank for five cycles, where the output-shaft speed fits
+    'in the gap' and 'touched the drive flank' about equally. One 2.4σ sample made the
+    likelihood test put the estimate back on the drive flank, 0.27 of α̂ beyond its reach
+    (3σ of its position); the gap then re-opened from there, 20-26 % of the gap off for
+    three cycles (12.1 % RMS). The flank just left is now tried only within that reach: no
+    drive-side flag between the opening and the coast contact, 4.3 % RMS."""
+    case = acceptance_case("tip_out g13 15t")
+    params = mismatched_ecu(load_params(), inertia=1.1)
+    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    rms, delay = observer_errors(run)
+    assert rms <= 0.06
+    assert delay <= 1.0
+    side = run.ecu["ecu_contact_side"]
+    opened = int(np.flatnonzero((side[:-1] == 1) & (side[1:] == 0))[0]) + 1
+    coast = opened + int(np.flatnonzero(side[opened:] == -1)[0])
+    assert not (side[opened:coast] == 1).any()
 
 
 def test_gap_positions_follow_the_measured_odometry_not_the_model_inertias() -> None:
