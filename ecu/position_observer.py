@@ -170,6 +170,7 @@ class BacklashPositionObserver:
         # the speeds have shown the slip of the break-away the model inferred from its torque
         self._slip_confirmed = True
         self._one_sample_slip = False  # unlocked on one speed sample, not seen again yet
+        self._unlock_after_predict = 0  # a one-sample slip into the flank: its side, 0 none
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -374,12 +375,17 @@ class BacklashPositionObserver:
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
         run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot
-        if self.locked and abs(run_away) > _UNLOCK_SLIP_RAD_S:
-            # the engine runs away from the locked model: the clutch slips (impact, flare).
-            # One sample is no confirmation (an engine-speed spike reads the same): unless
-            # the measured slip shows it in the cycles after, the truck's clutch held
+        into_flank, self._unlock_after_predict = self._unlock_after_predict, 0
+        if self.locked and (into_flank != 0 or abs(run_away) > _UNLOCK_SLIP_RAD_S):
+            # the engine runs away from the locked model, or the measured slip pushes the
+            # gearbox mesh into its flank: the clutch slips (impact, flare). One sample is
+            # no confirmation (an engine-speed spike reads the same): unless the measured
+            # slip shows it in the cycles after, the truck's clutch held
             self.locked = False
-            self._slip_side = 1 if run_away > 0.0 else -1
+            if into_flank != 0:
+                self._slip_side = into_flank
+            else:
+                self._slip_side = 1 if run_away > 0.0 else -1
             self._slip_confirmed = False
             self._one_sample_slip = True
             use_engine = False
@@ -706,14 +712,32 @@ class BacklashPositionObserver:
                 return
             self._slip_seen += 1
             into_flank = measured * self.gb_mode > 0.0
-            if self.gb_mode != GAP and (into_flank or self._slip_seen >= _SLIP_SEEN_CYCLES):
+            if self.gb_mode != GAP and self._slip_seen >= _SLIP_SEEN_CYCLES:
+                # three cycles running are a confirmation
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
-                # at once on one sample: confirmed only if the next ones show it too (a
-                # speed spike reads the same); three cycles running are a confirmation
-                self._slip_confirmed = self._slip_seen >= _SLIP_SEEN_CYCLES
-                self._one_sample_slip = not self._slip_confirmed
+                self._slip_confirmed = True
                 self._slip_seen = 0
+            elif self.gb_mode != GAP and into_flank:
+                # at once on one sample: confirmed only if the next ones show it too (a
+                # speed spike reads the same)
+                side = 1 if measured > 0.0 else -1
+                self._slip_seen = 0
+                if self._odo_calm >= _ODO_SETTLED_CYCLES:
+                    # in a settled contact nothing throws the input side into its flank:
+                    # unlocked only after this cycle's prediction, which stays the locked
+                    # model's (as for an engine run-away). Predicted on the clutch capacity
+                    # instead, a 5 rad/s engine spike 0.1 s before a gear 10 tip-out wound
+                    # the model's shafts 7 % up in one cycle, and the odometry's outlier
+                    # screen and reference re-base then took that as measured (12 % RMS).
+                    # Not after an impact, where the slip is real and the cycle counts
+                    # (a gear 4 coast impact with the ECU's inertias 10 % heavy: 7 -> 43 %)
+                    self._unlock_after_predict = side
+                    return
+                self.locked = False
+                self._slip_side = side
+                self._slip_confirmed = False
+                self._one_sample_slip = True
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch

@@ -632,6 +632,28 @@ def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
     assert delay <= 1.0
 
 
+@pytest.mark.parametrize(("signal", "rad_s"), [("engine", 5.0), ("output_shaft", -3.0)])
+def test_a_slip_into_the_flank_on_one_sample_in_a_settled_contact_leaves_the_shafts(
+    signal: str, rad_s: float
+) -> None:
+    """Gear 10 tip-out, 40 t, driving settled 0.1 s before the lift-off: one engine sample
+    5 rad/s high or one output-shaft sample 3 rad/s low reads as a slip pushing the
+    gearbox mesh into its drive flank. The model unlocked at once and predicted that cycle
+    on the clutch capacity, which wound its shafts 7 % up; the odometry's output-shaft
+    screen and its reference re-base then took the model's excursion as measured, and the
+    unloading 0.1 s later opened the gap late: 12.4 % RMS (clean 0.1 %). In a settled
+    contact the cycle is now predicted locked and the unlock waits for the next sample:
+    the crossing reads as the clean run's."""
+    case = acceptance_case("tip_out g10 40t")
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    hit = run_closed_loop(
+        case.scenario, "observer", truck=case.truck, fault=_speed_spike(90, rad_s, signal)
+    )
+    rms, delay = observer_errors(hit)
+    assert rms <= observer_errors(clean)[0] + 0.01
+    assert delay <= 1.0
+
+
 def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip() -> None:
     """Gear 10 tip-out, 40 t, 20 ms after the lift-off: one engine-speed sample 5 rad/s
     low reads as the engine running away from the locked pair. The model slipped for a
