@@ -171,6 +171,7 @@ class BacklashPositionObserver:
         self._slip_confirmed = True
         self._one_sample_slip = False  # unlocked on one speed sample, not seen again yet
         self._unlock_after_predict = 0  # a one-sample slip into the flank: its side, 0 none
+        self._one_sample_predicted_locked = False  # ... and its cycle was predicted locked
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -388,6 +389,7 @@ class BacklashPositionObserver:
                 self._slip_side = 1 if run_away > 0.0 else -1
             self._slip_confirmed = False
             self._one_sample_slip = True
+            self._one_sample_predicted_locked = True
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -738,6 +740,7 @@ class BacklashPositionObserver:
                 self._slip_side = side
                 self._slip_confirmed = False
                 self._one_sample_slip = True
+                self._one_sample_predicted_locked = False
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
@@ -756,8 +759,16 @@ class BacklashPositionObserver:
                 # unlocked on one sample and the next shows no slip: it was a speed spike
                 # (a run-away or a slip into the flank persists); a cycle slipping on the
                 # wrong side's capacity opened a gear 10 model's gaps under a truck still
-                # in contact (61 % RMS)
-                self._relock(w_e, n_tot)
+                # in contact (61 % RMS). If that cycle was predicted locked (a run-away, or
+                # a slip into the flank in a settled contact), its input-side speed is the
+                # locked model's at the cycle's start: this sample's engine speed is a
+                # cycle later (an unloading's 15 rad/s² at the engine is 0.15 rad/s at
+                # the wheel in gear 10 by the next sample; set from it, the gap opened a
+                # cycle early after an engine spike at the lift-off: 7.7-12 % RMS)
+                if self._one_sample_predicted_locked:
+                    self._relock_state()
+                else:
+                    self._relock(w_e, n_tot)
                 return
             if meshed and abs(measured) >= evidence:
                 self._slip_confirmed = True
@@ -772,11 +783,15 @@ class BacklashPositionObserver:
 
     def _relock(self, w_e: float, n_tot: float) -> None:
         """The clutch sticks: the input side runs with the engine."""
+        self._relock_state()
+        self.ekf.kf.x[WU] = w_e / n_tot
+
+    def _relock_state(self) -> None:
+        """Locked again, the state left as it is."""
         self.locked = True
         self._prev_slip = None
         self._slip_side = 0
         self._slip_seen = 0
-        self.ekf.kf.x[WU] = w_e / n_tot
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
         x = self.ekf.kf.x
