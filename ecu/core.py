@@ -41,6 +41,7 @@ _OBSERVER_SIGNALS = (
     "demand_torque_nm",
     "gear",
 )
+_ENGINE = "engine_speed_rad_s"
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
 COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
 ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
@@ -165,6 +166,96 @@ class Ecu:
                 d.gear_ratios, d.vehicle_mass_kg
             )
         self._pass_step = params.supervisor.pass_through_ramp_nm_per_s * params.period_s
+        self._engine_inertia_bounds = (
+            ENGINE_INERTIA_RANGE[0] * d.engine_inertia_kgm2,
+            ENGINE_INERTIA_RANGE[1] * d.engine_inertia_kgm2,
+        )
+        #: engine-speed samples no torque balance reaches (held instead, :meth:`step`)
+        self.engine_speed_rejects = 0
+        # the last two accepted engine samples: [cycle, rad/s, min and max engine torque,
+        # max capacity since] (_screen_engine_speed)
+        self._engine_history: list[list[float]] = []
+        self._engine_rejected_last = False  # the last fresh engine sample was not taken
+        self._engine_screen_off = False  # two in a row were unreachable: off until one fits
+
+    def _screen_engine_speed(self, cycle: int, capacity_nm: float) -> Fault:
+        """An engine-speed sample no torque balance reaches from the last accepted samples is
+        not taken: the monitor holds the last accepted one (as for a frame not received)
+        and RANGE_INPUT is flagged.
+
+        Between two samples the engine accelerates by (T_e − T_c)/J_e with the clutch
+        torque |T_c| at most its capacity. The bounds take the reported engine torque and
+        the capacity (the actuator model's, x ``engine_screen_capacity_factor``) over the
+        interval, both widened by ``engine_screen_torque_margin_nm``, and J_e anywhere in
+        the adoptable range ENGINE_INERTIA_RANGE x nominal; the change is widened by
+        ``engine_screen_speed_margin_rad_s``. Only a single sample is held: when the next
+        one is unreachable too, the signals contradict each other (a torque or capacity
+        model off the truck), and the screen stays off until a sample fits again. A
+        sample is taken if it is reachable from the last accepted one, or if it jumps back
+        from it by at least half as far as that one had jumped and is reachable from the
+        one before: a spike the loose bounds of a loaded contact let through (the capacity
+        carries the whole engine torque with a reserve there, so on the side the engine
+        torque pushes ±5 rad/s passes, ±30 does not) must not make the good sample after
+        it look like a jump. Tight in a crossing, where the capacity is low: one engine
+        sample 5 rad/s off unlocked the model clutch in a gear 4 tip-in's gap (28-31 % RMS,
+        docs/observer-model.md, "Speed spikes"). A retarder's torque is not in EEC1's: an
+        engine brake working with the clutch open would need ERC1 added to the balance."""
+        mon = self.monitor
+        sp = self.params.supervisor
+        torque = mon.values["engine_torque_nm"]
+        cap = capacity_nm * sp.engine_screen_capacity_factor
+        history = self._engine_history
+        for h in history:  # the torque and capacity seen since each accepted sample
+            h[2] = min(h[2], torque)
+            h[3] = max(h[3], torque)
+            h[4] = max(h[4], cap)
+        fresh = mon.age[_ENGINE] == 0
+        if not fresh:
+            if mon.age[_ENGINE] > sp.hold_cycles:
+                history.clear()  # stale: the next sample starts afresh
+            return Fault.NONE
+        now = mon.values[_ENGINE]
+        reachable = not history or self._reachable(history[-1], cycle, now)
+        if not reachable and len(history) == 2:
+            # the last accepted sample may have been the spike (a loaded contact's bounds
+            # are loose on the side the engine torque pushes): a jump back of at least half
+            # its size, reachable from the one before it, is the return from it
+            came = history[1][1] - history[0][1]
+            back = now - history[1][1]
+            reachable = (
+                came * back < 0.0
+                and abs(came) >= 0.5 * abs(back)
+                and self._reachable(history[0], cycle, now)
+            )
+        if not reachable and not self._engine_rejected_last and not self._engine_screen_off:
+            last = history[-1]
+            mon.values[_ENGINE] = last[1]
+            mon.age[_ENGINE] = cycle - int(last[0])
+            self.engine_speed_rejects += 1
+            self._engine_rejected_last = True
+            return Fault.RANGE_INPUT
+        # a spike is one sample: the next one unreachable too is a contradiction between
+        # the signals (the torque, the capacity model), not the speed's to lose. The screen
+        # stays off until the samples fit the torque balance again
+        self._engine_screen_off = not reachable
+        self._engine_rejected_last = False
+        history.append([float(cycle), now, torque, torque, cap])
+        if len(history) > 2:
+            del history[0]
+        return Fault.NONE
+
+    def _reachable(self, h: list[float], cycle: int, now: float) -> bool:
+        """``now`` reachable from the accepted sample ``h`` = [cycle, rad/s, min torque,
+        max torque, max capacity since]."""
+        sp = self.params.supervisor
+        margin = h[4] + sp.engine_screen_torque_margin_nm
+        hi_nm, lo_nm = h[3] + margin, h[2] - margin
+        dt = (cycle - h[0]) * self.params.period_s
+        j_lo, j_hi = self._engine_inertia_bounds
+        hi = dt * (hi_nm / j_lo if hi_nm > 0.0 else hi_nm / j_hi)
+        lo = dt * (lo_nm / j_hi if lo_nm > 0.0 else lo_nm / j_lo)
+        slack = sp.engine_screen_speed_margin_rad_s
+        return lo - slack <= now - h[1] <= hi + slack
 
     # ------------------------------------------------------------------ api
     def step(self, inputs: EcuInputs, cycle: int) -> EcuOutputs:
@@ -177,11 +268,12 @@ class Ecu:
         self._last_cycle = cycle
         mon = self.monitor
         faults |= mon.update(inputs, elapsed)
+        capacity_nm = self.actuator.step(self._request_nm)
+        faults |= self._screen_engine_speed(cycle, capacity_nm)
         baseline_ok = mon.valid("demand_torque_nm")
         wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
         observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS)
 
-        capacity_nm = self.actuator.step(self._request_nm)
         resets_before = self.position.ekf.resets + self.size.ekf.resets
         if observer_inputs_ok:
             self._run_observers(capacity_nm)

@@ -291,6 +291,12 @@ class SupervisorParams:
     pass_through_ramp_nm_per_s: float = 6000.0  # safe mode: ramp to fully engaged
     max_speed_rad_s: float = 500.0  # plausibility of every speed
     max_torque_nm: float = 5000.0  # plausibility of engine and demand torque
+    # engine-speed sample screen (ecu.core.Ecu._screen_engine_speed): the change since the
+    # last accepted sample must be one the engine torque against at most the clutch
+    # capacity can make, the capacity x this factor, both torques widened by the margin
+    engine_screen_capacity_factor: float = 1.1
+    engine_screen_torque_margin_nm: float = 150.0
+    engine_screen_speed_margin_rad_s: float = 1.0  # added to the reachable change
 
     def __post_init__(self) -> None:
         _check_all(self, "supervisor")

@@ -51,7 +51,8 @@ class Fault(enum.IntFlag):
     MISSING_INPUT = 1  # some signal absent this cycle (held)
     STALE_INPUT = 2  # some signal absent longer than the hold time
     NAN_INPUT = 4  # some signal non-finite
-    RANGE_INPUT = 8  # some signal out of its plausible range
+    RANGE_INPUT = 8  # some signal out of its plausible range (or an engine-speed change
+    # no torque balance reaches: ecu.core.Ecu._screen_engine_speed)
     POSITION_OBSERVER_INVALID = 16
     SIZE_OBSERVER_INVALID = 32
     FILTER_RESET = 64  # a filter reset this cycle

@@ -186,6 +186,64 @@ def test_a_crossing_that_never_completes_restarts_the_observers_and_degrades(
     assert any(o.controller_mode == ControllerMode.OBSERVER for o in outs[back:])
 
 
+def _with_engine_offset(inputs: list[EcuInputs], cycle: int, rad_s: float) -> list[EcuInputs]:
+    out = list(inputs)
+    speed = out[cycle].engine_speed_rad_s
+    assert speed is not None
+    out[cycle] = replace(out[cycle], engine_speed_rad_s=speed + rad_s)
+    return out
+
+
+def test_an_engine_sample_no_torque_balance_reaches_is_held_for_one_cycle(
+    recorded: list[EcuInputs],
+) -> None:
+    """In the crossing the capacity is low, so the engine's speed change over a cycle is
+    pinned by its own torque: a sample 5 rad/s off is held (RANGE_INPUT at that cycle
+    only), the good one after it is taken again. The clean replay holds none."""
+    ecu = Ecu(PARAMS)
+    clean = _replay(recorded, ecu)
+    assert ecu.engine_speed_rejects == 0
+    assert not any(Fault.RANGE_INPUT in o.faults for o in clean)
+    k = next(j for j, o in enumerate(clean) if o.phase == Phase.CROSSING) + 1
+    for rad_s in (5.0, -5.0):
+        ecu = Ecu(PARAMS)
+        outs = _replay(_with_engine_offset(recorded, k, rad_s), ecu)
+        assert ecu.engine_speed_rejects == 1
+        assert [j for j, o in enumerate(outs) if Fault.RANGE_INPUT in o.faults] == [k]
+        _in_envelope(outs)
+
+
+def test_a_loaded_contact_lets_a_spike_the_engine_torque_could_make_through(
+    recorded: list[EcuInputs],
+) -> None:
+    """Driving at 1500 Nm, locked: the clutch can take the engine torque and its reserve,
+    so the engine could gain 5 rad/s in a cycle (the observers' slip logic judges that
+    sample) but not lose them, nor move 30. The good sample after the +5 one jumps back
+    by as much, reachable from the one before: taken."""
+    k = 200  # driving, 1 s after the tip-in
+    for rad_s, held in ((5.0, 0), (-5.0, 1), (30.0, 1), (-30.0, 1)):
+        ecu = Ecu(PARAMS)
+        outs = _replay(_with_engine_offset(recorded[: k + 5], k, rad_s), ecu)
+        assert ecu.engine_speed_rejects == held, rad_s
+        assert [j for j, o in enumerate(outs) if Fault.RANGE_INPUT in o.faults] == [k] * held
+
+
+def test_a_persistent_contradiction_is_not_the_engine_speeds_to_lose(
+    recorded: list[EcuInputs],
+) -> None:
+    """A frozen frame: 1500 Nm reported, the engine speed constant, while the clutch
+    capacity falls into a crossing (no engine does that). The screen holds one sample,
+    then takes the next one unreachable too as a contradiction and stays off until the
+    samples fit again: never two samples held in a row, and the speed never goes stale."""
+    steady = replace(recorded[-1], demand_torque_nm=-500.0)
+    ecu = Ecu(PARAMS)
+    outs = _replay(recorded + [steady] * 400, ecu)
+    held = [j for j, o in enumerate(outs) if Fault.RANGE_INPUT in o.faults]
+    assert 1 <= len(held) == ecu.engine_speed_rejects <= 3
+    assert all(b - a > 1 for a, b in itertools.pairwise(held))
+    assert not any(Fault.STALE_INPUT in o.faults for o in outs)
+
+
 def test_skipped_cycle_is_flagged(recorded: list[EcuInputs]) -> None:
     ecu = Ecu(PARAMS)
     ecu.step(recorded[0], 0)
