@@ -176,6 +176,11 @@ class Ecu:
         # max capacity since] (_screen_engine_speed)
         self._engine_history: list[list[float]] = []
         self._engine_rejected_last = False  # the last fresh engine sample was not taken
+        sup = params.supervisor
+        self._hold_cycles = sup.hold_cycles
+        self._screen_capacity_factor = sup.engine_screen_capacity_factor
+        self._screen_torque_margin = sup.engine_screen_torque_margin_nm
+        self._screen_slack = sup.engine_screen_speed_margin_rad_s
         self._engine_screen_off = False  # two in a row were unreachable: off until one fits
 
     def _screen_engine_speed(self, cycle: int, capacity_nm: float) -> Fault:
@@ -201,17 +206,19 @@ class Ecu:
         docs/observer-model.md, "Speed spikes"). A retarder's torque is not in EEC1's: an
         engine brake working with the clutch open would need ERC1 added to the balance."""
         mon = self.monitor
-        sp = self.params.supervisor
         torque = mon.values["engine_torque_nm"]
-        cap = capacity_nm * sp.engine_screen_capacity_factor
+        cap = capacity_nm * self._screen_capacity_factor
         history = self._engine_history
         for h in history:  # the torque and capacity seen since each accepted sample
-            h[2] = min(h[2], torque)
-            h[3] = max(h[3], torque)
-            h[4] = max(h[4], cap)
-        fresh = mon.age[_ENGINE] == 0
-        if not fresh:
-            if mon.age[_ENGINE] > sp.hold_cycles:
+            if torque < h[2]:
+                h[2] = torque
+            elif torque > h[3]:
+                h[3] = torque
+            if cap > h[4]:
+                h[4] = cap
+        age = mon.age[_ENGINE]
+        if age != 0:
+            if age > self._hold_cycles:
                 history.clear()  # stale: the next sample starts afresh
             return Fault.NONE
         now = mon.values[_ENGINE]
@@ -239,22 +246,24 @@ class Ecu:
         # stays off until the samples fit the torque balance again
         self._engine_screen_off = not reachable
         self._engine_rejected_last = False
-        history.append([float(cycle), now, torque, torque, cap])
-        if len(history) > 2:
-            del history[0]
+        if len(history) == 2:
+            h = history.pop(0)  # reused: no allocation in the steady state
+            h[0], h[1], h[2], h[3], h[4] = float(cycle), now, torque, torque, cap
+            history.append(h)
+        else:
+            history.append([float(cycle), now, torque, torque, cap])
         return Fault.NONE
 
     def _reachable(self, h: list[float], cycle: int, now: float) -> bool:
         """``now`` reachable from the accepted sample ``h`` = [cycle, rad/s, min torque,
         max torque, max capacity since]."""
-        sp = self.params.supervisor
-        margin = h[4] + sp.engine_screen_torque_margin_nm
+        margin = h[4] + self._screen_torque_margin
         hi_nm, lo_nm = h[3] + margin, h[2] - margin
         dt = (cycle - h[0]) * self.params.period_s
         j_lo, j_hi = self._engine_inertia_bounds
         hi = dt * (hi_nm / j_lo if hi_nm > 0.0 else hi_nm / j_hi)
         lo = dt * (lo_nm / j_hi if lo_nm > 0.0 else lo_nm / j_lo)
-        slack = sp.engine_screen_speed_margin_rad_s
+        slack = self._screen_slack
         return lo - slack <= now - h[1] <= hi + slack
 
     # ------------------------------------------------------------------ api
