@@ -231,10 +231,12 @@ class GuardedEkf:
     def check(self) -> bool:
         """Finite state and covariance; resets (and returns False) if not."""
         kf = self.kf
-        # one reduction each: a sum is finite only if every element is (a sum that
-        # overflows from finite elements of ~1e308 is a divergence too); the ufunc's own
-        # reduce, what ndarray.sum calls through a Python wrapper, once a step per filter
-        if not (math.isfinite(_SUM(kf.x, None)) and math.isfinite(_SUM(kf.P, None))):
+        # one reduction each: x·x and a sum are finite only if every element is (one
+        # that overflows from finite elements, |x| beyond 1e154 or P's beyond 1e308, is a
+        # divergence too); x·x is BLAS's ddot, half the cost of the ufunc's own reduce,
+        # which is what ndarray.sum calls through a Python wrapper
+        x = kf.x
+        if not (math.isfinite(x.dot(x)) and math.isfinite(_SUM(kf.P, None))):
             self._diverged()
             return False
         return True
