@@ -11,11 +11,16 @@ crossing's position RMS error rose more than 5 points of the gap over the clean 
 or a contact was flagged more than a cycle off.
 
     .venv/bin/python bench/spike_faults.py [--json]
+    .venv/bin/python bench/spike_faults.py --drops [--json]
 
-About 50 s on 2 cores. ``--json`` prints one JSON object as the last line: ``runs``,
-``hurt`` (count), ``invalid`` (count), ``by_signal`` {signal: hurt}, ``by_phase``
-{phase: hurt}, ``cases`` (every hurt run: manoeuvre, signal, rad_s, cycle, invalid
-cycles, rms, clean rms, delay). docs/observer-model.md ("Speed spikes") quotes it.
+About 50 s on 2 cores. ``--drops``: instead of spikes, the frame carrying each speed
+(EEC1: engine speed and torques; ETC1: output shaft; the wheel-speed frame: both
+wheels) is not received for one or two cycles from the same ten instants (240 runs,
+about 25 s); the ECU holds the last values. ``--json`` prints one JSON object as the
+last line: ``runs``, ``hurt`` (count), ``invalid`` (count), ``by_signal`` {signal or
+frame: hurt}, ``by_phase`` {phase: hurt}, ``cases`` (every hurt run: manoeuvre,
+signal, rad_s (spikes) or cycles (drops), cycle, invalid cycles, rms, clean rms,
+delay). docs/observer-model.md ("Speed spikes") quotes it.
 """
 
 from __future__ import annotations
@@ -40,6 +45,13 @@ AMPLITUDES: dict[str, tuple[float, float]] = {
     "output_shaft": (0.5, 3.0),
     "wheels": (0.2, 1.0),
 }
+#: the frames a drop loses, and the inputs each carries
+FRAMES: dict[str, tuple[str, ...]] = {
+    "EEC1": ("engine_speed_rad_s", "engine_torque_nm", "demand_torque_nm"),
+    "ETC1": ("output_shaft_speed_rad_s",),
+    "wheels": ("wheel_speed_left_rad_s", "wheel_speed_right_rad_s"),
+}
+DROP_CYCLES = (1, 2)
 MANOEUVRES = ("tip_in g4 40t", "tip_out g4 40t", "tip_in g10 40t", "tip_out g10 40t")
 #: ECU cycles (10 ms) of the spike; the demand steps at cycle 100
 CYCLES = (90, 100, 102, 104, 106, 108, 111, 115, 120, 130)
@@ -66,6 +78,10 @@ def _run(job: tuple[str, str, float, int | None]) -> tuple[Any, ...]:
     case = acceptance_case(label)
 
     def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if signal in FRAMES:  # a drop of rad_s cycles (the frame not received)
+            if at is None or not at <= cycle < at + rad_s:
+                return inputs
+            return replace(inputs, **dict.fromkeys(FRAMES[signal]))
         if cycle != at:
             return inputs
         return replace(inputs, **{f: getattr(inputs, f) + rad_s for f in SIGNALS[signal]})
@@ -79,15 +95,24 @@ def _run(job: tuple[str, str, float, int | None]) -> tuple[Any, ...]:
     return label, signal, rad_s, at, int(np.count_nonzero(faults & bad)), rms, delay
 
 
-def sweep(workers: int = 2) -> dict[str, Any]:
-    jobs = [
-        (label, signal, sign * amp, at)
-        for label in MANOEUVRES
-        for signal, amps in AMPLITUDES.items()
-        for amp in amps
-        for sign in (1.0, -1.0)
-        for at in CYCLES
-    ]
+def sweep(workers: int = 2, drops: bool = False) -> dict[str, Any]:
+    if drops:
+        jobs = [
+            (label, frame, float(n), at)
+            for label in MANOEUVRES
+            for frame in FRAMES
+            for n in DROP_CYCLES
+            for at in CYCLES
+        ]
+    else:
+        jobs = [
+            (label, signal, sign * amp, at)
+            for label in MANOEUVRES
+            for signal, amps in AMPLITUDES.items()
+            for amp in amps
+            for sign in (1.0, -1.0)
+            for at in CYCLES
+        ]
     with ProcessPoolExecutor(workers) as ex:
         clean = {r[0]: r[5] for r in ex.map(_run, [(m, "engine", 0.0, None) for m in MANOEUVRES])}
         results = list(ex.map(_run, jobs, chunksize=4))
@@ -99,7 +124,7 @@ def sweep(workers: int = 2) -> dict[str, Any]:
                 {
                     "manoeuvre": label,
                     "signal": signal,
-                    "rad_s": rad_s,
+                    ("cycles" if drops else "rad_s"): int(rad_s) if drops else rad_s,
                     "cycle": at,
                     "invalid_cycles": invalid,
                     "rms": round(rms, 4),
@@ -121,21 +146,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--drops", action="store_true", help="frames not received, not spikes")
     args = ap.parse_args()
-    out = sweep(args.workers)
+    out = sweep(args.workers, args.drops)
+    what = "frames dropped for 1 or 2 cycles" if args.drops else "one-cycle speed spikes"
     print(
-        f"one-cycle speed spikes: {out['hurt']} of {out['runs']} runs hurt "
+        f"{what}: {out['hurt']} of {out['runs']} runs hurt "
         f"({out['invalid']} with an observer invalid: baseline fallback)"
     )
-    runs_per_signal = out["runs"] // len(SIGNALS)
-    for signal in SIGNALS:
+    groups = FRAMES if args.drops else SIGNALS
+    runs_per_signal = out["runs"] // len(groups)
+    for signal in groups:
         print(f"  {signal:13s} {out['by_signal'].get(signal, 0):3d} of {runs_per_signal}")
     for name in ("steady contact", "unloading, gap, impact", "hand-back"):
         print(f"  {name:23s} {out['by_phase'].get(name, 0):3d}")
     print("worst (position RMS / gap):")
     for h in sorted(out["cases"], key=lambda h: -h["rms"])[:10]:
+        size = f"{h['cycles']} cycles" if args.drops else f"{h['rad_s']:+6.1f} rad/s"
         print(
-            f"  {h['manoeuvre']:16s} {h['signal']:13s} {h['rad_s']:+6.1f} rad/s at cycle "
+            f"  {h['manoeuvre']:16s} {h['signal']:13s} {size} at cycle "
             f"{h['cycle']:3d}: {100 * h['rms']:5.1f} % (clean {100 * h['clean_rms']:.1f} %), "
             f"invalid {h['invalid_cycles']} cycles, delay {h['delay_cycles']}"
         )
