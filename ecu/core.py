@@ -42,6 +42,13 @@ _OBSERVER_SIGNALS = (
     "gear",
 )
 _ENGINE = "engine_speed_rad_s"
+_F_CYCLE_SKIPPED = Fault.CYCLE_SKIPPED.value
+_F_RANGE_INPUT = Fault.RANGE_INPUT.value
+_F_FILTER_RESET = Fault.FILTER_RESET.value
+_F_POSITION_INVALID = Fault.POSITION_OBSERVER_INVALID.value
+_F_SIZE_INVALID = Fault.SIZE_OBSERVER_INVALID.value
+_F_CROSSING_TIMEOUT = Fault.CROSSING_TIMEOUT.value
+_F_REQUEST_LIMITED = Fault.REQUEST_LIMITED.value
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
 COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
 ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
@@ -183,10 +190,10 @@ class Ecu:
         self._screen_slack = sup.engine_screen_speed_margin_rad_s
         self._engine_screen_off = False  # two in a row were unreachable: off until one fits
 
-    def _screen_engine_speed(self, cycle: int, capacity_nm: float) -> Fault:
+    def _screen_engine_speed(self, cycle: int, capacity_nm: float) -> bool:
         """An engine-speed sample no torque balance reaches from the last accepted samples is
         not taken: the monitor holds the last accepted one (as for a frame not received)
-        and RANGE_INPUT is flagged.
+        and True is returned (the step flags RANGE_INPUT).
 
         Between two samples the engine accelerates by (T_e − T_c)/J_e with the clutch
         torque |T_c| at most its capacity. The bounds take the reported engine torque and
@@ -220,7 +227,7 @@ class Ecu:
         if age != 0:
             if age > self._hold_cycles:
                 history.clear()  # stale: the next sample starts afresh
-            return Fault.NONE
+            return False
         now = mon.values[_ENGINE]
         reachable = not history or self._reachable(history[-1], cycle, now)
         if not reachable and len(history) == 2:
@@ -240,7 +247,7 @@ class Ecu:
             mon.age[_ENGINE] = cycle - int(last[0])
             self.engine_speed_rejects += 1
             self._engine_rejected_last = True
-            return Fault.RANGE_INPUT
+            return True
         # a spike is one sample: the next one unreachable too is a contradiction between
         # the signals (the torque, the capacity model), not the speed's to lose. The screen
         # stays off until the samples fit the torque balance again
@@ -252,7 +259,7 @@ class Ecu:
             history.append(h)
         else:
             history.append([float(cycle), now, torque, torque, cap])
-        return Fault.NONE
+        return False
 
     def _reachable(self, h: list[float], cycle: int, now: float) -> bool:
         """``now`` reachable from the accepted sample ``h`` = [cycle, rad/s, min torque,
@@ -269,16 +276,20 @@ class Ecu:
     # ------------------------------------------------------------------ api
     def step(self, inputs: EcuInputs, cycle: int) -> EcuOutputs:
         """One control period. ``cycle`` counts periods since start (monotonic)."""
-        faults = Fault.NONE
+        # a plain int until the outputs are built: IntFlag's | is Python code, ~0.5 us each
+        faults = 0
         elapsed = 1 if self._last_cycle is None else cycle - self._last_cycle
         if elapsed != 1 and self._last_cycle is not None:
-            faults |= Fault.CYCLE_SKIPPED
+            faults |= _F_CYCLE_SKIPPED
         elapsed = max(1, elapsed)
         self._last_cycle = cycle
         mon = self.monitor
-        faults |= mon.update(inputs, elapsed)
+        input_faults = mon.update(inputs, elapsed)
+        if input_faults:
+            faults |= input_faults.value
         capacity_nm = self.actuator.step(self._request_nm)
-        faults |= self._screen_engine_speed(cycle, capacity_nm)
+        if self._screen_engine_speed(cycle, capacity_nm):
+            faults |= _F_RANGE_INPUT
         baseline_ok = mon.valid("demand_torque_nm")
         wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
         observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS)
@@ -289,15 +300,15 @@ class Ecu:
         else:
             self._observers_running = False
         if self.position.ekf.resets + self.size.ekf.resets != resets_before:
-            faults |= Fault.FILTER_RESET
+            faults |= _F_FILTER_RESET
         self._prev_capacity_nm = capacity_nm
 
         pos_ok = self._observers_running and self.position.valid
         size_ok = self.size.healthy
         if self._observers_running and not pos_ok:
-            faults |= Fault.POSITION_OBSERVER_INVALID
+            faults |= _F_POSITION_INVALID
         if self._observers_running and not size_ok:
-            faults |= Fault.SIZE_OBSERVER_INVALID
+            faults |= _F_SIZE_INVALID
         oracle = self.evaluation.oracle
         observers_ok = oracle is not None or (pos_ok and size_ok)
         in_contact = self._active is None or self._active.phase == Phase.CONTACT
@@ -309,7 +320,7 @@ class Ecu:
         if self._active is not None and ctl_in is not None:
             raw = self._active.step(ctl_in)
             if self._active.timed_out:
-                faults |= Fault.CROSSING_TIMEOUT
+                faults |= _F_CROSSING_TIMEOUT
                 if not self._timed_out and self._observers_running:
                     # a second of reversed torque with no contact on the far side: the
                     # position observer missed it. Restart both observers on the side the
@@ -322,7 +333,7 @@ class Ecu:
             value, limited_a = clip(raw, 0.0, self.params.driveline.max_clutch_torque_nm)
             value, limited_b = rate_limit(value, self._request_nm, self._rate_step)
             if limited_a or limited_b:
-                faults |= Fault.REQUEST_LIMITED
+                faults |= _F_REQUEST_LIMITED
             request_mode = RequestMode.ACTIVE
         else:
             target = self.params.driveline.max_clutch_torque_nm
@@ -344,7 +355,7 @@ class Ecu:
             contact_side=self.position.contact_side if running else 0,
             position_valid=pos_ok,
             size_valid=running and self.size.valid,
-            faults=faults,
+            faults=Fault(faults),
             compliance_scale=self.size.compliance_scale if running else math.nan,
             engine_inertia_scale=self.inertia.scale,
         )
