@@ -213,9 +213,12 @@ class Ecu:
         docs/observer-model.md, "Speed spikes"). A retarder's torque is not in EEC1's: an
         engine brake working with the clutch open would need ERC1 added to the balance."""
         mon = self.monitor
+        history = self._engine_history
+        if not mon.valid("engine_torque_nm"):
+            history.clear()  # no torque to balance: nothing to judge the speed by
+            return False
         torque = mon.values["engine_torque_nm"]
         cap = capacity_nm * self._screen_capacity_factor
-        history = self._engine_history
         for h in history:  # the torque and capacity seen since each accepted sample
             if torque < h[2]:
                 h[2] = torque

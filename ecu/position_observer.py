@@ -719,6 +719,7 @@ class BacklashPositionObserver:
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
                 self._slip_confirmed = True
+                self._one_sample_slip = False
                 self._slip_seen = 0
             elif self.gb_mode != GAP and into_flank:
                 # at once on one sample: confirmed only if the next ones show it too (a

@@ -228,6 +228,18 @@ def test_a_loaded_contact_lets_a_spike_the_engine_torque_could_make_through(
         assert [j for j, o in enumerate(outs) if Fault.RANGE_INPUT in o.faults] == [k] * held
 
 
+def test_without_an_engine_torque_the_engine_speed_is_not_screened(
+    recorded: list[EcuInputs],
+) -> None:
+    """The torque is what the balance needs: with EEC1's torque missing (stale) the
+    speed samples, even one 30 rad/s off, are not judged by it."""
+    k = 200
+    inputs = [replace(i, engine_torque_nm=None) for i in recorded[: k + 5]]
+    ecu = Ecu(PARAMS)
+    _replay(_with_engine_offset(inputs, k, 30.0), ecu)
+    assert ecu.engine_speed_rejects == 0
+
+
 def test_a_persistent_contradiction_is_not_the_engine_speeds_to_lose(
     recorded: list[EcuInputs],
 ) -> None:
