@@ -654,21 +654,29 @@ def test_a_slip_into_the_flank_on_one_sample_in_a_settled_contact_leaves_the_sha
     assert delay <= 1.0
 
 
-@pytest.mark.parametrize(("cycle", "rad_s"), [(102, -5.0), (102, 5.0), (104, -30.0)])
-def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip(cycle: int, rad_s: float) -> None:
-    """Gear 10 tip-out, 40 t, 20-40 ms after the lift-off: one engine-speed sample off
+@pytest.mark.parametrize(
+    ("label", "rad_s"),
+    [("tip_out g10 40t", -5.0), ("tip_out g10 40t", 5.0), ("tip_in g10 40t", 5.0)],
+)
+def test_an_engine_speed_spike_in_the_unloading_is_not_a_slip(label: str, rad_s: float) -> None:
+    """Gear 10, 40 t, 20 ms after the demand step: one engine-speed sample 5 rad/s off
     reads as the engine running away from the locked pair. The model slipped for a cycle
-    on the wrong side's capacity (-1.4 kNm at the clutch instead of the engine's +0.7),
-    which opened its gaps under a truck still in drive contact: 61 % RMS. The next sample
-    shows no slip, so it locks again at once: 7.7 %; but the input-side speed was then
-    set from that sample, a cycle after the locked prediction's start, while the engine
-    decelerates at ~15 rad/s²: the gap opened a cycle early (7.7-9.9 %). The cycle was
-    predicted locked, so the relock now leaves its state: the clean run's 0.1 %."""
-    case = acceptance_case("tip_out g10 40t")
+    on the wrong side's capacity (-1.4 kNm at the clutch instead of the engine's +0.7 in
+    the tip-out), which opened its gaps under a truck still in drive contact: 61 % RMS.
+    The next sample shows no slip, so it locks again at once: 7.7 %; but the input-side
+    speed was then set from that sample, a cycle after the locked prediction's start,
+    while the engine decelerates at ~15 rad/s²: the gap opened a cycle early (7.7 % in
+    the tip-out, 12.1 % in the tip-in). The cycle was predicted locked, so the relock now
+    leaves its state: the tip-out's +5 rad/s sample is within what the engine torque can
+    do against the capacity there, so that case is the relock's. The tip-out's -5 and
+    the tip-in's +5 (its capacity is already down to 234 Nm) are beyond it, so the
+    engine-speed screen holds them. All three read as their clean runs now."""
+    case = acceptance_case(label)
     clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
-    spike = _speed_spike(cycle, rad_s, "engine")
+    spike = _speed_spike(102, rad_s, "engine")
     hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
     rms, delay = observer_errors(hit)
+    assert delay <= 1.0
     assert rms <= observer_errors(clean)[0] + 0.005
     assert delay <= 1.0
 
