@@ -619,7 +619,9 @@ def test_one_speed_spike_in_steady_contact_does_not_unlock_the_model_clutch(
     model's clutch on that one sample and took it as shown by the speeds, so the next
     samples (no slip) could not lock it again: 59 % RMS in the crossing, and the
     output-shaft one sent the ECU to its baseline fallback. Now the slip must show in the
-    cycles after too: 3.6 % and 5.7 % (clean 2.1 %)."""
+    cycles after too: 3.6 % and 5.7 % (clean 2.1 %). (Since the engine-speed screen the
+    engine sample is held as well: coasting against ~240 Nm of capacity, the engine
+    cannot lose 5 rad/s in a cycle; the output-shaft case is the slip rule's alone.)"""
     case = acceptance_case("tip_in g4 40t")
     spike = _speed_spike(90, rad_s, signal)
     clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
