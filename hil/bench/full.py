@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ecu.params import load_params
-from hil.bench import aggregate, plots, sweep, system, targets, tradeoff
+from hil.bench import aggregate, plots, sample_faults, sweep, system, targets, tradeoff
 from hil.bench.progress import Progress
 from hil.bench.runner import RunResult, fingerprint, run_case, run_cases, simulate
 from hil.bench.suite import Case, Manoeuvre, full_suite, quick_suite
@@ -57,6 +57,8 @@ JSON_KEYS: dict[str, str] = {
     "results identical to the executor's",
     "failed_runs": "[{case, error}] runs that raised (left out of every table; the command "
     "then exits with status 1)",
+    "sample_faults": "{spikes, drops}: {runs, hurt, invalid, by_signal, by_phase, cases} of the "
+    "one-bad-or-missing-sample sweeps (hil/bench/sample_faults.py; null with --small)",
 }
 
 
@@ -250,6 +252,19 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     mc_res = [r for r in results[n_suite + n_sweep :] if r.error is None]
     sim_s = sum(_sim_seconds(r) for r in results)
     worker_wall = sum(r.wall_s for r in results)
+    sample = None
+    if not cfg.small:
+        print("hil bench: one bad or missing sample (720 runs)", file=sys.stderr)
+        own_faults = cfg.executor is None
+        ex = cfg.executor or ProcessPoolExecutor(max_workers=cfg.workers)
+        try:
+            sample = {
+                "spikes": sample_faults.sweep(executor=ex),
+                "drops": sample_faults.sweep(drops=True, executor=ex),
+            }
+        finally:
+            if own_faults:
+                ex.shutdown()
     print("hil bench: re-checking determinism, system figures, plots", file=sys.stderr)
     deterministic = _recheck(results)
     figures = system.system_figures(include_bus=cfg.include_bus)
@@ -314,6 +329,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         "system": {f.name: _figure_json(f) for f in figures},
         "deterministic_recheck": deterministic,
         "failed_runs": [{"case": r.case.key, "error": r.error} for r in failed],
+        "sample_faults": sample,
     }
     text = page.render(
         cfg=cfg,

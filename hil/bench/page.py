@@ -283,6 +283,64 @@ controllers. The observer's p-p oscillation is below the baseline's on {wins} of
 """
 
 
+def _sample_faults_section(faults: dict[str, Any] | None) -> str:
+    """The one-bad-sample and dropped-frame sweeps (hil/bench/sample_faults.py)."""
+    head = "## One bad or missing sample\n\n"
+    if not faults:
+        return head + "Not run in this bench (`--small`).\n"
+    from hil.bench.sample_faults import AMPLITUDES, FRAMES, MANOEUVRES
+
+    spikes, drops = faults["spikes"], faults["drops"]
+    amps = "; ".join(f"{k.replace('_', ' ')} ±{a[0]:g} / ±{a[1]:g}" for k, a in AMPLITUDES.items())
+    out = head + (
+        "Pulse-timing speed sensors and their frames glitch now and then. Each run puts one "
+        "fault on one speed of the observer ECU at one of ten instants from 0.1 s before the "
+        f"demand step to 0.3 s after it, in {', '.join(MANOEUVRES)}: a one-cycle spike "
+        f"({amps} rad/s at the sensor), or the frame carrying it not received for one or two "
+        f"cycles ({', '.join(FRAMES)}; the ECU holds the last values). A run is *hurt* when "
+        "an observer went invalid (the ECU then crosses on its baseline fallback), the "
+        "crossing's position RMS error rose more than 5 points of the gap over the clean "
+        "run's, or a contact was flagged more than a cycle off (`hil/bench/sample_faults.py`; "
+        "`bench/spike_faults.py [--drops]` prints the same).\n\n"
+        "| fault | runs | hurt | through the fallback | steady contact | unloading, gap, impact "
+        "| hand-back |\n| :--- | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    )
+    for name, res, groups in (("spike", spikes, AMPLITUDES), ("drop", drops, FRAMES)):
+        per = res["runs"] // max(1, len(groups))
+        for g in groups:
+            cases = [c for c in res["cases"] if c["signal"] == g]
+            n = {p: 0 for p in ("steady contact", "unloading, gap, impact", "hand-back")}
+            for c in cases:
+                n[_fault_phase(c["cycle"])] += 1
+            inv = sum(1 for c in cases if c["invalid_cycles"])
+            label = f"{name}: {g.replace('_', ' ')}"
+            out += (
+                f"| {label} | {per} | {len(cases)} | {inv} | {n['steady contact']} | "
+                f"{n['unloading, gap, impact']} | {n['hand-back']} |\n"
+            )
+    worst = sorted(spikes["cases"] + drops["cases"], key=lambda c: -c["rms"])[:5]
+    if worst:
+        out += "\nWorst hurt runs (position RMS error / gap):\n\n"
+        for c in worst:
+            size = f"{c['cycles']} cycles lost" if "cycles" in c else f"{c['rad_s']:+g} rad/s"
+            invalid = c["invalid_cycles"]
+            tail = f", observer invalid {invalid} cycles" if invalid else ""
+            out += (
+                f"- {c['manoeuvre']}, {c['signal'].replace('_', ' ')} {size} at cycle "
+                f"{c['cycle']}: {100 * c['rms']:.1f} % (clean {100 * c['clean_rms']:.1f} %)"
+                f"{tail}\n"
+            )
+    return out + (
+        '\nWhat each rule does and what was tried: docs/observer-model.md, "Speed spikes".\n'
+    )
+
+
+def _fault_phase(cycle: int) -> str:
+    from hil.bench.sample_faults import phase
+
+    return phase(cycle)
+
+
 def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
     from ecu.params import load_params
 
@@ -489,6 +547,8 @@ manoeuvre (1 s windows).
         + _sweep_section(sweeps, monte_carlo, cfg)
         + "\n"
         + _tradeoff_section(sweeps, cfg)
+        + "\n"
+        + _sample_faults_section(summary.get("sample_faults"))
         + "\n"
         + trace_md
         + _system_section(figures)

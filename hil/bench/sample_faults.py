@@ -1,0 +1,140 @@
+"""One bad or missing sample: what a single-cycle fault on one CAN speed does to the ECU.
+
+Pulse-timing speed sensors and their CAN frames do glitch: a missed or doubled pulse
+gives one sample far off, and a frame can be lost. :func:`sweep` puts a one-cycle spike
+on each speed the observers read (engine, output shaft, both wheels: two amplitudes of
+each sign) or drops the frame carrying it for one or two cycles (EEC1, ETC1, the wheel
+speeds: the ECU holds the last values), at ten instants around the demand step (steady
+contact 0.1 s before it; the unloading, gap and impact; the hand-back after), in the
+gear 4 / gear 10 tip-in and tip-out acceptance manoeuvres at 40 t: closed-loop runs of
+the observer ECU with sensor noise on (480 spike runs, 240 drop runs). A run is *hurt*
+when an observer went invalid (the ECU then crosses on its baseline fallback), the
+crossing's position RMS error rose more than 5 points of the gap over the clean run's,
+or a contact was flagged more than a cycle off. ``bench/spike_faults.py`` prints it;
+``hil bench`` puts both on the results page.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import replace
+from typing import Any
+
+SIGNALS: dict[str, tuple[str, ...]] = {
+    "engine": ("engine_speed_rad_s",),
+    "output_shaft": ("output_shaft_speed_rad_s",),
+    "wheels": ("wheel_speed_left_rad_s", "wheel_speed_right_rad_s"),
+}
+#: spike sizes per signal, rad/s at the sensor: ~50x and ~300x the engine speed noise, a
+#: few and ~20 pulse-timing quanta at the output shaft, 0.2 and 1 rad/s at the wheels
+AMPLITUDES: dict[str, tuple[float, float]] = {
+    "engine": (5.0, 30.0),
+    "output_shaft": (0.5, 3.0),
+    "wheels": (0.2, 1.0),
+}
+#: the frames a drop loses, and the inputs each carries
+FRAMES: dict[str, tuple[str, ...]] = {
+    "EEC1": ("engine_speed_rad_s", "engine_torque_nm", "demand_torque_nm"),
+    "ETC1": ("output_shaft_speed_rad_s",),
+    "wheels": ("wheel_speed_left_rad_s", "wheel_speed_right_rad_s"),
+}
+DROP_CYCLES = (1, 2)
+MANOEUVRES = ("tip_in g4 40t", "tip_out g4 40t", "tip_in g10 40t", "tip_out g10 40t")
+#: ECU cycles (10 ms) of the spike; the demand steps at cycle 100
+CYCLES = (90, 100, 102, 104, 106, 108, 111, 115, 120, 130)
+RMS_MARGIN = 0.05  # of the gap, over the clean run's RMS
+
+
+def phase(cycle: int) -> str:
+    """Where the spike falls, by its cycle (the demand steps at cycle 100)."""
+    if cycle < 100:
+        return "steady contact"
+    if cycle <= 108:
+        return "unloading, gap, impact"
+    return "hand-back"
+
+
+def _run(job: tuple[str, str, float, int | None]) -> tuple[Any, ...]:
+    import numpy as np
+
+    from ecu.signals import EcuInputs, Fault
+    from hil.closed_loop import acceptance_case, run_closed_loop
+    from hil.metrics import observer_errors
+
+    label, signal, rad_s, at = job
+    case = acceptance_case(label)
+
+    def spike(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if signal in FRAMES:  # a drop of rad_s cycles (the frame not received)
+            if at is None or not at <= cycle < at + rad_s:
+                return inputs
+            return replace(inputs, **dict.fromkeys(FRAMES[signal]))
+        if cycle != at:
+            return inputs
+        return replace(inputs, **{f: getattr(inputs, f) + rad_s for f in SIGNALS[signal]})
+
+    run = run_closed_loop(
+        case.scenario, "observer", truck=case.truck, fault=None if at is None else spike
+    )
+    faults = run.ecu["ecu_faults"].astype(int)
+    bad = int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID)
+    rms, delay = observer_errors(run)
+    return label, signal, rad_s, at, int(np.count_nonzero(faults & bad)), rms, delay
+
+
+def sweep(
+    workers: int = 2, drops: bool = False, executor: Executor | None = None
+) -> dict[str, Any]:
+    """Every spike (or, with ``drops``, every frame drop) run and its verdict: ``runs``,
+    ``hurt``, ``invalid`` (hurt through the baseline fallback), ``by_signal``,
+    ``by_phase``, ``cases`` (every hurt run)."""
+    if drops:
+        jobs = [
+            (label, frame, float(n), at)
+            for label in MANOEUVRES
+            for frame in FRAMES
+            for n in DROP_CYCLES
+            for at in CYCLES
+        ]
+    else:
+        jobs = [
+            (label, signal, sign * amp, at)
+            for label in MANOEUVRES
+            for signal, amps in AMPLITUDES.items()
+            for amp in amps
+            for sign in (1.0, -1.0)
+            for at in CYCLES
+        ]
+    ex = executor or ProcessPoolExecutor(workers)
+    try:
+        clean = {r[0]: r[5] for r in ex.map(_run, [(m, "engine", 0.0, None) for m in MANOEUVRES])}
+        results = list(ex.map(_run, jobs, chunksize=4))
+    finally:
+        if executor is None:
+            ex.shutdown()
+    hurt = []
+    for label, signal, rad_s, at, invalid, rms, delay in results:
+        worse = not rms <= clean[label] + RMS_MARGIN  # NaN counts as hurt
+        if invalid or worse or not delay <= 1.0:
+            hurt.append(
+                {
+                    "manoeuvre": label,
+                    "signal": signal,
+                    ("cycles" if drops else "rad_s"): int(rad_s) if drops else rad_s,
+                    "cycle": at,
+                    "invalid_cycles": invalid,
+                    "rms": round(rms, 4),
+                    "clean_rms": round(clean[label], 4),
+                    "delay_cycles": delay if math.isfinite(delay) else None,
+                }
+            )
+    return {
+        "runs": len(results),
+        "hurt": len(hurt),
+        "invalid": sum(1 for h in hurt if h["invalid_cycles"]),
+        "by_signal": dict(Counter(h["signal"] for h in hurt)),
+        "by_phase": dict(Counter(phase(h["cycle"]) for h in hurt)),
+        "cases": hurt,
+    }
