@@ -344,6 +344,16 @@ def test_ecu_inertias_10_percent_heavy_stay_inside_the_target_cold_and_adapted()
     assert max(cold) <= 0.10
 
 
+def _heavy_ecu_run(label: str) -> tuple[ClosedLoopRun, float, float]:
+    """The acceptance case ``label`` with the ECU's inertias 10 % above the truck's (cold):
+    the run, its crossing RMS / gap and its worst contact delay (cycles)."""
+    case = acceptance_case(label)
+    params = mismatched_ecu(load_params(), inertia=1.1)
+    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    rms, delay = observer_errors(run)
+    return run, rms, delay
+
+
 def test_a_stalled_tip_out_is_not_put_back_on_the_flank_it_left() -> None:
     """Gear 13 tip-out at 15 t, ECU inertias 10 % heavy (cold): the crossing stalls 0.6 of
     the half gap from the drive flank for five cycles, where the output-shaft speed fits
@@ -352,10 +362,7 @@ def test_a_stalled_tip_out_is_not_put_back_on_the_flank_it_left() -> None:
     (3σ of its position); the gap then re-opened from there, 20-26 % of the gap off for
     three cycles (12.1 % RMS). The flank just left is now tried only within that reach: no
     drive-side flag between the opening and the coast contact, 4.3 % RMS."""
-    case = acceptance_case("tip_out g13 15t")
-    params = mismatched_ecu(load_params(), inertia=1.1)
-    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
-    rms, delay = observer_errors(run)
+    run, rms, delay = _heavy_ecu_run("tip_out g13 15t")
     assert rms <= 0.06
     assert delay <= 1.0
     side = run.ecu["ecu_contact_side"]
@@ -391,10 +398,7 @@ def test_tip_out_with_a_heavier_ecu_model_follows_the_slipping_clutch() -> None:
     the gap into a false crossing to the drive side and missed the next coast contact
     (53 % RMS). Measured slip that no gearbox opening explains now unlocks it: 19 %, the
     rest mostly the heavier model's deeper excursion into the gap at 2.6 s."""
-    case = acceptance_case("tip_out g4 40t")
-    params = mismatched_ecu(load_params(), inertia=1.1)
-    run = run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
-    rms, delay = observer_errors(run)
+    run, rms, delay = _heavy_ecu_run("tip_out g4 40t")
     assert rms <= 0.25
     assert delay <= 5.0
     e = run.ecu
