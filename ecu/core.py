@@ -182,13 +182,14 @@ class Ecu:
         # the last two accepted engine samples: [cycle, rad/s, min and max engine torque,
         # max capacity since] (_screen_engine_speed)
         self._engine_history: list[list[float]] = []
-        self._engine_rejected_last = False  # the last fresh engine sample was not taken
         sup = params.supervisor
         self._hold_cycles = sup.hold_cycles
         self._screen_capacity_factor = sup.engine_screen_capacity_factor
         self._screen_torque_margin = sup.engine_screen_torque_margin_nm
         self._screen_slack = sup.engine_screen_speed_margin_rad_s
-        self._engine_screen_off = False  # two in a row were unreachable: off until one fits
+        # off after a held sample, and while the samples after it stay unreachable: only
+        # one sample in a row is held
+        self._engine_screen_off = False
 
     def _screen_engine_speed(self, cycle: int, capacity_nm: float) -> bool:
         """An engine-speed sample no torque balance reaches from the last accepted samples is
@@ -244,18 +245,17 @@ class Ecu:
                 and abs(came) >= 0.5 * abs(back)
                 and self._reachable(history[0], cycle, now)
             )
-        if not reachable and not self._engine_rejected_last and not self._engine_screen_off:
+        if not reachable and not self._engine_screen_off:
             last = history[-1]
             mon.values[_ENGINE] = last[1]
             mon.age[_ENGINE] = cycle - int(last[0])
             self.engine_speed_rejects += 1
-            self._engine_rejected_last = True
+            self._engine_screen_off = True
             return True
         # a spike is one sample: the next one unreachable too is a contradiction between
         # the signals (the torque, the capacity model), not the speed's to lose. The screen
         # stays off until the samples fit the torque balance again
         self._engine_screen_off = not reachable
-        self._engine_rejected_last = False
         if len(history) == 2:
             h = history.pop(0)  # reused: no allocation in the steady state
             h[0], h[1], h[2], h[3], h[4] = float(cycle), now, torque, torque, cap

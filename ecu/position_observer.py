@@ -83,6 +83,8 @@ _GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
 _ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
 _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
+_PREDICTED_LOCKED: Final = "predicted locked"  # a one-sample unlock after the prediction
+_PREDICTED_SLIPPING: Final = "predicted slipping"  # ... before it
 _REACH_SIGMAS: Final = 3.0  # a re-contact on the flank just left: within this σ of the estimate
 
 
@@ -169,9 +171,10 @@ class BacklashPositionObserver:
         self._slip_seen = 0  # locked: cycles running the measured slip has been beyond its noise
         # the speeds have shown the slip of the break-away the model inferred from its torque
         self._slip_confirmed = True
-        self._one_sample_slip = False  # unlocked on one speed sample, not seen again yet
+        # unlocked on one speed sample, not seen again yet: _PREDICTED_LOCKED (unlocked after
+        # that cycle's prediction), _PREDICTED_SLIPPING (before it), or None
+        self._one_sample: str | None = None
         self._unlock_after_predict = 0  # a one-sample slip into the flank: its side, 0 none
-        self._one_sample_predicted_locked = False  # ... and its cycle was predicted locked
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -382,14 +385,8 @@ class BacklashPositionObserver:
             # gearbox mesh into its flank: the clutch slips (impact, flare). One sample is
             # no confirmation (an engine-speed spike reads the same): unless the measured
             # slip shows it in the cycles after, the truck's clutch held
-            self.locked = False
-            if into_flank != 0:
-                self._slip_side = into_flank
-            else:
-                self._slip_side = 1 if run_away > 0.0 else -1
-            self._slip_confirmed = False
-            self._one_sample_slip = True
-            self._one_sample_predicted_locked = True
+            side = into_flank if into_flank != 0 else (1 if run_away > 0.0 else -1)
+            self._unlock_one_sample(side, _PREDICTED_LOCKED)
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -719,7 +716,7 @@ class BacklashPositionObserver:
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
                 self._slip_confirmed = True
-                self._one_sample_slip = False
+                self._one_sample = None
                 self._slip_seen = 0
             elif self.gb_mode != GAP and into_flank:
                 # at once on one sample: confirmed only if the next ones show it too (a
@@ -737,11 +734,7 @@ class BacklashPositionObserver:
                     # (a gear 4 coast impact with the ECU's inertias 10 % heavy: 7 -> 43 %)
                     self._unlock_after_predict = side
                     return
-                self.locked = False
-                self._slip_side = side
-                self._slip_confirmed = False
-                self._one_sample_slip = True
-                self._one_sample_predicted_locked = False
+                self._unlock_one_sample(side, _PREDICTED_SLIPPING)
         else:
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
@@ -755,8 +748,8 @@ class BacklashPositionObserver:
             # a model torque a hair over a falling capacity, with shafts softer than the
             # truck's: the model then diverged with its speed innovations gated out)
             meshed = self.gb_mode != GAP  # the measured slip means something only then
-            one_sample, self._one_sample_slip = self._one_sample_slip, False
-            if one_sample and meshed and abs(measured) < evidence:
+            one_sample, self._one_sample = self._one_sample, None
+            if one_sample is not None and meshed and abs(measured) < evidence:
                 # unlocked on one sample and the next shows no slip: it was a speed spike
                 # (a run-away or a slip into the flank persists); a cycle slipping on the
                 # wrong side's capacity opened a gear 10 model's gaps under a truck still
@@ -766,7 +759,7 @@ class BacklashPositionObserver:
                 # cycle later (an unloading's 15 rad/s² at the engine is 0.15 rad/s at
                 # the wheel in gear 10 by the next sample; set from it, the gap opened a
                 # cycle early after an engine spike at the lift-off: 7.7-12 % RMS)
-                if self._one_sample_predicted_locked:
+                if one_sample == _PREDICTED_LOCKED:
                     self._relock_state()
                 else:
                     self._relock(w_e, n_tot)
@@ -781,6 +774,15 @@ class BacklashPositionObserver:
             )
             if abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self._relock(w_e, n_tot)
+
+    def _unlock_one_sample(self, side: int, when: str) -> None:
+        """Slipping to ``side`` on one sample's evidence, confirmed only if the next
+        samples show it; ``when``: this cycle's prediction was the locked model's
+        (:data:`_PREDICTED_LOCKED`) or the slipping one's."""
+        self.locked = False
+        self._slip_side = side
+        self._slip_confirmed = False
+        self._one_sample = when
 
     def _relock(self, w_e: float, n_tot: float) -> None:
         """The clutch sticks: the input side runs with the engine."""
