@@ -12,15 +12,18 @@ or a contact was flagged more than a cycle off.
 
     .venv/bin/python bench/spike_faults.py [--json]
     .venv/bin/python bench/spike_faults.py --drops [--json]
+    .venv/bin/python bench/spike_faults.py --clean-holds [--tight] [--json]
 
 About 50 s on 2 cores. ``--drops``: instead of spikes, the frame carrying each speed
-(EEC1: engine speed and torques; ETC1: output shaft; the wheel-speed frame: both
-wheels) is not received for one or two cycles from the same ten instants (240 runs,
-about 25 s); the ECU holds the last values. ``--json`` prints one JSON object as the
-last line: ``runs``, ``hurt`` (count), ``invalid`` (count), ``by_signal`` {signal or
-frame: hurt}, ``by_phase`` {phase: hurt}, ``cases`` (every hurt run: manoeuvre,
-signal, rad_s (spikes) or cycles (drops), cycle, invalid cycles, rms, clean rms,
-delay). docs/observer-model.md ("Speed spikes") quotes it.
+(EEC1: engine speed and torques; ETC1: output shaft; the wheel-speed frame: both wheels)
+is not received for one or two cycles from the same ten instants (240 runs, about 25 s);
+the ECU holds the last values. ``--clean-holds``: no faults at all, the engine-speed
+screen's false alarms on clean runs (hil.bench.sample_faults.clean_holds; ``--tight``
+with its margins at their tightest; about a minute). ``--json`` prints one JSON object
+as the last line: ``runs``, ``hurt`` (count), ``invalid`` (count), ``by_signal`` {signal
+or frame: hurt}, ``by_phase`` {phase: hurt}, ``cases`` (every hurt run: manoeuvre,
+signal, rad_s (spikes) or cycles (drops), cycle, invalid cycles, rms, clean rms, delay).
+docs/observer-model.md ("Speed spikes") quotes it.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hil.bench.sample_faults import FRAMES, SIGNALS, sweep
+from hil.bench.sample_faults import FRAMES, SIGNALS, clean_holds, sweep
 
 
 def main() -> None:
@@ -36,7 +39,23 @@ def main() -> None:
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--drops", action="store_true", help="frames not received, not spikes")
+    ap.add_argument(
+        "--clean-holds",
+        action="store_true",
+        help="no faults: count the engine samples the screen holds in clean runs (false alarms)",
+    )
+    ap.add_argument("--tight", action="store_true", help="with --clean-holds: tightest margins")
     args = ap.parse_args()
+    if args.clean_holds:
+        held = clean_holds(args.workers, args.tight)
+        margins = "tightest margins" if args.tight else "calibrated margins"
+        print(
+            f"engine-speed screen on clean runs ({margins}): {held['held']} samples held "
+            f"in {held['steps']} ECU steps of {held['runs']} runs"
+        )
+        if args.json:
+            print(json.dumps(held))
+        return
     out = sweep(args.workers, args.drops)
     what = "frames dropped for 1 or 2 cycles" if args.drops else "one-cycle speed spikes"
     print(

@@ -138,3 +138,110 @@ def sweep(
         "by_phase": dict(Counter(phase(h["cycle"]) for h in hurt)),
         "cases": hurt,
     }
+
+
+#: ECU variants and sensor seeds of the clean-run check of the engine-speed screen
+CLEAN_VARIANTS = ("nominal", "inertia_+10%", "inertia_-10%", "stiffness_+10%", "stiffness_-10%")
+CLEAN_SEEDS = (0, 1, 2)
+#: the screen's margins at their tightest still holding nothing in clean runs: torque
+#: margin, capacity factor, speed slack (rad/s; ~6σ of the engine-speed noise difference)
+TIGHT_SCREEN = (1.0, 1.0, 0.3)
+
+
+def _clean_job(job: tuple[str, str, int, str, bool]) -> tuple[int, int]:
+    """(ECU steps, engine samples the screen held) of one clean closed-loop run: cycles
+    flagged RANGE_INPUT while every input was inside its range (a range fault proper is
+    the monitor's: a gear 4 tip-in's engine passes 500 rad/s by the end of its run)."""
+    import numpy as np
+
+    from ecu.signals import EcuInputs, Fault
+    from hil.bench.suite import build_params, build_scenario, build_truck, full_suite
+    from hil.closed_loop import acceptance_case, ecu_variant, run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    kind, name, seed, controller, tight = job
+    params, _ = ecu_variant(name if kind == "acceptance" else "nominal")
+    if kind == "suite":
+        case = full_suite()[seed]
+        params = build_params(case) if case.ecu_set else params
+    if tight:
+        sp = replace(
+            params.supervisor,
+            engine_screen_torque_margin_nm=TIGHT_SCREEN[0],
+            engine_screen_capacity_factor=TIGHT_SCREEN[1],
+            engine_screen_speed_margin_rad_s=TIGHT_SCREEN[2],
+        )
+        params = replace(params, supervisor=sp)
+    v_max, t_max = params.supervisor.max_speed_rad_s, params.supervisor.max_torque_nm
+    in_range: list[bool] = []
+
+    def watch(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        speeds = (
+            inputs.engine_speed_rad_s,
+            inputs.output_shaft_speed_rad_s,
+            inputs.wheel_speed_left_rad_s,
+            inputs.wheel_speed_right_rad_s,
+        )
+        torques = (inputs.engine_torque_nm, inputs.demand_torque_nm)
+        in_range.append(
+            all(v is None or abs(v) <= v_max for v in speeds)
+            and all(t is None or abs(t) <= t_max for t in torques)
+        )
+        return inputs
+
+    if kind == "acceptance":
+        label, ctl = controller.split("|")
+        acc = acceptance_case(label)
+        run = run_closed_loop(
+            acc.scenario,
+            ctl,  # type: ignore[arg-type]
+            params=params,
+            truck=acc.truck,
+            seed=seed,
+            fault=watch,
+        )
+    elif kind == "scenario":
+        run = run_closed_loop(load_scenario(name), "observer", params=params, fault=watch)
+    else:
+        truck = build_truck(case)
+        run = run_closed_loop(
+            build_scenario(case, truck),
+            case.controller,  # type: ignore[arg-type]
+            params=params,
+            truck=truck,
+            seed=case.seed,
+            size_scale=case.size_scale,
+            send_mass=case.send_mass,
+            fault=watch,
+        )
+    faults = run.ecu["ecu_faults"].astype(int)
+    flagged = (faults & int(Fault.RANGE_INPUT)) != 0
+    return len(faults), int(np.count_nonzero(flagged & np.asarray(in_range[: len(faults)])))
+
+
+def clean_holds(workers: int = 2, tight: bool = False) -> dict[str, int]:
+    """The engine-speed screen on clean runs (sensor noise only): ``steps`` and ``held``
+    over the acceptance cases (observer and baseline ECUs) for :data:`CLEAN_VARIANTS` x
+    :data:`CLEAN_SEEDS`, every bundled scenario and the whole ``hil bench`` suite; with
+    ``tight``, the screen's margins at :data:`TIGHT_SCREEN`. A held sample here is a
+    false alarm."""
+    from hil.bench.suite import full_suite
+    from hil.closed_loop import acceptance_cases
+    from plant_sim.scenario import bundled_scenarios
+
+    jobs: list[tuple[str, str, int, str, bool]] = [
+        ("acceptance", v, seed, f"{c.label}|{ctl}", tight)
+        for v in CLEAN_VARIANTS
+        for seed in CLEAN_SEEDS
+        for c in acceptance_cases(quick=False)
+        for ctl in ("observer", "baseline")
+    ]
+    jobs += [("scenario", name, 0, "observer", tight) for name in bundled_scenarios()]
+    jobs += [("suite", "", i, "", tight) for i in range(len(full_suite()))]
+    with ProcessPoolExecutor(workers) as ex:
+        results = list(ex.map(_clean_job, jobs, chunksize=8))
+    return {
+        "runs": len(results),
+        "steps": sum(r[0] for r in results),
+        "held": sum(r[1] for r in results),
+    }

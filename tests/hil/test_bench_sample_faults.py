@@ -58,3 +58,21 @@ def test_the_section_counts_hurt_runs_per_fault_and_phase_and_lists_the_worst() 
 
 def test_a_small_bench_says_the_sweeps_were_not_run() -> None:
     assert "Not run in this bench" in _sample_faults_section(None)
+
+
+def test_the_clean_run_count_tells_screen_holds_from_range_faults() -> None:
+    """The gear 4 tip-in at 40 t ends with its engine past the monitor's 500 rad/s limit
+    (RANGE_INPUT in its last five cycles, a range fault proper): the clean-run count of
+    the engine-speed screen's holds leaves those out and finds none."""
+    import numpy as np
+
+    from ecu.signals import Fault
+    from hil.bench.sample_faults import _clean_job
+    from hil.closed_loop import acceptance_case, run_closed_loop
+
+    case = acceptance_case("tip_in g4 40t")
+    run = run_closed_loop(case.scenario, "observer", truck=case.truck, seed=0)
+    faults = run.ecu["ecu_faults"].astype(int)
+    assert np.count_nonzero(faults & int(Fault.RANGE_INPUT)) == 5
+    steps, held = _clean_job(("acceptance", "nominal", 0, "tip_in g4 40t|observer", False))
+    assert (steps, held) == (len(faults), 0)
