@@ -270,7 +270,9 @@ CALIBRATION_SCENARIO = "tip_in_coast"  # nominal truck (default 40 t), nominal g
 CALIBRATION_MARGIN = 1.25  # slow ramp lasts 25 % longer than the measured time to contact
 
 
-def calibrate_baseline(params: EcuParams | None = None) -> tuple[float, float]:
+def calibrate_baseline(
+    params: EcuParams | None = None, truck: TruckParams | None = None
+) -> tuple[float, float]:
     """The baseline's calibration procedure (docs/ecu.md), run once; returns slow times (s).
 
     On the nominal truck in the nominal gear, for tip-in (``tip_in_coast``) and
@@ -278,7 +280,8 @@ def calibrate_baseline(params: EcuParams | None = None) -> tuple[float, float]:
     the time from the ECU's crossing trigger to the plant's true final-drive
     contact, multiply by :data:`CALIBRATION_MARGIN` and round up to a whole
     ECU cycle. The results are written into ``ecu_default.toml`` by hand and
-    then held fixed, as in production.
+    then held fixed, as in production. ``truck`` replaces the scenario's (nominal)
+    truck, for a hardware study on the same truck (bench/faster_hardware.py).
     """
     from hil.metrics import contacts
     from plant_sim.scenario import load_scenario
@@ -290,7 +293,7 @@ def calibrate_baseline(params: EcuParams | None = None) -> tuple[float, float]:
     nominal = load_scenario(CALIBRATION_SCENARIO)
     out = []
     for sc in (nominal, tip_out_variant(nominal)):
-        run = run_closed_loop(sc, "baseline", params=endless)
+        run = run_closed_loop(sc, "baseline", params=endless, truck=truck)
         phase = run.ecu["ecu_phase"]
         k = int(np.argmax(phase == 3))  # first SLOW_RAMP cycle
         t_trigger = float(run.ecu["ecu_t_s"][k])

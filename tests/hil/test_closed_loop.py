@@ -491,6 +491,20 @@ def test_baseline_calibration_is_the_documented_procedure() -> None:
     assert math.isclose(tip_out_s, b.tip_out_slow_time_s, abs_tol=1e-9)
 
 
+def test_baseline_calibration_runs_on_the_truck_it_is_given() -> None:
+    # a faster actuator (5 ms dead time + 15 ms lag, bench/faster_hardware.py) moves the
+    # tip-out's true contact against the trigger: the calibration is the given truck's
+    truck = load_truck("default_40t")
+    fast = replace(
+        truck, clutch=replace(truck.clutch, actuator_dead_time_s=0.005, actuator_lag_s=0.015)
+    )
+    default = calibrate_baseline()
+    assert calibrate_baseline(truck=truck) == default
+    tip_in_s, tip_out_s = calibrate_baseline(truck=fast)
+    assert (tip_in_s, tip_out_s) != default
+    assert math.isclose(tip_out_s, 0.14, abs_tol=1e-9)
+
+
 def test_closed_loop_is_bit_identical_run_to_run() -> None:
     sc = replace(load_scenario("tip_in_coast"), duration_s=2.0)
     a = run_closed_loop(sc, "observer")
