@@ -29,8 +29,7 @@ state by :mod:`ecu.evaluation`.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from ecu.params import BaselineParams, EcuParams, ObserverControllerParams
 
@@ -43,12 +42,13 @@ class Phase(enum.IntEnum):
     FAST_RAMP = 4  # baseline
 
 
-@dataclass(frozen=True)
-class ControlInputs:
+class ControlInputs(NamedTuple):
     """One cycle's view for a controller. Angles at the pinion (rad), torques at the engine (Nm).
 
     ``contact_side`` is +1/-1 in contact, 0 in the gap (from the position
-    observer, the oracle, or for the baseline the engine-torque sign).
+    observer, the oracle, or for the baseline the engine-torque sign). Immutable; a named
+    tuple because one is built every cycle (a frozen dataclass's guarded writes cost
+    ~2 us more).
     """
 
     demand_nm: float

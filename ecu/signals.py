@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, fields
-from typing import Final
+from typing import Final, NamedTuple
 
 from ecu.params import SupervisorParams
 
@@ -61,9 +61,11 @@ class Fault(enum.IntFlag):
     CYCLE_SKIPPED = 512  # the cycle counter jumped
 
 
-@dataclass(frozen=True)
-class EcuOutputs:
-    """Result of one step: clutch request and status."""
+class EcuOutputs(NamedTuple):
+    """Result of one step: clutch request and status.
+
+    Immutable, like the inputs. A named tuple, not a frozen dataclass: one is built every
+    cycle, and a frozen dataclass's 14 guarded field writes cost ~3.4 us against ~0.9."""
 
     cycle: int
     clutch_request_nm: float
@@ -86,6 +88,12 @@ class EcuOutputs:
     engine_inertia_scale: float = math.nan
 
 
+_MISSING: Final = Fault.MISSING_INPUT.value
+_STALE: Final = Fault.STALE_INPUT.value
+_NAN: Final = Fault.NAN_INPUT.value
+_RANGE: Final = Fault.RANGE_INPUT.value
+
+
 class InputMonitor:
     """Holds each signal's last valid value for ``hold_cycles``; flags missing/stale/NaN/range."""
 
@@ -101,40 +109,39 @@ class InputMonitor:
                 self._ranges[name] = (-t, t)
         self._ranges["gear"] = (1.0, float(gear_count))
         self._ranges["vehicle_mass_kg"] = (1000.0, 100000.0)
+        #: (name, lowest, highest, counted): the optional mass estimate is not counted as
+        #: missing or stale (None = use the nominal mass)
+        self._checks = tuple(
+            (name, *self._ranges[name], name != "vehicle_mass_kg") for name in SIGNALS
+        )
         self.values: dict[str, float] = dict.fromkeys(SIGNALS, math.nan)
         self.age: dict[str, int] = dict.fromkeys(SIGNALS, 1 << 30)
         self.faults = Fault.NONE
 
     def update(self, inputs: EcuInputs, elapsed_cycles: int) -> Fault:
         """Take one cycle's inputs; ``elapsed_cycles`` since the previous update (>= 1)."""
-        faults = Fault.NONE
+        # plain ints and one (name, range, counted) table: this runs every cycle
+        faults = 0
         hold = self._hold
-        for name in SIGNALS:
+        values, age = self.values, self.age
+        for name, lo, hi, counted in self._checks:
             raw = getattr(inputs, name)
             if raw is None:
-                ok = False
-                if name != "vehicle_mass_kg":
-                    faults |= Fault.MISSING_INPUT
+                if counted:
+                    faults |= _MISSING
             else:
                 value = float(raw)
-                lo, hi = self._ranges[name]
-                if not math.isfinite(value):
-                    ok = False
-                    faults |= Fault.NAN_INPUT
-                elif not lo <= value <= hi:
-                    ok = False
-                    faults |= Fault.RANGE_INPUT
-                else:
-                    ok = True
-            if ok:
-                self.values[name] = float(raw)
-                self.age[name] = 0
-            else:
-                self.age[name] += elapsed_cycles
-                if self.age[name] > hold and name != "vehicle_mass_kg":
-                    faults |= Fault.STALE_INPUT
-        self.faults = faults
-        return faults
+                if lo <= value <= hi:  # NaN fails both comparisons, ±inf the range
+                    values[name] = value
+                    age[name] = 0
+                    continue
+                faults |= _RANGE if math.isfinite(value) else _NAN
+            a = age[name] + elapsed_cycles
+            age[name] = a
+            if a > hold and counted:
+                faults |= _STALE
+        self.faults = Fault(faults) if faults else Fault.NONE
+        return self.faults
 
     def valid(self, name: str) -> bool:
         """Signal usable (fresh or held within the hold time)."""
