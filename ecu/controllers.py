@@ -66,6 +66,10 @@ class ControlInputs(NamedTuple):
     #: period of the slipping driveline's first mode (s): the input side and output side
     #: against the vehicle through the shafts, the engine off the clutch (0: unknown)
     slip_mode_period_s: float = 0.0
+    #: the slip comes from engine and output-shaft samples received this cycle; False while
+    #: either is held (a frame not received, a screened sample): a held engine speed
+    #: against a fresh output shaft reads the slip closing when it is not
+    slip_fresh: bool = True
 
 
 class ClutchController(Protocol):
@@ -204,6 +208,12 @@ class ObserverController:
         self._last_nm = out
         if level is not None:
             self._locked_cycles = 0  # the shape runs to its end before a lock-up counts
+        elif not inp.slip_fresh:
+            # a held sample says nothing new about the slip: the count waits for a fresh
+            # one. Counted, two EEC1 frames lost in a gear 10 tip-in's flare read as a
+            # lock-up, the request jumped to the contact capacity against a slipping clutch,
+            # and the position filter diverged and reset (bench/spike_faults.py --drops)
+            pass
         elif abs(inp.slip_rad_s) < (
             p.lock_slip_rad_s if self.target > 0 else p.coast_lock_slip_rad_s
         ):

@@ -8,6 +8,7 @@ environment, so the same input sequence gives bit-identical outputs.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from ecu.controllers import (
     BaselineController,
@@ -42,6 +43,14 @@ _OBSERVER_SIGNALS = (
     "gear",
 )
 _ENGINE = "engine_speed_rad_s"
+#: ETC2's current gear at or above this is a forward gear of the nominal table; 0 is
+#: neutral and < 0 reverse, where the observers pause (docs/ecu.md, modes)
+FORWARD_GEAR_MIN: Final = 1.0
+#: a (re)start takes the clutch as slipping when engine and output shaft differ by more
+#: than this many σ of their noise (rad/s at the engine), and at least the minimum: the
+#: position observer's slip evidence (ecu.position_observer._SLIP_EVIDENCE_*)
+_RESTART_SLIP_SIGMAS: Final = 6.0
+_RESTART_SLIP_MIN_RAD_S: Final = 1.0
 _F_CYCLE_SKIPPED = Fault.CYCLE_SKIPPED.value
 _F_RANGE_INPUT = Fault.RANGE_INPUT.value
 _F_FILTER_RESET = Fault.FILTER_RESET.value
@@ -295,7 +304,9 @@ class Ecu:
             faults |= _F_RANGE_INPUT
         baseline_ok = mon.valid("demand_torque_nm")
         wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
-        observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS)
+        # in neutral or reverse the observers pause, with no fault: the engine has no path
+        # to the final drive (neutral), or drives it backwards on a ratio the model lacks
+        observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS) and self._forward()
 
         resets_before = self.position.ekf.resets + self.size.ekf.resets
         if observer_inputs_ok:
@@ -394,6 +405,10 @@ class Ecu:
             self._gear_ratio_memo = ratios[min(len(ratios), max(1, g)) - 1]
         return self._gear_ratio_memo
 
+    def _forward(self) -> bool:
+        """A valid forward gear (ETC2: 0 is neutral, < 0 reverse)."""
+        return self.monitor.valid("gear") and self.monitor.values["gear"] >= FORWARD_GEAR_MIN
+
     def _mass_kg(self) -> float:
         if self.monitor.valid("vehicle_mass_kg"):
             return self.monitor.values["vehicle_mass_kg"]
@@ -439,10 +454,18 @@ class Ecu:
         alpha = self._half_gap_wheel_rad()
         mass = self._mass_kg()
         if not self._observers_running:
-            side = 1 if engine >= 0.0 else -1
-            # quasi-static twist under the engine torque (the shafts carry it all, to first
+            # a (re)start in contact, the clutch locked unless the speeds show it slipping
+            # (a restart inside a tip-in's hand-back, after a dropout or neutral): it then
+            # carries its capacity the way it slips, not the engine torque
+            slip = w_e - n_tot * w1
+            sigma = math.sqrt(self._sn.engine_speed_noise_rad_s**2 + w1_var * n_tot * n_tot)
+            slipping = abs(slip) > max(_RESTART_SLIP_MIN_RAD_S, _RESTART_SLIP_SIGMAS * sigma)
+            slip_side = (1 if slip > 0.0 else -1) if slipping else 0
+            source = slip_side * cap if slipping else engine
+            side = 1 if source >= 0.0 else -1
+            # quasi-static twist under that torque (the shafts carry it all, to first
             # order), on the nominal model; the position observer's model may be adapted
-            twist0 = engine * n_tot / self.model.k
+            twist0 = source * n_tot / self.model.k
             if not self.size.initialised:
                 sp, ip = self.params.size_observer, self.params.engine_inertia
                 self._adapt_inertia(ip.initial_scale, ip.initial_std_fraction)
@@ -451,7 +474,13 @@ class Ecu:
                 )
             self.inertia.interrupt()
             self.position.initialise(
-                w1, w2, w_e / n_tot, side, alpha, twist0 * self.position.compliance_scale
+                w1,
+                w2,
+                w_e / n_tot,
+                side,
+                alpha,
+                twist0 * self.position.compliance_scale,
+                slip_side,
             )
             if self.size.initialised:
                 self.size.resync(w1, w2, side, twist0, 0.0)
@@ -557,11 +586,14 @@ class Ecu:
         demand = v["demand_torque_nm"]
         engine = v["engine_torque_nm"] if mon.valid("engine_torque_nm") else demand
         slip = 0.0
-        if mon.all_valid(_SLIP_SIGNALS):
+        forward = self._forward()
+        if forward and mon.all_valid(_SLIP_SIGNALS):
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
-        n_gb = self._gear_ratio() if mon.valid("gear") else 1.0
+        n_gb = self._gear_ratio() if forward else 1.0
         n_tot = self.params.driveline.final_drive_ratio * n_gb
         share, period = self._gear_mass_terms(n_gb)
+        age = mon.age
+        fresh = age[_ENGINE] == 0 and age["output_shaft_speed_rad_s"] == 0
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
             return ControlInputs(
@@ -574,6 +606,7 @@ class Ecu:
                 n_tot,
                 share,
                 period,
+                fresh,
             )
         if self._observers_running:
             # the hand-back starts on the filter's own contact, not on the reported flag
@@ -583,7 +616,9 @@ class Ecu:
             pos = self.position.position_rad
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
-        return ControlInputs(demand, engine, slip, pos, half_gap_rad, side, n_tot, share, period)
+        return ControlInputs(
+            demand, engine, slip, pos, half_gap_rad, side, n_tot, share, period, fresh
+        )
 
     def _compliance_target(self, scale: float, std: float, adopted: float) -> float | None:
         """The scale to adopt for a λ known to ``std`` (1 % steps, within

@@ -233,11 +233,17 @@ class BacklashPositionObserver:
         torque_sign: int,
         half_gap_wheel_rad: float,
         twist0_rad: float = 0.0,
+        slip_side: int = 0,
     ) -> None:
-        """Start in contact on the side of the input torque sign, clutch locked."""
+        """Start in contact on the side of the input torque sign, the clutch locked, or
+        slipping towards ``slip_side`` (+1 engine faster than its input side, -1 slower;
+        0 locked). ``wu`` is the engine speed / n_tot. A slipping clutch's input side turns
+        with the output shaft (the mesh is closed at a start), not with the engine: started
+        at the engine's speed, a restart in a tip-in's slipping hand-back put 2.9 rad/s of
+        slip into the stiff mesh, and the filter diverged and reset for 50 cycles."""
         side = CONTACT_POS if torque_sign >= 0 else CONTACT_NEG
         x0 = np.zeros(N_FULL)
-        x0[W1], x0[W2], x0[WU] = w1, w2, wu
+        x0[W1], x0[W2], x0[WU] = w1, w2, (wu if slip_side == 0 else w1)
         x0[TWIST] = twist0_rad
         x0[ANGLE] = side * half_gap_wheel_rad
         x0[GB_ANGLE] = side * self.gb_alpha_wheel
@@ -252,7 +258,11 @@ class BacklashPositionObserver:
         self.ekf.initialise(x0, p0)
         self.mode = self.gb_mode = self._gb_opened_from = self._fd_opened_from = side
         self.contact_due = GAP
-        self.locked = True
+        self.locked = slip_side == 0
+        self._slip_side = slip_side
+        self._slip_confirmed = True
+        self._prev_slip = None
+        self._one_sample = None
         self._slip_seen = 0
         self._odo_rad, self._odo_calm = 0.0, 0
         self._odo_last.clear()
@@ -798,7 +808,10 @@ class BacklashPositionObserver:
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
         x = self.ekf.kf.x
-        x[W1], x[W2], x[WU] = w1, w2, wu
+        # a slipping clutch's input side turns with the output shaft while the mesh is
+        # closed, not with the engine (``wu``, the engine speed / n_tot): as at a start
+        slipping_on_mesh = not self.locked and self.gb_mode != GAP
+        x[W1], x[W2], x[WU] = w1, w2, (w1 if slipping_on_mesh else wu)
         self._odo_last.clear()  # the reset position is no reference
         self._odo_settled.clear()
         x[ANGLE] = self.mode * alpha if self.mode != GAP else 0.0

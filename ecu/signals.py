@@ -25,7 +25,8 @@ class EcuInputs:
     wheel_speed_right_rad_s: float | None = None
     engine_torque_nm: float | None = None  # EEC1 SPN 513 x reference torque
     demand_torque_nm: float | None = None  # EEC1 SPN 512 x reference torque
-    gear: float | None = None  # ETC2 SPN 523, 1-based index into the nominal gear table
+    gear: float | None = None  # ETC2 SPN 523: 1-based index into the nominal gear table
+    # (forward gears), 0 neutral, < 0 reverse
     vehicle_mass_kg: float | None = None  # optional mass estimate (CVW); None = nominal
 
 
@@ -107,7 +108,10 @@ class InputMonitor:
                 self._ranges[name] = (-v, v)
             elif name.endswith("_nm"):
                 self._ranges[name] = (-t, t)
-        self._ranges["gear"] = (1.0, float(gear_count))
+        # ETC2's current gear: 1..gear_count forward, 0 neutral, < 0 reverse (SPN 523 runs
+        # from -125). Neutral and reverse are driving states, not faults: the core pauses
+        # the observers there (ecu.core.FORWARD_GEAR_MIN). A gear beyond the table is one.
+        self._ranges["gear"] = (-125.0, float(gear_count))
         self._ranges["vehicle_mass_kg"] = (1000.0, 100000.0)
         #: (name, lowest, highest, counted): the optional mass estimate is not counted as
         #: missing or stale (None = use the nominal mass)

@@ -58,7 +58,7 @@ def _in_envelope(outs: list[EcuOutputs]) -> None:
 def test_same_inputs_give_bit_identical_outputs(recorded: list[EcuInputs]) -> None:
     a = _replay(recorded)
     b = _replay(recorded)
-    assert a == b  # dataclass equality: every float bit-identical (no NaN in a normal run)
+    assert a == b  # named-tuple equality: every float bit-identical (no NaN in a normal run)
     assert all(o.controller_mode == ControllerMode.OBSERVER for o in a[60:])
 
 
@@ -101,6 +101,7 @@ def _corrupt(
         ({"engine_speed_rad_s": math.inf}, ControllerMode.BASELINE, Fault.NAN_INPUT),
         ({"engine_torque_nm": 1.0e9}, ControllerMode.BASELINE, Fault.RANGE_INPUT),
         ({"gear": None}, ControllerMode.BASELINE, Fault.STALE_INPUT),
+        ({"gear": 15.0}, ControllerMode.BASELINE, Fault.RANGE_INPUT),  # beyond the 14 gears
         ({"demand_torque_nm": None}, ControllerMode.PASS_THROUGH, Fault.STALE_INPUT),
         ({"demand_torque_nm": math.nan}, ControllerMode.PASS_THROUGH, Fault.NAN_INPUT),
     ],
@@ -124,6 +125,32 @@ def test_fault_injection_gives_the_documented_fallback(
         assert reqs[-1] == MAX_NM
     else:
         assert all(o.request_mode == RequestMode.ACTIVE for o in during)
+
+
+@pytest.mark.parametrize("gear", [0.0, -1.0], ids=["neutral", "reverse"])
+def test_neutral_and_reverse_pause_the_observers_without_a_fault(
+    recorded: list[EcuInputs], gear: float
+) -> None:
+    """ETC2 reports neutral (0) at every shift and reverse (< 0) when backing: driving
+    states, not input faults. The observers pause (no path from the engine to the final
+    drive, or a ratio the model lacks), the baseline drives, and on a forward gear again
+    the observers restart on the engine torque's side with the size estimate kept."""
+    start, stop = 150, 180  # after the tip-in's hand-back, in drive contact
+    outs = _replay(_corrupt(recorded, start, stop, gear=gear))
+    _in_envelope(outs)
+    during = outs[start:stop]
+    assert all(o.faults == Fault.NONE for o in during)
+    assert all(o.controller_mode == ControllerMode.BASELINE for o in during)
+    assert all(math.isnan(o.fd_position_rad) and not o.position_valid for o in during)
+    back = outs[stop]
+    assert back.faults == Fault.NONE and back.position_valid and back.contact_side == 1
+    size_before = outs[start - 1].fd_half_gap_estimate_rad
+    assert back.fd_half_gap_estimate_rad == pytest.approx(size_before, rel=0.02)
+    recovered = [o.controller_mode for o in outs[stop:]]
+    assert ControllerMode.OBSERVER in recovered
+    first = recovered.index(ControllerMode.OBSERVER)
+    assert first == PARAMS.supervisor.recovery_cycles - 1  # the supervisor's recovery
+    assert all(m == ControllerMode.OBSERVER for m in recovered[first:])
 
 
 def test_one_wheel_missing_is_tolerated(recorded: list[EcuInputs]) -> None:
@@ -328,15 +355,31 @@ def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> 
     assert math.isclose(_handback(-1, -150.0, 0.57), 0.57 * 150.0, rel_tol=1e-9)
 
 
-def _handback_phase_after(target: int, slips: list[float]) -> Phase:
+def _handback_phase_after(
+    target: int, slips: list[float], fresh: list[bool] | None = None
+) -> Phase:
     """The observer controller's phase after hand-back cycles at the given slips (rad/s,
-    counted in the target's direction), fast slipping mode (the calibrated ramp)."""
+    counted in the target's direction), fast slipping mode (the calibrated ramp); ``fresh``:
+    per cycle, whether the slip came from samples received that cycle."""
     ctl = ObserverController(PARAMS)
     ctl.reset(-target, 0.0)
     ctl.phase, ctl.target = Phase.HANDBACK, target
-    for s in slips:
-        ctl.step(ControlInputs(target * 150.0, target * 150.0, target * s, 0.0, 0.02, target))
+    for k, s in enumerate(slips):
+        new = True if fresh is None else fresh[k]
+        inp = ControlInputs(target * 150.0, target * 150.0, target * s, 0.0, 0.02, target)
+        ctl.step(inp._replace(slip_fresh=new))
     return ctl.phase
+
+
+def test_a_held_speed_sample_does_not_count_towards_lock_up() -> None:
+    """EEC1 or ETC1 not received: the ECU holds the last value, and a held engine speed
+    against a fresh output shaft reads the slip closing in a flare. Those cycles neither
+    count nor break the two-cycle lock-up count (two lost EEC1 frames in a gear 10 tip-in
+    ended the hand-back against a slipping clutch, bench/spike_faults.py --drops)."""
+    assert _handback_phase_after(1, [1.0, 1.0], [False, False]) == Phase.HANDBACK
+    assert _handback_phase_after(1, [1.0, 1.0, 1.0], [False, True, False]) == Phase.HANDBACK
+    assert _handback_phase_after(1, [1.0, 1.0, 1.0], [True, False, True]) == Phase.CONTACT
+    assert _handback_phase_after(1, [1.0, 5.0, 1.0], [True, False, True]) == Phase.CONTACT
 
 
 def test_the_coast_hand_back_locks_up_only_at_near_zero_slip() -> None:

@@ -267,3 +267,26 @@ def test_a_locked_model_with_its_gearbox_gap_open_is_not_unlocked_by_the_speeds(
     for _ in range(4):
         _locked_state(obs, n_tot, 6.0)
     assert obs.locked
+
+
+def test_a_start_with_the_clutch_slipping_puts_the_input_side_on_the_output_shaft() -> None:
+    """A restart inside a slipping hand-back (after a dropout, or neutral): the input side
+    turns with the output shaft through the closed mesh, the engine 3 rad/s ahead of it.
+    Started at the engine's speed, the stiff mesh took the slip as a twist rate and the
+    filter diverged and reset for 50 cycles (tests/ecu/test_core.py, neutral)."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    w1, n_tot = 17.36, 2.01 * 3.08
+    obs.initialise(w1, w1, (w1 * n_tot + 2.9) / n_tot, 1, 0.0065, 0.05, slip_side=1)
+    assert not obs.locked and obs.ekf.kf.x[WU] == w1
+    locked = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    locked.initialise(w1, w1, w1 + 0.01, 1, 0.0065, 0.05)
+    assert locked.locked and locked.ekf.kf.x[WU] == w1 + 0.01  # locked: the engine's speed
+
+
+def test_a_reset_while_slipping_puts_the_input_side_on_the_output_shaft() -> None:
+    obs = _slipping_observer()
+    obs.ekf.kf.x[TWIST] = float("nan")  # diverged: the next step resets it
+    obs.step(10.0, 10.0, 1e-4, 1e-4, 10.0 * 6.19 + 3.0, 1e-2, 500.0, 600.0, 2.01, 40000.0, 0.0065)
+    assert obs.ekf.resets == 1
+    assert abs(obs.ekf.kf.x[WU] - obs.ekf.kf.x[0]) < 0.05  # not the engine's 10.48 rad/s
