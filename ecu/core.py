@@ -19,6 +19,7 @@ from ecu.controllers import (
 )
 from ecu.evaluation import Evaluation
 from ecu.inertia import EngineInertiaEstimator
+from ecu.kalman import DROPPED_VAR
 from ecu.limits import clip, rate_limit
 from ecu.model import adapted_driveline, shared_driveline
 from ecu.params import EcuParams
@@ -429,16 +430,23 @@ class Ecu:
             return oracle.half_gap_rad
         return self._half_gap_wheel_rad() * self.params.driveline.final_drive_ratio
 
-    def _wheel(self) -> tuple[float, float]:
+    def _wheel(self) -> tuple[float, float, bool]:
+        """(mean driven-wheel speed, its variance, received this cycle). The samples received
+        this cycle are preferred: one fresh wheel alone (double variance) over a mean with a
+        held one; both held only while the hold lasts."""
         mon = self.monitor
         var = self._sn.wheel_speed_noise_rad_s**2
-        left, right = mon.valid("wheel_speed_left_rad_s"), mon.valid("wheel_speed_right_rad_s")
-        if left and right:
-            return 0.5 * (
-                mon.values["wheel_speed_left_rad_s"] + mon.values["wheel_speed_right_rad_s"]
-            ), 0.5 * var
-        name = "wheel_speed_left_rad_s" if left else "wheel_speed_right_rad_s"
-        return mon.values[name], var
+        v, age = mon.values, mon.age
+        left, right = "wheel_speed_left_rad_s", "wheel_speed_right_rad_s"
+        fresh_l, fresh_r = age[left] == 0, age[right] == 0
+        if fresh_l and fresh_r:
+            return 0.5 * (v[left] + v[right]), 0.5 * var, True
+        if fresh_l or fresh_r:
+            return v[left if fresh_l else right], var, True
+        ok_l, ok_r = mon.valid(left), mon.valid(right)
+        if ok_l and ok_r:
+            return 0.5 * (v[left] + v[right]), 0.5 * var, False
+        return v[left if ok_l else right], var, False
 
     def _run_observers(self, capacity_nm: float) -> None:
         v = self.monitor.values
@@ -447,7 +455,10 @@ class Ecu:
         n_tot = n_gb * n_fd
         w1 = v["output_shaft_speed_rad_s"] / n_fd
         w1_var = (self._sn.output_shaft_speed_noise_rad_s / n_fd) ** 2
-        w2, w2_var = self._wheel()
+        w2, w2_var, w2_fresh = self._wheel()
+        age = self.monitor.age
+        engine_fresh = age[_ENGINE] == 0
+        w1_fresh = age["output_shaft_speed_rad_s"] == 0
         w_e = v["engine_speed_rad_s"]
         engine = v["engine_torque_nm"]
         cap = 0.5 * (capacity_nm + self._prev_capacity_nm)
@@ -513,14 +524,17 @@ class Ecu:
             n_gb,
             mass,
             alpha,
+            engine_fresh,
+            w1_fresh,
+            w2_fresh,
         )
         self._prev_engine_nm = engine
         source = self.position.source_torque_nm
         locked = self.position.locked
         # the engine is a free inertia while the clutch slips: its acceleration against the
         # engine and clutch torques measures J_e (a cycle slipping all through only)
-        if locked or was_locked:
-            self.inertia.interrupt()
+        if locked or was_locked or not engine_fresh:
+            self.inertia.interrupt()  # (a held engine speed says nothing of this cycle's)
         else:
             self.inertia.update(w_e, engine_mean, source)
         # the size observer's twist is the nominal model's (its λ carries the compliance)
@@ -541,12 +555,15 @@ class Ecu:
         self._prev_rel_speed = rel
         # a wheel sample the position observer left out as an outlier stays out of θd here
         # too: kept, it is a step in both offsets for good, and the size observer diverged
-        self._odometry_rad += increment + self.position.wheel_outlier_rad
+        # ... and a held speed sample's place in it is the position observer's cycle mean
+        self._odometry_rad += (
+            increment + self.position.wheel_outlier_rad + self.position.held_correction_rad
+        )
         self.size.step(
             w1,
             w2,
-            w1_var,
-            w2_var,
+            DROPPED_VAR if self.position.held_rows_dropped[0] else w1_var,
+            DROPPED_VAR if self.position.held_rows_dropped[1] else w2_var,
             source,
             locked,
             n_gb,

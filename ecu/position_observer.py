@@ -44,7 +44,7 @@ from typing import Final
 
 import numpy as np
 
-from ecu.kalman import GuardedEkf
+from ecu.kalman import DROPPED_VAR, GuardedEkf
 from ecu.model import (
     _MASS_BUCKET_KG,
     ANGLE,
@@ -196,6 +196,12 @@ class BacklashPositionObserver:
         #: θd correction (rad, wheel frame) for this cycle's wheel-speed outlier, 0 if none
         #: (left out of the speed update, :meth:`step`), for the size observer's odometry too
         self.wheel_outlier_rad = 0.0
+        #: θd correction (rad, wheel frame) for this cycle's held speed samples: the model's
+        #: cycle mean in place of a held output-shaft or wheel sample, 0 if none
+        self.held_correction_rad = 0.0
+        #: this cycle's held (output shaft, wheel) samples left out of the update
+        self.held_rows_dropped = (False, False)
+        self._speeds_were_fresh = True
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
         #: set by the ECU (the learned value's std and its distance from the adopted one)
         self.engine_inertia_std_fraction = params.engine_inertia.initial_std_fraction
@@ -325,13 +331,34 @@ class BacklashPositionObserver:
         gear_ratio: float,
         mass_kg: float,
         half_gap_wheel_rad: float,
+        engine_fresh: bool = True,
+        w1_fresh: bool = True,
+        w2_fresh: bool = True,
     ) -> None:
-        """One cycle: clutch state, predict over the last cycle, update with the speeds."""
+        """One cycle: clutch state, predict over the last cycle, update with the speeds.
+
+        ``*_fresh`` False: that sample was not received this cycle (the input monitor holds
+        the last one) and is no measurement: its row is left out of the update, the
+        odometry takes the model's cycle mean for it (:attr:`held_correction_rad`), and
+        the clutch state is not decided on a slip it enters."""
         ekf = self.ekf
         kf = ekf.kf
         self.contact_event = False
         self.contact_due = GAP
         self.wheel_outlier_rad = 0.0
+        self.held_correction_rad = 0.0
+        # the clutch state is decided on the speeds only when they and the cycle before were
+        # received: after a held output shaft the model's speeds are a cycle's prediction
+        # off, and locking on them then diverged a gear 10 hand-back's filter
+        fresh_now = engine_fresh and w1_fresh
+        speeds_fresh = fresh_now and self._speeds_were_fresh
+        self._speeds_were_fresh = fresh_now
+        drop_w1, drop_w2 = not w1_fresh, not w2_fresh
+        self.held_rows_dropped = (drop_w1, drop_w2)
+        if drop_w1:
+            w1_var = DROPPED_VAR
+        if drop_w2:
+            w2_var = DROPPED_VAR
         n_tot = gear_ratio * self.n_fd
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
@@ -346,7 +373,13 @@ class BacklashPositionObserver:
         sigma = math.sqrt(engine_var + w1_var * n_tot * n_tot)
         evidence = max(_SLIP_EVIDENCE_MIN_RAD_S, _SLIP_EVIDENCE_SIGMAS * sigma)
         self._clutch_state(
-            engine_speed_rad_s, engine_torque_nm, capacity_nm, n_tot, measured, evidence
+            engine_speed_rad_s,
+            engine_torque_nm,
+            capacity_nm,
+            n_tot,
+            measured,
+            evidence,
+            speeds_fresh,
         )
         if self.locked:
             u = engine_torque_nm
@@ -358,7 +391,8 @@ class BacklashPositionObserver:
             if self._slip_side == 0:
                 self._slip_side = 1 if slip >= 0.0 else -1
             elif (
-                self.gb_mode != GAP
+                speeds_fresh
+                and self.gb_mode != GAP
                 and measured * self._slip_side < 0.0
                 and abs(measured) > evidence
                 and self._other_side_fits(gear_ratio, mass_kg, capacity_nm, w1, w2, w1_var, w2_var)
@@ -388,7 +422,7 @@ class BacklashPositionObserver:
         locked_pred = self.locked
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
-        run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot
+        run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot if engine_fresh else 0.0
         into_flank, self._unlock_after_predict = self._unlock_after_predict, 0
         if self.locked and (into_flank != 0 or abs(run_away) > _UNLOCK_SLIP_RAD_S):
             # the engine runs away from the locked model, or the measured slip pushes the
@@ -433,6 +467,13 @@ class BacklashPositionObserver:
         if ekf.last_dropped != 0.0 and self._period_means:
             self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
             self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
+        if self._period_means and (drop_w1 or drop_w2):
+            # a held sample's place in θd is the model's cycle mean (y: held - predicted)
+            y = ekf.last_y
+            t = self.params.period_s
+            corr = (-float(y[0]) * t if drop_w1 else 0.0) + (float(y[1]) * t if drop_w2 else 0.0)
+            self.held_correction_rad = corr
+            self._odo_rad += corr
         if self._period_means and not crossing:
             self._screen_output_shaft()
         if not accepted and not ekf.valid:
@@ -695,10 +736,21 @@ class BacklashPositionObserver:
         return (self._j_in * t_e + self._j_e * t_mesh_in) / (self._j_e + self._j_in)
 
     def _clutch_state(
-        self, w_e: float, t_e: float, cap: float, n_tot: float, measured: float, evidence: float
+        self,
+        w_e: float,
+        t_e: float,
+        cap: float,
+        n_tot: float,
+        measured: float,
+        evidence: float,
+        speeds_fresh: bool = True,
     ) -> None:
         """Locked/slipping for this cycle; ``measured``: the slip the speeds show, rad/s at the
-        engine, and ``evidence``: how far beyond their noise a difference must be."""
+        engine, and ``evidence``: how far beyond their noise a difference must be.
+        ``speeds_fresh`` False (an engine or output-shaft sample held): nothing is decided
+        on the speeds, only the torque break-away below (a held engine speed against a
+        flaring one read as a slip reversal and locked a gear 10 hand-back's model clutch:
+        NIS 31 000 and a reset, bench/spike_faults.py --drops)."""
         x = self.ekf.kf.x
         if self.locked:
             t_clutch = self._locked_clutch_torque_nm(x, t_e, n_tot)
@@ -707,6 +759,8 @@ class BacklashPositionObserver:
                 self._slip_side = 1 if t_clutch > 0.0 else -1
                 self._slip_confirmed = False
                 self._slip_seen = 0
+                return
+            if not speeds_fresh:
                 return
             # the speeds say the clutch slips: engine against the output shaft far beyond
             # their noise, the mesh closed. A slip that pushes the mesh further into its
@@ -746,6 +800,8 @@ class BacklashPositionObserver:
                     return
                 self._unlock_one_sample(side, _PREDICTED_SLIPPING)
         else:
+            if not speeds_fresh:
+                return
             slip = w_e - float(x[WU]) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
             # sticks when the slip reaches zero (the model overshoots it within the cycle

@@ -718,3 +718,52 @@ def test_a_wheel_speed_spike_in_a_crossing_is_left_out(
     rms, delay = observer_errors(hit)
     assert rms <= observer_errors(clean)[0] + 0.01
     assert delay <= 1.0
+
+
+def _frame_lost(
+    at_cycle: int, cycles: int, fields: tuple[str, ...]
+) -> Callable[[int, EcuInputs], EcuInputs]:
+    """A fault: the frame carrying ``fields`` not received for ``cycles`` ECU cycles from
+    ``at_cycle`` (the ECU holds the last values, flagged MISSING)."""
+
+    def lost(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if at_cycle <= cycle < at_cycle + cycles:
+            return replace(inputs, **dict.fromkeys(fields))
+        return inputs
+
+    return lost
+
+
+@pytest.mark.parametrize("cycle", [104, 108])
+def test_a_held_output_shaft_sample_is_no_measurement(cycle: int) -> None:
+    """Gear 4 tip-in, 40 t: two ETC1 frames lost in the crossing. The held output-shaft
+    speed was a measurement like any other and entered θd: 8.1 % and 10.4 % RMS (clean
+    2.1 %). A held sample's row is now left out of the update, the odometry takes the
+    model's cycle mean for it, and the clutch state waits for fresh speeds: 2.1 and
+    2.8 %."""
+    case = acceptance_case("tip_in g4 40t")
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    lost = _frame_lost(cycle, 2, ("output_shaft_speed_rad_s",))
+    hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=lost)
+    rms, delay = observer_errors(hit)
+    assert rms <= observer_errors(clean)[0] + 0.01
+    assert delay <= 1.0
+
+
+def test_a_held_engine_speed_in_the_flare_is_no_lock_up() -> None:
+    """Gear 10 tip-in, 40 t: two EEC1 frames lost at the contact, as the hand-back lets the
+    engine flare. Against the fresh output shaft the held engine speed read the slip
+    closing: the controller counted a lock-up and raised the clutch to its contact
+    capacity against a slipping clutch, the position observer locked its model clutch
+    (NIS 31 000), diverged and reset, and the ECU ran 47 cycles on its baseline fallback.
+    Neither decides anything on a held sample now: the run's modes are the clean run's."""
+    case = acceptance_case("tip_in g10 40t")
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    eec1 = ("engine_speed_rad_s", "engine_torque_nm", "demand_torque_nm")
+    hit = run_closed_loop(
+        case.scenario, "observer", truck=case.truck, fault=_frame_lost(106, 2, eec1)
+    )
+    faults = hit.ecu["ecu_faults"].astype(int)
+    assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID))
+    assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])
+    assert observer_errors(hit)[0] <= observer_errors(clean)[0] + 0.005
