@@ -168,6 +168,7 @@ class Ecu:
         # _gear_mass_terms' memo (nan: nothing asked yet)
         self._terms_gear = self._terms_mass = math.nan
         self._terms = (1.0, 0.0)
+        self._forward_gear = False  # this cycle's gear is a forward one (step)
         self._gear_value = math.nan  # _gear_ratio's memo (nan: nothing asked yet)
         self._gear_ratio_memo = 1.0
         # a stored compliance is adopted at the first step: build its model's matrices now,
@@ -307,7 +308,8 @@ class Ecu:
         wheel_ok = mon.valid("wheel_speed_left_rad_s") or mon.valid("wheel_speed_right_rad_s")
         # in neutral or reverse the observers pause, with no fault: the engine has no path
         # to the final drive (neutral), or drives it backwards on a ratio the model lacks
-        observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS) and self._forward()
+        self._forward_gear = forward = self._forward()  # for _control_inputs too
+        observer_inputs_ok = wheel_ok and mon.all_valid(_OBSERVER_SIGNALS) and forward
 
         resets_before = self.position.ekf.resets + self.size.ekf.resets
         if observer_inputs_ok:
@@ -603,7 +605,7 @@ class Ecu:
         demand = v["demand_torque_nm"]
         engine = v["engine_torque_nm"] if mon.valid("engine_torque_nm") else demand
         slip = 0.0
-        forward = self._forward()
+        forward = self._forward_gear
         if forward and mon.all_valid(_SLIP_SIGNALS):
             slip = v["engine_speed_rad_s"] - self._gear_ratio() * v["output_shaft_speed_rad_s"]
         n_gb = self._gear_ratio() if forward else 1.0
