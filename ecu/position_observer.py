@@ -270,6 +270,7 @@ class BacklashPositionObserver:
         self._prev_slip = None
         self._one_sample = None
         self._slip_seen = 0
+        self._speeds_were_fresh = True  # a start is on received speeds
         self._odo_rad, self._odo_calm = 0.0, 0
         self._odo_last.clear()
         self._odo_settled.clear()
