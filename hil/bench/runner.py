@@ -235,9 +235,12 @@ def _reconvergence(run: ClosedLoopRun, t_change: float) -> float:
     return math.inf
 
 
-def simulate(case: Case, params: EcuParams | None = None) -> ClosedLoopRun:
+def simulate(
+    case: Case, params: EcuParams | None = None, fault: object | None = None
+) -> ClosedLoopRun:
     """The closed-loop run of a case (also used to draw representative traces); ``params``
-    replaces the case's ECU calibration (experiments with values ``ecu_set`` cannot hold)."""
+    replaces the case's ECU calibration (experiments with values ``ecu_set`` cannot hold);
+    ``fault``: :func:`hil.closed_loop.run_closed_loop`'s bus-view hook."""
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
     if params is None and case.ecu_set:
@@ -250,6 +253,7 @@ def simulate(case: Case, params: EcuParams | None = None) -> ClosedLoopRun:
         seed=case.seed,
         size_scale=case.size_scale,
         send_mass=case.send_mass,
+        fault=fault,
     )
 
 

@@ -155,7 +155,8 @@ def _clean_job(job: tuple[str, str, int, str, bool]) -> tuple[int, int]:
     import numpy as np
 
     from ecu.signals import EcuInputs, Fault
-    from hil.bench.suite import build_params, build_scenario, build_truck, full_suite
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, full_suite
     from hil.closed_loop import acceptance_case, ecu_variant, run_closed_loop
     from plant_sim.scenario import load_scenario
 
@@ -203,17 +204,7 @@ def _clean_job(job: tuple[str, str, int, str, bool]) -> tuple[int, int]:
     elif kind == "scenario":
         run = run_closed_loop(load_scenario(name), "observer", params=params, fault=watch)
     else:
-        truck = build_truck(case)
-        run = run_closed_loop(
-            build_scenario(case, truck),
-            case.controller,  # type: ignore[arg-type]
-            params=params,
-            truck=truck,
-            seed=case.seed,
-            size_scale=case.size_scale,
-            send_mass=case.send_mass,
-            fault=watch,
-        )
+        run = simulate(case, params, fault=watch)
     faults = run.ecu["ecu_faults"].astype(int)
     flagged = (faults & int(Fault.RANGE_INPUT)) != 0
     return len(faults), int(np.count_nonzero(flagged & np.asarray(in_range[: len(faults)])))
