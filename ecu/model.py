@@ -225,6 +225,19 @@ class ReducedDriveline:
         cg = nom.gearbox_mesh_damping_nms_per_rad * self.n_fd**2
         return float(kg * x[GB_TWIST] + cg * (x[WU] - x[W1]))
 
+    def mesh_torque_rigid_nm(
+        self, gear_ratio: float, locked: bool, source_nm: float, wu: float, shaft_nm: float
+    ) -> float:
+        """The gearbox mesh torque (wheel frame) that makes the input side and the output
+        side accelerate together: the gearbox-input ``source_nm`` (Nm at the input shaft)
+        less the upstream drag at ``wu`` against the shafts' ``shaft_nm``, shared by
+        inertia. What the mesh carries once its own ringing has died."""
+        n_tot = gear_ratio * self.n_fd
+        j_1 = self.nominal.output_side_inertia_kgm2 * self.n_fd**2
+        j_u = self.upstream_inertia_kgm2(gear_ratio, locked) - j_1
+        drive = n_tot * source_nm - self._upstream_drag(gear_ratio, locked) * wu
+        return (j_1 * drive + j_u * shaft_nm) / (j_u + j_1)
+
     def prewarm(self, gear_ratios: tuple[float, ...], mass_kg: float) -> None:
         """Build every mode's matrices for these gears now, not inside a control step."""
         for ratio in gear_ratios:

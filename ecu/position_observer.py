@@ -202,6 +202,7 @@ class BacklashPositionObserver:
         #: this cycle's held (output shaft, wheel) samples left out of the update
         self.held_rows_dropped = (False, False)
         self._speeds_were_fresh = True
+        self._gear_ratio_now = 1.0  # this cycle's gearbox ratio (step)
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
         #: set by the ECU (the learned value's std and its distance from the adopted one)
         self.engine_inertia_std_fraction = params.engine_inertia.initial_std_fraction
@@ -361,6 +362,7 @@ class BacklashPositionObserver:
         if drop_w2:
             w2_var = DROPPED_VAR
         n_tot = gear_ratio * self.n_fd
+        self._gear_ratio_now = gear_ratio
         if not ekf.check():
             self._after_reset(w1, w2, engine_speed_rad_s / n_tot, half_gap_wheel_rad)
         if self._period_means:
@@ -993,6 +995,22 @@ class BacklashPositionObserver:
         self._since_contact = 0
         self._overtravel = GAP
 
+    def _heading_from_gb_flank(self) -> bool:
+        """The final drive in contact on the other flank than the gearbox mesh, or in its
+        gap on the way there (opened from the mesh's side): the torque is reversing through
+        the driveline and the mesh must follow it, so its opening is the instant's call."""
+        return self.mode == -self.gb_mode or (
+            self.mode == GAP and self._fd_opened_from == self.gb_mode
+        )
+
+    def _mesh_torque_settled_nm(self, x: FloatArray) -> float:
+        """The mesh torque (wheel frame) that makes the input side and the output side
+        accelerate together under this cycle's source torque and the shafts' torque."""
+        shaft = self.model.shaft_torque_nm(x) if self.mode != GAP else 0.0
+        return self.model.mesh_torque_rigid_nm(
+            self._gear_ratio_now, self.locked, self.source_torque_nm, float(x[WU]), shaft
+        )
+
     def _switch(self, alpha: float, fd_left: int = GAP, gb_left: int = GAP) -> None:
         """Mode changes at the end of a cycle; ``*_left``: a side just left (no re-contact)."""
         x = self.ekf.kf.x
@@ -1009,7 +1027,16 @@ class BacklashPositionObserver:
             elif x[GB_ANGLE] <= -a_gb:
                 self._pin(GB_ANGLE, -a_gb)
                 self.gb_mode = CONTACT_NEG
-        elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm:
+        elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm and (
+            # both joints on the same flank (a hand-back after the impact): the mesh rings
+            # at ~0.5 ms, barely damped within a cycle, so its torque at the sample instant
+            # is that ringing's phase. It opens only if the torque it carries once the
+            # ringing has died, the source torque against the shafts', says so too: on the
+            # instant alone a gear 10 tip-in's model chattered its gearbox gap open and shut
+            # every cycle of the hand-back (NIS ~1000 on a clean run), which one lost ETC1
+            # frame or one output-shaft spike then turned into a divergence
+            self._heading_from_gb_flank() or self.gb_mode * self._mesh_torque_settled_nm(x) < 0.0
+        ):
             self._gb_opened_from = self.gb_mode
             self.gb_mode = GAP
         # final-drive gap (in overtravel, that side's contact is the measurements' call,

@@ -7,6 +7,7 @@ regression floor at the measured level is asserted instead.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import replace
@@ -14,13 +15,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from ecu.core import Ecu
 from ecu.params import EcuParams, load_params
+from ecu.position_observer import GAP
 from ecu.signals import EcuInputs, Fault
 from hil.closed_loop import (
     ClosedLoopRun,
     acceptance_case,
     acceptance_cases,
     calibrate_baseline,
+    ecu_inputs_from,
     ecu_variant,
     learned_compliance_scale,
     learned_engine_inertia_scale,
@@ -767,3 +771,28 @@ def test_a_held_engine_speed_in_the_flare_is_no_lock_up() -> None:
     assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID))
     assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])
     assert observer_errors(hit)[0] <= observer_errors(clean)[0] + 0.005
+
+
+def test_the_gearbox_mesh_stays_shut_through_a_tip_in_hand_back() -> None:
+    """Gear 10 tip-in, 40 t: after the final-drive impact the truck's gearbox mesh stays in
+    drive contact (500-600 Nm) through the hand-back. The model's mesh rings at ~0.5 ms,
+    barely damped within a 10 ms cycle, and on its instantaneous torque alone the model
+    opened and shut its gearbox gap every cycle for 0.07 s (NIS ~1000 each time). It now
+    opens only if the torque the mesh carries once the ringing has died says so too."""
+    case = acceptance_case("tip_in g10 40t")
+    plant = case.scenario.build_plant(case.truck)
+    ecu = Ecu(load_params())
+    every = round(ecu.params.period_s / plant.dt_s)
+    request = case.truck.clutch.max_torque_nm
+    modes: list[int] = []
+    for k in range(round(1.4 / plant.dt_s)):
+        if k % every == 0:
+            inputs = ecu_inputs_from(plant, case.truck.vehicle.mass_kg)
+            request = ecu.step(inputs, k // every).clutch_request_nm
+            modes.append(ecu.position.gb_mode)
+        case.scenario.apply(plant)
+        plant.step(request)
+    after = modes[100:140]  # the demand steps at cycle 100
+    openings = sum(1 for a, b in itertools.pairwise(after) if a != GAP and b == GAP)
+    assert openings == 1  # the crossing's, and no chatter after the impact
+    assert after[-1] == 1
