@@ -59,6 +59,35 @@ def test_inputs_are_in_si_units_with_the_reference_torque():
     assert inputs.vehicle_mass_kg is None
 
 
+@pytest.mark.parametrize("gear", [0, -1], ids=["neutral", "reverse"])
+def test_neutral_and_reverse_reach_the_core_as_gears_not_faults(gear: int) -> None:
+    """ETC2 CurrentGear 0 (a shift through neutral) and < 0 (reverse) decode to that gear,
+    and the ECU on the bus runs on its baseline without an input fault."""
+    shell = build_shell(None, "observer")
+    for cycle in range(40):
+        frames = _sensor_frames(cycle, counter=cycle % 15)
+        if cycle >= 20:  # from here ETC2 reports the gear under test
+            frames = [
+                f
+                for f in frames
+                if f.arbitration_id
+                != create_etc2(actual_gear_ratio=2.01, current_gear=10).arbitration_id
+            ]
+            frames.append(create_etc2(actual_gear_ratio=None, current_gear=gear))
+        for f in frames:
+            shell.buffer(f)
+        shell.on_tick(create_sim_tick(cycle=cycle))
+        if cycle >= 20:
+            assert shell.parser.inputs(cycle * shell.period_s).gear == gear
+            out = shell.last_outputs
+            inputs_bad = (
+                Fault.MISSING_INPUT | Fault.STALE_INPUT | Fault.NAN_INPUT | Fault.RANGE_INPUT
+            )
+            assert out is not None and not out.faults & inputs_bad
+    assert shell.last_outputs is not None
+    assert shell.last_outputs.controller_mode == CoreMode.BASELINE
+
+
 def test_stale_messages_become_none_after_ten_periods():
     shell = build_shell(None, "observer")
     for f in _sensor_frames(0):
