@@ -64,15 +64,11 @@ def test_neutral_and_reverse_reach_the_core_as_gears_not_faults(gear: int) -> No
     """ETC2 CurrentGear 0 (a shift through neutral) and < 0 (reverse) decode to that gear,
     and the ECU on the bus runs on its baseline without an input fault."""
     shell = build_shell(None, "observer")
+    etc2_id = create_etc2(actual_gear_ratio=2.01, current_gear=10).arbitration_id
     for cycle in range(40):
         frames = _sensor_frames(cycle, counter=cycle % 15)
         if cycle >= 20:  # from here ETC2 reports the gear under test
-            frames = [
-                f
-                for f in frames
-                if f.arbitration_id
-                != create_etc2(actual_gear_ratio=2.01, current_gear=10).arbitration_id
-            ]
+            frames = [f for f in frames if f.arbitration_id != etc2_id]
             frames.append(create_etc2(actual_gear_ratio=None, current_gear=gear))
         for f in frames:
             shell.buffer(f)
