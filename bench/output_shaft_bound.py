@@ -13,8 +13,17 @@ ratio change / bound), and what a ±0.5 and ±3 rad/s spike at the sensor would 
 the median bound. A screen can only work if clean runs stay under the bound.
 
     .venv/bin/python bench/output_shaft_bound.py
+    .venv/bin/python bench/output_shaft_bound.py --screen
 
-About 25 s on 2 cores. Deterministic: the same arguments print the same figures.
+``--screen``: the position observer's odometry screen on clean runs instead (an
+output-shaft sample beyond 8σ of its prediction in contact): how often it fires, how far
+the sample is off (rad/s at the wheel) and how many cycles after a contact, over
+`load_reversals` (seeds 0-3), `wear_step` (seeds 0-1) and the twelve acceptance cases
+(seeds 0-1). A screened outlier past ``_SIZE_OUTLIER_RAD_S`` (0.75 rad/s) is taken out of
+the size observer's θd too, so clean runs must stay under it.
+
+About 25 s (and 20 s for ``--screen``) on 2 cores. Deterministic: the same arguments
+print the same figures.
 """
 
 from __future__ import annotations
@@ -77,10 +86,65 @@ def _job(job: tuple[str, int, str]) -> list[tuple[float, float, str]]:
     return out
 
 
+def _screen_job(job: tuple[str | None, int, str | None]) -> list[tuple[float, int]]:
+    """(|innovation| rad/s at the wheel, cycles since a contact) of every odometry-screen
+    firing in one clean run."""
+    import ecu.position_observer as pom
+    from hil.closed_loop import acceptance_case, run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    scenario, seed, label = job
+    fired: list[tuple[float, int]] = []
+    orig = pom.BacklashPositionObserver._screen_output_shaft
+
+    def spy(self: pom.BacklashPositionObserver) -> None:
+        y, s = float(self.ekf.last_y[0]), float(self.ekf.last_s[0, 0])
+        if y * y > pom._ODO_OUTLIER_SIGMAS**2 * s:
+            fired.append((abs(y), self._since_contact))
+        orig(self)
+
+    pom.BacklashPositionObserver._screen_output_shaft = spy  # type: ignore[method-assign]
+    try:
+        if label is not None:
+            case = acceptance_case(label)
+            run_closed_loop(case.scenario, "observer", truck=case.truck, seed=seed)
+        else:
+            assert scenario is not None
+            run_closed_loop(load_scenario(scenario), "observer", seed=seed)
+    finally:
+        pom.BacklashPositionObserver._screen_output_shaft = orig  # type: ignore[method-assign]
+    return fired
+
+
+def _screen_report(workers: int) -> None:
+    from ecu.position_observer import _SIZE_OUTLIER_RAD_S
+    from hil.closed_loop import acceptance_cases
+
+    jobs: list[tuple[str | None, int, str | None]] = [
+        ("load_reversals", s, None) for s in range(4)
+    ] + [("wear_step", s, None) for s in range(2)]
+    jobs += [(None, s, c.label) for c in acceptance_cases(quick=True) for s in range(2)]
+    with ProcessPoolExecutor(workers) as ex:
+        fired = [f for rows in ex.map(_screen_job, jobs) for f in rows]
+    worst = max(fired, default=(0.0, 0))
+    print(
+        f"odometry screen on {len(jobs)} clean runs: {len(fired)} firings, worst"
+        f" {worst[0]:.3f} rad/s at the wheel ({worst[1]} cycles after a contact);"
+        f" past the size observer's {_SIZE_OUTLIER_RAD_S} rad/s:"
+        f" {sum(1 for y, _ in fired if y >= _SIZE_OUTLIER_RAD_S)}"
+    )
+    after = sorted({n for _, n in fired})
+    print(f"  cycles after a contact at the firings: {after}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--screen", action="store_true", help="the odometry screen on clean runs")
     args = ap.parse_args(argv)
+    if args.screen:
+        _screen_report(args.workers)
+        return 0
 
     from hil.closed_loop import acceptance_cases
 

@@ -557,9 +557,12 @@ class Ecu:
         self._prev_rel_speed = rel
         # a wheel sample the position observer left out as an outlier stays out of θd here
         # too: kept, it is a step in both offsets for good, and the size observer diverged
-        # ... and a held speed sample's place in it is the position observer's cycle mean
+        # ... and a held speed sample's place in it is the position observer's cycle mean,
+        # and a gross output-shaft outlier past an impact's transients stays out too: kept, one
+        # 3 rad/s sample in a coast hand-back left a step in θd that reset the size
+        # observer (30 cycles on the baseline)
         self._odometry_rad += (
-            increment + self.position.wheel_outlier_rad + self.position.held_correction_rad
+            increment + pos.wheel_outlier_rad + pos.held_correction_rad + pos.shaft_outlier_rad
         )
         self.size.step(
             w1,

@@ -72,6 +72,13 @@ _PREMATURE_CYCLES: Final = 4  # after a contact, test 'still in the gap' this ma
 _PREMATURE_NIS: Final = 30.0  # ... only when the contact model is clearly off
 _PREMATURE_MARGIN: Final = 20.0
 _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel when α̂ is too small
+#: an output-shaft outlier the odometry screen takes out (in contact) this far from the
+#: prediction, rad/s at the wheel, and not within the premature-contact cycles after an
+#: impact, is taken out of the size observer's θd too: on clean runs the screen fires up
+#: to 0.55 rad/s, within 8 cycles of a contact (model transients the size must not lose;
+#: `bench/output_shaft_bound.py --screen`); a 3 rad/s sensor spike is 0.97 rad/s at the
+#: wheel (docs/observer-model.md, "Speed spikes")
+_SIZE_OUTLIER_RAD_S: Final = 0.75
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
@@ -196,6 +203,9 @@ class BacklashPositionObserver:
         #: θd correction (rad, wheel frame) for this cycle's wheel-speed outlier, 0 if none
         #: (left out of the speed update, :meth:`step`), for the size observer's odometry too
         self.wheel_outlier_rad = 0.0
+        #: θd correction (rad, wheel frame) for this cycle's output-shaft outlier for the
+        #: size observer's odometry, 0 if none (:data:`_SIZE_OUTLIER_RAD_S`)
+        self.shaft_outlier_rad = 0.0
         #: θd correction (rad, wheel frame) for this cycle's held speed samples: the model's
         #: cycle mean in place of a held output-shaft or wheel sample, 0 if none
         self.held_correction_rad = 0.0
@@ -349,6 +359,7 @@ class BacklashPositionObserver:
         self.contact_due = GAP
         self.wheel_outlier_rad = 0.0
         self.held_correction_rad = 0.0
+        self.shaft_outlier_rad = 0.0
         # the clutch state is decided on the speeds only when they and the cycle before were
         # received: after a held output shaft the model's speeds are a cycle's prediction
         # off, and locking on them then diverged a gear 10 hand-back's filter
@@ -598,6 +609,8 @@ class BacklashPositionObserver:
         y = float(self.ekf.last_y[0])
         if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[0, 0]):
             self._odo_rad -= y * self.params.period_s  # θd sums (w1 - w2)·T
+            if abs(y) >= _SIZE_OUTLIER_RAD_S and self._since_contact >= _PREMATURE_CYCLES:
+                self.shaft_outlier_rad = -y * self.params.period_s
 
     def _odometry_references(self, gear_ratio: float) -> None:
         """In contact: where θ̂b + ŝ sits against the measured odometry θd, every cycle for

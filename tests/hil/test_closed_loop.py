@@ -796,3 +796,23 @@ def test_the_gearbox_mesh_stays_shut_through_a_tip_in_hand_back() -> None:
     openings = sum(1 for a, b in itertools.pairwise(after) if a != GAP and b == GAP)
     assert openings == 1  # the crossing's, and no chatter after the impact
     assert after[-1] == 1
+
+
+@pytest.mark.parametrize("rad_s", [3.0, -3.0])
+def test_a_gross_output_shaft_spike_in_a_hand_back_stays_out_of_the_size(rad_s: float) -> None:
+    """Gear 10 tip-out, 40 t, 0.3 s after the lift-off, in the coast hand-back: one
+    output-shaft sample 3 rad/s off. The position observer screens it out of its own θd,
+    but the size observer's θd kept the step (9.7 mrad at the wheel): its offset row stayed
+    beyond its gate, it diverged and reset, and the ECU ran 31-32 cycles on the baseline.
+    A screened outlier that large (clean runs: at most 0.55 rad/s,
+    `bench/output_shaft_bound.py --screen`) now stays out of the size observer's θd too:
+    the run's modes are the clean run's."""
+    case = acceptance_case("tip_out g10 40t")
+    clean = run_closed_loop(case.scenario, "observer", truck=case.truck)
+    spike = _speed_spike(130, rad_s, "output_shaft")
+    hit = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=spike)
+    faults = hit.ecu["ecu_faults"].astype(int)
+    assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID))
+    assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])
+    size_clean = clean.ecu["ecu_half_gap_estimate_rad"][-1]
+    assert hit.ecu["ecu_half_gap_estimate_rad"][-1] == pytest.approx(size_clean, rel=0.01)
