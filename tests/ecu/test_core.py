@@ -273,13 +273,17 @@ def test_a_persistent_contradiction_is_not_the_engine_speeds_to_lose(
     """A frozen frame: 1500 Nm reported, the engine speed constant, while the clutch
     capacity falls into a crossing (no engine does that). The screen holds one sample,
     then takes the next one unreachable too as a contradiction and stays off until the
-    samples fit again: never two samples held in a row, and the speed never goes stale."""
+    samples fit again: never two samples held in a row, and the speed never goes stale.
+    The ECU keeps retrying the crossing (observer, timeout or invalid, baseline, back),
+    and each retry is a new contradiction: one hold each, tens of cycles apart (3 holds
+    in the 400 cycles at 6e5d67a, 4 since the size observer's gross-outlier rule changed
+    how soon a retry's size goes invalid)."""
     steady = replace(recorded[-1], demand_torque_nm=-500.0)
     ecu = Ecu(PARAMS)
     outs = _replay(recorded + [steady] * 400, ecu)
     held = [j for j, o in enumerate(outs) if Fault.RANGE_INPUT in o.faults]
-    assert 1 <= len(held) == ecu.engine_speed_rejects <= 3
-    assert all(b - a > 1 for a, b in itertools.pairwise(held))
+    assert 1 <= len(held) == ecu.engine_speed_rejects
+    assert all(b - a >= 50 for a, b in itertools.pairwise(held))
     assert not any(Fault.STALE_INPUT in o.faults for o in outs)
 
 
