@@ -567,8 +567,8 @@ class Ecu:
         self.size.step(
             w1,
             w2,
-            DROPPED_VAR if self.position.held_rows_dropped[0] else w1_var,
-            DROPPED_VAR if self.position.held_rows_dropped[1] else w2_var,
+            w1_var if w1_fresh else DROPPED_VAR,  # a held sample is no measurement here
+            w2_var if w2_fresh else DROPPED_VAR,  # either (the position observer's rows)
             source,
             locked,
             n_gb,

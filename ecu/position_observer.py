@@ -209,8 +209,6 @@ class BacklashPositionObserver:
         #: θd correction (rad, wheel frame) for this cycle's held speed samples: the model's
         #: cycle mean in place of a held output-shaft or wheel sample, 0 if none
         self.held_correction_rad = 0.0
-        #: this cycle's held (output shaft, wheel) samples left out of the update
-        self.held_rows_dropped = (False, False)
         self._speeds_were_fresh = True
         self._gear_ratio_now = 1.0  # this cycle's gearbox ratio (step)
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
@@ -367,7 +365,6 @@ class BacklashPositionObserver:
         speeds_fresh = fresh_now and self._speeds_were_fresh
         self._speeds_were_fresh = fresh_now
         drop_w1, drop_w2 = not w1_fresh, not w2_fresh
-        self.held_rows_dropped = (drop_w1, drop_w2)
         if drop_w1:
             w1_var = DROPPED_VAR
         if drop_w2:
