@@ -1,0 +1,186 @@
+"""How much does the ECU rely on the engine's torque report? The figures docs/ecu.md quotes.
+
+The observers turn EEC1's actual engine torque (SPN 513, percent of the reference
+torque) into shaft torque and twist; the controllers read it and the driver's demand
+(SPN 512) for their capacities and their crossing trigger. A real engine's report is
+its own torque model's, not a measurement: the fuel map is a few percent off (a gain)
+and its friction model a percent or two of the reference torque off (an offset). This
+study runs the 12 acceptance manoeuvres of ``hil bench --quick`` with both reported
+torques wrong the same way, ``reported = gain x true + offset`` (the engine's torque
+model is off, so its demand and its actual torque agree with each other, not with the
+crank), on the observer ECU and on the baseline alike, and prints per error:
+
+* the cut and t90 of the observer against the baseline under the same error;
+* the position observer's RMS error over the crossings and its contact delay;
+* the runs in which an observer went invalid (the ECU then crossed on its fallback);
+* what the ECU learns driving ``load_reversals`` under the same error: the shaft
+  compliance λ and the engine inertia scale it would store for its next drive.
+
+    .venv/bin/python bench/engine_torque_error.py [--json]
+
+About 40 s on 2 cores. Deterministic: the same arguments print the same figures.
+``--json`` prints one JSON object as the last line: {error label: {``gain``,
+``offset_nm``, ``cut_median``, ``cut_worst``, ``t90_ratio_worst``, ``rms_fraction_worst``,
+``rms_fraction_median``, ``contact_delay_cycles_worst`` (None: a contact never
+flagged within 0.2 s, printed "missed"), ``invalid_runs``,
+``learned_compliance_scale``, ``learned_engine_inertia_scale``, ``worst_rms_case``}}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ecu.signals import EcuInputs
+
+#: label -> (gain, offset Nm) of the reported engine torques; 24 Nm is 1 % of the
+#: default engine's 2400 Nm reference torque (EEC1's resolution)
+ERRORS: dict[str, tuple[float, float]] = {
+    "none": (1.0, 0.0),
+    "gain -5 %": (0.95, 0.0),
+    "gain +5 %": (1.05, 0.0),
+    "offset -1 %": (1.0, -24.0),
+    "offset +1 %": (1.0, 24.0),
+    "offset -2 %": (1.0, -48.0),
+    "offset +2 %": (1.0, 48.0),
+}
+
+
+@dataclass(frozen=True)
+class TorqueReportError:
+    """A fault hook for :func:`hil.closed_loop.run_closed_loop`: both EEC1 torques read
+    ``gain x true + offset_nm``."""
+
+    gain: float
+    offset_nm: float
+
+    def __call__(self, cycle: int, inputs: EcuInputs) -> EcuInputs:
+        e, d = inputs.engine_torque_nm, inputs.demand_torque_nm
+        return replace(
+            inputs,
+            engine_torque_nm=None if e is None else e * self.gain + self.offset_nm,
+            demand_torque_nm=None if d is None else d * self.gain + self.offset_nm,
+        )
+
+
+def _hook(error: str) -> TorqueReportError | None:
+    gain, offset = ERRORS[error]
+    return None if (gain, offset) == (1.0, 0.0) else TorqueReportError(gain, offset)
+
+
+def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
+    """(p-p Nm, t90 s, position RMS / gap, contact delay cycles, invalid cycles)."""
+    from ecu.signals import Fault
+    from hil.closed_loop import acceptance_case, run_closed_loop
+    from hil.metrics import manoeuvre_metrics, observer_errors
+
+    label, controller, error = job
+    case = acceptance_case(label)
+    run = run_closed_loop(
+        case.scenario,
+        controller,  # type: ignore[arg-type]
+        truck=case.truck,
+        fault=_hook(error),
+    )
+    m = manoeuvre_metrics(run)
+    rms, delay = observer_errors(run) if controller == "observer" else (math.nan, math.nan)
+    bad = int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID)
+    invalid = int(np.count_nonzero(run.ecu["ecu_faults"].astype(int) & bad))
+    return m.pp_torque_nm, m.t90_s, rms, delay, invalid
+
+
+def _learn(error: str) -> tuple[float, float]:
+    """(λ, engine inertia scale) learned on ``load_reversals`` under ``error``."""
+    from hil.closed_loop import run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=_hook(error))
+    lam, je = run.ecu["ecu_compliance_scale"], run.ecu["ecu_engine_inertia_scale"]
+    return float(lam[np.isfinite(lam)][-1]), float(je[np.isfinite(je)][-1])
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def study(errors: list[str], workers: int = 2) -> dict[str, dict[str, Any]]:
+    """Every error's figures over the quick bench's 12 manoeuvres (keys: see ``--json``)."""
+    from hil.closed_loop import acceptance_cases
+
+    labels = [c.label for c in acceptance_cases(quick=True)]
+    jobs = [(label, ctl, e) for e in errors for label in labels for ctl in ("baseline", "observer")]
+    with ProcessPoolExecutor(workers) as ex:
+        learned = dict(zip(errors, ex.map(_learn, errors), strict=True))
+        res = dict(zip(jobs, ex.map(_run, jobs), strict=True))
+    out: dict[str, dict[str, Any]] = {}
+    for e in errors:
+        cuts, ratios, rms, delays, invalid = [], [], [], [], 0
+        for label in labels:
+            b_pp, b_t90, _, _, _ = res[(label, "baseline", e)]
+            o_pp, o_t90, o_rms, o_delay, o_invalid = res[(label, "observer", e)]
+            cuts.append(1.0 - o_pp / b_pp)
+            ratios.append(o_t90 / b_t90)
+            rms.append(o_rms)
+            delays.append(o_delay)
+            invalid += o_invalid > 0
+        gain, offset = ERRORS[e]
+        worst = int(np.nanargmax(rms))
+        out[e] = {
+            "gain": gain,
+            "offset_nm": offset,
+            "cut_median": float(np.median(cuts)),
+            "cut_worst": float(min(cuts)),
+            "t90_ratio_worst": float(max(ratios)),
+            "rms_fraction_worst": float(np.nanmax(rms)),
+            "rms_fraction_median": float(np.nanmedian(rms)),
+            # None: a true contact the ECU never flagged (within 0.2 s)
+            "contact_delay_cycles_worst": _finite(float(max(delays))),
+            "invalid_runs": invalid,
+            "learned_compliance_scale": learned[e][0],
+            "learned_engine_inertia_scale": learned[e][1],
+            "worst_rms_case": labels[worst],
+        }
+    return out
+
+
+def _cycles(delay: float | None) -> str:
+    return "missed" if delay is None else f"{delay:5.1f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--errors", nargs="+", choices=list(ERRORS), default=list(ERRORS))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
+    args = ap.parse_args(argv)
+    out = study(args.errors, args.workers)
+    print(
+        "reported engine torque (EEC1 actual and demand) = gain x true + offset;"
+        " 12 acceptance manoeuvres, observer and baseline under the same error"
+    )
+    print(
+        f"{'error':12s} {'cut median':>10s} {'worst':>6s} {'t90':>6s} {'RMS worst':>9s}"
+        f" {'median':>6s} {'delay':>5s} {'invalid':>7s} {'learned λ':>9s} {'J_e':>6s}  worst case"
+    )
+    for e, r in out.items():
+        print(
+            f"{e:12s} {r['cut_median']:10.1%} {r['cut_worst']:6.1%} {r['t90_ratio_worst']:5.2f}x"
+            f" {r['rms_fraction_worst']:9.1%} {r['rms_fraction_median']:6.1%}"
+            f" {_cycles(r['contact_delay_cycles_worst'])} {r['invalid_runs']:7d}"
+            f" {r['learned_compliance_scale']:9.4f} {r['learned_engine_inertia_scale']:6.3f}"
+            f"  {r['worst_rms_case']}"
+        )
+    if args.json:
+        print(json.dumps(out, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,85 @@
+"""A wrong engine torque report (EEC1 actual and demand torque off the crank's) in closed
+loop: the estimates degrade, the safety does not; and bench/engine_torque_error.py's
+figures, which docs/ecu.md quotes."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+from ecu.params import load_params
+from ecu.signals import EcuInputs, Fault
+from hil.closed_loop import acceptance_case, run_closed_loop
+from hil.metrics import manoeuvre_metrics, observer_errors
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.slow
+
+
+def _study() -> ModuleType:
+    spec = importlib.util.spec_from_file_location(
+        "engine_torque_error", ROOT / "bench" / "engine_torque_error.py"
+    )
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclass looks its module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_hook_scales_and_shifts_both_torques_and_keeps_a_missing_one_missing() -> None:
+    hook = _study().TorqueReportError(0.95, 24.0)
+    out = hook(
+        0, EcuInputs(engine_speed_rad_s=120.0, engine_torque_nm=1000.0, demand_torque_nm=-150.0)
+    )
+    assert out.engine_torque_nm == pytest.approx(974.0)
+    assert out.demand_torque_nm == pytest.approx(-118.5)
+    assert out.engine_speed_rad_s == 120.0
+    assert hook(0, EcuInputs(engine_torque_nm=None)).engine_torque_nm is None
+
+
+@pytest.mark.parametrize("offset_nm", [-48.0, 48.0])
+def test_a_two_percent_torque_offset_costs_the_estimate_not_the_safety(offset_nm: float) -> None:
+    """The gear 4 tip-in at 40 t is the study's worst case (an offset shifts the model's
+    twist by n·b/k, 61 % of the half-gap per 1 % of the reference torque in gear 4): the
+    observers stay valid, every request stays in the envelope, the cut against the
+    baseline (under the same error) stays, and the position error grows as the doc says."""
+    case = acceptance_case("tip_in g4 40t")
+    hook = _study().TorqueReportError(1.0, offset_nm)
+    p = load_params()
+    obs = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=hook)
+    base = run_closed_loop(case.scenario, "baseline", truck=case.truck, fault=hook)
+    bad = int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID)
+    assert not np.any(obs.ecu["ecu_faults"].astype(int) & bad)
+    req = obs.ecu["ecu_request_nm"]
+    assert np.all((req >= 0.0) & (req <= p.driveline.max_clutch_torque_nm))
+    step = p.supervisor.rate_limit_nm_per_s * p.period_s
+    assert np.all(np.abs(np.diff(req)) <= step + 1e-9)
+    cut = 1.0 - manoeuvre_metrics(obs).pp_torque_nm / manoeuvre_metrics(base).pp_torque_nm
+    assert cut >= 0.55  # clean 61 %; measured 62 % (-48 Nm) and 59 % (+48 Nm)
+    rms, _ = observer_errors(obs)
+    clean_rms, _ = observer_errors(run_closed_loop(case.scenario, "observer", truck=case.truck))
+    # measured 35.5 % and 35.0 % against 2.1 % clean: the doc's sensitivity, not a collapse
+    assert clean_rms < 0.05 and 0.15 < rms < 0.45
+
+
+def test_the_study_prints_its_table_and_one_json_line(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    mod = _study()
+    assert mod.main(["--errors", "none", "gain -5 %", "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    out = json.loads(lines[-1])
+    assert set(out) == {"none", "gain -5 %"}
+    none, gain = out["none"], out["gain -5 %"]
+    assert none["invalid_runs"] == gain["invalid_runs"] == 0
+    assert none["rms_fraction_worst"] < 0.10 < gain["rms_fraction_worst"]
+    # the gain error goes into the engine inertia learner, not into λ
+    assert gain["learned_engine_inertia_scale"] == pytest.approx(0.95, abs=0.01)
+    assert abs(gain["learned_compliance_scale"] - none["learned_compliance_scale"]) < 0.02
+    assert any(line.startswith("gain -5 %") for line in lines)
