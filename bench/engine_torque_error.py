@@ -18,7 +18,7 @@ crank), on the observer ECU and on the baseline alike, and prints per error:
 
     .venv/bin/python bench/engine_torque_error.py [--json]
 
-About 40 s on 2 cores. Deterministic: the same arguments print the same figures.
+About 25 s on 2 cores. Deterministic: the same arguments print the same figures.
 ``--json`` prints one JSON object as the last line: {error label: {``gain``,
 ``offset_nm``, ``cut_median``, ``cut_worst``, ``t90_ratio_worst``, ``rms_fraction_worst``,
 ``rms_fraction_median``, ``contact_delay_cycles_worst`` (None: a contact never
