@@ -17,6 +17,7 @@ crank), on the observer ECU and on the baseline alike, and prints per error:
   compliance λ and the engine inertia scale it would store for its next drive.
 
     .venv/bin/python bench/engine_torque_error.py [--json]
+    .venv/bin/python bench/engine_torque_error.py --gap-samples [--json]
 
 About 25 s on 2 cores. Deterministic: the same arguments print the same figures.
 ``--json`` prints one JSON object as the last line: {error label: {``gain``,
@@ -24,6 +25,12 @@ About 25 s on 2 cores. Deterministic: the same arguments print the same figures.
 ``rms_fraction_median``, ``contact_delay_cycles_worst`` (None: a contact never
 flagged within 0.2 s, printed "missed"), ``invalid_runs``,
 ``learned_compliance_scale``, ``learned_engine_inertia_scale``, ``worst_rms_case``}}.
+
+``--gap-samples`` (about 8 s): instead, how well the gaps could teach the ECU an
+offset. With the torques -24, 0 and +24 Nm off, the torque balance b = T̄ - losses - J·a
+of every cycle the ECU flags as in the gap while the truck's clutch is locked, over
+``load_reversals`` and over the 12 manoeuvres; ``--json``: {set and offset: {``n``,
+``mean``, ``std``, ``std_of_mean``}} (Nm).
 """
 
 from __future__ import annotations
@@ -106,6 +113,79 @@ def _learn(error: str) -> tuple[float, float]:
     return float(lam[np.isfinite(lam)][-1]), float(je[np.isfinite(je)][-1])
 
 
+def _gap_samples(job: tuple[str, float]) -> list[float]:
+    """The torque balance b = T̄ - losses - J·a of every cycle the ECU flags as in the gap
+    (this cycle and the one before) while the truck's clutch is locked, in one run of
+    ``label`` (a manoeuvre, or a scenario's name) with the torques ``offset`` Nm off: the
+    engine and the locked upstream inertia are then free of any shaft or clutch torque."""
+    from hil.closed_loop import acceptance_case, acceptance_cases, run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    label, offset = job
+    quick = {c.label for c in acceptance_cases(quick=True)}
+    case = acceptance_case(label) if label in quick else None
+    scenario = case.scenario if case is not None else load_scenario(label)
+    hook = TorqueReportError(1.0, offset)
+    seen: list[tuple[float, float, float]] = []
+
+    def record(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        out = hook(cycle, inputs)
+        w, t, g = out.engine_speed_rad_s, out.engine_torque_nm, out.gear
+        seen.append((math.nan if w is None else w, math.nan if t is None else t, g or 0.0))
+        return out
+
+    from ecu.params import load_params
+
+    p = load_params()
+    d = p.driveline
+    run = run_closed_loop(
+        scenario, "observer", truck=None if case is None else case.truck, fault=record
+    )
+    every = round(p.period_s / run.truck.simulation.dt_s)
+    locked = run.trace["clutch_mode"][::every][: len(seen)] == 0
+    # the ECU's own gap flag, from a valid position observer (before it starts, the side
+    # reads 0 too)
+    gap = (run.ecu["ecu_contact_side"] == 0) & (run.ecu["ecu_position_valid"] > 0)
+    out: list[float] = []
+    for k in range(1, len(seen)):
+        if not (gap[k] and gap[k - 1] and locked[k] and locked[k - 1]):
+            continue
+        (w0, t0, _), (w1, t1, g) = seen[k - 1], seen[k]
+        n_gb = d.gear_ratios[int(g) - 1]
+        j = d.engine_inertia_kgm2 + d.gearbox_input_inertia_kgm2
+        j += d.output_side_inertia_kgm2 / n_gb**2
+        w = 0.5 * (w0 + w1)
+        loss = (d.engine_viscous_loss_nms_per_rad + d.gearbox_viscous_loss_nms_per_rad) * w
+        out.append(0.5 * (t0 + t1) - loss - j * (w1 - w0) / p.period_s)
+    return out
+
+
+def gap_samples(workers: int = 2) -> dict[str, dict[str, float]]:
+    """How well the gaps could teach an engine torque offset: for offsets -24, 0, +24 Nm,
+    the locked-gap torque balance samples of ``load_reversals`` and of the 12 acceptance
+    manoeuvres: ``n``, ``mean`` (Nm: the offset plus the method's own error), ``std``
+    (Nm, one sample), ``std_of_mean`` (Nm)."""
+    from hil.closed_loop import acceptance_cases
+
+    sets = {"load_reversals": ["load_reversals"]}
+    sets["acceptance manoeuvres"] = [c.label for c in acceptance_cases(quick=True)]
+    offsets = (-24.0, 0.0, 24.0)
+    jobs = [(label, off) for off in offsets for labels in sets.values() for label in labels]
+    with ProcessPoolExecutor(workers) as ex:
+        res = dict(zip(jobs, ex.map(_gap_samples, jobs), strict=True))
+    out: dict[str, dict[str, float]] = {}
+    for name, labels in sets.items():
+        for off in offsets:
+            b = np.array([x for label in labels for x in res[(label, off)]])
+            out[f"{name}, offset {off:+.0f} Nm"] = {
+                "n": float(b.size),
+                "mean": float(np.mean(b)),
+                "std": float(np.std(b)),
+                "std_of_mean": float(np.std(b) / math.sqrt(b.size)),
+            }
+    return out
+
+
 def _finite(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
@@ -159,7 +239,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--errors", nargs="+", choices=list(ERRORS), default=list(ERRORS))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
+    ap.add_argument(
+        "--gap-samples",
+        action="store_true",
+        help="instead: how well the locked-clutch gaps could teach the ECU an offset",
+    )
     args = ap.parse_args(argv)
+    if args.gap_samples:
+        samples = gap_samples(args.workers)
+        print("locked-clutch gap cycles: b = mean torque - losses - J a, per cycle (Nm)")
+        for name, r in samples.items():
+            print(
+                f"  {name:40s} n {r['n']:4.0f}  mean {r['mean']:6.1f}  std {r['std']:5.1f}"
+                f"  std of the mean {r['std_of_mean']:5.1f}"
+            )
+        if args.json:
+            print(json.dumps(samples, allow_nan=False))
+        return 0
     out = study(args.errors, args.workers)
     print(
         "reported engine torque (EEC1 actual and demand) = gain x true + offset;"

@@ -83,3 +83,16 @@ def test_the_study_prints_its_table_and_one_json_line(capsys: pytest.CaptureFixt
     assert gain["learned_engine_inertia_scale"] == pytest.approx(0.95, abs=0.01)
     assert abs(gain["learned_compliance_scale"] - none["learned_compliance_scale"]) < 0.02
     assert any(line.startswith("gain -5 %") for line in lines)
+
+
+def test_the_locked_gaps_see_an_offset_in_the_right_direction() -> None:
+    """docs/ecu.md's "what would close it" figures: the locked-clutch gap cycles' torque
+    balance moves with the offset (-22.8 / +29.3 Nm for -24 / +24 Nm over the acceptance
+    manoeuvres), on top of the method's own error (-11.7 Nm with no offset)."""
+    out = _study().gap_samples()
+    key = "acceptance manoeuvres, offset {:+.0f} Nm"
+    low, none, high = (out[key.format(b)] for b in (-24.0, 0.0, 24.0))
+    assert all(r["n"] >= 20 for r in (low, none, high))
+    assert none["mean"] - low["mean"] > 15.0
+    assert high["mean"] - none["mean"] > 15.0
+    assert abs(none["mean"]) < 20.0
