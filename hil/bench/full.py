@@ -19,7 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from ecu.params import load_params
-from hil.bench import aggregate, plots, sample_faults, sweep, system, targets, tradeoff
+from hil.bench import (
+    aggregate,
+    plots,
+    sample_faults,
+    sweep,
+    system,
+    targets,
+    torque_report,
+    tradeoff,
+)
 from hil.bench.progress import Progress
 from hil.bench.runner import RunResult, fingerprint, run_case, run_cases, simulate
 from hil.bench.suite import Case, Manoeuvre, full_suite, quick_suite
@@ -59,6 +68,11 @@ JSON_KEYS: dict[str, str] = {
     "then exits with status 1)",
     "sample_faults": "{spikes, drops}: {runs, hurt, invalid, by_signal, by_phase, cases} of the "
     "one-bad-or-missing-sample sweeps (hil/bench/sample_faults.py; null with --small)",
+    "torque_report": "{error: {gain, offset_nm, cut_median, cut_worst, t90_ratio_worst, "
+    "rms_fraction_worst, rms_fraction_median, contact_delay_cycles_worst, invalid_runs, "
+    "learned_compliance_scale, learned_engine_inertia_scale, worst_rms_case}}: the 12 "
+    "acceptance manoeuvres with EEC1's torques off by a gain or an offset "
+    "(hil/bench/torque_report.py; null with --small)",
 }
 
 
@@ -252,7 +266,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
     mc_res = [r for r in results[n_suite + n_sweep :] if r.error is None]
     sim_s = sum(_sim_seconds(r) for r in results)
     worker_wall = sum(r.wall_s for r in results)
-    sample = None
+    sample = torques = None
     if not cfg.small:
         print("hil bench: one bad or missing sample (720 runs)", file=sys.stderr)
         own_faults = cfg.executor is None
@@ -262,6 +276,8 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
                 "spikes": sample_faults.sweep(executor=ex),
                 "drops": sample_faults.sweep(drops=True, executor=ex),
             }
+            print("hil bench: the engine's torque report off (175 runs)", file=sys.stderr)
+            torques = torque_report.study(executor=ex)
         finally:
             if own_faults:
                 ex.shutdown()
@@ -330,6 +346,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
         "deterministic_recheck": deterministic,
         "failed_runs": [{"case": r.case.key, "error": r.error} for r in failed],
         "sample_faults": sample,
+        "torque_report": torques,
     }
     text = page.render(
         cfg=cfg,

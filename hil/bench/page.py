@@ -335,6 +335,40 @@ def _sample_faults_section(faults: dict[str, Any] | None) -> str:
     )
 
 
+def _torque_report_section(report: dict[str, Any] | None) -> str:
+    """The engine's torque report off by a gain or an offset (hil/bench/torque_report.py)."""
+    head = "## The engine's torque report\n\n"
+    if not report:
+        return head + "Not run in this bench (`--small`).\n"
+    out = head + (
+        "The observers turn EEC1's actual engine torque into shaft torque and twist, and "
+        "a real engine reports its own torque model's figure. Here both reported torques "
+        "(actual and demand) read gain × true + offset in the 12 acceptance manoeuvres, "
+        "on the observer ECU and the baseline alike (cut and t90 against the baseline "
+        "under the same error); 24 Nm is 1 % of the 2400 Nm reference torque. The last "
+        "column is what the ECU learns on `load_reversals` under the same error "
+        "(`hil/bench/torque_report.py`; `bench/engine_torque_error.py` prints the same).\n\n"
+        "| error | cut median | cut worst | t90 worst | position RMS worst / median "
+        "| contact delay worst | runs with an observer invalid | λ / J_e learned |\n"
+        "| :--- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n"
+    )
+    for name, r in report.items():
+        delay = r["contact_delay_cycles_worst"]
+        delay_text = "missed" if delay is None else f"{delay:.1f}"
+        out += (
+            f"| {name} | {100 * r['cut_median']:.1f} % | {100 * r['cut_worst']:.1f} % | "
+            f"{r['t90_ratio_worst']:.2f}x | {100 * r['rms_fraction_worst']:.1f} / "
+            f"{100 * r['rms_fraction_median']:.1f} % | {delay_text} | {r['invalid_runs']} | "
+            f"{r['learned_compliance_scale']:.3f} / {r['learned_engine_inertia_scale']:.3f} |\n"
+        )
+    return out + (
+        "\nAn offset shifts the model's settled twist by n·b/k, which nothing tells from the "
+        "contact offsets in a settled contact: the position error grows with it, the "
+        "control and the safety do not (docs/ecu.md, \"The engine's torque report, "
+        'measured").\n'
+    )
+
+
 def _fault_phase(cycle: int) -> str:
     from hil.bench.sample_faults import phase
 
@@ -549,6 +583,8 @@ manoeuvre (1 s windows).
         + _tradeoff_section(sweeps, cfg)
         + "\n"
         + _sample_faults_section(summary.get("sample_faults"))
+        + "\n"
+        + _torque_report_section(summary.get("torque_report"))
         + "\n"
         + trace_md
         + _system_section(figures)

@@ -1,11 +1,10 @@
 """A wrong engine torque report (EEC1 actual and demand torque off the crank's) in closed
-loop: the estimates degrade, the safety does not; and bench/engine_torque_error.py's
-figures, which docs/ecu.md quotes."""
+loop: the estimates degrade, the safety does not; and the study's figures
+(hil/bench/torque_report.py, bench/engine_torque_error.py), which docs/ecu.md quotes."""
 
 from __future__ import annotations
 
 import importlib.util
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -14,6 +13,7 @@ import pytest
 
 from ecu.params import load_params
 from ecu.signals import EcuInputs, Fault
+from hil.bench.torque_report import TorqueReportError, gap_samples
 from hil.closed_loop import acceptance_case, run_closed_loop
 from hil.metrics import manoeuvre_metrics, observer_errors
 
@@ -21,19 +21,18 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 
 
-def _study() -> ModuleType:
+def _cli() -> ModuleType:
     spec = importlib.util.spec_from_file_location(
         "engine_torque_error", ROOT / "bench" / "engine_torque_error.py"
     )
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclass looks its module up there
     spec.loader.exec_module(mod)
     return mod
 
 
 def test_the_hook_scales_and_shifts_both_torques_and_keeps_a_missing_one_missing() -> None:
-    hook = _study().TorqueReportError(0.95, 24.0)
+    hook = TorqueReportError(0.95, 24.0)
     out = hook(
         0, EcuInputs(engine_speed_rad_s=120.0, engine_torque_nm=1000.0, demand_torque_nm=-150.0)
     )
@@ -50,7 +49,7 @@ def test_a_two_percent_torque_offset_costs_the_estimate_not_the_safety(offset_nm
     observers stay valid, every request stays in the envelope, the cut against the
     baseline (under the same error) stays, and the position error grows as the doc says."""
     case = acceptance_case("tip_in g4 40t")
-    hook = _study().TorqueReportError(1.0, offset_nm)
+    hook = TorqueReportError(1.0, offset_nm)
     p = load_params()
     obs = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=hook)
     base = run_closed_loop(case.scenario, "baseline", truck=case.truck, fault=hook)
@@ -71,7 +70,7 @@ def test_a_two_percent_torque_offset_costs_the_estimate_not_the_safety(offset_nm
 def test_the_study_prints_its_table_and_one_json_line(capsys: pytest.CaptureFixture[str]) -> None:
     import json
 
-    mod = _study()
+    mod = _cli()
     assert mod.main(["--errors", "none", "gain -5 %", "--json"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     out = json.loads(lines[-1])
@@ -89,10 +88,38 @@ def test_the_locked_gaps_see_an_offset_in_the_right_direction() -> None:
     """docs/ecu.md's "what would close it" figures: the locked-clutch gap cycles' torque
     balance moves with the offset (-22.8 / +29.3 Nm for -24 / +24 Nm over the acceptance
     manoeuvres), on top of the method's own error (-11.7 Nm with no offset)."""
-    out = _study().gap_samples()
+    out = gap_samples()
     key = "acceptance manoeuvres, offset {:+.0f} Nm"
     low, none, high = (out[key.format(b)] for b in (-24.0, 0.0, 24.0))
     assert all(r["n"] >= 20 for r in (low, none, high))
     assert none["mean"] - low["mean"] > 15.0
     assert high["mean"] - none["mean"] > 15.0
     assert abs(none["mean"]) < 20.0
+
+
+def test_the_results_page_section_tabulates_every_error_and_says_missed() -> None:
+    from hil.bench.page import _torque_report_section
+
+    row = {
+        "gain": 1.0,
+        "offset_nm": -48.0,
+        "cut_median": 0.508,
+        "cut_worst": -0.019,
+        "t90_ratio_worst": 1.038,
+        "rms_fraction_worst": 0.355,
+        "rms_fraction_median": 0.105,
+        "contact_delay_cycles_worst": None,
+        "invalid_runs": 0,
+        "learned_compliance_scale": 1.0018,
+        "learned_engine_inertia_scale": 0.973,
+        "worst_rms_case": "tip_in g4 40t",
+    }
+    clean = {**row, "offset_nm": 0.0, "contact_delay_cycles_worst": 0.6}
+    text = _torque_report_section({"none": clean, "offset -2 %": row})
+    rows = [line for line in text.splitlines() if line.startswith("| ") and "%" in line]
+    assert len(rows) == 2
+    assert rows[1] == (
+        "| offset -2 % | 50.8 % | -1.9 % | 1.04x | 35.5 / 10.5 % | missed | 0 | 1.002 / 0.973 |"
+    )
+    assert "| 0.6 |" in rows[0]
+    assert "Not run in this bench" in _torque_report_section(None)

@@ -1,0 +1,217 @@
+"""A wrong engine torque report in closed loop: the study behind the results page's
+"The engine's torque report" section and ``bench/engine_torque_error.py``.
+
+A real engine reports its torque model's figure (EEC1 actual engine torque SPN 513 and
+driver's demand SPN 512), not the crank's: the fuel map a few percent off (a gain), the
+friction model a percent or two of the reference torque off (an offset). :func:`study`
+runs the 12 acceptance manoeuvres of ``hil bench --quick`` with both reported torques
+``gain x true + offset``, on the observer ECU and the baseline alike, and measures what
+the ECU learns on ``load_reversals`` under the same error; :func:`gap_samples` how well
+the locked-clutch gaps could teach the ECU an offset (docs/ecu.md, "The engine's torque
+report, measured").
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ecu.signals import EcuInputs
+
+#: label -> (gain, offset Nm) of the reported engine torques; 24 Nm is 1 % of the
+#: default engine's 2400 Nm reference torque (EEC1's resolution)
+ERRORS: dict[str, tuple[float, float]] = {
+    "none": (1.0, 0.0),
+    "gain -5 %": (0.95, 0.0),
+    "gain +5 %": (1.05, 0.0),
+    "offset -1 %": (1.0, -24.0),
+    "offset +1 %": (1.0, 24.0),
+    "offset -2 %": (1.0, -48.0),
+    "offset +2 %": (1.0, 48.0),
+}
+
+
+@dataclass(frozen=True)
+class TorqueReportError:
+    """A fault hook for :func:`hil.closed_loop.run_closed_loop`: both EEC1 torques read
+    ``gain x true + offset_nm``."""
+
+    gain: float
+    offset_nm: float
+
+    def __call__(self, cycle: int, inputs: EcuInputs) -> EcuInputs:
+        e, d = inputs.engine_torque_nm, inputs.demand_torque_nm
+        return replace(
+            inputs,
+            engine_torque_nm=None if e is None else e * self.gain + self.offset_nm,
+            demand_torque_nm=None if d is None else d * self.gain + self.offset_nm,
+        )
+
+
+def _hook(error: str) -> TorqueReportError | None:
+    gain, offset = ERRORS[error]
+    return None if (gain, offset) == (1.0, 0.0) else TorqueReportError(gain, offset)
+
+
+def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
+    """(p-p Nm, t90 s, position RMS / gap, contact delay cycles, invalid cycles)."""
+    from ecu.signals import Fault
+    from hil.closed_loop import acceptance_case, run_closed_loop
+    from hil.metrics import manoeuvre_metrics, observer_errors
+
+    label, controller, error = job
+    case = acceptance_case(label)
+    run = run_closed_loop(
+        case.scenario,
+        controller,  # type: ignore[arg-type]
+        truck=case.truck,
+        fault=_hook(error),
+    )
+    m = manoeuvre_metrics(run)
+    rms, delay = observer_errors(run) if controller == "observer" else (math.nan, math.nan)
+    bad = int(Fault.SIZE_OBSERVER_INVALID | Fault.POSITION_OBSERVER_INVALID)
+    invalid = int(np.count_nonzero(run.ecu["ecu_faults"].astype(int) & bad))
+    return m.pp_torque_nm, m.t90_s, rms, delay, invalid
+
+
+def _learn(error: str) -> tuple[float, float]:
+    """(λ, engine inertia scale) learned on ``load_reversals`` under ``error``."""
+    from hil.closed_loop import run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=_hook(error))
+    lam, je = run.ecu["ecu_compliance_scale"], run.ecu["ecu_engine_inertia_scale"]
+    return float(lam[np.isfinite(lam)][-1]), float(je[np.isfinite(je)][-1])
+
+
+def _gap_samples(job: tuple[str, float]) -> list[float]:
+    """The torque balance b = T̄ - losses - J·a of every cycle the ECU flags as in the gap
+    (this cycle and the one before) while the truck's clutch is locked, in one run of
+    ``label`` (a manoeuvre, or a scenario's name) with the torques ``offset`` Nm off: the
+    engine and the locked upstream inertia are then free of any shaft or clutch torque."""
+    from hil.closed_loop import acceptance_case, acceptance_cases, run_closed_loop
+    from plant_sim.scenario import load_scenario
+
+    label, offset = job
+    quick = {c.label for c in acceptance_cases(quick=True)}
+    case = acceptance_case(label) if label in quick else None
+    scenario = case.scenario if case is not None else load_scenario(label)
+    hook = TorqueReportError(1.0, offset)
+    seen: list[tuple[float, float, float]] = []
+
+    def record(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        out = hook(cycle, inputs)
+        w, t, g = out.engine_speed_rad_s, out.engine_torque_nm, out.gear
+        seen.append((math.nan if w is None else w, math.nan if t is None else t, g or 0.0))
+        return out
+
+    from ecu.params import load_params
+
+    p = load_params()
+    d = p.driveline
+    run = run_closed_loop(
+        scenario, "observer", truck=None if case is None else case.truck, fault=record
+    )
+    every = round(p.period_s / run.truck.simulation.dt_s)
+    locked = run.trace["clutch_mode"][::every][: len(seen)] == 0
+    # the ECU's own gap flag, from a valid position observer (before it starts, the side
+    # reads 0 too)
+    gap = (run.ecu["ecu_contact_side"] == 0) & (run.ecu["ecu_position_valid"] > 0)
+    out: list[float] = []
+    for k in range(1, len(seen)):
+        if not (gap[k] and gap[k - 1] and locked[k] and locked[k - 1]):
+            continue
+        (w0, t0, _), (w1, t1, g) = seen[k - 1], seen[k]
+        n_gb = d.gear_ratios[int(g) - 1]
+        j = d.engine_inertia_kgm2 + d.gearbox_input_inertia_kgm2
+        j += d.output_side_inertia_kgm2 / n_gb**2
+        w = 0.5 * (w0 + w1)
+        loss = (d.engine_viscous_loss_nms_per_rad + d.gearbox_viscous_loss_nms_per_rad) * w
+        out.append(0.5 * (t0 + t1) - loss - j * (w1 - w0) / p.period_s)
+    return out
+
+
+def gap_samples(workers: int = 2, executor: Executor | None = None) -> dict[str, dict[str, float]]:
+    """How well the gaps could teach an engine torque offset: for offsets -24, 0, +24 Nm,
+    the locked-gap torque balance samples of ``load_reversals`` and of the 12 acceptance
+    manoeuvres: ``n``, ``mean`` (Nm: the offset plus the method's own error), ``std``
+    (Nm, one sample), ``std_of_mean`` (Nm)."""
+    from hil.closed_loop import acceptance_cases
+
+    sets = {"load_reversals": ["load_reversals"]}
+    sets["acceptance manoeuvres"] = [c.label for c in acceptance_cases(quick=True)]
+    offsets = (-24.0, 0.0, 24.0)
+    jobs = [(label, off) for off in offsets for labels in sets.values() for label in labels]
+    ex = executor or ProcessPoolExecutor(workers)
+    try:
+        res = dict(zip(jobs, ex.map(_gap_samples, jobs), strict=True))
+    finally:
+        if executor is None:
+            ex.shutdown()
+    out: dict[str, dict[str, float]] = {}
+    for name, labels in sets.items():
+        for off in offsets:
+            b = np.array([x for label in labels for x in res[(label, off)]])
+            out[f"{name}, offset {off:+.0f} Nm"] = {
+                "n": float(b.size),
+                "mean": float(np.mean(b)),
+                "std": float(np.std(b)),
+                "std_of_mean": float(np.std(b) / math.sqrt(b.size)),
+            }
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def study(
+    errors: list[str] | None = None, workers: int = 2, executor: Executor | None = None
+) -> dict[str, dict[str, Any]]:
+    """Every error's figures over the quick bench's 12 manoeuvres (keys: see ``--json``)."""
+    from hil.closed_loop import acceptance_cases
+
+    errors = list(ERRORS) if errors is None else errors
+    labels = [c.label for c in acceptance_cases(quick=True)]
+    jobs = [(label, ctl, e) for e in errors for label in labels for ctl in ("baseline", "observer")]
+    ex = executor or ProcessPoolExecutor(workers)
+    try:
+        learned = dict(zip(errors, ex.map(_learn, errors), strict=True))
+        res = dict(zip(jobs, ex.map(_run, jobs), strict=True))
+    finally:
+        if executor is None:
+            ex.shutdown()
+    out: dict[str, dict[str, Any]] = {}
+    for e in errors:
+        cuts, ratios, rms, delays, invalid = [], [], [], [], 0
+        for label in labels:
+            b_pp, b_t90, _, _, _ = res[(label, "baseline", e)]
+            o_pp, o_t90, o_rms, o_delay, o_invalid = res[(label, "observer", e)]
+            cuts.append(1.0 - o_pp / b_pp)
+            ratios.append(o_t90 / b_t90)
+            rms.append(o_rms)
+            delays.append(o_delay)
+            invalid += o_invalid > 0
+        gain, offset = ERRORS[e]
+        worst = int(np.nanargmax(rms))
+        out[e] = {
+            "gain": gain,
+            "offset_nm": offset,
+            "cut_median": float(np.median(cuts)),
+            "cut_worst": float(min(cuts)),
+            "t90_ratio_worst": float(max(ratios)),
+            "rms_fraction_worst": float(np.nanmax(rms)),
+            "rms_fraction_median": float(np.nanmedian(rms)),
+            # None: a true contact the ECU never flagged (within 0.2 s)
+            "contact_delay_cycles_worst": _finite(float(max(delays))),
+            "invalid_runs": invalid,
+            "learned_compliance_scale": learned[e][0],
+            "learned_engine_inertia_scale": learned[e][1],
+            "worst_rms_case": labels[worst],
+        }
+    return out
