@@ -94,6 +94,7 @@ def _gap_samples(job: tuple[str, float]) -> list[float]:
     (this cycle and the one before) while the truck's clutch is locked, in one run of
     ``label`` (a manoeuvre, or a scenario's name) with the torques ``offset`` Nm off: the
     engine and the locked upstream inertia are then free of any shaft or clutch torque."""
+    from ecu.params import load_params
     from hil.closed_loop import acceptance_case, acceptance_cases, run_closed_loop
     from plant_sim.scenario import load_scenario
 
@@ -109,8 +110,6 @@ def _gap_samples(job: tuple[str, float]) -> list[float]:
         w, t, g = out.engine_speed_rad_s, out.engine_torque_nm, out.gear
         seen.append((math.nan if w is None else w, math.nan if t is None else t, g or 0.0))
         return out
-
-    from ecu.params import load_params
 
     p = load_params()
     d = p.driveline
