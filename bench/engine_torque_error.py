@@ -29,8 +29,10 @@ flagged within 0.2 s, printed "missed"), ``invalid_runs``,
 ``--gap-samples`` (about 8 s): instead, how well the gaps could teach the ECU an
 offset. With the torques -24, 0 and +24 Nm off, the torque balance b = T̄ - losses - J·a
 of every cycle the ECU flags as in the gap while the truck's clutch is locked, over
-``load_reversals`` and over the 12 manoeuvres; ``--json``: {set and offset: {``n``,
-``mean``, ``std``, ``std_of_mean``}} (Nm).
+``load_reversals`` and over the 12 manoeuvres, and the same balance from the truck's
+own engine torque and speed (no offset, no sensor: the balance's own error);
+``--json``: {set and offset: {``n``, ``mean``, ``std``, ``std_of_mean``,
+``truth_mean``, ``truth_std``}} (Nm).
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, r in samples.items():
             print(
                 f"  {name:40s} n {r['n']:4.0f}  mean {r['mean']:6.1f}  std {r['std']:5.1f}"
-                f"  std of the mean {r['std_of_mean']:5.1f}"
+                f"  std of the mean {r['std_of_mean']:5.1f}  | truck's torque and speed:"
+                f" mean {r['truth_mean']:6.1f} std {r['truth_std']:5.1f}"
             )
         if args.json:
             print(json.dumps(samples, allow_nan=False))

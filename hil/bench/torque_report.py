@@ -89,11 +89,14 @@ def _learn(error: str) -> tuple[float, float]:
     return float(lam[np.isfinite(lam)][-1]), float(je[np.isfinite(je)][-1])
 
 
-def _gap_samples(job: tuple[str, float]) -> list[float]:
+def _gap_samples(job: tuple[str, float]) -> list[tuple[float, float]]:
     """The torque balance b = T̄ - losses - J·a of every cycle the ECU flags as in the gap
     (this cycle and the one before) while the truck's clutch is locked, in one run of
     ``label`` (a manoeuvre, or a scenario's name) with the torques ``offset`` Nm off: the
-    engine and the locked upstream inertia are then free of any shaft or clutch torque."""
+    engine and the locked upstream inertia are then free of the final drive's torque.
+    Each sample twice: from what the ECU receives (the reported torques' trapezoid, the
+    engine-speed samples), and from the truck's own engine torque (its mean over the
+    cycle) and engine speed, which is the balance's own error alone."""
     from ecu.params import load_params
     from hil.closed_loop import acceptance_case, acceptance_cases, run_closed_loop
     from plant_sim.scenario import load_scenario
@@ -121,7 +124,9 @@ def _gap_samples(job: tuple[str, float]) -> list[float]:
     # the ECU's own gap flag, from a valid position observer (before it starts, the side
     # reads 0 too)
     gap = (run.ecu["ecu_contact_side"] == 0) & (run.ecu["ecu_position_valid"] > 0)
-    out: list[float] = []
+    true_torque = run.trace["engine_torque_nm"]
+    true_speed = run.trace["engine_speed_rad_s"]
+    out: list[tuple[float, float]] = []
     for k in range(1, len(seen)):
         if not (gap[k] and gap[k - 1] and locked[k] and locked[k - 1]):
             continue
@@ -129,9 +134,13 @@ def _gap_samples(job: tuple[str, float]) -> list[float]:
         n_gb = d.gear_ratios[int(g) - 1]
         j = d.engine_inertia_kgm2 + d.gearbox_input_inertia_kgm2
         j += d.output_side_inertia_kgm2 / n_gb**2
-        w = 0.5 * (w0 + w1)
-        loss = (d.engine_viscous_loss_nms_per_rad + d.gearbox_viscous_loss_nms_per_rad) * w
-        out.append(0.5 * (t0 + t1) - loss - j * (w1 - w0) / p.period_s)
+        b_loss = d.engine_viscous_loss_nms_per_rad + d.gearbox_viscous_loss_nms_per_rad
+        seen_b = 0.5 * (t0 + t1) - b_loss * 0.5 * (w0 + w1) - j * (w1 - w0) / p.period_s
+        cycle = true_torque[(k - 1) * every : k * every + 1]
+        v0, v1 = true_speed[(k - 1) * every], true_speed[k * every]
+        t_mean = float(np.mean(0.5 * (cycle[1:] + cycle[:-1])))
+        truth_b = t_mean - b_loss * 0.5 * (v0 + v1) - j * (v1 - v0) / p.period_s
+        out.append((seen_b, truth_b))
     return out
 
 
@@ -139,7 +148,9 @@ def gap_samples(workers: int = 2, executor: Executor | None = None) -> dict[str,
     """How well the gaps could teach an engine torque offset: for offsets -24, 0, +24 Nm,
     the locked-gap torque balance samples of ``load_reversals`` and of the 12 acceptance
     manoeuvres: ``n``, ``mean`` (Nm: the offset plus the method's own error), ``std``
-    (Nm, one sample), ``std_of_mean`` (Nm)."""
+    (Nm, one sample), ``std_of_mean`` (Nm), and ``truth_mean``, ``truth_std`` (Nm: the
+    same balance from the truck's engine torque and speed, with no offset in it: the
+    method's own error)."""
     from hil.closed_loop import acceptance_cases
 
     sets = {"load_reversals": ["load_reversals"]}
@@ -155,12 +166,15 @@ def gap_samples(workers: int = 2, executor: Executor | None = None) -> dict[str,
     out: dict[str, dict[str, float]] = {}
     for name, labels in sets.items():
         for off in offsets:
-            b = np.array([x for label in labels for x in res[(label, off)]])
+            both = np.array([x for label in labels for x in res[(label, off)]])
+            b, truth = both[:, 0], both[:, 1]
             out[f"{name}, offset {off:+.0f} Nm"] = {
                 "n": float(b.size),
                 "mean": float(np.mean(b)),
                 "std": float(np.std(b)),
                 "std_of_mean": float(np.std(b) / math.sqrt(b.size)),
+                "truth_mean": float(np.mean(truth)),
+                "truth_std": float(np.std(truth)),
             }
     return out
 

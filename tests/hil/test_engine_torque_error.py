@@ -87,7 +87,8 @@ def test_the_study_prints_its_table_and_one_json_line(capsys: pytest.CaptureFixt
 def test_the_locked_gaps_see_an_offset_in_the_right_direction() -> None:
     """docs/ecu.md's "what would close it" figures: the locked-clutch gap cycles' torque
     balance moves with the offset (-22.8 / +29.3 Nm for -24 / +24 Nm over the acceptance
-    manoeuvres), on top of the method's own error (-11.7 Nm with no offset)."""
+    manoeuvres), on top of the method's own error (-11.7 Nm with no offset, -7.5 Nm from
+    the truck's own torque and speed)."""
     out = gap_samples()
     key = "acceptance manoeuvres, offset {:+.0f} Nm"
     low, none, high = (out[key.format(b)] for b in (-24.0, 0.0, 24.0))
@@ -95,6 +96,10 @@ def test_the_locked_gaps_see_an_offset_in_the_right_direction() -> None:
     assert none["mean"] - low["mean"] > 15.0
     assert high["mean"] - none["mean"] > 15.0
     assert abs(none["mean"]) < 20.0
+    # ... and why a side balance cannot learn it: from the truck's own torque and speed
+    # the balance still scatters by tens of Nm a cycle (docs: 17-37 Nm)
+    assert 10.0 < none["truth_std"] < 60.0
+    assert abs(none["truth_mean"]) < 20.0
 
 
 def test_the_results_page_section_tabulates_every_error_and_says_missed() -> None:
