@@ -8,7 +8,10 @@ and its friction model a percent or two of the reference torque off (an offset).
 study runs the 12 acceptance manoeuvres of ``hil bench --quick`` with both reported
 torques wrong the same way, ``reported = gain x true + offset`` (the engine's torque
 model is off, so its demand and its actual torque agree with each other, not with the
-crank), on the observer ECU and on the baseline alike, and prints per error:
+crank), on the observer ECU and on the baseline alike. Three more rows put the error
+on the other figure the ECU is told rather than measures: the vehicle mass estimate
+(a CVW-style signal) 20 % low or high, or not sent (the ECU then takes its nominal
+40 t, which the 15 t truck is not). It prints per error:
 
 * the cut and t90 of the observer against the baseline under the same error;
 * the position observer's RMS error over the crossings and its contact delay;
@@ -19,12 +22,13 @@ crank), on the observer ECU and on the baseline alike, and prints per error:
     .venv/bin/python bench/engine_torque_error.py [--json]
     .venv/bin/python bench/engine_torque_error.py --gap-samples [--json]
 
-About 25 s on 2 cores. Deterministic: the same arguments print the same figures.
+About 35 s on 2 cores. Deterministic: the same arguments print the same figures.
 ``--json`` prints one JSON object as the last line: {error label: {``gain``,
-``offset_nm``, ``cut_median``, ``cut_worst``, ``t90_ratio_worst``, ``rms_fraction_worst``,
-``rms_fraction_median``, ``contact_delay_cycles_worst`` (None: a contact never
-flagged within 0.2 s, printed "missed"), ``invalid_runs``,
-``learned_compliance_scale``, ``learned_engine_inertia_scale``, ``worst_rms_case``}}.
+``offset_nm``, ``mass_factor`` (None: not sent), ``cut_median``, ``cut_worst``,
+``t90_ratio_worst``, ``rms_fraction_worst``, ``rms_fraction_median``,
+``contact_delay_cycles_worst`` (None: a contact never flagged within 0.2 s, printed
+"missed"), ``invalid_runs``, ``learned_compliance_scale``,
+``learned_engine_inertia_scale``, ``worst_rms_case``}}.
 
 ``--gap-samples`` (about 8 s): instead, how well the gaps could teach the ECU an
 offset. With the torques -24, 0 and +24 Nm off, the torque balance b = T̄ - losses - J·a
@@ -72,16 +76,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     out = study(args.errors, args.workers)
     print(
-        "reported engine torque (EEC1 actual and demand) = gain x true + offset;"
-        " 12 acceptance manoeuvres, observer and baseline under the same error"
+        "reported engine torque (EEC1 actual and demand) = gain x true + offset, or the mass"
+        " estimate x a factor or not sent; 12 acceptance manoeuvres, observer and baseline"
+        " under the same error"
     )
     print(
-        f"{'error':12s} {'cut median':>10s} {'worst':>6s} {'t90':>6s} {'RMS worst':>9s}"
+        f"{'error':14s} {'cut median':>10s} {'worst':>6s} {'t90':>6s} {'RMS worst':>9s}"
         f" {'median':>6s} {'delay':>5s} {'invalid':>7s} {'learned λ':>9s} {'J_e':>6s}  worst case"
     )
     for e, r in out.items():
         print(
-            f"{e:12s} {r['cut_median']:10.1%} {r['cut_worst']:6.1%} {r['t90_ratio_worst']:5.2f}x"
+            f"{e:14s} {r['cut_median']:10.1%} {r['cut_worst']:6.1%} {r['t90_ratio_worst']:5.2f}x"
             f" {r['rms_fraction_worst']:9.1%} {r['rms_fraction_median']:6.1%}"
             f" {_cycles(r['contact_delay_cycles_worst'])} {r['invalid_runs']:7d}"
             f" {r['learned_compliance_scale']:9.4f} {r['learned_engine_inertia_scale']:6.3f}"

@@ -336,8 +336,9 @@ def _sample_faults_section(faults: dict[str, Any] | None) -> str:
 
 
 def _torque_report_section(report: dict[str, Any] | None) -> str:
-    """The engine's torque report off by a gain or an offset (hil/bench/torque_report.py)."""
-    head = "## The engine's torque report\n\n"
+    """The engine's torque report off by a gain or an offset, and the mass estimate off or
+    not sent (hil/bench/torque_report.py)."""
+    head = "## The engine's torque report and the mass estimate\n\n"
     if not report:
         return head + "Not run in this bench (`--small`).\n"
     out = head + (
@@ -345,7 +346,9 @@ def _torque_report_section(report: dict[str, Any] | None) -> str:
         "a real engine reports its own torque model's figure. Here both reported torques "
         "(actual and demand) read gain × true + offset in the 12 acceptance manoeuvres, "
         "on the observer ECU and the baseline alike (cut and t90 against the baseline "
-        "under the same error); 24 Nm is 1 % of the 2400 Nm reference torque. The last "
+        "under the same error); 24 Nm is 1 % of the 2400 Nm reference torque. The mass "
+        "rows put the error on the vehicle mass estimate instead (not sent: the ECU takes "
+        "its nominal 40 t). The last "
         "column is what the ECU learns on `load_reversals` under the same error "
         "(`hil/bench/torque_report.py`; `bench/engine_torque_error.py` prints the same).\n\n"
         "| error | cut median | cut worst | t90 worst | position RMS worst / median "
@@ -364,8 +367,9 @@ def _torque_report_section(report: dict[str, Any] | None) -> str:
     return out + (
         "\nAn offset shifts the model's settled twist by n·b/k, which nothing tells from the "
         "contact offsets in a settled contact: the position error grows with it, the "
-        "control and the safety do not (docs/ecu.md, \"The engine's torque report, "
-        'measured").\n'
+        "control and the safety do not. Without the mass estimate, the shaped hand-back "
+        "of a light truck's low-gear tip-in is timed on the heavy truck's mode "
+        '(docs/ecu.md, "The engine\'s torque report and the mass estimate, measured").\n'
     )
 
 

@@ -1,11 +1,13 @@
-"""A wrong engine torque report in closed loop: the study behind the results page's
-"The engine's torque report" section and ``bench/engine_torque_error.py``.
+"""A wrong engine torque report (or mass estimate) in closed loop: the study behind the
+results page's "The engine's torque report and the mass estimate" section and
+``bench/engine_torque_error.py``.
 
 A real engine reports its torque model's figure (EEC1 actual engine torque SPN 513 and
 driver's demand SPN 512), not the crank's: the fuel map a few percent off (a gain), the
 friction model a percent or two of the reference torque off (an offset). :func:`study`
 runs the 12 acceptance manoeuvres of ``hil bench --quick`` with both reported torques
-``gain x true + offset``, on the observer ECU and the baseline alike, and measures what
+``gain x true + offset`` (or the vehicle mass estimate off by a factor, or not sent), on
+the observer ECU and the baseline alike, and measures what
 the ECU learns on ``load_reversals`` under the same error; :func:`gap_samples` how well
 the locked-clutch gaps could teach the ECU an offset (docs/ecu.md, "The engine's torque
 report, measured").
@@ -23,39 +25,47 @@ import numpy as np
 if TYPE_CHECKING:
     from ecu.signals import EcuInputs
 
-#: label -> (gain, offset Nm) of the reported engine torques; 24 Nm is 1 % of the
-#: default engine's 2400 Nm reference torque (EEC1's resolution)
-ERRORS: dict[str, tuple[float, float]] = {
-    "none": (1.0, 0.0),
-    "gain -5 %": (0.95, 0.0),
-    "gain +5 %": (1.05, 0.0),
-    "offset -1 %": (1.0, -24.0),
-    "offset +1 %": (1.0, 24.0),
-    "offset -2 %": (1.0, -48.0),
-    "offset +2 %": (1.0, 48.0),
+#: label -> (gain, offset Nm) of the reported engine torques, and the factor on the
+#: vehicle mass estimate (None: not sent, the ECU takes its nominal 40 t); 24 Nm is 1 %
+#: of the default engine's 2400 Nm reference torque (EEC1's resolution)
+ERRORS: dict[str, tuple[float, float, float | None]] = {
+    "none": (1.0, 0.0, 1.0),
+    "gain -5 %": (0.95, 0.0, 1.0),
+    "gain +5 %": (1.05, 0.0, 1.0),
+    "offset -1 %": (1.0, -24.0, 1.0),
+    "offset +1 %": (1.0, 24.0, 1.0),
+    "offset -2 %": (1.0, -48.0, 1.0),
+    "offset +2 %": (1.0, 48.0, 1.0),
+    "mass -20 %": (1.0, 0.0, 0.8),
+    "mass +20 %": (1.0, 0.0, 1.2),
+    "mass not sent": (1.0, 0.0, None),
 }
 
 
 @dataclass(frozen=True)
-class TorqueReportError:
+class ReportedInputError:
     """A fault hook for :func:`hil.closed_loop.run_closed_loop`: both EEC1 torques read
-    ``gain x true + offset_nm``."""
+    ``gain x true + offset_nm``, the vehicle mass estimate ``mass_factor x true`` (None:
+    not sent)."""
 
-    gain: float
-    offset_nm: float
+    gain: float = 1.0
+    offset_nm: float = 0.0
+    mass_factor: float | None = 1.0
 
     def __call__(self, cycle: int, inputs: EcuInputs) -> EcuInputs:
-        e, d = inputs.engine_torque_nm, inputs.demand_torque_nm
+        e, d, m = inputs.engine_torque_nm, inputs.demand_torque_nm, inputs.vehicle_mass_kg
+        f = self.mass_factor
         return replace(
             inputs,
             engine_torque_nm=None if e is None else e * self.gain + self.offset_nm,
             demand_torque_nm=None if d is None else d * self.gain + self.offset_nm,
+            vehicle_mass_kg=None if m is None or f is None else m * f,
         )
 
 
-def _hook(error: str) -> TorqueReportError | None:
-    gain, offset = ERRORS[error]
-    return None if (gain, offset) == (1.0, 0.0) else TorqueReportError(gain, offset)
+def _hook(error: str) -> ReportedInputError | None:
+    gain, offset, mass = ERRORS[error]
+    return None if (gain, offset, mass) == (1.0, 0.0, 1.0) else ReportedInputError(*ERRORS[error])
 
 
 def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
@@ -105,7 +115,7 @@ def _gap_samples(job: tuple[str, float]) -> list[tuple[float, float]]:
     quick = {c.label for c in acceptance_cases(quick=True)}
     case = acceptance_case(label) if label in quick else None
     scenario = case.scenario if case is not None else load_scenario(label)
-    hook = TorqueReportError(1.0, offset)
+    hook = ReportedInputError(1.0, offset)
     seen: list[tuple[float, float, float]] = []
 
     def record(cycle: int, inputs: EcuInputs) -> EcuInputs:
@@ -210,11 +220,12 @@ def study(
             rms.append(o_rms)
             delays.append(o_delay)
             invalid += o_invalid > 0
-        gain, offset = ERRORS[e]
+        gain, offset, mass = ERRORS[e]
         worst = int(np.nanargmax(rms))
         out[e] = {
             "gain": gain,
             "offset_nm": offset,
+            "mass_factor": mass,
             "cut_median": float(np.median(cuts)),
             "cut_worst": float(min(cuts)),
             "t90_ratio_worst": float(max(ratios)),

@@ -13,7 +13,7 @@ import pytest
 
 from ecu.params import load_params
 from ecu.signals import EcuInputs, Fault
-from hil.bench.torque_report import TorqueReportError, gap_samples
+from hil.bench.torque_report import ReportedInputError, gap_samples
 from hil.closed_loop import acceptance_case, run_closed_loop
 from hil.metrics import manoeuvre_metrics, observer_errors
 
@@ -32,7 +32,7 @@ def _cli() -> ModuleType:
 
 
 def test_the_hook_scales_and_shifts_both_torques_and_keeps_a_missing_one_missing() -> None:
-    hook = TorqueReportError(0.95, 24.0)
+    hook = ReportedInputError(0.95, 24.0)
     out = hook(
         0, EcuInputs(engine_speed_rad_s=120.0, engine_torque_nm=1000.0, demand_torque_nm=-150.0)
     )
@@ -49,7 +49,7 @@ def test_a_two_percent_torque_offset_costs_the_estimate_not_the_safety(offset_nm
     observers stay valid, every request stays in the envelope, the cut against the
     baseline (under the same error) stays, and the position error grows as the doc says."""
     case = acceptance_case("tip_in g4 40t")
-    hook = TorqueReportError(1.0, offset_nm)
+    hook = ReportedInputError(1.0, offset_nm)
     p = load_params()
     obs = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=hook)
     base = run_closed_loop(case.scenario, "baseline", truck=case.truck, fault=hook)
@@ -128,3 +128,31 @@ def test_the_results_page_section_tabulates_every_error_and_says_missed() -> Non
     )
     assert "| 0.6 |" in rows[0]
     assert "Not run in this bench" in _torque_report_section(None)
+
+
+def test_the_mass_rows_scale_the_estimate_or_leave_it_out() -> None:
+    inputs = EcuInputs(engine_torque_nm=800.0, vehicle_mass_kg=15000.0)
+    low = ReportedInputError(mass_factor=0.8)(0, inputs)
+    assert low.vehicle_mass_kg == pytest.approx(12000.0)
+    assert low.engine_torque_nm == 800.0
+    assert ReportedInputError(mass_factor=None)(0, inputs).vehicle_mass_kg is None
+    assert ReportedInputError(mass_factor=1.2)(0, EcuInputs()).vehicle_mass_kg is None
+
+
+def test_without_a_mass_estimate_the_light_gear_4_tip_in_loses_its_shaped_hand_back() -> None:
+    """docs/ecu.md: not sent, the ECU's 40 t mode times the 15 t truck's hand-back (cut
+    58.9 -> 17.3 %); a 20 % error does not."""
+    case = acceptance_case("tip_in g4 15t")
+    base = manoeuvre_metrics(run_closed_loop(case.scenario, "baseline", truck=case.truck))
+
+    def cut(hook: ReportedInputError | None) -> float:
+        run = run_closed_loop(case.scenario, "observer", truck=case.truck, fault=hook)
+        return 1.0 - manoeuvre_metrics(run).pp_torque_nm / base.pp_torque_nm
+
+    sent, off, missing = (
+        cut(None),
+        cut(ReportedInputError(mass_factor=1.2)),
+        cut(ReportedInputError(mass_factor=None)),
+    )
+    assert sent > 0.55 and off > 0.55
+    assert missing < 0.30
