@@ -58,7 +58,7 @@ COUNTER_MODULUS = 15
 E2E_DATA_IDS: Mapping[str, int] = {"ClutchTorqueRequest": 0x5A03}
 
 #: Messages the ECU consumes, and the ones the plant consumes from the ECU.
-ECU_INPUT_MESSAGES: tuple[str, ...] = ("EEC1", "ETC1", "ETC2", "WheelSpeedHiRes")
+ECU_INPUT_MESSAGES: tuple[str, ...] = ("EEC1", "ETC1", "ETC2", "WheelSpeedHiRes", "CVW")
 PLANT_INPUT_MESSAGES: tuple[str, ...] = ("ClutchTorqueRequest", "BacklashEcuStatus")
 
 SIM_TRUTH_PREFIX = "SimTruth"
@@ -465,6 +465,18 @@ def create_etc2(*, actual_gear_ratio: float | None, current_gear: int | None) ->
     """ETC2 from the transmission: ratio input/output speed; gear < 0 reverse, 0 neutral."""
     return encode_message(
         "ETC2", {"ActualGearRatio": actual_gear_ratio, "CurrentGear": current_gear}
+    ).to_message()
+
+
+def create_cvw(*, gross_combination_weight_kg: float | None) -> can.Message:
+    """CVW (PGN 65136) from the brake ECU: the combination's weight in kg (SPN 1760; None:
+    not available). The powered vehicle's own weight (SPN 1759) is sent as not available."""
+    return encode_message(
+        "CVW",
+        {
+            "PoweredVehicleWeight_kg": None,
+            "GrossCombinationVehicleWeight_kg": gross_combination_weight_kg,
+        },
     ).to_message()
 
 
@@ -920,7 +932,7 @@ class InputDecoder:
 
 
 def ecu_decoder(**kwargs: Any) -> InputDecoder:
-    """A decoder for the ECU's inputs (EEC1, ETC1, ETC2, WheelSpeedHiRes)."""
+    """A decoder for the ECU's inputs (EEC1, ETC1, ETC2, WheelSpeedHiRes, CVW)."""
     return InputDecoder(ECU_INPUT_MESSAGES, **kwargs)
 
 
@@ -970,6 +982,15 @@ class WheelSpeedRecord(MessageRecord):
     MESSAGE: ClassVar[str] = "WheelSpeedHiRes"
     wheel_speed_left_radps: SignalValue = field(kw_only=True)
     wheel_speed_right_radps: SignalValue = field(kw_only=True)
+
+
+@dataclass(frozen=True, slots=True)
+class CvwRecord(MessageRecord):
+    """CVW: the powered vehicle's and the whole combination's weights, kg."""
+
+    MESSAGE: ClassVar[str] = "CVW"
+    powered_vehicle_weight_kg: SignalValue = field(kw_only=True)
+    gross_combination_vehicle_weight_kg: SignalValue = field(kw_only=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -1046,6 +1067,7 @@ RECORD_TYPES: tuple[type[MessageRecord], ...] = (
     SimTruthBacklashRecord,
     SimTruthDrivelineRecord,
     SimTickRecord,
+    CvwRecord,
 )
 
 

@@ -24,6 +24,7 @@ import can
 from dbc.codec import (
     ECU_INPUT_MESSAGES,
     ClutchRequestMode,
+    CvwRecord,
     Eec1Record,
     Etc1Record,
     Etc2Record,
@@ -106,6 +107,9 @@ class InputParser:
         etc1 = d.read(Etc1Record, now_s)
         etc2 = d.read(Etc2Record, now_s)
         wheel = d.read(WheelSpeedRecord, now_s)
+        # every 10 s, held for ten of its periods: a combination's mass does not change
+        # while it drives
+        cvw = d.read(CvwRecord, now_s)
         ref = self.reference_torque_nm
         return EcuInputs(
             engine_speed_rad_s=_scaled(eec1.engine_speed_rpm.value, _RPM_TO_RAD_S),
@@ -115,7 +119,7 @@ class InputParser:
             engine_torque_nm=_scaled(eec1.actual_engine_torque_pct.value, ref / 100.0),
             demand_torque_nm=_scaled(eec1.driver_demand_torque_pct.value, ref / 100.0),
             gear=etc2.current_gear.value,
-            vehicle_mass_kg=None,
+            vehicle_mass_kg=cvw.gross_combination_vehicle_weight_kg.value,
         )
 
 

@@ -3,9 +3,9 @@
 Each 10 ms cycle k (cycle boundary = plant time k x 10 ms):
 
 1. send the sensor frames of the state at k: EEC1, ETC1, WheelSpeedHiRes every cycle,
-   ETC2 every 10th cycle; then SimTruthBacklash and SimTruthDriveline (evaluation only;
-   ``send_truth=False`` leaves them out); then ``SimTick(cycle=k)`` (EndOfRun on the
-   last one);
+   ETC2 every 10th cycle, CVW (the truck's mass) every 1000th (10 s, from cycle 0);
+   then SimTruthBacklash and SimTruthDriveline (evaluation only; ``send_truth=False``
+   leaves them out); then ``SimTick(cycle=k)`` (EndOfRun on the last one);
 2. get the ECU's answer: in **lockstep** wait for its ClutchTorqueRequest and
    BacklashEcuStatus (up to ``reply_timeout_s`` of wall time; on timeout go on without
    it); in **real time** keep receiving until the next absolute deadline;
@@ -43,6 +43,7 @@ import numpy as np
 from dbc.codec import (
     ClutchRequestMode,
     ClutchTorqueRequestRecord,
+    create_cvw,
     create_eec1,
     create_etc1,
     create_etc2,
@@ -65,6 +66,7 @@ _DB = load_database()
 _REQUEST_KEY = _DB.message("ClutchTorqueRequest").frame_id & _MASK
 _STATUS_KEY = _DB.message("BacklashEcuStatus").frame_id & _MASK
 ETC2_EVERY_CYCLES = 10  # ETC2 runs at 100 ms
+CVW_EVERY_CYCLES = 1000  # CVW at the FMS standard's 10 s, the first at cycle 0
 
 NODE_CHANNELS: tuple[str, ...] = (
     "applied_request_nm",
@@ -227,6 +229,8 @@ class PlantNode:
         ]
         if cycle % ETC2_EVERY_CYCLES == 0:
             out.append(create_etc2(actual_gear_ratio=m.gear_ratio, current_gear=m.gear))
+        if cycle % CVW_EVERY_CYCLES == 0:
+            out.append(create_cvw(gross_combination_weight_kg=plant.truck.vehicle.mass_kg))
         out.append(
             create_wheel_speed_hi_res(
                 left_radps=m.wheel_speed_left_rad_s,

@@ -51,7 +51,7 @@ def test_vehicle_bus_load_meets_the_target() -> None:
 def test_busload_command_prints_table_and_json() -> None:
     result = _run("busload", "--json")
     assert result.returncode == 0, result.stderr
-    assert "vehicle bus (without 0xF0): 29.84 %" in result.stdout
+    assert "vehicle bus (without 0xF0): 29.85 %" in result.stdout
     data = json.loads(result.stdout.strip().splitlines()[-1])
     assert data["bitrate"] == 250_000 and data["vehicle_load"] <= 0.30
 

@@ -14,6 +14,7 @@ from dbc.codec import (
     SignalStatus,
     create_backlash_ecu_status,
     create_clutch_torque_request,
+    create_cvw,
     create_eec1,
     create_etc1,
     create_etc2,
@@ -163,6 +164,7 @@ def test_create_functions_round_trip_typical_values() -> None:
             drive_shaft_torque_nm=-123456.7, clutch_slip_radps=12.3456, clutch_slipping=True
         ),
         create_sim_tick(cycle=123456789, running=True, end_of_run=False, reset=True),
+        create_cvw(gross_combination_weight_kg=15230.0),
     ]
     for frame in frames:
         assert frame.is_extended_id
@@ -187,6 +189,8 @@ def test_create_functions_round_trip_typical_values() -> None:
     assert truth.true_drive_shaft_torque_nm.value == pytest.approx(-123456.7, abs=0.05)
     assert r["SimTick"].sim_tick_cycle.value == 123456789
     assert r["SimTick"].sim_tick_reset.value == 1
+    assert r["CVW"].gross_combination_vehicle_weight_kg.value == 15230.0
+    assert r["CVW"].powered_vehicle_weight_kg.value is None  # sent as not available
     assert all(rec.health.fresh for rec in r.values())
 
 

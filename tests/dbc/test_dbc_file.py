@@ -15,6 +15,7 @@ EXPECTED = {
     "ETC1": (0xF002, 0x03, 10),
     "ETC2": (0xF005, 0x03, 100),
     "WheelSpeedHiRes": (0xFF10, 0x0B, 10),
+    "CVW": (0xFE70, 0x0B, 10000),
     "ClutchTorqueRequest": (0xEF00, 0x5A, 10),
     "BacklashEcuStatus": (0xFF20, 0x5A, 10),
     "SimTruthBacklash": (0xFFF0, 0xF0, 10),
@@ -31,6 +32,8 @@ STANDARD_SPNS = {
     ("ETC1", "InputShaftSpeed_rpm"): 161,
     ("ETC2", "CurrentGear"): 523,
     ("ETC2", "ActualGearRatio"): 526,
+    ("CVW", "PoweredVehicleWeight_kg"): 1759,
+    ("CVW", "GrossCombinationVehicleWeight_kg"): 1760,
 }
 
 
@@ -62,6 +65,8 @@ def test_standard_signals_sit_at_j1939_byte_positions_with_spn_attributes() -> N
         "InputShaftSpeed_rpm": (6, 0.125, 0),
         "ActualGearRatio": (2, 0.001, 0),
         "CurrentGear": (4, 1, -125),
+        "PoweredVehicleWeight_kg": (1, 10, 0),
+        "GrossCombinationVehicleWeight_kg": (3, 10, 0),
     }
     for (message, signal), spn in STANDARD_SPNS.items():
         sig = db.message(message).signal(signal)

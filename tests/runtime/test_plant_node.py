@@ -20,6 +20,7 @@ from dbc.codec import (
 from ecu.loop import LoopConfig, StopFlag, run_lockstep
 from ecu.run_command import build_shell
 from plant_sim.node import TRACE_COLUMNS, ClutchActuator, NodeConfig, PlantNode
+from plant_sim.params import load_truck
 from plant_sim.scenario import load_scenario
 
 DT = 0.001
@@ -142,12 +143,30 @@ def test_frames_follow_the_documented_order_and_rates():
         "EEC1",
         "ETC1",
         "ETC2",
+        "CVW",
         "WheelSpeedHiRes",
         "SimTruthBacklash",
         "SimTruthDriveline",
         "SimTick",
     ]
     assert "ETC2" not in names1  # 100 ms message
+    assert "CVW" not in names1  # 10 s message, the first at cycle 0
+
+
+def test_the_cvw_frame_carries_the_trucks_mass_to_the_ecu_decoder():
+    from dbc.codec import CvwRecord, ecu_decoder
+
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.2)
+    plant = scenario.build_plant(load_truck("light_15t"))
+    with open_bus(_virtual_choice()) as raw:
+        node = PlantNode(scenario, plant, raw, NodeConfig(), record_trace=False)
+        frames = node.frames(0)
+    decoder = ecu_decoder()
+    for frame in frames:
+        decoder.update_message(frame, 0.0)
+    cvw = decoder.read(CvwRecord, 9.99)  # held between the 10 s frames
+    assert cvw.gross_combination_vehicle_weight_kg.value == 15000.0
+    assert decoder.read(CvwRecord, 100.01).gross_combination_vehicle_weight_kg.value is None
 
 
 def _name(msg: can.Message) -> str:
@@ -156,3 +175,25 @@ def _name(msg: can.Message) -> str:
     layout = load_database().lookup(msg.arbitration_id)
     assert layout is not None
     return layout.name
+
+
+def test_the_ecu_on_the_bus_runs_on_the_light_trucks_mass_not_the_nominal():
+    """In lockstep on a virtual bus with the 15 t truck, the core's mass is the CVW frame's
+    (before CVW was on the bus it was always the nominal 40 t there)."""
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    choice = _virtual_choice()
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        shell = build_shell(None, "observer")
+        stop = StopFlag()
+        ecu = threading.Thread(
+            target=run_lockstep,
+            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
+            daemon=True,
+        )
+        ecu.start()
+        plant = scenario.build_plant(load_truck("light_15t"))
+        node = PlantNode(scenario, plant, SafeBus(plant_raw), NodeConfig(), record_trace=False)
+        node.run()
+        ecu.join(timeout=10)
+    assert not ecu.is_alive()
+    assert shell.core._mass_kg() == 15000.0

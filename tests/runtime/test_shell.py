@@ -12,6 +12,7 @@ from dbc.codec import (
     ClutchTorqueRequestRecord,
     ControllerMode,
     InputDecoder,
+    create_cvw,
     create_eec1,
     create_etc1,
     create_etc2,
@@ -56,7 +57,23 @@ def test_inputs_are_in_si_units_with_the_reference_torque():
     assert inputs.engine_torque_nm == pytest.approx(600.0)
     assert inputs.demand_torque_nm == pytest.approx(1200.0)
     assert inputs.gear == 10
-    assert inputs.vehicle_mass_kg is None
+    assert inputs.vehicle_mass_kg is None  # no CVW yet: the core takes its nominal mass
+
+
+def test_the_cvw_weight_is_the_mass_estimate_and_held_between_its_10_s_frames():
+    shell = build_shell(None, "observer", reference_torque_nm=2400.0)
+    for f in _sensor_frames(0):
+        shell.ingest(f, 0.0)
+    shell.ingest(create_cvw(gross_combination_weight_kg=15000.0), 0.0)
+    assert shell.parser.inputs(0.0).vehicle_mass_kg == pytest.approx(15000.0)
+    assert shell.parser.inputs(9.99).vehicle_mass_kg == pytest.approx(15000.0)
+    # not available on the bus (0xFFFF): no estimate, the nominal mass again
+    shell.ingest(create_cvw(gross_combination_weight_kg=None), 10.0)
+    assert shell.parser.inputs(10.0).vehicle_mass_kg is None
+    # stale after ten periods: 100 s without a frame
+    shell.ingest(create_cvw(gross_combination_weight_kg=40000.0), 20.0)
+    assert shell.parser.inputs(119.9).vehicle_mass_kg == pytest.approx(40000.0)
+    assert shell.parser.inputs(120.1).vehicle_mass_kg is None
 
 
 @pytest.mark.parametrize("gear", [0, -1], ids=["neutral", "reverse"])
