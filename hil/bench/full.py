@@ -68,7 +68,7 @@ JSON_KEYS: dict[str, str] = {
     "then exits with status 1)",
     "sample_faults": "{spikes, drops}: {runs, hurt, invalid, by_signal, by_phase, cases} of the "
     "one-bad-or-missing-sample sweeps (hil/bench/sample_faults.py; null with --small)",
-    "torque_report": "{error: {gain, offset_nm, mass_factor, cut_median, cut_worst, "
+    "torque_report": "{error: {gain, offset_nm, mass_factor, quantum_nm, cut_median, cut_worst, "
     "t90_ratio_worst, rms_fraction_worst, rms_fraction_median, contact_delay_cycles_worst, "
     "invalid_runs, learned_compliance_scale, learned_engine_inertia_scale, worst_rms_case}}: "
     "the 12 acceptance manoeuvres with EEC1's torques off by a gain or an offset, or the "
@@ -276,7 +276,7 @@ def run_full_bench(cfg: BenchConfig) -> dict[str, Any]:
                 "spikes": sample_faults.sweep(executor=ex),
                 "drops": sample_faults.sweep(drops=True, executor=ex),
             }
-            print("hil bench: the torque report and mass estimate off (250 runs)", file=sys.stderr)
+            print("hil bench: the torque report and mass estimate off (275 runs)", file=sys.stderr)
             torques = torque_report.study(executor=ex)
         finally:
             if own_faults:

@@ -25,47 +25,57 @@ import numpy as np
 if TYPE_CHECKING:
     from ecu.signals import EcuInputs
 
-#: label -> (gain, offset Nm) of the reported engine torques, and the factor on the
-#: vehicle mass estimate (None: not sent, the ECU takes its nominal 40 t); 24 Nm is 1 %
-#: of the default engine's 2400 Nm reference torque (EEC1's resolution)
-ERRORS: dict[str, tuple[float, float, float | None]] = {
-    "none": (1.0, 0.0, 1.0),
-    "gain -5 %": (0.95, 0.0, 1.0),
-    "gain +5 %": (1.05, 0.0, 1.0),
-    "offset -1 %": (1.0, -24.0, 1.0),
-    "offset +1 %": (1.0, 24.0, 1.0),
-    "offset -2 %": (1.0, -48.0, 1.0),
-    "offset +2 %": (1.0, 48.0, 1.0),
-    "mass -20 %": (1.0, 0.0, 0.8),
-    "mass +20 %": (1.0, 0.0, 1.2),
-    "mass not sent": (1.0, 0.0, None),
+#: label -> (gain, offset Nm) of the reported engine torques, the factor on the vehicle
+#: mass estimate (None: not sent, the ECU takes its nominal 40 t), and the torques'
+#: rounding step (Nm, 0: none); 24 Nm is 1 % of the default engine's 2400 Nm reference
+#: torque, EEC1's resolution, which the bus has and the in-process loop does not
+ERRORS: dict[str, tuple[float, float, float | None, float]] = {
+    "none": (1.0, 0.0, 1.0, 0.0),
+    "EEC1 resolution": (1.0, 0.0, 1.0, 24.0),
+    "gain -5 %": (0.95, 0.0, 1.0, 0.0),
+    "gain +5 %": (1.05, 0.0, 1.0, 0.0),
+    "offset -1 %": (1.0, -24.0, 1.0, 0.0),
+    "offset +1 %": (1.0, 24.0, 1.0, 0.0),
+    "offset -2 %": (1.0, -48.0, 1.0, 0.0),
+    "offset +2 %": (1.0, 48.0, 1.0, 0.0),
+    "mass -20 %": (1.0, 0.0, 0.8, 0.0),
+    "mass +20 %": (1.0, 0.0, 1.2, 0.0),
+    "mass not sent": (1.0, 0.0, None, 0.0),
 }
 
 
 @dataclass(frozen=True)
 class ReportedInputError:
     """A fault hook for :func:`hil.closed_loop.run_closed_loop`: both EEC1 torques read
-    ``gain x true + offset_nm``, the vehicle mass estimate ``mass_factor x true`` (None:
-    not sent)."""
+    ``gain x true + offset_nm``, rounded to ``quantum_nm`` (0: not rounded), and the
+    vehicle mass estimate ``mass_factor x true`` (None: not sent)."""
 
     gain: float = 1.0
     offset_nm: float = 0.0
     mass_factor: float | None = 1.0
+    quantum_nm: float = 0.0
+
+    def _torque(self, value: float | None) -> float | None:
+        if value is None:
+            return None
+        out = value * self.gain + self.offset_nm
+        q = self.quantum_nm
+        # as the codec rounds EEC1's raw value (offset -125 %): round half to even on it
+        return (round(out / q + 125.0) - 125.0) * q if q > 0.0 else out
 
     def __call__(self, cycle: int, inputs: EcuInputs) -> EcuInputs:
-        e, d, m = inputs.engine_torque_nm, inputs.demand_torque_nm, inputs.vehicle_mass_kg
-        f = self.mass_factor
+        m, f = inputs.vehicle_mass_kg, self.mass_factor
         return replace(
             inputs,
-            engine_torque_nm=None if e is None else e * self.gain + self.offset_nm,
-            demand_torque_nm=None if d is None else d * self.gain + self.offset_nm,
+            engine_torque_nm=self._torque(inputs.engine_torque_nm),
+            demand_torque_nm=self._torque(inputs.demand_torque_nm),
             vehicle_mass_kg=None if m is None or f is None else m * f,
         )
 
 
 def _hook(error: str) -> ReportedInputError | None:
-    gain, offset, mass = ERRORS[error]
-    return None if (gain, offset, mass) == (1.0, 0.0, 1.0) else ReportedInputError(*ERRORS[error])
+    spec = ERRORS[error]
+    return None if spec == ERRORS["none"] else ReportedInputError(*spec)
 
 
 def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
@@ -220,12 +230,13 @@ def study(
             rms.append(o_rms)
             delays.append(o_delay)
             invalid += o_invalid > 0
-        gain, offset, mass = ERRORS[e]
+        gain, offset, mass, quantum = ERRORS[e]
         worst = int(np.nanargmax(rms))
         out[e] = {
             "gain": gain,
             "offset_nm": offset,
             "mass_factor": mass,
+            "quantum_nm": quantum,
             "cut_median": float(np.median(cuts)),
             "cut_worst": float(min(cuts)),
             "t90_ratio_worst": float(max(ratios)),
