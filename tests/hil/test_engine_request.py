@@ -3,8 +3,7 @@ and the figure docs/ecu.md quotes from bench/engine_torque_shapes.py."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from collections.abc import Callable
 from types import ModuleType
 
 import numpy as np
@@ -13,18 +12,6 @@ import pytest
 from hil.closed_loop import acceptance_case, run_closed_loop
 from hil.metrics import first_mode_period_s, manoeuvre_metrics
 from plant_sim.scenario import load_scenario
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def _shapes_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "engine_torque_shapes", ROOT / "bench" / "engine_torque_shapes.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_a_request_of_none_changes_nothing_and_a_request_drives_the_engine() -> None:
@@ -42,8 +29,10 @@ def test_a_request_of_none_changes_nothing_and_a_request_drives_the_engine() -> 
     assert np.array_equal(held.trace["demand_nm"], plain.trace["demand_nm"])
 
 
-def test_shape_levels_run_from_the_old_demand_to_the_new_one() -> None:
-    mod = _shapes_module()
+def test_shape_levels_run_from_the_old_demand_to_the_new_one(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    mod = bench_script("engine_torque_shapes")
     req = mod.request_function(1.0, -150.0, 2000.0, 0.1, [(1.0, 0.5, 1.0), (0.0, 0.0, 0.5)])
     assert req(0.999) is None
     assert req(1.0) == pytest.approx(-150.0)
@@ -53,10 +42,12 @@ def test_shape_levels_run_from_the_old_demand_to_the_new_one() -> None:
 
 
 @pytest.mark.slow
-def test_an_engine_ramp_over_one_mode_period_lifts_the_gear_13_tip_in_cut() -> None:
+def test_an_engine_ramp_over_one_mode_period_lifts_the_gear_13_tip_in_cut(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
     # docs/ecu.md, "An engine torque request": 5 % -> 47 %, t90 0.54x -> 0.78x, from one
     # ECU cycle after the demand step; the clutch law is unchanged
-    mod = _shapes_module()
+    mod = bench_script("engine_torque_shapes")
     case = acceptance_case("tip_in g13 40t")
     sc = case.scenario
     base = manoeuvre_metrics(run_closed_loop(sc, "baseline", truck=case.truck))

@@ -4,8 +4,7 @@ loop: the estimates degrade, the safety does not; and the study's figures
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
+from collections.abc import Callable
 from types import ModuleType
 
 import numpy as np
@@ -17,18 +16,7 @@ from hil.bench.torque_report import ReportedInputError, gap_samples
 from hil.closed_loop import acceptance_case, run_closed_loop
 from hil.metrics import manoeuvre_metrics, observer_errors
 
-ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
-
-
-def _cli() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "engine_torque_error", ROOT / "bench" / "engine_torque_error.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_the_hook_scales_and_shifts_both_torques_and_keeps_a_missing_one_missing() -> None:
@@ -67,10 +55,12 @@ def test_a_two_percent_torque_offset_costs_the_estimate_not_the_safety(offset_nm
     assert clean_rms < 0.05 and 0.15 < rms < 0.45
 
 
-def test_the_study_prints_its_table_and_one_json_line(capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_study_prints_its_table_and_one_json_line(
+    capsys: pytest.CaptureFixture[str], bench_script: Callable[[str], ModuleType]
+) -> None:
     import json
 
-    mod = _cli()
+    mod = bench_script("engine_torque_error")
     assert mod.main(["--errors", "none", "gain -5 %", "--json"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     out = json.loads(lines[-1])

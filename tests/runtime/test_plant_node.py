@@ -94,8 +94,9 @@ def _virtual_choice() -> BusChoice:
     return BusChoice("virtual", f"node-test-{uuid.uuid4().hex[:8]}", None, "test")
 
 
-def test_lockstep_in_process_closed_loop_on_a_virtual_bus():
-    scenario = replace(load_scenario("tip_in_coast"), duration_s=1.5)
+def _lockstep(scenario, plant, record_trace=True):
+    """The ECU shell in a thread and the plant node on one virtual bus, in lockstep: (the
+    ECU's shell, the node, its stats), once the run has ended and the ECU thread with it."""
     choice = _virtual_choice()
     with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
         shell = build_shell(None, "observer")
@@ -106,10 +107,18 @@ def test_lockstep_in_process_closed_loop_on_a_virtual_bus():
             daemon=True,
         )
         ecu.start()
-        node = PlantNode(scenario, scenario.build_plant(), SafeBus(plant_raw), NodeConfig())
+        node = PlantNode(
+            scenario, plant, SafeBus(plant_raw), NodeConfig(), record_trace=record_trace
+        )
         stats = node.run()
         ecu.join(timeout=10)
     assert not ecu.is_alive()
+    return shell, node, stats
+
+
+def test_lockstep_in_process_closed_loop_on_a_virtual_bus():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=1.5)
+    _, node, stats = _lockstep(scenario, scenario.build_plant())
     assert stats.cycles == 150
     assert stats.reply_timeouts == 0
     assert stats.controlled_cycles > 100  # the ECU took control after its start-up
@@ -181,19 +190,6 @@ def test_the_ecu_on_the_bus_runs_on_the_light_trucks_mass_not_the_nominal():
     """In lockstep on a virtual bus with the 15 t truck, the core's mass is the CVW frame's
     (before CVW was on the bus it was always the nominal 40 t there)."""
     scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
-    choice = _virtual_choice()
-    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
-        shell = build_shell(None, "observer")
-        stop = StopFlag()
-        ecu = threading.Thread(
-            target=run_lockstep,
-            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
-            daemon=True,
-        )
-        ecu.start()
-        plant = scenario.build_plant(load_truck("light_15t"))
-        node = PlantNode(scenario, plant, SafeBus(plant_raw), NodeConfig(), record_trace=False)
-        node.run()
-        ecu.join(timeout=10)
-    assert not ecu.is_alive()
+    plant = scenario.build_plant(load_truck("light_15t"))
+    shell, _, _ = _lockstep(scenario, plant, record_trace=False)
     assert shell.core._mass_kg() == 15000.0
