@@ -48,6 +48,11 @@ MIN_GAP_DEPTH_FRACTION = 0.02
 _DELAY_DIGITS = 9  # contact delays in ECU cycles, rounded to this many decimals
 
 
+def finite_or_none(value: float) -> float | None:
+    """``value``, or None where it is not finite (a JSON figure: NaN and inf are not JSON)."""
+    return value if math.isfinite(value) else None
+
+
 def first_mode_period_s(truck: TruckParams, gear: int) -> float:
     """Period of the first driveline mode, locked clutch, two-mass estimate at the wheel."""
     n_gb = truck.gearbox.ratio(gear)

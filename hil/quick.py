@@ -43,7 +43,13 @@ from typing import Any
 import numpy as np
 
 from hil.closed_loop import ECU_VARIANTS, acceptance_cases, ecu_variant, run_closed_loop
-from hil.metrics import contacts, manoeuvre_metrics, observer_errors, size_errors_after_reversals
+from hil.metrics import (
+    contacts,
+    finite_or_none,
+    manoeuvre_metrics,
+    observer_errors,
+    size_errors_after_reversals,
+)
 
 CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
     ("baseline", "baseline", 1.0),
@@ -53,10 +59,6 @@ CONTROLLER_RUNS: tuple[tuple[str, str, float], ...] = (
     ("observer_size_+30%", "observer", 1.3),
 )
 SIZE_TOLERANCE = 0.05
-
-
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
 
 
 def _f3(v: float | None) -> str:
@@ -111,9 +113,9 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
             rms.append(r)
             delay.append(dly)
         out[name] = {
-            "rms_fraction_worst": _finite(float(np.nanmax(rms))),
-            "rms_fraction_median": _finite(float(np.nanmedian(rms))),
-            "contact_delay_cycles_worst": _finite(float(np.max(delay))),
+            "rms_fraction_worst": finite_or_none(float(np.nanmax(rms))),
+            "rms_fraction_median": finite_or_none(float(np.nanmedian(rms))),
+            "contact_delay_cycles_worst": finite_or_none(float(np.max(delay))),
         }
         if learned is not None:
             key = "stored_engine_inertia_scale" if "inertia" in name else "stored_compliance_scale"
@@ -144,9 +146,9 @@ def size_observer_figures() -> dict[str, Any]:
             needed = float(n)
             break
     return {
-        "error_after_5_reversals": _finite(errs[4]) if len(errs) >= 5 else None,
+        "error_after_5_reversals": finite_or_none(errs[4]) if len(errs) >= 5 else None,
         "errors_per_contact": [round(x, 4) for x in errs],
-        "contacts_to_reconverge_after_wear_step": _finite(needed),
+        "contacts_to_reconverge_after_wear_step": finite_or_none(needed),
     }
 
 

@@ -199,15 +199,12 @@ def gap_samples(workers: int = 2, executor: Executor | None = None) -> dict[str,
     return out
 
 
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
-
-
 def study(
     errors: list[str] | None = None, workers: int = 2, executor: Executor | None = None
 ) -> dict[str, dict[str, Any]]:
     """Every error's figures over the quick bench's 12 manoeuvres (keys: see ``--json``)."""
     from hil.closed_loop import acceptance_cases
+    from hil.metrics import finite_or_none
 
     errors = list(ERRORS) if errors is None else errors
     labels = [c.label for c in acceptance_cases(quick=True)]
@@ -243,7 +240,7 @@ def study(
             "rms_fraction_worst": float(np.nanmax(rms)),
             "rms_fraction_median": float(np.nanmedian(rms)),
             # None: a true contact the ECU never flagged (within 0.2 s)
-            "contact_delay_cycles_worst": _finite(float(max(delays))),
+            "contact_delay_cycles_worst": finite_or_none(float(max(delays))),
             "invalid_runs": invalid,
             "learned_compliance_scale": learned[e][0],
             "learned_engine_inertia_scale": learned[e][1],
