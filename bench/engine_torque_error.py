@@ -8,10 +8,11 @@ and its friction model a percent or two of the reference torque off (an offset).
 study runs the 12 acceptance manoeuvres of ``hil bench --quick`` with both reported
 torques wrong the same way, ``reported = gain x true + offset`` (the engine's torque
 model is off, so its demand and its actual torque agree with each other, not with the
-crank), on the observer ECU and on the baseline alike. One row rounds the torques to
-EEC1's 1 % (24 Nm), as the bus does and the in-process loop does not. Three more rows
-put the error
-on the other figure the ECU is told rather than measures: the vehicle mass estimate
+crank), on the observer ECU and on the baseline alike. Every run hands the ECU the
+torques as EEC1 carries them: the actual torque in 0.125 % steps (SPN 513 + SPN 4154,
+3 Nm), the demand in 1 % steps; one row runs an engine without SPN 4154, whose actual
+torque comes in 1 % steps (24 Nm). Three more rows put the error on the other figure
+the ECU is told rather than measures: the vehicle mass estimate
 (a CVW-style signal) 20 % low or high, or not sent (the ECU then takes its nominal
 40 t, which the 15 t truck is not). It prints per error:
 
@@ -26,8 +27,8 @@ on the other figure the ECU is told rather than measures: the vehicle mass estim
 
 About 35 s on 2 cores. Deterministic: the same arguments print the same figures.
 ``--json`` prints one JSON object as the last line: {error label: {``gain``,
-``offset_nm``, ``mass_factor`` (None: not sent), ``quantum_nm`` (the torques'
-rounding step, 0: none), ``cut_median``, ``cut_worst``,
+``offset_nm``, ``mass_factor`` (None: not sent), ``torque_resolution_pct`` (the actual
+torque's step on EEC1: 0.125 with SPN 4154, 1 without), ``cut_median``, ``cut_worst``,
 ``t90_ratio_worst``, ``rms_fraction_worst``, ``rms_fraction_median``,
 ``contact_delay_cycles_worst`` (None: a contact never flagged within 0.2 s, printed
 "missed"), ``invalid_runs``, ``learned_compliance_scale``,
@@ -84,12 +85,12 @@ def main(argv: list[str] | None = None) -> int:
         " under the same error"
     )
     print(
-        f"{'error':16s} {'cut median':>10s} {'worst':>6s} {'t90':>6s} {'RMS worst':>9s}"
+        f"{'error':18s} {'cut median':>10s} {'worst':>6s} {'t90':>6s} {'RMS worst':>9s}"
         f" {'median':>6s} {'delay':>5s} {'invalid':>7s} {'learned λ':>9s} {'J_e':>6s}  worst case"
     )
     for e, r in out.items():
         print(
-            f"{e:16s} {r['cut_median']:10.1%} {r['cut_worst']:6.1%} {r['t90_ratio_worst']:5.2f}x"
+            f"{e:18s} {r['cut_median']:10.1%} {r['cut_worst']:6.1%} {r['t90_ratio_worst']:5.2f}x"
             f" {r['rms_fraction_worst']:9.1%} {r['rms_fraction_median']:6.1%}"
             f" {_cycles(r['contact_delay_cycles_worst'])} {r['invalid_runs']:7d}"
             f" {r['learned_compliance_scale']:9.4f} {r['learned_engine_inertia_scale']:6.3f}"

@@ -174,11 +174,21 @@ class SignalLayout:
                 return SignalStatus.NOT_AVAILABLE
             if raw == 2:
                 return SignalStatus.ERROR
+        elif self.length == 4 and raw == 0xF:
+            return SignalStatus.NOT_AVAILABLE  # all ones: a parameter the sender has not
         return SignalStatus.OUT_OF_RANGE
 
+    def as_sent(self, value: float) -> float:
+        """The physical value a receiver decodes after ``value`` is encoded here: rounded
+        to the signal's resolution (half to even on the raw value) and clipped to its
+        range, exactly as :func:`encode_message` and the decoder do. In-process loops use
+        it to hand the ECU what the bus would carry."""
+        raw = min(max(_raw_of(value, self.scale, self.offset), self.raw_min), self.raw_max)
+        return raw * self.scale + self.offset
+
     def not_available_raw(self) -> int | None:
-        """The raw code for "not available", or None when the field has none (1-bit, 4-bit)."""
-        if self.length >= 8:
+        """The raw code for "not available", or None when the field has none (1-bit)."""
+        if self.length >= 8 or self.length == 4:
             return self.mask
         if self.length == 2:
             return 3
@@ -427,18 +437,59 @@ def _flag(name: str, value: bool) -> int:
     return int(value)
 
 
+def split_actual_torque_pct(
+    pct: float | None, high_resolution: bool = True
+) -> tuple[float | None, float | None]:
+    """EEC1's actual engine torque (% of reference torque) as its two fields: SPN 513 and
+    SPN 4154. With ``high_resolution`` the torque rounds to 0.125 % and SPN 513 carries its
+    whole percent rounded down, SPN 4154 the eighths above it (0..0.875 %); without, SPN
+    513 carries it rounded to 1 % and SPN 4154 is not sent. Both clipped to SPN 513's
+    range (-125..125 %)."""
+    if pct is None or not math.isfinite(pct):
+        return pct, None
+    if not high_resolution:
+        return pct, None
+    eighths = min(max(round(pct * 8.0), -1000), 1000)
+    return float(eighths // 8), (eighths % 8) * 0.125
+
+
+def actual_torque_pct_as_sent(pct: float, high_resolution: bool = True) -> float:
+    """The actual engine torque (%) an ECU reading both EEC1 fields decodes for ``pct``
+    sent by :func:`create_eec1` (in-process loops hand the ECU this, not the exact
+    figure)."""
+    layout = _eec1_torque_fields()
+    whole, eighths = split_actual_torque_pct(pct, high_resolution)
+    assert whole is not None  # a finite pct
+    out = layout[0].as_sent(whole)
+    return out if eighths is None else out + layout[1].as_sent(eighths)
+
+
+@lru_cache(maxsize=1)
+def _eec1_torque_fields() -> tuple[SignalLayout, SignalLayout]:
+    eec1 = load_database().message("EEC1")
+    return eec1.signal("ActualEngineTorque_pct"), eec1.signal("ActualEngineTorqueHiRes_pct")
+
+
 def create_eec1(
     *,
     driver_demand_torque_pct: float | None,
     actual_engine_torque_pct: float | None,
     engine_speed_rpm: float | None,
+    high_resolution: bool = True,
 ) -> can.Message:
-    """EEC1 from the engine: torques in % of reference torque (+ = driving), speed in rpm."""
+    """EEC1 from the engine: torques in % of reference torque (+ = driving), speed in rpm.
+
+    The actual torque goes as SPN 513 plus SPN 4154 (0.125 % steps), or with
+    ``high_resolution=False`` as SPN 513 alone (1 %), an engine without SPN 4154
+    (:func:`split_actual_torque_pct`). The driver's demand (SPN 512) has 1 % only.
+    """
+    whole, eighths = split_actual_torque_pct(actual_engine_torque_pct, high_resolution)
     return encode_message(
         "EEC1",
         {
+            "ActualEngineTorqueHiRes_pct": eighths,
             "DriverDemandTorque_pct": driver_demand_torque_pct,
-            "ActualEngineTorque_pct": actual_engine_torque_pct,
+            "ActualEngineTorque_pct": whole,
             "EngineSpeed_rpm": engine_speed_rpm,
         },
     ).to_message()
@@ -948,9 +999,12 @@ def plant_decoder(**kwargs: Any) -> InputDecoder:
 
 @dataclass(frozen=True, slots=True)
 class Eec1Record(MessageRecord):
-    """EEC1: torques in % of engine reference torque (+ = driving), engine speed in rpm."""
+    """EEC1: torques in % of engine reference torque (+ = driving), engine speed in rpm;
+    the actual torque is SPN 513 plus SPN 4154's ``actual_engine_torque_hi_res_pct`` when
+    that is sent (:func:`split_actual_torque_pct`)."""
 
     MESSAGE: ClassVar[str] = "EEC1"
+    actual_engine_torque_hi_res_pct: SignalValue = field(kw_only=True)
     driver_demand_torque_pct: SignalValue = field(kw_only=True)
     actual_engine_torque_pct: SignalValue = field(kw_only=True)
     engine_speed_rpm: SignalValue = field(kw_only=True)

@@ -116,11 +116,19 @@ class InputParser:
             output_shaft_speed_rad_s=_scaled(etc1.output_shaft_speed_rpm.value, _RPM_TO_RAD_S),
             wheel_speed_left_rad_s=wheel.wheel_speed_left_radps.value,
             wheel_speed_right_rad_s=wheel.wheel_speed_right_radps.value,
-            engine_torque_nm=_scaled(eec1.actual_engine_torque_pct.value, ref / 100.0),
+            engine_torque_nm=_scaled(_actual_torque_pct(eec1), ref / 100.0),
             demand_torque_nm=_scaled(eec1.driver_demand_torque_pct.value, ref / 100.0),
             gear=etc2.current_gear.value,
             vehicle_mass_kg=cvw.gross_combination_vehicle_weight_kg.value,
         )
+
+
+def _actual_torque_pct(eec1: Eec1Record) -> float | None:
+    """SPN 513 plus SPN 4154's eighths of a percent when the engine sends them; SPN 513
+    alone (1 %) from an engine without SPN 4154 or in a frame whose SPN 4154 is invalid."""
+    whole = eec1.actual_engine_torque_pct.value
+    eighths = eec1.actual_engine_torque_hi_res_pct.value
+    return whole if whole is None or eighths is None else whole + eighths
 
 
 def _scaled(value: float | None, factor: float) -> float | None:

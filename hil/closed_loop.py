@@ -4,8 +4,9 @@ Reused by ``hil bench`` and the acceptance tests (and later by the bus
 benchmarks): :func:`run_closed_loop` returns the plant's 1 kHz truth
 :class:`plant_sim.runner.Trace` plus the ECU's per-cycle outputs.
 
-The ECU sees only what a bus would carry: measured speeds, engine and demand
-torque, gear, and the truck's mass (as a CVW mass estimate would report it).
+The ECU sees only what a bus would carry, at the bus's resolution: measured speeds,
+engine and demand torque (0.125 % and 1 % of the reference torque, as EEC1 carries
+them), gear, and the truck's mass (as a CVW mass estimate would report it).
 Truth reaches it only through the explicit evaluation hooks (oracle).
 """
 
@@ -18,6 +19,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
+from dbc.codec import actual_torque_pct_as_sent, load_database
 from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import EcuParams, load_params
@@ -65,16 +67,31 @@ class ClosedLoopRun:
     truck: TruckParams
 
 
+_DEMAND_PCT = load_database().message("EEC1").signal("DriverDemandTorque_pct")
+
+
 def ecu_inputs_from(plant: Plant, mass_kg: float | None) -> EcuInputs:
-    """What the CAN decoder would hand the ECU for the plant's current measurement."""
+    """What the CAN decoder would hand the ECU for the plant's current measurement.
+
+    The speeds come quantised from the sensor model. Both EEC1 torques go as the bus
+    carries them, in percent of the engine's reference torque: the actual torque in
+    0.125 % steps (SPN 513 + SPN 4154; 3 Nm for the 2400 Nm reference), or 1 % (24 Nm)
+    from an engine without SPN 4154 (``engine.sends_high_resolution_torque``), the
+    driver's demand in 1 % steps; with the plant node's and the ECU shell's arithmetic,
+    so the in-process ECU sees the torques the ECU on the bus sees.
+    """
     m = plant.measure()
+    engine = plant.truck.engine
+    ref = engine.reference_torque_nm
+    pct, nm = 100.0 / ref, ref / 100.0
+    hi_res = engine.sends_high_resolution_torque
     return EcuInputs(
         engine_speed_rad_s=m.engine_speed_rad_s,
         output_shaft_speed_rad_s=m.output_shaft_speed_rad_s,
         wheel_speed_left_rad_s=m.wheel_speed_left_rad_s,
         wheel_speed_right_rad_s=m.wheel_speed_right_rad_s,
-        engine_torque_nm=m.engine_torque_nm,
-        demand_torque_nm=m.demand_nm,
+        engine_torque_nm=actual_torque_pct_as_sent(m.engine_torque_nm * pct, hi_res) * nm,
+        demand_torque_nm=_DEMAND_PCT.as_sent(m.demand_nm * pct) * nm,
         gear=float(m.gear),
         vehicle_mass_kg=mass_kg,
     )

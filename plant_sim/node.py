@@ -220,6 +220,7 @@ class PlantNode:
                 driver_demand_torque_pct=m.demand_nm * pct,
                 actual_engine_torque_pct=m.engine_torque_nm * pct,
                 engine_speed_rpm=w_e / _RPM,
+                high_resolution=plant.truck.engine.sends_high_resolution_torque,
             ),
             create_etc1(
                 output_shaft_speed_rpm=abs(m.output_shaft_speed_rad_s) / _RPM,

@@ -49,7 +49,10 @@ class EngineParams:
     The engine delivers the driver's demand torque through a first-order lag,
     limited above by the full-load curve and below by the motoring (drag)
     curve, both functions of engine speed (linear interpolation, held flat
-    outside the table).
+    outside the table). It reports its torques on EEC1 in percent of
+    ``reference_torque_nm``: the driver's demand in 1 % steps, the actual torque
+    in 0.125 % steps (SPN 513 + SPN 4154) or, with
+    ``sends_high_resolution_torque`` false, in 1 % steps.
     """
 
     inertia_kgm2: float = 3.8  # VECTO generic 12.7 L engine incl. flywheel
@@ -62,6 +65,9 @@ class EngineParams:
     viscous_loss_nms_per_rad: float = 0.02  # assumed crank friction, per rad/s
     idle_speed_rpm: float = 600.0
     reference_torque_nm: float = 2400.0  # J1939 EC1 SPN 544: percent torque basis
+    # EEC1 carries the actual torque with SPN 4154's eighths of a percent (0.125 %, 3 Nm
+    # at 2400 Nm) on top of SPN 513's whole percent; false: SPN 513 alone (1 %, 24 Nm)
+    sends_high_resolution_torque: bool = True
 
     def __post_init__(self) -> None:
         _positive("engine", "inertia_kgm2", self.inertia_kgm2)

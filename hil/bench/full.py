@@ -68,11 +68,12 @@ JSON_KEYS: dict[str, str] = {
     "then exits with status 1)",
     "sample_faults": "{spikes, drops}: {runs, hurt, invalid, by_signal, by_phase, cases} of the "
     "one-bad-or-missing-sample sweeps (hil/bench/sample_faults.py; null with --small)",
-    "torque_report": "{error: {gain, offset_nm, mass_factor, quantum_nm, cut_median, cut_worst, "
-    "t90_ratio_worst, rms_fraction_worst, rms_fraction_median, contact_delay_cycles_worst, "
-    "invalid_runs, learned_compliance_scale, learned_engine_inertia_scale, worst_rms_case}}: "
-    "the 12 acceptance manoeuvres with EEC1's torques off by a gain or an offset, or the "
-    "mass estimate off or not sent (hil/bench/torque_report.py; null with --small)",
+    "torque_report": "{error: {gain, offset_nm, mass_factor, torque_resolution_pct, "
+    "cut_median, cut_worst, t90_ratio_worst, rms_fraction_worst, rms_fraction_median, "
+    "contact_delay_cycles_worst, invalid_runs, learned_compliance_scale, "
+    "learned_engine_inertia_scale, worst_rms_case}}: the 12 acceptance manoeuvres with "
+    "EEC1's torques off by a gain or an offset, or at 1 % (no SPN 4154), or the mass "
+    "estimate off or not sent (hil/bench/torque_report.py; null with --small)",
 }
 
 

@@ -346,9 +346,11 @@ def _torque_report_section(report: dict[str, Any] | None) -> str:
         "a real engine reports its own torque model's figure. Here both reported torques "
         "(actual and demand) read gain × true + offset in the 12 acceptance manoeuvres, "
         "on the observer ECU and the baseline alike (cut and t90 against the baseline "
-        'under the same error); 24 Nm is 1 % of the 2400 Nm reference torque. The "EEC1 '
-        'resolution" row rounds the torques to that 1 %, as the bus does (the in-process '
-        "runs of this page pass them unrounded). The mass "
+        "under the same error); 24 Nm is 1 % of the 2400 Nm reference torque. Every run "
+        "of this page hands the ECU the torques as EEC1 carries them: the actual torque "
+        "in 0.125 % steps (SPN 513 + SPN 4154, 3 Nm), the demand in 1 % steps. The "
+        '"SPN 513 only" row runs an engine without SPN 4154: its actual torque comes in '
+        "1 % steps. The mass "
         "rows put the error on the vehicle mass estimate instead (not sent: the ECU takes "
         "its nominal 40 t). The last "
         "column is what the ECU learns on `load_reversals` under the same error "

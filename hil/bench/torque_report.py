@@ -24,44 +24,40 @@ import numpy as np
 
 if TYPE_CHECKING:
     from ecu.signals import EcuInputs
+    from plant_sim.params import TruckParams
 
 #: label -> (gain, offset Nm) of the reported engine torques, the factor on the vehicle
-#: mass estimate (None: not sent, the ECU takes its nominal 40 t), and the torques'
-#: rounding step (Nm, 0: none); 24 Nm is 1 % of the default engine's 2400 Nm reference
-#: torque, EEC1's resolution, which the bus has and the in-process loop does not
-ERRORS: dict[str, tuple[float, float, float | None, float]] = {
-    "none": (1.0, 0.0, 1.0, 0.0),
-    "EEC1 resolution": (1.0, 0.0, 1.0, 24.0),
-    "gain -5 %": (0.95, 0.0, 1.0, 0.0),
-    "gain +5 %": (1.05, 0.0, 1.0, 0.0),
-    "offset -1 %": (1.0, -24.0, 1.0, 0.0),
-    "offset +1 %": (1.0, 24.0, 1.0, 0.0),
-    "offset -2 %": (1.0, -48.0, 1.0, 0.0),
-    "offset +2 %": (1.0, 48.0, 1.0, 0.0),
-    "mass -20 %": (1.0, 0.0, 0.8, 0.0),
-    "mass +20 %": (1.0, 0.0, 1.2, 0.0),
-    "mass not sent": (1.0, 0.0, None, 0.0),
+#: mass estimate (None: not sent, the ECU takes its nominal 40 t), and whether the engine
+#: sends the actual torque's eighths of a percent (SPN 4154: 0.125 %, 3 Nm of the default
+#: engine's 2400 Nm reference torque; False: SPN 513 alone, 1 %, 24 Nm)
+ERRORS: dict[str, tuple[float, float, float | None, bool]] = {
+    "none": (1.0, 0.0, 1.0, True),
+    "SPN 513 only (1 %)": (1.0, 0.0, 1.0, False),
+    "gain -5 %": (0.95, 0.0, 1.0, True),
+    "gain +5 %": (1.05, 0.0, 1.0, True),
+    "offset -1 %": (1.0, -24.0, 1.0, True),
+    "offset +1 %": (1.0, 24.0, 1.0, True),
+    "offset -2 %": (1.0, -48.0, 1.0, True),
+    "offset +2 %": (1.0, 48.0, 1.0, True),
+    "mass -20 %": (1.0, 0.0, 0.8, True),
+    "mass +20 %": (1.0, 0.0, 1.2, True),
+    "mass not sent": (1.0, 0.0, None, True),
 }
 
 
 @dataclass(frozen=True)
 class ReportedInputError:
     """A fault hook for :func:`hil.closed_loop.run_closed_loop`: both EEC1 torques read
-    ``gain x true + offset_nm``, rounded to ``quantum_nm`` (0: not rounded), and the
-    vehicle mass estimate ``mass_factor x true`` (None: not sent)."""
+    ``gain x true + offset_nm`` (on the torques as decoded: the bus's 0.125 % steps are
+    small beside every error here), and the vehicle mass estimate ``mass_factor x true``
+    (None: not sent)."""
 
     gain: float = 1.0
     offset_nm: float = 0.0
     mass_factor: float | None = 1.0
-    quantum_nm: float = 0.0
 
     def _torque(self, value: float | None) -> float | None:
-        if value is None:
-            return None
-        out = value * self.gain + self.offset_nm
-        q = self.quantum_nm
-        # as the codec rounds EEC1's raw value (offset -125 %): round half to even on it
-        return (round(out / q + 125.0) - 125.0) * q if q > 0.0 else out
+        return None if value is None else value * self.gain + self.offset_nm
 
     def __call__(self, cycle: int, inputs: EcuInputs) -> EcuInputs:
         m, f = inputs.vehicle_mass_kg, self.mass_factor
@@ -74,8 +70,19 @@ class ReportedInputError:
 
 
 def _hook(error: str) -> ReportedInputError | None:
-    spec = ERRORS[error]
-    return None if spec == ERRORS["none"] else ReportedInputError(*spec)
+    gain, offset, mass, _ = ERRORS[error]
+    hook = ReportedInputError(gain, offset, mass)
+    return None if hook == ReportedInputError() else hook
+
+
+def _truck(error: str, truck: TruckParams | None) -> TruckParams | None:
+    """``truck`` (None: the default truck) with its engine's SPN 4154 as ``error`` has it."""
+    from plant_sim.params import TruckParams
+    from plant_sim.plant import with_overrides
+
+    if ERRORS[error][3]:
+        return truck
+    return with_overrides(truck or TruckParams(), engine={"sends_high_resolution_torque": False})
 
 
 def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
@@ -89,7 +96,7 @@ def _run(job: tuple[str, str, str]) -> tuple[float, float, float, float, int]:
     run = run_closed_loop(
         case.scenario,
         controller,  # type: ignore[arg-type]
-        truck=case.truck,
+        truck=_truck(error, case.truck),
         fault=_hook(error),
     )
     m = manoeuvre_metrics(run)
@@ -104,7 +111,9 @@ def _learn(error: str) -> tuple[float, float]:
     from hil.closed_loop import run_closed_loop
     from plant_sim.scenario import load_scenario
 
-    run = run_closed_loop(load_scenario("load_reversals"), "observer", fault=_hook(error))
+    run = run_closed_loop(
+        load_scenario("load_reversals"), "observer", truck=_truck(error, None), fault=_hook(error)
+    )
     lam, je = run.ecu["ecu_compliance_scale"], run.ecu["ecu_engine_inertia_scale"]
     return float(lam[np.isfinite(lam)][-1]), float(je[np.isfinite(je)][-1])
 
@@ -227,13 +236,13 @@ def study(
             rms.append(o_rms)
             delays.append(o_delay)
             invalid += o_invalid > 0
-        gain, offset, mass, quantum = ERRORS[e]
+        gain, offset, mass, hi_res = ERRORS[e]
         worst = int(np.nanargmax(rms))
         out[e] = {
             "gain": gain,
             "offset_nm": offset,
             "mass_factor": mass,
-            "quantum_nm": quantum,
+            "torque_resolution_pct": 0.125 if hi_res else 1.0,
             "cut_median": float(np.median(cuts)),
             "cut_worst": float(min(cuts)),
             "t90_ratio_worst": float(max(ratios)),

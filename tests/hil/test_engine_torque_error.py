@@ -148,25 +148,16 @@ def test_without_a_mass_estimate_the_light_gear_4_tip_in_loses_its_shaped_hand_b
     assert missing < 0.30
 
 
-def test_the_eec1_resolution_row_rounds_both_torques_to_one_percent() -> None:
-    hook = ReportedInputError(quantum_nm=24.0)
-    out = hook(0, EcuInputs(engine_torque_nm=-150.0, demand_torque_nm=1211.0))
-    assert out.engine_torque_nm == pytest.approx(-144.0)  # -6.25 % -> -6 %, as the codec
-    assert out.demand_torque_nm == pytest.approx(1200.0)
-    assert ReportedInputError()(0, EcuInputs(engine_torque_nm=-150.0)).engine_torque_nm == -150.0
+def test_the_spn_513_only_row_runs_an_engine_without_spn_4154() -> None:
+    from hil.bench.torque_report import _hook, _truck
+    from plant_sim.params import load_truck
 
-
-@pytest.mark.parametrize("nm", [-156.0, -150.0, -12.0, 0.0, 12.0, 611.9, 1200.0])
-def test_the_rounding_is_the_codecs(nm: float) -> None:
-    from dbc.codec import Eec1Record, create_eec1, ecu_decoder
-
-    pct = nm * 100.0 / 2400.0
-    frame = create_eec1(
-        driver_demand_torque_pct=pct, actual_engine_torque_pct=pct, engine_speed_rpm=1000.0
-    )
-    decoder = ecu_decoder()
-    decoder.update_message(frame, 0.0)
-    sent = decoder.read(Eec1Record, 0.0).actual_engine_torque_pct.value
-    assert sent is not None
-    hooked = ReportedInputError(quantum_nm=24.0)(0, EcuInputs(engine_torque_nm=nm))
-    assert hooked.engine_torque_nm == pytest.approx(sent * 24.0)
+    light = load_truck("light_15t")
+    assert _truck("none", light) is light
+    assert _truck("offset +1 %", None) is None
+    plain = _truck("SPN 513 only (1 %)", light)
+    assert plain is not None and not plain.engine.sends_high_resolution_torque
+    assert plain.vehicle == light.vehicle
+    default = _truck("SPN 513 only (1 %)", None)
+    assert default is not None and not default.engine.sends_high_resolution_torque
+    assert _hook("SPN 513 only (1 %)") is None  # the reported figure itself is right
