@@ -387,7 +387,23 @@ def ecu_step(figures: Sequence[Figure]) -> str:
         text[0].upper()
         + text[1:]
         + _load_note()
+        + _per_plant_step(figures, med)
         + " Re-measure on an idle machine with `ecu bench`."
+    )
+
+
+def _per_plant_step(figures: Sequence[Figure], ecu_median_us: float) -> str:
+    """The ECU step in plant steps of the same bench: a within-run ratio that a slower or
+    busier machine leaves nearly unchanged, so a slow page tells a slow machine from a
+    slow step (docs/ecu.md's step-cost row has the ratios of earlier pages)."""
+    f = next((f for f in figures if f.name.startswith("plant speed")), None)
+    plant_us = float((f.values.get("us_per_step_median") if f and f.values else None) or 0.0)
+    if not (plant_us > 0.0 and math.isfinite(ecu_median_us)):
+        return ""
+    return (
+        f" In the same bench the plant's open-loop 1 ms step took {plant_us:.1f} µs: the ECU "
+        f"step costs {ecu_median_us / plant_us:.2f} plant steps, a ratio that a slower or "
+        "busier machine leaves nearly unchanged (docs/ecu.md, step-cost row)."
     )
 
 

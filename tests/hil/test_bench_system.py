@@ -84,3 +84,19 @@ def test_plant_speed_is_the_median_over_fresh_processes(monkeypatch: pytest.Monk
     assert f.values["realtime_factor_median"] == 56.0
     assert f.values["process_factors"] == "39.0, 56.0, 61.0"
     assert f.meets is True
+
+
+def test_a_slow_step_cost_page_says_how_many_plant_steps_the_step_costs() -> None:
+    """On a machine five times slower than usual both figures slow down together: the
+    reading gives their ratio, which tells a slow machine from a slow ECU step."""
+    from hil.bench.readings import ecu_step
+    from hil.bench.system import Figure
+
+    ecu = Figure("ECU step cost", {"median_us": 450.0, "p99_us": 1000.0}, "", False, "")
+    plant = Figure(
+        "plant speed (open loop, 1 ms steps)", {"us_per_step_median": 84.0}, "", True, ""
+    )
+    text = ecu_step([ecu, plant])
+    assert "350 % over the 100 µs target" in text
+    assert "took 84.0 µs: the ECU step costs 5.36 plant steps" in text
+    assert "plant steps" not in ecu_step([ecu])  # no plant figure: no ratio
