@@ -76,6 +76,16 @@ def test_standard_signals_sit_at_j1939_byte_positions_with_spn_attributes() -> N
         assert (sig.scale, sig.offset) == (scale, offset)
 
 
+def test_eec1_carries_spn_4154_in_byte_1_bits_5_to_8() -> None:
+    """J1939-71: the actual engine torque's high-resolution part, 0.125 %/bit, 0..0.875 %,
+    beside the engine torque mode (SPN 899, bits 1-4, not sent here)."""
+    sig = load_database().message("EEC1").signal("ActualEngineTorqueHiRes_pct")
+    assert sig.spn == 4154
+    assert (sig.start, sig.length) == (4, 4)
+    assert (sig.scale, sig.offset, sig.raw_min, sig.raw_max) == (0.125, 0.0, 0, 7)
+    assert sig.not_available_raw() == 0xF
+
+
 def test_ranges_follow_the_j1939_most_significant_byte_rule() -> None:
     for layout in load_database().messages.values():
         for sig in layout.signals:
