@@ -33,8 +33,8 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def measure(scenario: str = "load_reversals", repeat: int = 3) -> dict[str, Any]:
-    """Record the scenario's ECU inputs in closed loop, replay and time every step."""
+def record_inputs(scenario: str = "load_reversals") -> list[Any]:
+    """The ECU inputs of one closed-loop run of ``scenario`` (observer ECU), one per cycle."""
     from hil.closed_loop import build_ecu, ecu_inputs_from
     from plant_sim.scenario import load_scenario
 
@@ -51,6 +51,23 @@ def measure(scenario: str = "load_reversals", repeat: int = 3) -> dict[str, Any]
             request = ecu.step(inputs, k // every).clutch_request_nm
         sc.apply(plant)
         plant.step(request)
+    return recorded
+
+
+def replay(recorded: list[Any]) -> None:
+    """Step a fresh observer ECU through ``recorded`` (untimed: instruction counts)."""
+    from hil.closed_loop import build_ecu
+
+    fresh, _ = build_ecu("observer")
+    for j, inputs in enumerate(recorded):
+        fresh.step(inputs, j)
+
+
+def measure(scenario: str = "load_reversals", repeat: int = 3) -> dict[str, Any]:
+    """Record the scenario's ECU inputs in closed loop, replay and time every step."""
+    from hil.closed_loop import build_ecu
+
+    recorded = record_inputs(scenario)
     samples: list[int] = []
     for _ in range(max(1, repeat)):
         fresh, _ = build_ecu("observer")
