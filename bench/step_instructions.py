@@ -52,7 +52,10 @@ _CHILD = (
     "with open(sys.argv[1], 'rb') as f:\n"
     "    recorded = pickle.load(f)\n"
     "replay(recorded)\n"
-    "replay(recorded) if sys.argv[2] == 'step' else build_ecu('observer')\n"
+    "if sys.argv[2] == 'step':\n"
+    "    replay(recorded)\n"
+    "else:\n"
+    "    build_ecu('observer')\n"
 )
 
 

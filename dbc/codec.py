@@ -445,10 +445,8 @@ def split_actual_torque_pct(
     whole percent rounded down, SPN 4154 the eighths above it (0..0.875 %); without, SPN
     513 carries it rounded to 1 % and SPN 4154 is not sent. Both clipped to SPN 513's
     range (-125..125 %)."""
-    if pct is None or not math.isfinite(pct):
-        return pct, None
-    if not high_resolution:
-        return pct, None
+    if pct is None or not high_resolution or not math.isfinite(pct):
+        return pct, None  # the encoder rounds (or refuses a non-finite value)
     eighths = min(max(round(pct * 8.0), -1000), 1000)
     return float(eighths // 8), (eighths % 8) * 0.125
 
