@@ -117,7 +117,11 @@ def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
                 choice,
                 timing="realtime",
                 trace=trace,
-                extra=["--duration-s", "6.0"],
+                # 9 s: room for the new ECU's start-up on a slow machine (3.3-4.8 s on a
+                # host running 4-6x slower than usual, most of it importing filterpy's
+                # scipy; 1-2 s on a usual one) with a second of control and the late
+                # window after it
+                extra=["--duration-s", "9.0"],
                 stderr_path=tmp_path / "plant.log",
             )
             plant.wait_ready()
@@ -128,7 +132,7 @@ def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
             ecu2 = start_ecu(choice, timing="realtime", extra=RT, stderr_path=tmp_path / "ecu2.log")
             ecu2.wait_ready()
             restarted_at = rec.last_tick_cycle
-            assert restarted_at < 450, "the new ECU took too long to start"
+            assert restarted_at < 750, "the new ECU took too long to start"
             assert plant.wait(60) == 0, "the plant crashed"
             assert ecu2.stop() == 0
         finally:
@@ -157,7 +161,7 @@ def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
     assert applied[before_restart][-1] > applied[k_fb]
     # the restarted ECU takes control again and its observer is valid at the end
     assert np.all(tr["request_controlled"][t > restarted_at * 0.01 + 1.0] == 1.0)
-    late = (table["cycle"] > restarted_at + 100) & (table["cycle"] < 595)  # before the end
+    late = (table["cycle"] > restarted_at + 100) & (table["cycle"] < 895)  # before the end
     assert late.any()
     assert np.all(table["position_valid"][late] == 1)
     assert np.all(table["request_mode"][late] == 1)
