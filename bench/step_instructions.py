@@ -16,8 +16,8 @@ microsecond: the figure that turns the count back into time.
 
 About 3 min on a usual machine (the two processes import numpy, scipy and filterpy under
 valgrind). Needs valgrind (Debian's package). Deterministic to a few instructions a
-step: the processes run with PYTHONHASHSEED=0 and one BLAS thread (two runs of the same
-process counted 5,602,584,268 and 5,602,590,602 instructions).
+step: the processes run with PYTHONHASHSEED=0 and one BLAS thread (two runs of the build-only
+process, by hand on 400 recorded steps, counted 5,602,584,268 and 5,602,590,602).
 ``--json`` prints one JSON object as the last line: ``scenario``, ``steps``,
 ``instructions_per_step`` (mean, warm), ``wall_us_per_step`` (mean of the same replay on
 this machine, median of 3), ``instructions_per_us`` (their ratio: this machine's speed on

@@ -462,10 +462,20 @@ def actual_torque_pct_as_sent(pct: float, high_resolution: bool = True) -> float
     return out if eighths is None else out + layout[1].as_sent(eighths)
 
 
+def demand_torque_pct_as_sent(pct: float) -> float:
+    """The driver's demand torque (%) a receiver decodes for ``pct`` sent by
+    :func:`create_eec1` (SPN 512: 1 % steps, no high-resolution part)."""
+    return _eec1_torque_fields()[2].as_sent(pct)
+
+
 @lru_cache(maxsize=1)
-def _eec1_torque_fields() -> tuple[SignalLayout, SignalLayout]:
+def _eec1_torque_fields() -> tuple[SignalLayout, SignalLayout, SignalLayout]:
     eec1 = load_database().message("EEC1")
-    return eec1.signal("ActualEngineTorque_pct"), eec1.signal("ActualEngineTorqueHiRes_pct")
+    return (
+        eec1.signal("ActualEngineTorque_pct"),
+        eec1.signal("ActualEngineTorqueHiRes_pct"),
+        eec1.signal("DriverDemandTorque_pct"),
+    )
 
 
 def create_eec1(

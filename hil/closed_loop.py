@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from dbc.codec import actual_torque_pct_as_sent, load_database
+from dbc.codec import actual_torque_pct_as_sent, demand_torque_pct_as_sent
 from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import EcuParams, load_params
@@ -67,9 +67,6 @@ class ClosedLoopRun:
     truck: TruckParams
 
 
-_DEMAND_PCT = load_database().message("EEC1").signal("DriverDemandTorque_pct")
-
-
 def ecu_inputs_from(plant: Plant, mass_kg: float | None) -> EcuInputs:
     """What the CAN decoder would hand the ECU for the plant's current measurement.
 
@@ -91,7 +88,7 @@ def ecu_inputs_from(plant: Plant, mass_kg: float | None) -> EcuInputs:
         wheel_speed_left_rad_s=m.wheel_speed_left_rad_s,
         wheel_speed_right_rad_s=m.wheel_speed_right_rad_s,
         engine_torque_nm=actual_torque_pct_as_sent(m.engine_torque_nm * pct, hi_res) * nm,
-        demand_torque_nm=_DEMAND_PCT.as_sent(m.demand_nm * pct) * nm,
+        demand_torque_nm=demand_torque_pct_as_sent(m.demand_nm * pct) * nm,
         gear=float(m.gear),
         vehicle_mass_kg=mass_kg,
     )
