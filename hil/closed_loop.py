@@ -14,13 +14,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from dbc.codec import actual_torque_pct_as_sent, demand_torque_pct_as_sent
-from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
 from ecu.params import EcuParams, load_params
 from ecu.signals import EcuInputs, EcuOutputs
@@ -28,6 +27,9 @@ from plant_sim.params import TruckParams
 from plant_sim.plant import TRACE_CHANNELS, Plant
 from plant_sim.runner import Trace
 from plant_sim.scenario import Scenario, Timeline
+
+if TYPE_CHECKING:
+    from ecu.core import Ecu
 
 FloatArray = npt.NDArray[np.float64]
 _POS = TRACE_CHANNELS.index("fd_gap_position_rad")
@@ -97,7 +99,14 @@ def ecu_inputs_from(plant: Plant, mass_kg: float | None) -> EcuInputs:
 def build_ecu(
     controller: ControllerName, params: EcuParams | None = None, size_scale: float = 1.0
 ) -> tuple[Ecu, OracleFeed | None]:
-    """An ECU with the named controller (the oracle through the evaluation hook)."""
+    """An ECU with the named controller (the oracle through the evaluation hook).
+
+    ``ecu.core`` (and with it filterpy and scipy.stats) is imported here, not at module
+    level, so ``hil rehearse``'s metrics, which read this module's ClosedLoopRun, do not
+    pay for it in a process that never steps an ECU.
+    """
+    from ecu.core import Ecu
+
     params = params or load_params()
     if controller == "oracle":
         feed = OracleFeed()

@@ -9,7 +9,7 @@ import pytest
 
 CORE = [
     "errors", "limits", "params", "model", "kalman", "position_observer", "size_observer",
-    "controllers", "supervisor", "signals", "evaluation", "core",
+    "controllers", "supervisor", "signals", "evaluation", "core", "__init__",
 ]  # fmt: skip
 FORBIDDEN = {"can", "cantools", "time", "os", "plant_sim", "hil", "dbc", "random"}
 ROOT = Path(__file__).resolve().parents[2] / "ecu"
