@@ -540,6 +540,9 @@ class RehearsalConfig:
     plant_extra: tuple[str, ...] = ()
     ecu_extra: tuple[str, ...] = ()
     rt_priority: int = 10  # real time only: SCHED_FIFO for the ECU when permitted (0: off)
+    #: Wall time (s) each node may take to print its ready line. Start-up is imports: 1-5 s
+    #: natively, 50-150 s in the software-emulated SocketCAN guest (docs/socketcan-guest.md).
+    ready_timeout_s: float = 120.0
 
 
 @dataclass
@@ -587,7 +590,7 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                 extra=ecu_extra,
                 stderr_path=out / "ecu.log",
             )
-            ecu.wait_ready()
+            ecu.wait_ready(cfg.ready_timeout_s)
             plant_extra = list(cfg.plant_extra)
             if cfg.timing == "realtime" and cfg.rt_priority > 1:
                 plant_extra += ["--rt-priority", str(cfg.rt_priority - 1)]  # below the ECU
@@ -603,7 +606,7 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                 extra=(*plant_extra, "--summary", str(out / "plant_summary.json")),
                 stderr_path=out / "plant.log",
             )
-            plant.wait_ready()
+            plant.wait_ready(cfg.ready_timeout_s)
             code = plant.wait(timeout_s=3600.0)
             if code != 0:
                 raise RuntimeError(f"plant node failed (exit {code}); see {out / 'plant.log'}")
@@ -681,6 +684,19 @@ def comparison_table(results: dict[str, dict[str, Any]]) -> str:
 # CLI: `hil rehearse` and `hil demo`
 
 
+def _positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
+    return value
+
+
 def _add_common(p: Any) -> None:
     from dbc.bus import add_bus_arguments
 
@@ -696,6 +712,12 @@ def _add_common(p: Any) -> None:
         type=int,
         default=10,
         help="real time: run the ECU SCHED_FIFO at this priority when permitted (0: off)",
+    )
+    p.add_argument(
+        "--ready-timeout-s",
+        type=_positive_seconds,
+        default=120.0,
+        help="wall time each node may take to start (default 120 s; more on an emulated CPU)",
     )
     add_bus_arguments(p)
 
@@ -739,6 +761,7 @@ def _config(args: Any, controller: str, out: Path) -> RehearsalConfig:
         duration_s=args.duration_s,
         plots=not args.no_plots,
         rt_priority=args.rt_priority,
+        ready_timeout_s=args.ready_timeout_s,
     )
 
 
