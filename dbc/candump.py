@@ -52,3 +52,38 @@ class CandumpLog(can.Listener):
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def logged_frames(path: str | Path) -> list[str]:
+    """The ``ID#DATA`` field of every frame line of a ``candump -L`` log, upper case.
+
+    Lines are ``(time) iface ID#DATA [R|T]``; times, interfaces and the direction flag
+    are left out, so two recorders of one bus compare by frames alone.
+    """
+    out = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0].startswith("("):
+            out.append(parts[2].upper())
+    return out
+
+
+def first_difference(kernel: list[str], project: list[str]) -> str | None:
+    """None when ``project`` appears in ``kernel`` as one contiguous run, else why not.
+
+    For the kernel's view (can-utils ``candump -L``) against the project's recording of
+    the same bus: the two recorders start and stop at different instants, so kernel
+    frames before the project's first or after its last are ignored; everything in
+    between must match in order, ID and payload.
+    """
+    if not project:
+        return "the project's log is empty"
+    first = [i for i, f in enumerate(kernel) if f == project[0]]
+    for start in first:
+        if kernel[start : start + len(project)] == project:
+            return None
+    start = first[0] if first else 0
+    for i, (a, b) in enumerate(zip(kernel[start:], project, strict=False)):
+        if a != b:
+            return f"project frame {i} is {b}, kernel frame {start + i} is {a}"
+    return f"the kernel log ends after {len(kernel) - start} of the project's {len(project)} frames"

@@ -4,7 +4,8 @@ Run where vcan0 exists (inside the guest, or on a Linux host with vcan0 up):
 
     python hil/socketcan_guest/can_selftest.py OUTDIR
 
-It starts ``candump -L vcan0`` and a python-can recorder process, waits (with probe
+It starts ``candump -L vcan0`` and a python-can recorder (a thread with its own
+socket: in the emulated guest a second Python process costs ~40 s of imports), waits (with probe
 frames, no fixed sleeps) until both are listening, sends a fixed mix of frames from a
 third python-can socket (standard and extended IDs, DLC 0 to 8, a 64-byte CAN FD frame
 with bit-rate switch, a counter burst), and checks that the candump log, the recorder's
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -60,25 +62,27 @@ def read_log(path: Path) -> list[Key]:
     ]
 
 
-def record(path: Path) -> int:
-    """Recorder process: log every frame on vcan0 until the END frame."""
+def record(path: Path, ready: threading.Event, result: list[int]) -> None:
+    """Recorder thread, on its own socket: log every frame on vcan0 until the END frame.
+
+    Sets ``ready`` once the socket is bound; appends its exit status to ``result``."""
     bus = can.Bus(interface="socketcan", channel=CHANNEL, fd=True)
-    print("READY", flush=True)
-    n = 0
+    ready.set()
+    n, rc = 0, 0
     with can.Logger(str(path)) as log:
         while True:
             m = bus.recv(20.0)
             if m is None:
                 print("recorder: timed out waiting for frames", file=sys.stderr)
-                bus.shutdown()
-                return 1
+                rc = 1
+                break
             log.on_message_received(m)
             n += 1
             if m.arbitration_id == END_ID:
                 break
     bus.shutdown()
     print(f"selftest recorder: logged {n} frames", file=sys.stderr)
-    return 0
+    result.append(rc)
 
 
 def wait_ready(tx: can.BusABC, candump_log: Path, timeout: float) -> bool:
@@ -99,12 +103,11 @@ def main(out: Path) -> int:
     candump_log, pycan_log = out / "candump.log", out / "pycan.log"
     with candump_log.open("w") as f:
         candump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=f)
-    recorder = subprocess.Popen(
-        [sys.executable, __file__, "--record", str(pycan_log)], stdout=subprocess.PIPE, text=True
-    )
+    ready, result = threading.Event(), []
+    recorder = threading.Thread(target=record, args=(pycan_log, ready, result), daemon=True)
+    recorder.start()
     try:
-        assert recorder.stdout is not None
-        if recorder.stdout.readline().strip() != "READY":
+        if not ready.wait(30):
             print("selftest: recorder did not start", file=sys.stderr)
             return 1
         tx = can.Bus(interface="socketcan", channel=CHANNEL, fd=True)
@@ -115,7 +118,8 @@ def main(out: Path) -> int:
         for m in sent:
             tx.send(m)
         tx.send(can.Message(arbitration_id=END_ID, data=b"END"))
-        rec_rc = recorder.wait(30)
+        recorder.join(30)
+        rec_rc = result[0] if result else 1
         # candump flushes per frame; wait until the END frame is in its log, then stop it.
         deadline = time.monotonic() + 10
         while f"{END_ID:08X}#" not in candump_log.read_text() and time.monotonic() < deadline:
@@ -124,8 +128,6 @@ def main(out: Path) -> int:
     finally:
         candump.terminate()
         candump.wait(10)
-        if recorder.poll() is None:
-            recorder.kill()
     want = [key(m) for m in sent]
     got_candump, got_pycan = read_log(candump_log), read_log(pycan_log)
     ok = rec_rc == 0 and got_candump == want and got_pycan == want
@@ -147,8 +149,6 @@ def main(out: Path) -> int:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--record"]:
-        sys.exit(record(Path(sys.argv[2])))
     if len(sys.argv) != 2:
         sys.exit(__doc__)
     sys.exit(main(Path(sys.argv[1])))

@@ -12,38 +12,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-
-def frames(path: Path) -> list[str]:
-    """The ``ID#DATA`` field of every frame line (candump -L: ``(time) iface ID#DATA``)."""
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        parts = line.split()
-        if len(parts) >= 3 and parts[0].startswith("("):
-            out.append(parts[2].upper())
-    return out
-
-
-def compare(kernel: list[str], project: list[str]) -> str | None:
-    """None when ``project`` appears in ``kernel`` as one contiguous run, else why not."""
-    if not project:
-        return "the project's log is empty"
-    first = [i for i, f in enumerate(kernel) if f == project[0]]
-    for start in first:
-        if kernel[start : start + len(project)] == project:
-            return None
-    start = first[0] if first else 0
-    for i, (a, b) in enumerate(zip(kernel[start:], project, strict=False)):
-        if a != b:
-            return f"project frame {i} is {b}, kernel frame {start + i} is {a}"
-    return f"the kernel log ends after {len(kernel) - start} of the project's {len(project)} frames"
+from dbc.candump import first_difference, logged_frames
 
 
 def main(argv: list[str]) -> int:
     if len(argv) != 3:
         print(__doc__.strip().splitlines()[2], file=sys.stderr)
         return 2
-    kernel, project = frames(Path(argv[1])), frames(Path(argv[2]))
-    why = compare(kernel, project)
+    kernel, project = logged_frames(Path(argv[1])), logged_frames(Path(argv[2]))
+    why = first_difference(kernel, project)
     if why is None:
         print(
             f"logs agree: {len(project)} frames in the same order (kernel log {len(kernel)} frames)"

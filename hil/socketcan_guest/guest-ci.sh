@@ -2,7 +2,7 @@
 # The SocketCAN checks CI runs on vcan0: inside the guest (via ci.sh/run.sh), or
 # directly on a Linux host that has vcan0 up. Runs every step even when one
 # fails, prints "socketcan-guest: N passed, N failed" and exits non-zero if any failed.
-# Add steps with `step NAME COMMAND...` below (e.g. the lockstep rehearsal).
+# Add steps with `step NAME COMMAND...` below.
 # Usage: guest-ci.sh [TEST_PATHS...]: paths limit `pytest -m vcan` to those files
 # (ci.sh passes the files that hold vcan tests: collecting the whole suite under
 # TCG costs minutes); none = the whole suite.
@@ -15,16 +15,16 @@ mkdir -p "$out"
 passed=0 failed=0 notes=()
 
 step() {
-  local name=$1 rc=0
+  local name=$1 rc=0 t0=$SECONDS
   shift
   echo "=== socketcan step: $name: $*"
   "$@" || rc=$?
   if [ "$rc" = 0 ]; then
     passed=$((passed + 1))
-    echo "=== socketcan step: $name: PASS"
+    echo "=== socketcan step: $name: PASS ($((SECONDS - t0)) s)"
   else
     failed=$((failed + 1))
-    echo "=== socketcan step: $name: FAIL (exit $rc)"
+    echo "=== socketcan step: $name: FAIL (exit $rc, $((SECONDS - t0)) s)"
   fi
 }
 
@@ -50,12 +50,11 @@ else
   echo "=== socketcan step: selftest skipped: candump (can-utils) not installed"
   notes+=("selftest skipped: no candump")
 fi
+# tests/hil/test_rehearse.py::test_rehearse_on_vcan0 is the lockstep `hil rehearse` on
+# vcan0 with `candump -L vcan0` recording beside it: the kernel's log and the project's
+# must agree frame for frame, and cantools must decode the project's. It is the guest's
+# one rehearsal (each emulated process start costs 30-150 s).
 step pytest-vcan vcan_tests "$@"
-# The lockstep `hil rehearse` on -i socketcan -c vcan0 with candump -L recording; the
-# kernel's log and the project's own must agree frame for frame, and cantools decodes it.
-if command -v candump >/dev/null; then
-  step rehearsal-vcan0 bash hil/socketcan_guest/rehearse-vcan0.sh "$out/rehearsal"
-fi
 
 summary="socketcan-guest: $passed passed, $failed failed"
 printf '%s\n' "$summary" >"$out/summary"

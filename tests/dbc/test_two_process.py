@@ -1,20 +1,23 @@
-"""Two processes exchange encoded frames: through the local broker, and on vcan0."""
+"""Two processes exchange encoded frames through the local python-can-remote broker.
+
+On vcan0 the same path (separate processes encoding, sending and decoding frames) is
+tests/hil/test_rehearse.py::test_rehearse_on_vcan0: the ECU and the plant are separate
+processes there, with candump checking the kernel's view. A second vcan test of its own
+cost CI a minute in the emulated SocketCAN guest for nothing that one does not check.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from dbc import (
     Broker,
-    BusChoice,
     CandumpLog,
     ClutchTorqueRequestRecord,
     Eec1Record,
@@ -22,36 +25,21 @@ from dbc import (
     SafeBus,
     WheelSpeedRecord,
     open_bus,
-    socketcan_up,
 )
 
 REPO = Path(__file__).resolve().parents[2]
 SENDER = Path(__file__).with_name("sender_node.py")
 CYCLES = 20
-NO_VCAN = (
-    "no SocketCAN vcan0 on this host (kernel without vcan, or vcan0 missing/down); create it "
-    "with `modprobe vcan; ip link add dev vcan0 type vcan; ip link set up vcan0`"
-)
 
 
-@contextlib.contextmanager
-def _bus_choice(kind: str) -> Iterator[BusChoice]:
-    if kind == "remote":
-        with Broker(channel="two-process-test") as broker:
-            yield broker.choice
-    else:
-        if not socketcan_up("vcan0"):
-            pytest.skip(NO_VCAN)
-        yield BusChoice("socketcan", "vcan0", None, "test")
-
-
-@pytest.mark.parametrize(
-    "kind",
-    ["remote", pytest.param("socketcan", marks=pytest.mark.vcan)],
-)
-def test_frames_cross_process_boundary_and_decode(kind: str, tmp_path: Path) -> None:
+def test_frames_cross_process_boundary_and_decode(tmp_path: Path) -> None:
     log_path = tmp_path / "receiver.log"
-    with _bus_choice(kind) as choice, open_bus(choice) as bus, CandumpLog(log_path) as log:
+    with (
+        Broker(channel="two-process-test") as broker,
+        open_bus(broker.choice) as bus,
+        CandumpLog(log_path) as log,
+    ):
+        choice = broker.choice
         env = dict(
             os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])
         )

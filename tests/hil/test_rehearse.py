@@ -4,13 +4,18 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import cantools
+import cantools.logreader
 import pytest
 
 from dbc.bus import socketcan_up
+from dbc.candump import first_difference, logged_frames
 from hil.rehearse import RehearsalConfig, rehearse
 
 REPO = Path(__file__).resolve().parents[2]
@@ -117,20 +122,79 @@ def test_compare_prints_observer_against_baseline(tmp_path: Path):
     assert (tmp_path / "comparison.json").exists()
 
 
+#: The default scenario with its demand step at 0.2 s: the crossing in 0.5 s simulated.
+SHORT_TIP_IN = """\
+name = "tip_in_coast_short"
+description = "Coasting at 30 km/h in gear 10, driver steps to 1500 Nm at 0.2 s"
+duration_s = 0.5
+gear = 10
+initial_speed_kmh = 30.0
+demand_nm = [[0.0, -150.0], [0.2, -150.0], [0.2, 1500.0]]
+"""
+
+
 @pytest.mark.vcan
 @pytest.mark.skipif(
     not socketcan_up("vcan0"),
     reason="no SocketCAN vcan0 on this host: `modprobe vcan; ip link add dev vcan0 type vcan; "
     "ip link set up vcan0` (deploy/vcan0-setup.sh)",
 )
-def test_rehearse_on_vcan0(tmp_path: Path):
-    """Lockstep on SocketCAN vcan0. Kept short: in the QEMU guest (software CPU) this test
-    took 290 s at 1.5 s simulated, mostly process start-up."""
-    result = rehearse(
-        RehearsalConfig(
-            out=tmp_path, interface="socketcan", channel="vcan0", duration_s=0.5, plots=False
-        ),
-        say=lambda _s: None,
-    )
+def test_rehearse_on_vcan0(tmp_path: Path) -> None:
+    """Lockstep on SocketCAN vcan0 through a tip-in crossing, with can-utils'
+    ``candump -L vcan0`` recording the kernel's view beside the project's own recorder:
+    the two logs hold the same frames in the same order, cantools' candump parser and the
+    DBC decode every frame of the project's log, and the ECU found the contact.
+
+    This is CI's one rehearsal in the software-emulated SocketCAN guest, where each
+    process start costs 30-150 s of emulated imports and each simulated second minutes
+    (docs/socketcan-guest.md): hence the short scenario (the default one with its demand
+    step at 0.2 s instead of 1.0 s) and the ready timeout of 600 s, a start-up allowance,
+    not a timing assertion.
+    """
+    scenario = tmp_path / "tip_in_coast_short.toml"
+    scenario.write_text(SHORT_TIP_IN)
+    candump = shutil.which("candump")
+    kernel_log = tmp_path / "candump-kernel.log"
+    recorder = None
+    if candump is not None:
+        with kernel_log.open("w") as fh:
+            recorder = subprocess.Popen([candump, "-L", "vcan0"], stdout=fh)
+        time.sleep(0.5)  # candump has bound its socket before the first frame
+    try:
+        result = rehearse(
+            RehearsalConfig(
+                out=tmp_path / "rehearsal",
+                scenario=str(scenario),
+                interface="socketcan",
+                channel="vcan0",
+                plots=False,
+                ready_timeout_s=600.0,
+            ),
+            say=lambda _s: None,
+        )
+    finally:
+        if recorder is not None:
+            time.sleep(0.5)  # the last frames reach candump
+            recorder.terminate()
+            recorder.wait(timeout=30)
     assert result.metrics["ecu_cycles_logged"] == 51
     assert result.metrics["bus"].startswith("socketcan:vcan0")
+    assert result.metrics["control"]["time_to_contact_s"] is not None  # it crossed the gap
+    assert result.metrics["observer"]["contact_delay_cycles"] <= 1.0
+    project_log = tmp_path / "rehearsal" / "candump.log"
+    # the project's log read by cantools' own candump parser (what `cantools decode` runs;
+    # decoded in this process: in the guest a further Python process costs a minute)
+    db = cantools.database.load_file(str(REPO / "dbc" / "truck.dbc"))
+    decoded: dict[str, int] = {}
+    with project_log.open() as fh:
+        for frame in cantools.logreader.Parser(fh):
+            message = db.get_message_by_frame_id(frame.frame_id)
+            db.decode_message(frame.frame_id, frame.data)
+            decoded[message.name] = decoded.get(message.name, 0) + 1
+    assert decoded == result.metrics["frames"]
+    assert decoded["ClutchTorqueRequest"] > 50
+    if candump is None:
+        pytest.skip("candump (can-utils) is not installed: the kernel-log comparison did not run")
+    project = logged_frames(project_log)
+    assert first_difference(logged_frames(kernel_log), project) is None
+    assert len(project) == result.frames_logged
