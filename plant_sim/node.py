@@ -72,9 +72,13 @@ NODE_CHANNELS: tuple[str, ...] = (
     "applied_request_nm",
     "request_controlled",
     "actuator_fallback",
+    "request_age_s",
 )
 """Actuator channels added to the plant trace: the capacity request the plant stepped
-with, 1 when it came from a valid controlled ECU request, 1 while falling back."""
+with, 1 when it came from a valid controlled ECU request, 1 while falling back, and the
+age (plant time, s) of the last accepted ClutchTorqueRequest as the actuator saw it at
+the cycle's start (NaN before the first). The age dates a fallback from the actuator's
+own receipt of the last request, whatever the bus took to deliver it."""
 
 TRACE_COLUMNS: tuple[str, ...] = TRACE_CHANNELS + SENSOR_CHANNELS + NODE_CHANNELS
 
@@ -115,9 +119,12 @@ class ClutchActuator:
         self.controlled_nm: float | None = None
         self.fallback_cycles = 0
         self.controlled_cycles = 0
+        self.request_age_s = math.nan  # of the last accepted request; NaN before the first
 
     def command(self, record: ClutchTorqueRequestRecord) -> None:
         """Take the request stream's state for the coming cycle."""
+        age = record.health.age_s
+        self.request_age_s = math.nan if age is None else age
         torque = record.clutch_torque_req_nm.value
         if (
             record.health.fresh
@@ -304,6 +311,7 @@ class PlantNode:
         row[n + 4] = request
         row[n + 5] = controlled
         row[n + 6] = 1.0 - controlled
+        row[n + 7] = self.actuator.request_age_s
         self._row += 1
 
     def _wait_reply(self, cycle: int, timeout_s: float) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import uuid
 from dataclasses import replace
@@ -74,6 +75,19 @@ def test_no_valid_request_ramps_to_fully_engaged(name, frames, now):
     assert act.applied_nm == MAX
 
 
+def test_the_request_age_is_the_last_accepted_frames_in_plant_time():
+    act = ClutchActuator(MAX, RAMP, DT)
+    assert math.isnan(act.request_age_s)  # before any command
+    act.command(_record([], 0.0))
+    assert math.isnan(act.request_age_s)  # never received
+    frames = [(0.0, _req(500.0, counter=0)), (0.01, _corrupted(_req(900.0, counter=1)))]
+    act.command(_record(frames, 0.05))
+    assert act.request_age_s == pytest.approx(0.05)  # the rejected frame does not count
+    assert not act.falling_back
+    act.command(_record(frames, 0.11))
+    assert act.request_age_s == pytest.approx(0.11) and act.falling_back
+
+
 def test_bad_crc_keeps_the_last_valid_request_until_stale():
     frames = [(0.0, _req(500.0, counter=0)), (0.01, _corrupted(_req(900.0, counter=1)))]
     act = ClutchActuator(MAX, RAMP, DT)
@@ -126,6 +140,9 @@ def test_lockstep_in_process_closed_loop_on_a_virtual_bus():
     assert tr.data.shape == (1501, len(TRACE_COLUMNS))
     assert np.isfinite(tr["applied_request_nm"]).all()
     assert tr["request_controlled"][-1] == 1.0
+    # in lockstep the ECU answers every tick: while controlled, the request is this cycle's
+    controlled = tr["request_controlled"] == 1.0
+    assert (tr["request_age_s"][controlled] == 0.0).all()
 
 
 def test_plant_without_ecu_falls_back_and_finishes():
@@ -140,6 +157,7 @@ def test_plant_without_ecu_falls_back_and_finishes():
     tr = node.trace()
     assert (tr["applied_request_nm"] == MAX).all()  # starts closed, stays closed
     assert (tr["actuator_fallback"] == 1.0).all()
+    assert np.isnan(tr["request_age_s"]).all()  # no request ever accepted
 
 
 def test_frames_follow_the_documented_order_and_rates():

@@ -149,12 +149,18 @@ def test_kill_ecu_mid_crossing_then_restart(tmp_path: Path):
     # the killed ECU's last frame, from the log: the recorder's tick when kill() returned can
     # lag the plant by a cycle on a loaded machine (a CI run read 1.14 s - 1.02 s = 0.12 + 1e-16)
     last_frame = float(np.max(table["cycle"][table["cycle"] <= killed_at + 30]))
-    # within 10 missed periods (+ one for the cycle in flight, + one for the bus: the recorder
-    # and the plant are separate broker clients, and a frame the recorder logs after tick N
-    # can reach the plant after tick N + 1 on a loaded machine; a clean-clone CI run read
-    # 1.13 s - 1.00 s) the actuator falls back...
+    # The actuator falls back at the first cycle its request stream is stale (no accepted
+    # request for more than 10 periods), dated from its own receipt of the last request
+    # (the trace's request_age_s): on a loaded host the broker can hand the plant a frame
+    # tens of ms after the recorder logged it, and that is the bus's delay, not the
+    # actuator's (a slow machine read 0.16-0.18 s from the recorder's view).
     k_fb = int(np.argmax((t > last_frame * 0.01) & (fallback == 1.0)))
-    assert t[k_fb] - last_frame * 0.01 <= 0.13 + 1e-9
+    age = tr["request_age_s"]
+    assert 0.10 < age[k_fb] <= 0.11 + 1e-9, f"fell back {age[k_fb]:.3f} s after the last request"
+    assert fallback[k_fb - 1] == 0.0 and age[k_fb - 1] <= 0.10 + 1e-9  # not a cycle later
+    received = t[k_fb] - age[k_fb]  # plant time of the actuator's receipt of the last request
+    bus_delay = received - last_frame * 0.01
+    assert -1e-9 <= bus_delay <= 0.5, f"the last request reached the plant {bus_delay:.3f} s late"
     # ...and ramps towards fully engaged until the new ECU answers
     before_restart = (t > t[k_fb]) & (t < restarted_at * 0.01)
     assert np.all(np.diff(applied[before_restart]) >= 0)
