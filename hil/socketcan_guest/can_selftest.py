@@ -4,13 +4,13 @@ Run where vcan0 exists (inside the guest, or on a Linux host with vcan0 up):
 
     python hil/socketcan_guest/can_selftest.py OUTDIR
 
-It starts ``candump -L vcan0`` and a python-can recorder (a thread with its own
-socket: in the emulated guest a second Python process costs ~40 s of imports), waits (with probe
-frames, no fixed sleeps) until both are listening, sends a fixed mix of frames from a
-third python-can socket (standard and extended IDs, DLC 0 to 8, a 64-byte CAN FD frame
-with bit-rate switch, a counter burst), and checks that the candump log, the recorder's
-log (python-can's own canutils writer) and the sent list agree frame for frame. Both logs
-are read back with python-can's canutils reader. Exit code 0 = pass.
+It starts ``candump -L vcan0`` and a python-can recorder (a thread on its own socket:
+in the emulated guest a second Python process costs ~40 s of imports), waits (with
+probe frames, no fixed sleeps) until both are listening, sends a fixed mix of frames
+from a third python-can socket (standard and extended IDs, DLC 0 to 8, a 64-byte CAN
+FD frame with bit-rate switch, a counter burst), and checks that the candump log, the
+recorder's log (python-can's own canutils writer) and the sent list agree frame for
+frame. Both logs are read back with python-can's canutils reader. Exit code 0 = pass.
 """
 
 from __future__ import annotations
