@@ -7,8 +7,9 @@ What a rehearsal does:
    the end) - and says which;
 2. records the whole bus to ``candump.log`` (``candump -L`` format) from a listener in
    this process;
-3. starts the ECU (``python -m ecu.cli run``) and waits for its ``ready`` line, then the
-   plant (``python -m plant_sim.cli node``), as separate processes;
+3. starts the ECU (``python -m ecu.cli run``) and the plant (``python -m plant_sim.cli
+   node --start-on-stdin``) side by side, as separate processes, waits for both ``ready``
+   lines (the ECU subscribed, the plant on the bus), then lets the plant run;
 4. waits for the plant to finish the scenario; the ECU stops at EndOfRun (lockstep) or
    on SIGTERM (real time), sending its final "no request" frame;
 5. writes the output folder (schema in docs/runtime.md): ``candump.log``,
@@ -84,7 +85,11 @@ def bus_args(choice: BusChoice) -> list[str]:
 class Node:
     """A child process whose stdout is read by a thread (lines kept, 'ready' awaited)."""
 
-    def __init__(self, name: str, cmd: list[str], stderr_path: Path | None = None) -> None:
+    def __init__(
+        self, name: str, cmd: list[str], stderr_path: Path | None = None, *, gated: bool = False
+    ) -> None:
+        """``gated``: the child waits for a line on its stdin after its ready line
+        (``plant-sim node --start-on-stdin``); :meth:`release` sends it."""
         self.name = name
         self.cmd = cmd
         self.lines: list[str] = []
@@ -95,6 +100,7 @@ class Node:
             self._stderr = stderr_path.open("ab")
         self.proc = subprocess.Popen(
             cmd,
+            stdin=subprocess.PIPE if gated else None,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
             env=_child_env(),
@@ -121,6 +127,21 @@ class Node:
                 f"{self.name} not ready within {timeout_s} s (exit code {code}): {self.cmd}"
             ) from None
 
+    def release(self) -> None:
+        """Let a gated child start its run (one line on its stdin, then EOF)."""
+        self._close_stdin("start\n")
+
+    def _close_stdin(self, line: str = "") -> None:
+        stdin = self.proc.stdin
+        if stdin is None or stdin.closed:
+            return
+        try:
+            if line:
+                stdin.write(line)
+            stdin.close()
+        except (BrokenPipeError, OSError):
+            pass  # the child has gone: its exit code tells the caller
+
     def wait(self, timeout_s: float) -> int | None:
         try:
             code = self.proc.wait(timeout=timeout_s)
@@ -130,7 +151,9 @@ class Node:
         return code
 
     def stop(self, timeout_s: float = 10.0, sig: int = signal.SIGTERM) -> int:
-        """Signal the process (default SIGTERM: clean stop) and wait; SIGKILL if it hangs."""
+        """Signal the process (default SIGTERM: clean stop) and wait; SIGKILL if it hangs.
+        A gated child still waiting for its start gets EOF instead of the line."""
+        self._close_stdin()
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
             if self.wait(timeout_s) is None:
@@ -189,7 +212,11 @@ def start_plant(
     trace: Path | None = None,
     extra: Sequence[str] = (),
     stderr_path: Path | None = None,
+    gated: bool = False,
 ) -> Node:
+    """The plant node; ``gated``: it opens the bus and prints its ready line, then waits
+    for :meth:`Node.release` before its first cycle (``--start-on-stdin``), so it can
+    start up beside the ECU."""
     cmd = [
         sys.executable,
         "-m",
@@ -207,8 +234,10 @@ def start_plant(
         cmd += ["--seed", str(seed)]
     if trace is not None:
         cmd += ["--trace", str(trace)]
+    if gated:
+        cmd.append("--start-on-stdin")
     cmd += list(extra)
-    return Node("plant", cmd, stderr_path)
+    return Node("plant", cmd, stderr_path, gated=gated)
 
 
 @contextmanager
@@ -590,7 +619,8 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                 extra=ecu_extra,
                 stderr_path=out / "ecu.log",
             )
-            ecu.wait_ready(cfg.ready_timeout_s)
+            # the plant starts up beside the ECU (start-up is imports: seconds natively,
+            # minutes on an emulated CPU) and runs once both are on the bus
             plant_extra = list(cfg.plant_extra)
             if cfg.timing == "realtime" and cfg.rt_priority > 1:
                 plant_extra += ["--rt-priority", str(cfg.rt_priority - 1)]  # below the ECU
@@ -605,8 +635,11 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                 trace=trace_path,
                 extra=(*plant_extra, "--summary", str(out / "plant_summary.json")),
                 stderr_path=out / "plant.log",
+                gated=True,
             )
+            ecu.wait_ready(cfg.ready_timeout_s)
             plant.wait_ready(cfg.ready_timeout_s)
+            plant.release()
             code = plant.wait(timeout_s=3600.0)
             if code != 0:
                 raise RuntimeError(f"plant node failed (exit {code}); see {out / 'plant.log'}")

@@ -332,6 +332,14 @@ class PlantNode:
                 return True
 
     # --------------------------------------------------------------- run
+    def discard_pending(self) -> int:
+        """Drop the frames already queued on the bus (received before the run starts, e.g.
+        while an orchestrator held the start); returns how many. Nothing is decoded."""
+        n = 0
+        while self.bus.recv(0.0) is not None:
+            n += 1
+        return n
+
     def run(self, should_stop: Callable[[], bool] = lambda: False) -> NodeStats:
         if self.config.timing == "lockstep":
             self._run_lockstep(should_stop)

@@ -49,6 +49,13 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         default=10.0,
         help="lockstep: wall time to wait for the ECU's first answer",
     )
+    p.add_argument(
+        "--start-on-stdin",
+        action="store_true",
+        help="after the ready line, wait for one line on stdin before the first cycle (an "
+        "orchestrator starting the plant beside the ECU); frames received before it are "
+        "discarded",
+    )
     p.add_argument("--no-truth", action="store_true", help="do not send SimTruth* frames")
     p.add_argument(
         "--rt-priority",
@@ -149,6 +156,11 @@ def _node(args: argparse.Namespace) -> int:
                 f"timing={args.timing} cycles={node.cycles}",
                 flush=True,
             )
+            if args.start_on_stdin:
+                if not sys.stdin.readline():
+                    raise PlantError("stdin closed before the start line (--start-on-stdin)")
+                node.discard_pending()
+                started = time.monotonic()
             stats = node.run(lambda: bool(stop["signal"]))
     except CanInterfaceError as err:
         raise PlantError(str(err)) from err

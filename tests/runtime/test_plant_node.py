@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 import uuid
 from dataclasses import replace
+from pathlib import Path
 
 import can
 import numpy as np
@@ -20,9 +23,12 @@ from dbc.codec import (
 )
 from ecu.loop import LoopConfig, StopFlag, run_lockstep
 from ecu.run_command import build_shell
+from hil.rehearse import Node
 from plant_sim.node import TRACE_COLUMNS, ClutchActuator, NodeConfig, PlantNode
 from plant_sim.params import load_truck
 from plant_sim.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
 
 DT = 0.001
 MAX = 3600.0
@@ -211,3 +217,42 @@ def test_the_ecu_on_the_bus_runs_on_the_light_trucks_mass_not_the_nominal():
     plant = scenario.build_plant(load_truck("light_15t"))
     shell, _, _ = _lockstep(scenario, plant, record_trace=False)
     assert shell.core._mass_kg() == 15000.0
+
+
+def test_discard_pending_drops_what_the_bus_queued_before_the_run():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.1)
+    choice = _virtual_choice()
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        node = PlantNode(scenario, scenario.build_plant(), SafeBus(plant_raw), NodeConfig())
+        for k in range(3):
+            ecu_raw.send(_req(100.0 + k, counter=k))
+        assert node.discard_pending() == 3
+        assert node.discard_pending() == 0
+        assert node.decoder.counters.frames == 0  # dropped, not decoded
+
+
+def test_a_gated_plant_whose_start_line_never_comes_exits_with_one_line():
+    proc = subprocess.run(
+        [sys.executable, "-m", "plant_sim.cli", "node", "--start-on-stdin", "-i", "virtual"],
+        cwd=REPO,
+        stdin=subprocess.DEVNULL,  # EOF at once: the orchestrator went away
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode != 0
+    assert proc.stdout.startswith("plant: ready on ")  # it was up and waiting
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "stdin closed before the start line" in err[0], proc.stderr
+
+
+def test_a_gated_node_runs_after_release():
+    child = (
+        "import sys; print('plant: ready', flush=True); "
+        "sys.exit(sys.stdin.readline() != 'start\\n')"
+    )
+    node = Node("plant", [sys.executable, "-c", child], gated=True)
+    assert node.wait_ready(60.0) == "plant: ready"
+    node.release()
+    assert node.wait(60.0) == 0
