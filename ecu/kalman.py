@@ -144,6 +144,7 @@ class GuardedEkf:
         gated: bool = True,
         frozen: tuple[int, ...] = (),
         screen: tuple[int, float] | None = None,
+        slow: tuple[int, ...] = (),
     ) -> bool:
         """Gated update with measurement matrix ``h`` (rows <= 3); True if accepted.
 
@@ -158,6 +159,11 @@ class GuardedEkf:
         :data:`DROPPED_VAR`, in ``r`` itself, so later updates with the same ``r`` leave
         it out too) and its innovation kept in :attr:`last_dropped`; the other rows
         still count, gated or not.
+
+        ``slow``: states that change slowly by model (random walks: a road load) and are
+        held as ``frozen`` for an update let through ungated (``gated=False``) whose NIS is
+        beyond the gate: such an innovation is the switching model's error at an instant of
+        switching, which the fast states must follow and a slow state would keep for good.
         """
         kf = self.kf
         y = z - h.dot(kf.x)
@@ -196,6 +202,8 @@ class GuardedEkf:
             kf.P *= min(_MAX_INFLATION, nis / gate)
         self._consecutive_rejects = 0
         assert si is not None
+        if slow and not gated and nis > gate:
+            frozen = (*frozen, *slow)
         self._joseph_update(y, s, si, pht, h, r, frozen)
         self._repair()
         if not self.valid:

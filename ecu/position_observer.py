@@ -92,6 +92,11 @@ _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twi
 _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
 _PREDICTED_LOCKED: Final = "predicted locked"  # a one-sample unlock after the prediction
 _PREDICTED_SLIPPING: Final = "predicted slipping"  # ... before it
+#: learns nothing from an ungated innovation beyond the gate (kalman.GuardedEkf.update):
+#: a coast impact's 2000-NIS update took the road load from 1.5 to 6.8 kNm at the wheel
+#: (truth 1.2), which then led the locked shafts' torque by 100-380 Nm at the late rebound
+#: of a gear 4 tip-out and flagged its contact 2.4 cycles late (docs/observer-model.md)
+_SLOW: Final = (LOAD,)
 _REACH_SIGMAS: Final = 3.0  # a re-contact on the flank just left: within this σ of the estimate
 
 
@@ -474,7 +479,9 @@ class BacklashPositionObserver:
         # a few hundredths of a rad/s through any crossing, so such a sample is the
         # sensor's. In a crossing, where nothing is gated, it pulled the gap position as it
         # came (a 1 rad/s wheel spike in a gear 10 tip-in's gap: 34 % RMS)
-        accepted = ekf.update(z, h, r, gated=not crossing, screen=(1, _ODO_OUTLIER_SIGMAS))
+        accepted = ekf.update(
+            z, h, r, gated=not crossing, screen=(1, _ODO_OUTLIER_SIGMAS), slow=_SLOW
+        )
         if ekf.last_dropped != 0.0 and self._period_means:
             self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
             self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
@@ -531,7 +538,7 @@ class BacklashPositionObserver:
             q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
             q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
             ekf.predict(phi, gamma, u, q * (1.0 - frac))
-            ekf.update(z, h, r, gated=False)
+            ekf.update(z, h, r, gated=False, slow=_SLOW)
             if fd_gap:
                 self._odometry_update(self._odo_last)
             # the redone cycle starts before the opening, so the twist relaxation can push
@@ -657,7 +664,7 @@ class BacklashPositionObserver:
                 ref.offset_rad -= y
                 return
         self._z_odo[0], self._r_odo[0, 0] = z, r
-        self.ekf.update(self._z_odo, self._h_odo, self._r_odo, gated=False)
+        self.ekf.update(self._z_odo, self._h_odo, self._r_odo, gated=False, slow=_SLOW)
 
     # ------------------------------------------------------------ internals
     def _redo_gb_contact(
@@ -720,7 +727,7 @@ class BacklashPositionObserver:
                 gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
             )
             self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
-        self.ekf.update(z, h, r, gated=False)
+        self.ekf.update(z, h, r, gated=False, slow=_SLOW)
         if fd_gap:
             self._odometry_update(self._odo_last)
         self._pin(GB_ANGLE, target)

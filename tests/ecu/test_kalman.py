@@ -136,3 +136,27 @@ def test_frozen_states_are_considered_not_estimated() -> None:
     g.initialise(np.array([0.0, 1.0]), np.array([[1.0, 0.5], [0.5, 1.0]]))
     g.update(np.array([3.0]), h, R)
     assert g.kf.x[1] != 1.0 and g.kf.P[1, 1] < 1.0  # unfrozen, the same data moves it
+
+
+def test_slow_states_learn_nothing_from_an_ungated_innovation_beyond_the_gate() -> None:
+    """A crossing's ungated update lets a switching-model error through for the fast
+    states; the slow ones (the position observer's road load) are held as consider states
+    when its NIS is beyond the gate, and learn as usual from one within it."""
+    h = np.array([[1.0, 1.0]])
+    p0 = np.array([[1.0, 0.5], [0.5, 1.0]])
+    outlier = GuardedEkf(2, FilterGuards())
+    outlier.initialise(np.array([0.0, 1.0]), p0)
+    z = np.array([1.0 + 30.0 * math.sqrt(3.0)])  # 30 σ of S = h P hᵀ + R
+    assert outlier.update(z, h, R, gated=False, slow=(1,))
+    assert outlier.last_nis > outlier.gate(1)
+    assert outlier.kf.x[1] == 1.0 and outlier.kf.P[1, 1] == pytest.approx(1.0)
+    assert outlier.kf.x[0] > 10.0  # the fast state still follows it
+    within = GuardedEkf(2, FilterGuards())
+    within.initialise(np.array([0.0, 1.0]), p0)
+    assert within.update(np.array([2.0]), h, R, gated=False, slow=(1,))
+    assert within.last_nis < within.gate(1)
+    assert within.kf.x[1] != 1.0 and within.kf.P[1, 1] < 1.0
+    gated = GuardedEkf(2, FilterGuards(max_consecutive_rejects=1))
+    gated.initialise(np.array([0.0, 1.0]), p0)
+    assert gated.update(z, h, R, gated=True, slow=(1,))  # re-opened: a real change
+    assert gated.kf.x[1] != 1.0  # a gated filter that re-opens learns it everywhere

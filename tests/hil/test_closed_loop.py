@@ -296,6 +296,44 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     assert delay <= 1.0
 
 
+def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was() -> None:
+    """Gear 4 tip-out, 40 t (the bench suite's case). The coast impact's first cycle
+    is an ungated update with an NIS near 2000; it used to carry the random-walk road load
+    from 1.5 to 6.8 kNm at the wheel (truth 1.2 kNm), and the model, decelerated by it,
+    then led the truck's shaft torque by 100-380 Nm through the late rebound a second
+    later and flagged that contact 2.4 cycles late. Now the load stays within 1 kNm of the
+    truth from 0.5 s on (0.9 kNm worst, in the oscillation after the impact; 5.6 kNm
+    before) and every contact is flagged within a cycle."""
+    from ecu.model import LOAD
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_scenario, build_truck, full_suite
+    from hil.closed_loop import build_ecu, ecu_inputs_from
+
+    case = next(c for c in full_suite() if c.key == "gears/tip_out g4 (9.16) 40t/observer")
+    rms, delay = observer_errors(simulate(case))
+    assert delay <= 1.0
+    assert rms <= 0.10
+    # the load itself, stepped by hand (simulate keeps no observer state)
+
+    truck = build_truck(case)
+    scenario = build_scenario(case, truck)
+    ecu, _ = build_ecu("observer")
+    plant = scenario.build_plant(truck, case.seed)
+    every = round(ecu.params.period_s / plant.dt_s)
+    request = truck.clutch.max_torque_nm
+    worst = 0.0
+    for k in range(round(scenario.duration_s / plant.dt_s)):
+        if k % every == 0:
+            out = ecu.step(ecu_inputs_from(plant, truck.vehicle.mass_kg), k // every)
+            request = out.clutch_request_nm
+            if k * plant.dt_s >= 0.5:  # the load state has converged from its prior
+                truth = plant._load_torque(plant.truth().wheel_speed_rad_s)
+                worst = max(worst, abs(float(ecu.position.ekf.kf.x[LOAD]) - truth))
+        scenario.apply(plant)
+        plant.step(request)
+    assert worst <= 1000.0
+
+
 def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
     """Gear 2 tip-in, 40 t, and the gear 10 tip-out with the truck's shafts 10 % stiffer
     than the ECU's (bench-suite cases). The teeth met 2 ms and 4 ms before a sample whose
