@@ -337,7 +337,7 @@ class BacklashSizeObserver:
         informative = gated and abs(twist) >= p.compliance_min_twist_gaps * self._alpha_wheel()
         self._fresh_cycles = max(0, self._fresh_cycles - 1)
         resets = ekf.resets
-        ekf.update(z, h, r, gated, frozen=() if informative else _FROZEN_LAMBDA)
+        ekf.update(z, h, r, gated, frozen=() if informative else _FROZEN_LAMBDA, slow=(LOAD,))
         if ekf.resets != resets:
             # diverged: the reset state is stale, restart from the measurements now
             self.resync(w1, w2, self.mode, position_twist_rad, relative_angle_rad)

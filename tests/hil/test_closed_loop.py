@@ -296,25 +296,34 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     assert delay <= 1.0
 
 
-def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was() -> None:
-    """Gear 4 tip-out, 40 t (the bench suite's case). The coast impact's first cycle
-    is an ungated update with an NIS near 2000; it used to carry the random-walk road load
-    from 1.5 to 6.8 kNm at the wheel (truth 1.2 kNm), and the model, decelerated by it,
-    then led the truck's shaft torque by 100-380 Nm through the late rebound a second
-    later and flagged that contact 2.4 cycles late. Now the load stays within 1 kNm of the
-    truth from 0.5 s on (0.9 kNm worst, in the oscillation after the impact; 5.6 kNm
-    before) and every contact is flagged within a cycle."""
+@pytest.mark.parametrize(
+    ("key", "load_bound_nm"),
+    [
+        ("gears/tip_out g4 (9.16) 40t/observer", 1000.0),
+        ("gears/tip_out g13 (direct) 40t/observer", 1500.0),
+    ],
+)
+def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was(
+    key: str, load_bound_nm: float
+) -> None:
+    """Tip-outs at 40 t (bench-suite cases). The coast impact's first contact cycles are
+    ungated updates with NIS up to ~2000; they used to carry the position observer's
+    random-walk road load far off the truck's (gear 4: from 1.5 to 6.8 kNm at the wheel,
+    truth 1.2 kNm, 5.7 kNm off at worst; gear 13: 4.3 kNm off), and in gear 4 the model,
+    decelerated by it, then led the truck's shaft torque by 100-380 Nm through the late
+    rebound a second later and flagged that contact 2.4 cycles late. Now the load stays
+    within 0.9 kNm (gear 4) and 1.3 kNm (gear 13) of the truth from 0.5 s on, the worst in
+    the oscillation after the impact, and every contact is flagged within a cycle."""
     from ecu.model import LOAD
     from hil.bench.runner import simulate
     from hil.bench.suite import build_scenario, build_truck, full_suite
     from hil.closed_loop import build_ecu, ecu_inputs_from
 
-    case = next(c for c in full_suite() if c.key == "gears/tip_out g4 (9.16) 40t/observer")
+    case = next(c for c in full_suite() if c.key == key)
     rms, delay = observer_errors(simulate(case))
     assert delay <= 1.0
     assert rms <= 0.10
     # the load itself, stepped by hand (simulate keeps no observer state)
-
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
     ecu, _ = build_ecu("observer")
@@ -331,7 +340,7 @@ def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was() -> None:
                 worst = max(worst, abs(float(ecu.position.ekf.kf.x[LOAD]) - truth))
         scenario.apply(plant)
         plant.step(request)
-    assert worst <= 1000.0
+    assert worst <= load_bound_nm
 
 
 def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
