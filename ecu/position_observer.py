@@ -93,9 +93,10 @@ _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the fla
 _PREDICTED_LOCKED: Final = "predicted locked"  # a one-sample unlock after the prediction
 _PREDICTED_SLIPPING: Final = "predicted slipping"  # ... before it
 #: learns nothing from an ungated innovation beyond the gate (kalman.GuardedEkf.update):
-#: a coast impact's 2000-NIS update took the road load from 1.5 to 6.8 kNm at the wheel
-#: (truth 1.2), which then led the locked shafts' torque by 100-380 Nm at the late rebound
-#: of a gear 4 tip-out and flagged its contact 2.4 cycles late (docs/observer-model.md)
+#: a coast impact's ungated updates (NIS 26, then 2081) took the road load from 1.4 to
+#: 6.8 kNm at the wheel (truth 1.2); the locked shafts' torque then led the truck's by
+#: 100-380 Nm at the late rebound of a gear 4 tip-out, whose contact was flagged 2.4
+#: cycles late (docs/observer-model.md, "Filters and guards")
 _SLOW: Final = (LOAD,)
 _REACH_SIGMAS: Final = 3.0  # a re-contact on the flank just left: within this σ of the estimate
 
