@@ -11,6 +11,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -304,43 +305,28 @@ def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     ],
 )
 def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was(
-    key: str, load_bound_nm: float
+    key: str, load_bound_nm: float, bench_script: Callable[[str], ModuleType]
 ) -> None:
     """Tip-outs at 40 t (bench-suite cases). The coast impact's first contact cycles are
     ungated updates with NIS up to ~2000; they used to carry the position observer's
-    random-walk road load far off the truck's (gear 4: from 1.5 to 6.8 kNm at the wheel,
+    random-walk road load far off the truck's (gear 4: from 1.4 to 6.8 kNm at the wheel,
     truth 1.2 kNm, 5.7 kNm off at worst; gear 13: 4.3 kNm off), and in gear 4 the model,
     decelerated by it, then led the truck's shaft torque by 100-380 Nm through the late
     rebound a second later and flagged that contact 2.4 cycles late. Now the load stays
     within 0.9 kNm (gear 4) and 1.3 kNm (gear 13) of the truth from 0.5 s on, the worst in
-    the oscillation after the impact, and every contact is flagged within a cycle."""
-    from ecu.model import LOAD
+    the oscillation after the impact, and every contact is flagged within a cycle
+    (`bench/road_load.py` prints the figures; on 65637d0, before, the old ones)."""
     from hil.bench.runner import simulate
-    from hil.bench.suite import build_scenario, build_truck, full_suite
-    from hil.closed_loop import build_ecu, ecu_inputs_from
+    from hil.bench.suite import full_suite
 
     case = next(c for c in full_suite() if c.key == key)
     rms, delay = observer_errors(simulate(case))
     assert delay <= 1.0
     assert rms <= 0.10
-    # the load itself, stepped by hand (simulate keeps no observer state)
-    truck = build_truck(case)
-    scenario = build_scenario(case, truck)
-    ecu, _ = build_ecu("observer")
-    plant = scenario.build_plant(truck, case.seed)
-    every = round(ecu.params.period_s / plant.dt_s)
-    request = truck.clutch.max_torque_nm
-    worst = 0.0
-    for k in range(round(scenario.duration_s / plant.dt_s)):
-        if k % every == 0:
-            out = ecu.step(ecu_inputs_from(plant, truck.vehicle.mass_kg), k // every)
-            request = out.clutch_request_nm
-            if k * plant.dt_s >= 0.5:  # the load state has converged from its prior
-                truth = plant._load_torque(plant.truth().wheel_speed_rad_s)
-                worst = max(worst, abs(float(ecu.position.ekf.kf.x[LOAD]) - truth))
-        scenario.apply(plant)
-        plant.step(request)
-    assert worst <= load_bound_nm
+    # the load itself, from 0.5 s on (converged from its prior), by the bench script the
+    # docs quote
+    errors = bench_script("road_load").load_errors(key)
+    assert errors.position_nm <= load_bound_nm
 
 
 def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
