@@ -1,25 +1,26 @@
 """filterpy's ExtendedKalmanFilter with the guards it lacks.
 
-filterpy gives the predict/update vocabulary and the Joseph-form covariance
-update. Around it this module adds: symmetrisation after every step, a
-Cholesky check with an eigenvalue-floor repair when P stops being positive
-definite, finite-value checks, innovation gating on the normalised
-innovation squared (NIS, chi-square), a re-opening gate (a run of rejected
-innovations is a real change, not an outlier: P is inflated so the filter
-follows it), and divergence detection (non-finite state, or NIS far beyond
-the gate for several cycles) that resets the filter and marks it invalid
-until it has seen sane innovations for a while.
+filterpy gives the predict/update vocabulary and holds the state. Around it this
+module adds: a periodic symmetrisation and Cholesky check with an eigenvalue-floor
+repair when P stops being positive definite, finite-value checks, innovation gating
+on the normalised innovation squared (NIS, chi-square), a re-opening gate (a run of
+rejected innovations is a real change, not an outlier: P is inflated so the filter
+follows it), and divergence detection (non-finite state, or NIS far beyond the gate
+for several cycles) that resets the filter and marks it invalid until it has seen
+sane innovations for a while.
 
-The models here are linear per mode, so the "Jacobian" is the constant
-measurement matrix. filterpy's ``predict`` is used as is; the update applies
-filterpy's own equations (gain from S = H P Hᵀ + R, Joseph form
-P = (I-KH) P (I-KH)ᵀ + K R Kᵀ) in place, because ``EKF.update`` allocates a
-dozen arrays, inverts S explicitly and deep-copies z on every call (about
-4x the cost, measured with ``ecu bench``). ``x``/``P`` stay in the filterpy
-object, so its attributes (``x``, ``P``, ``y``, ``S``, ``K``) mean what they
-always mean. Products are ``ndarray.dot``, as filterpy writes them, not ``@``:
-the same BLAS call with the same results, at half the call cost on 8x8 arrays
-(0.34 against 0.69 us), which is most of a product this small.
+The models here are linear per mode, so the "Jacobian" is the constant measurement
+matrix. The predict and the update are filterpy's equations written out in place,
+because ``EKF.update`` allocates a dozen arrays, inverts S explicitly and deep-copies
+z on every call (about 4x the cost, measured with ``ecu bench``), and ``predict``
+copies x and P through ``np.copy``. The update whitens the innovation with the
+Cholesky factor of S = H P Hᵀ + R (closed form up to 3x3) and corrects P by
+G Gᵀ = K S Kᵀ: for the optimal gain, the Joseph form expanded exactly, in three
+products instead of seven (:meth:`GuardedEkf._correct`). ``x``/``P`` stay in the
+filterpy object, so its attributes (``x``, ``P``, ``F``, ``B``, ``Q``, ``x_prior``,
+``y``, ``S``) mean what they always mean. Products are ``ndarray.dot``, as filterpy
+writes them, not ``@``: the same BLAS call with the same results, at half the call
+cost on 8x8 arrays (0.34 against 0.69 us), which is most of a product this small.
 """
 
 from __future__ import annotations
@@ -37,41 +38,47 @@ from ecu.params import FilterGuards
 _FULL_CHECK_CYCLES = 10
 _MAX_INFLATION = 10.0
 DROPPED_VAR = 1.0e6  # a measurement row's variance once it is left out of an update
-_SUM = np.add.reduce  # ndarray.sum / .min without their Python wrappers (same results)
-_MIN = np.minimum.reduce
 
 
-def _small_inverse(s: FloatArray) -> FloatArray | None:
-    """Inverse of a 1x1, 2x2 or 3x3 innovation covariance (closed form), None if singular."""
-    if s.shape[0] == 1:
-        v = float(s[0, 0])
-        return np.array([[1.0 / v]]) if v > 0.0 and math.isfinite(v) else None
-    if s.shape[0] == 3:
-        (a, b, c), (d, e, f), (g, h, i) = s.tolist()
-        co_a, co_b, co_c = e * i - f * h, -(d * i - f * g), d * h - e * g
-        det = a * co_a + b * co_b + c * co_c
-        if not (det > 0.0 and math.isfinite(det)):
-            return None
-        inv3: FloatArray = np.array(
-            [
-                [co_a, -(b * i - c * h), b * f - c * e],
-                [co_b, a * i - c * g, -(a * f - c * d)],
-                [co_c, -(a * h - b * g), a * e - b * d],
-            ]
-        )
-        inv3 /= det
-        return inv3
-    if s.shape[0] == 2:
-        (a, b), (c, d) = s.tolist()
-        det = a * d - b * c
-        if not (det > 0.0 and math.isfinite(det)):
-            return None
-        return np.array([[d / det, -b / det], [-c / det, a / det]])
-    try:
-        out: FloatArray = np.asarray(np.linalg.inv(s), dtype=np.float64)
-    except np.linalg.LinAlgError:
+def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[float], float] | None:
+    """For a 1x1..3x3 innovation covariance S = L Lᵀ (Cholesky, closed form) and its
+    innovation y: (W, v, NIS) with W = L⁻ᵀ, the whitened innovation v = L⁻¹y and
+    NIS = |v|² = yᵀS⁻¹y; None if S is not positive definite or not finite.
+
+    With them the update needs no S⁻¹: G = PHᵀW gives the correction K y = G v of the
+    state (K = PHᵀS⁻¹ = G Wᵀ) and K S Kᵀ = G Gᵀ (= PHᵀS⁻¹HP, symmetric by
+    construction) of the covariance."""
+    m = len(s)
+    a = s[0][0]
+    if not (a > 0.0 and math.isfinite(a)):
         return None
-    return out
+    l11 = math.sqrt(a)
+    i11 = 1.0 / l11
+    if m == 1:
+        v1 = y[0] * i11
+        return np.array([[i11]]), [v1], v1 * v1
+    l21 = s[1][0] * i11
+    d2 = s[1][1] - l21 * l21
+    if not (d2 > 0.0 and math.isfinite(d2)):
+        return None
+    l22 = math.sqrt(d2)
+    i22 = 1.0 / l22
+    i21 = -l21 * i11 * i22
+    v1 = y[0] * i11
+    v2 = i21 * y[0] + i22 * y[1]
+    if m == 2:
+        return np.array([[i11, i21], [0.0, i22]]), [v1, v2], v1 * v1 + v2 * v2
+    l31 = s[2][0] * i11
+    l32 = (s[2][1] - l31 * l21) * i22
+    d3 = s[2][2] - l31 * l31 - l32 * l32
+    if not (d3 > 0.0 and math.isfinite(d3)):
+        return None
+    i33 = 1.0 / math.sqrt(d3)
+    i32 = -l32 * i22 * i33
+    i31 = -(l31 * i11 + l32 * i21) * i33
+    v3 = i31 * y[0] + i32 * y[1] + i33 * y[2]
+    w: FloatArray = np.array([[i11, i21, i31], [0.0, i22, i32], [0.0, 0.0, i33]])
+    return w, [v1, v2, v3], v1 * v1 + v2 * v2 + v3 * v3
 
 
 class GuardedEkf:
@@ -95,7 +102,7 @@ class GuardedEkf:
         self._divergent_cycles = 0
         self._good_cycles = 0
         self._u: FloatArray = np.zeros(1)
-        self._eye: FloatArray = np.eye(dim_x)
+        self._ones: FloatArray = np.ones(dim_x * dim_x)
         self._since_check = 0
         self.repairs = 0
         # NIS gates with the same false-reject probability for 1..3 measurement rows
@@ -129,12 +136,20 @@ class GuardedEkf:
         self._good_cycles = 0
 
     def predict(self, phi: FloatArray, gamma: FloatArray, u: float, q: FloatArray) -> None:
+        """x = Φx + Γu, P = ΦPΦᵀ + Q: filterpy's ``predict`` equations, written out (its
+        ``predict_x`` call and two ``np.copy`` calls were a tenth of the step). ``F``, ``B``,
+        ``Q`` and ``x_prior`` mean what filterpy's do; ``P_prior`` is the predicted P
+        itself, not a copy (nothing here reads it)."""
         kf = self.kf
         kf.F = phi
         kf.B = gamma
         kf.Q = q
         self._u[0] = u
-        kf.predict(self._u)  # F P Fᵀ + Q: the update that follows repairs P
+        x = phi.dot(kf.x)
+        x += gamma.dot(self._u)
+        kf.x = x
+        kf.P = kf.P_prior = phi.dot(kf.P).dot(phi.T) + q  # the update that follows repairs P
+        kf.x_prior = x.copy()
 
     def update(
         self,
@@ -149,9 +164,9 @@ class GuardedEkf:
         """Gated update with measurement matrix ``h`` (rows <= 3); True if accepted.
 
         ``frozen``: *consider* states (Schmidt-Kalman): their gain rows are zero,
-        so this measurement does not move them, while the Joseph form keeps
-        their covariance and cross-covariances consistent with the correction of
-        the others. For a parameter this measurement carries no trustworthy
+        so this measurement does not move them, while their covariance and
+        cross-covariances stay consistent with the correction of the others (the
+        Joseph form's, :meth:`_correct`). For a parameter this measurement carries no trustworthy
         information about (the compliance scale at low twist).
 
         ``screen`` (row, sigmas): that row, when its innovation is beyond ``sigmas``
@@ -177,8 +192,8 @@ class GuardedEkf:
                 s[i, i] += DROPPED_VAR - r[i, i]
                 r[i, i] = DROPPED_VAR
                 self.last_dropped = yi
-        si = _small_inverse(s)
-        nis = float(y.dot(si).dot(y)) if si is not None else math.inf
+        white = _whiten(s.tolist(), y.tolist())
+        nis = white[2] if white is not None else math.inf
         self.last_nis = nis
         self.last_y, self.last_s = y, s  # this update's innovation and its covariance
         g = self.guards
@@ -198,13 +213,21 @@ class GuardedEkf:
             self.rejects += 1
             if self._consecutive_rejects < g.max_consecutive_rejects:
                 return False
-            # persistent innovation: a real change; open up and follow it
-            kf.P *= min(_MAX_INFLATION, nis / gate)
+            # persistent innovation: a real change; open up and follow it (the gain from
+            # the inflated P, which the correction below starts from)
+            inflation = min(_MAX_INFLATION, nis / gate)
+            kf.P *= inflation
+            pht *= inflation
+            s = h.dot(pht) + r
+            white = _whiten(s.tolist(), y.tolist())
+            if white is None:
+                self._diverged()
+                return False
         self._consecutive_rejects = 0
-        assert si is not None
+        assert white is not None
         if slow and not gated and nis > gate:
             frozen = (*frozen, *slow)
-        self._joseph_update(y, s, si, pht, h, r, frozen)
+        self._correct(y, s, white[0], white[1], pht, frozen)
         self._repair()
         if not self.valid:
             self._good_cycles += 1
@@ -212,39 +235,46 @@ class GuardedEkf:
                 self.valid = True
         return True
 
-    def _joseph_update(
+    def _correct(
         self,
         y: FloatArray,
         s: FloatArray,
-        si: FloatArray,
+        w: FloatArray,
+        v: list[float],
         pht: FloatArray,
-        h: FloatArray,
-        r: FloatArray,
         frozen: tuple[int, ...] = (),
     ) -> None:
+        """x += K y and P -= K S Kᵀ, the optimal gain K = PHᵀS⁻¹ through the whitened
+        G = PHᵀW, W = L⁻ᵀ (S = L Lᵀ), v = L⁻¹y: K y = G v, K S Kᵀ = G Gᵀ.
+
+        For the optimal gain this is the Joseph form (I-KH)P(I-KH)ᵀ + KRKᵀ expanded, in
+        three products instead of seven. With ``frozen`` (Schmidt) states the gain's rows
+        for them are zero, and the same expansion gives P - G Gᵀ everywhere but the frozen
+        x frozen block, which keeps its value: element ij of the Joseph form's correction
+        is M_ij·(1 - (1 - d_i)(1 - d_j)), d_i = 0 on a frozen row. G Gᵀ is symmetric by
+        construction, so P stays as symmetric as the prediction left it (the periodic
+        full check in :meth:`_repair` symmetrises it)."""
         kf = self.kf
-        k = pht.dot(si)
+        g = pht.dot(w)
+        p0 = kf.P
+        p = p0 - g.dot(g.T)
+        dx = g.dot(v)
         for i in frozen:
-            k[i, :] = 0.0
-        kf.x += k.dot(y)
-        i_kh = self._eye - k.dot(h)
-        p = i_kh.dot(kf.P).dot(i_kh.T) + k.dot(r).dot(k.T)
-        # symmetrised here (the Joseph form is symmetric only up to rounding): as a
-        # new array, p + pᵀ costs a third less than p += pᵀ, which must copy pᵀ first
-        p = p + p.T
-        p *= 0.5
+            dx[i] = 0.0
+            for j in frozen:
+                p[i, j] = p0[i, j]
+        kf.x += dx
         kf.P = p
-        kf.y, kf.S, kf.K = y, s, k
+        kf.y, kf.S = y, s
 
     def check(self) -> bool:
         """Finite state and covariance; resets (and returns False) if not."""
         kf = self.kf
-        # one reduction each: x·x and a sum are finite only if every element is (one
-        # that overflows from finite elements, |x| beyond 1e154 or P's beyond 1e308, is a
-        # divergence too); x·x is BLAS's ddot, half the cost of the ufunc's own reduce,
-        # which is what ndarray.sum calls through a Python wrapper
-        x = kf.x
-        if not (math.isfinite(x.dot(x)) and math.isfinite(_SUM(kf.P, None))):
+        # a sum is finite only if every element is (one that overflows from finite
+        # elements, beyond 1e308, is a divergence too): P's through BLAS's ddot against
+        # ones (half the cost of the ufunc's own reduce), the state's in Python (a third of
+        # x·x: most of a numpy call on 8 elements is the call)
+        if not (math.isfinite(sum(kf.x.tolist())) and math.isfinite(kf.P.ravel().dot(self._ones))):
             self._diverged()
             return False
         return True
@@ -253,20 +283,28 @@ class GuardedEkf:
         self.reset()
 
     def _repair(self) -> None:
-        """Keep the (symmetrised) P positive definite.
+        """Keep P symmetric and positive definite.
 
-        A full check (Cholesky, LAPACK's ``dpotrf`` called directly: numpy's
-        wrapper costs six times as much for the same answer) runs when a
-        diagonal element is not positive and every ``_FULL_CHECK_CYCLES``
-        steps; if it fails, eigenvalues are floored at ``guards.eigen_floor``.
+        A full check runs when a diagonal element is not positive and every
+        ``_FULL_CHECK_CYCLES`` updates: P is symmetrised (the prediction's F P Fᵀ is
+        symmetric only up to rounding; the correction keeps whatever asymmetry it finds),
+        then factorised (Cholesky, LAPACK's ``dpotrf`` called directly: numpy's wrapper
+        costs six times as much for the same answer); if that fails, eigenvalues are
+        floored at ``guards.eigen_floor``.
         """
         p = self.kf.P
         self._since_check += 1
-        if self._since_check < _FULL_CHECK_CYCLES and _MIN(p.diagonal()) > 0.0:
+        if self._since_check < _FULL_CHECK_CYCLES and min(p.diagonal().tolist()) > 0.0:
             return
         self._since_check = 0
+        p = p + p.T
+        p *= 0.5
+        self.kf.P = p
         if _potrf(p, 1, 0)[1] != 0:  # info: 0 = factorised, so positive definite
             self.repairs += 1
             w, v = np.linalg.eigh(p)
             np.maximum(w, self.guards.eigen_floor, out=w)
-            self.kf.P = (v * w) @ v.T
+            p = (v * w) @ v.T
+            p = p + p.T
+            p *= 0.5
+            self.kf.P = p

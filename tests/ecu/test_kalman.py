@@ -160,3 +160,48 @@ def test_slow_states_learn_nothing_from_an_ungated_innovation_beyond_the_gate() 
     gated.initialise(np.array([0.0, 1.0]), p0)
     assert gated.update(z, h, R, gated=True, slow=(1,))  # re-opened: a real change
     assert gated.kf.x[1] != 1.0  # a gated filter that re-opens learns it everywhere
+
+
+def _joseph(
+    x: np.ndarray, p: np.ndarray, z: np.ndarray, h: np.ndarray, r: np.ndarray, frozen: list[int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The textbook Joseph-form update with the Schmidt gain (frozen rows of K zero)."""
+    s = h @ p @ h.T + r
+    k = p @ h.T @ np.linalg.inv(s)
+    k[frozen, :] = 0.0
+    i_kh = np.eye(len(x)) - k @ h
+    return x + k @ (z - h @ x), i_kh @ p @ i_kh.T + k @ r @ k.T
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3])
+@pytest.mark.parametrize("frozen", [(), (2,), (1, 4)])
+def test_the_update_is_the_joseph_form_with_or_without_consider_states(
+    rows: int, frozen: tuple[int, ...]
+) -> None:
+    """The whitened update (K y = G v, P - G Gᵀ, the frozen block kept) gives the Joseph
+    form's state and covariance, for 1-3 rows and with consider states."""
+    rng = np.random.default_rng(rows * 10 + len(frozen))
+    n = 6
+    a = rng.normal(size=(n, n))
+    p = a @ a.T + 0.1 * np.eye(n)
+    x = rng.normal(size=n)
+    h = rng.normal(size=(rows, n))
+    r = np.diag(rng.uniform(0.1, 1.0, size=rows))
+    z = h @ x + rng.normal(size=rows)
+    f = GuardedEkf(n, FilterGuards())
+    f.initialise(x, p)
+    assert f.update(z, h, r.copy(), gated=False, frozen=frozen)
+    x_ref, p_ref = _joseph(x, p, z, h, r, list(frozen))
+    np.testing.assert_allclose(f.kf.x, x_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(f.kf.P, p_ref, rtol=1e-9, atol=1e-12)
+    assert np.array_equal(f.kf.P, f.kf.P.T)  # the correction is symmetric by construction
+    assert f.last_nis == pytest.approx(
+        float((z - h @ x) @ np.linalg.solve(h @ p @ h.T + r, z - h @ x))
+    )
+
+
+def test_an_innovation_covariance_that_is_not_positive_definite_is_a_divergence() -> None:
+    f = _filter()
+    bad_r = np.array([[-2.0]])  # S = H P Hᵀ + R = -1: no Cholesky factor
+    assert not f.update(np.array([0.0]), H, bad_r, gated=False)
+    assert not f.valid and f.resets == 1
