@@ -223,7 +223,7 @@ class ReducedDriveline:
         nom = self.nominal
         kg = nom.gearbox_mesh_stiffness_nm_per_rad * self.n_fd**2
         cg = nom.gearbox_mesh_damping_nms_per_rad * self.n_fd**2
-        return float(kg * x[GB_TWIST] + cg * (x[WU] - x[W1]))
+        return kg * x.item(GB_TWIST) + cg * (x.item(WU) - x.item(W1))
 
     def mesh_torque_rigid_nm(
         self, gear_ratio: float, locked: bool, source_nm: float, wu: float, shaft_nm: float
@@ -256,7 +256,7 @@ class ReducedDriveline:
 
     def shaft_torque_nm(self, x: FloatArray) -> float:
         """Lumped shaft torque at the wheel in contact, k s + c (ω1 - ω2)."""
-        return float(self.k * x[TWIST] + self.c * (x[W1] - x[W2]))
+        return self.k * x.item(TWIST) + self.c * (x.item(W1) - x.item(W2))
 
 
 def _discretise(a: FloatArray, b: FloatArray, t_s: float) -> tuple[FloatArray, FloatArray]:

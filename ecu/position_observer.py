@@ -103,17 +103,17 @@ _REACH_SIGMAS: Final = 3.0  # a re-contact on the flank just left: within this �
 
 def _nis2(y: FloatArray, s: FloatArray) -> float:
     """yᵀ S⁻¹ y for a 2-vector (closed form)."""
-    a, b, c, d = float(s[0, 0]), float(s[0, 1]), float(s[1, 0]), float(s[1, 1])
+    a, b, c, d = s.item(0, 0), s.item(0, 1), s.item(1, 0), s.item(1, 1)
     det = a * d - b * c
     if not det > 0.0:
         return math.inf
-    y0, y1 = float(y[0]), float(y[1])
+    y0, y1 = y.item(0), y.item(1)
     return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / det
 
 
 def _angle_sum_var(p: FloatArray) -> float:
     """Variance of θb + s (the odometry's quantity) in covariance ``p``."""
-    return float(p[ANGLE, ANGLE] + p[TWIST, TWIST] + 2.0 * p[ANGLE, TWIST])
+    return p.item(ANGLE, ANGLE) + p.item(TWIST, TWIST) + 2.0 * p.item(ANGLE, TWIST)
 
 
 class _OdometryReference:
@@ -229,7 +229,8 @@ class BacklashPositionObserver:
         """Shafts neither winding up nor unwinding: |ω̂1 - ω̂2| at most
         ``_SETTLED_RATE_RAD_S`` (an unloading runs at ~1 rad/s at the wheel)."""
         x = self.ekf.kf.x
-        return abs(float(x[W1] - x[W2])) <= _SETTLED_RATE_RAD_S
+        value: bool = abs(x.item(W1) - x.item(W2)) <= _SETTLED_RATE_RAD_S
+        return value
 
     def adopt_model(self, model: ReducedDriveline, scale: float) -> None:
         """Run on ``model`` (:func:`ecu.model.adapted_driveline`): shafts ``scale`` times as
@@ -302,7 +303,8 @@ class BacklashPositionObserver:
     @property
     def position_rad(self) -> float:
         """Final-drive gap position at the pinion, rad, in [-α̂, α̂]."""
-        return float(self.ekf.kf.x[ANGLE]) * self.n_fd
+        value: float = self.ekf.kf.x.item(ANGLE) * self.n_fd
+        return value
 
     @property
     def contact_side(self) -> int:
@@ -320,12 +322,14 @@ class BacklashPositionObserver:
     @property
     def gb_position_rad(self) -> float:
         """Gearbox gap position at the output shaft, rad."""
-        return float(self.ekf.kf.x[GB_ANGLE]) * self.n_fd
+        value: float = self.ekf.kf.x.item(GB_ANGLE) * self.n_fd
+        return value
 
     @property
     def twist_rad(self) -> float:
         """Lumped shaft twist at the wheel (0 when relaxed)."""
-        return float(self.ekf.kf.x[TWIST])
+        value: float = self.ekf.kf.x.item(TWIST)
+        return value
 
     @property
     def shaft_torque_nm(self) -> float:
@@ -401,7 +405,7 @@ class BacklashPositionObserver:
         if self.locked:
             u = engine_torque_nm
         else:
-            slip = engine_speed_rad_s - float(kf.x[WU]) * n_tot
+            slip = engine_speed_rad_s - kf.x.item(WU) * n_tot
             # a clutch that has broken away slips the way the torque it could not carry
             # pushed it, and keeps that direction until it sticks again (a reversal passes
             # through zero slip, which locks it): the measured slip is mostly noise early on
@@ -427,7 +431,7 @@ class BacklashPositionObserver:
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
         phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
-        d0 = float(kf.x[ANGLE] + kf.x[TWIST])
+        d0 = kf.x.item(ANGLE) + kf.x.item(TWIST)
         self._jump = 0.0
         self._x_prev[:] = kf.x  # scratch for the likelihood test
         self._x_keep[:] = kf.x  # start of the cycle, for a redo
@@ -439,7 +443,7 @@ class BacklashPositionObserver:
         locked_pred = self.locked
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
-        run_away = engine_speed_rad_s - float(kf.x[WU]) * n_tot if engine_fresh else 0.0
+        run_away = engine_speed_rad_s - kf.x.item(WU) * n_tot if engine_fresh else 0.0
         into_flank, self._unlock_after_predict = self._unlock_after_predict, 0
         if self.locked and (into_flank != 0 or abs(run_away) > _UNLOCK_SLIP_RAD_S):
             # the engine runs away from the locked model, or the measured slip pushes the
@@ -490,7 +494,7 @@ class BacklashPositionObserver:
             # a held sample's place in θd is the model's cycle mean (y: held - predicted)
             y = ekf.last_y
             t = self.params.period_s
-            corr = (-float(y[0]) * t if drop_w1 else 0.0) + (float(y[1]) * t if drop_w2 else 0.0)
+            corr = (-y.item(0) * t if drop_w1 else 0.0) + (y.item(1) * t if drop_w2 else 0.0)
             self.held_correction_rad = corr
             self._odo_rad += corr
         if self._period_means and not crossing:
@@ -507,7 +511,7 @@ class BacklashPositionObserver:
             # reaches zero (the gap opens) where the truck's does
             self._odometry_update(self._odo_settled, gated=True)
         was_fd, was_gb = self.mode, self.gb_mode
-        gb_end = float(kf.x_prior[GB_ANGLE])  # where the prediction took the gearbox gap
+        gb_end = kf.x_prior.item(GB_ANGLE)  # where the prediction took the gearbox gap
         self._switch(alpha)
         opened = (was_fd != GAP and self.mode == GAP) or (was_gb != GAP and self.gb_mode == GAP)
         closed = (was_fd == GAP and self.mode != GAP) or (was_gb == GAP and self.gb_mode != GAP)
@@ -554,7 +558,7 @@ class BacklashPositionObserver:
             self._redo_gb_contact(
                 gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
             )
-        self.relative_angle_increment_rad = float(kf.x[ANGLE] + kf.x[TWIST]) - d0 - self._jump
+        self.relative_angle_increment_rad = (kf.x.item(ANGLE) + kf.x.item(TWIST)) - d0 - self._jump
         if self.mode == GAP:
             self.contact_due = self._contact_due(alpha)
         if self.mode != GAP and self._period_means:
@@ -566,8 +570,8 @@ class BacklashPositionObserver:
         """In the final-drive gap: the flank the estimate reaches within
         ``_CONTACT_DUE_FRACTION`` of the next cycle at this cycle's travel, GAP if none.
         Past the flank (overtravel, α̂ too small) the contact is the measurements' call."""
-        x = float(self.ekf.kf.x[ANGLE])
-        travel = x - float(self._x_keep[ANGLE])
+        x = self.ekf.kf.x.item(ANGLE)
+        travel = x - self._x_keep.item(ANGLE)
         side = 1 if travel > 0.0 else -1
         left = alpha - side * x
         return side if 0.0 <= left < _CONTACT_DUE_FRACTION * side * travel else GAP
@@ -611,8 +615,8 @@ class BacklashPositionObserver:
         from the same reference. Not in a crossing, where its departures from the model
         are what the odometry is for. (The wheels are screened in the speed update
         itself, :meth:`step`.)"""
-        y = float(self.ekf.last_y[0])
-        if y * y > _ODO_OUTLIER_SIGMAS**2 * float(self.ekf.last_s[0, 0]):
+        y = self.ekf.last_y.item(0)
+        if y * y > _ODO_OUTLIER_SIGMAS**2 * self.ekf.last_s.item(0, 0):
             self._odo_rad -= y * self.params.period_s  # θd sums (w1 - w2)·T
             if abs(y) >= _SIZE_OUTLIER_RAD_S and self._since_contact >= _PREMATURE_CYCLES:
                 self.shaft_outlier_rad = -y * self.params.period_s
@@ -628,13 +632,13 @@ class BacklashPositionObserver:
         """
         kf = self.ekf.kf
         x, pp = kf.x, kf.P
-        offset = float(x[ANGLE] + x[TWIST]) - self._odo_rad
+        offset = (x.item(ANGLE) + x.item(TWIST)) - self._odo_rad
         var = _angle_sum_var(pp)
         self._odo_last.set(offset, var, self.mode)
         self._odo_calm = self._odo_calm + 1 if self.settled() else 0
         if self._odo_calm >= _ODO_SETTLED_CYCLES:
             d = self.model.nominal
-            accel = (float(x[W2]) - float(self._x_keep[W2])) / self.params.period_s
+            accel = (x.item(W2) - self._x_keep.item(W2)) / self.params.period_s
             n2 = (gear_ratio * self.n_fd) ** 2
             sj = self.engine_inertia_std_fraction * self._j_e * (n2 if self.locked else 0.0)
             sg = _GEARBOX_INERTIA_STD * (
@@ -659,7 +663,7 @@ class BacklashPositionObserver:
         z = self._odo_rad + ref.offset_rad
         r = ref.var_rad2 + ref.cycles * drift * drift + self._odo_edge_var
         if gated:
-            y = z - float(kf.x[ANGLE] + kf.x[TWIST])
+            y = z - (kf.x.item(ANGLE) + kf.x.item(TWIST))
             s = _angle_sum_var(kf.P) + r
             if y * y > self.ekf.gate(1) * s:
                 ref.offset_rad -= y
@@ -686,7 +690,7 @@ class BacklashPositionObserver:
         x_end, p_end = kf.x.copy(), kf.P.copy()  # the cycle as run, mesh closed at its end
         side = self.gb_mode
         target = side * self.gb_alpha_wheel
-        g0 = float(self._x_keep[GB_ANGLE])
+        g0 = self._x_keep.item(GB_ANGLE)
         frac = (target - g0) / (gb_end - g0) if gb_end != g0 else 1.0
         frac = min(0.75, max(0.0, round(4.0 * frac) / 4.0))
         kf.x = self._x_keep.copy()
@@ -746,7 +750,7 @@ class BacklashPositionObserver:
             hm2, hm3 = self._h2.copy(), self._h3.copy()
             hm2[:2] = h_bar
             hm3[:2] = h_bar
-            hit = (hm2, hm3, float(u_bar[0]), float(u_bar[1]))
+            hit = (hm2, hm3, u_bar.item(0), u_bar.item(1))
             self._mean_cache[key] = hit
         return hit
 
@@ -823,7 +827,7 @@ class BacklashPositionObserver:
         else:
             if not speeds_fresh:
                 return
-            slip = w_e - float(x[WU]) * n_tot
+            slip = w_e - x.item(WU) * n_tot
             # locks when the slip is small or has just changed sign: a slipping clutch
             # sticks when the slip reaches zero (the model overshoots it within the cycle
             # when the slip closes fast); a slow lock-up creeping through 1 rad/s still slips
@@ -912,13 +916,13 @@ class BacklashPositionObserver:
         side = 1 if x_alt[ANGLE] >= 0.0 else -1
         if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
             return
-        if side * (float(kf.x[ANGLE]) - float(x_alt[ANGLE])) <= 0.0:
+        if side * (kf.x.item(ANGLE) - x_alt.item(ANGLE)) <= 0.0:
             # the prediction moves away from that side: it cannot have been touched in this
             # cycle (right after an opening the test re-contacted the side just left, the
             # torque test re-opened it, and the estimate sat at the old flank for a cycle)
             return
-        if side == self._fd_opened_from and alpha - side * float(kf.x[ANGLE]) > (
-            _REACH_SIGMAS * math.sqrt(float(kf.P[ANGLE, ANGLE]))
+        if side == self._fd_opened_from and alpha - side * kf.x.item(ANGLE) > (
+            _REACH_SIGMAS * math.sqrt(kf.P.item(ANGLE, ANGLE))
         ):
             # back on the flank the gap opened from, which the position was pinned at when
             # it opened: its distance from there is the odometry's, not the size estimate's,
@@ -928,8 +932,8 @@ class BacklashPositionObserver:
             return
         phi_c, gamma_c = self.model.full_matrices(gear_ratio, self.locked, False, gb_gap, mass_kg)
         # the contact hypothesis: touched at α̂ (or, past α̂ in overtravel, about here)
-        at = max(alpha, side * float(x_alt[ANGLE]))
-        delta = side * at - float(x_alt[ANGLE])
+        at = max(alpha, side * x_alt.item(ANGLE))
+        delta = side * at - x_alt.item(ANGLE)
         x_alt[ANGLE] = side * at
         xc = phi_c.dot(x_alt) + gamma_c[:, 0] * u
         if self._period_means:
@@ -992,7 +996,7 @@ class BacklashPositionObserver:
     def _set_angle(self, value: float) -> None:
         """Overwrite θb, remembering the artificial jump (it is not relative motion)."""
         x = self.ekf.kf.x
-        self._jump += value - float(x[ANGLE])
+        self._jump += value - x.item(ANGLE)
         x[ANGLE] = value
 
     def _pin(self, index: int, value: float) -> None:
@@ -1026,23 +1030,23 @@ class BacklashPositionObserver:
         accelerate together under this cycle's source torque and the shafts' torque."""
         shaft = self.model.shaft_torque_nm(x) if self.mode != GAP else 0.0
         return self.model.mesh_torque_rigid_nm(
-            self._gear_ratio_now, self.locked, self.source_torque_nm, float(x[WU]), shaft
+            self._gear_ratio_now, self.locked, self.source_torque_nm, x.item(WU), shaft
         )
 
     def _switch(self, alpha: float, fd_left: int = GAP, gb_left: int = GAP) -> None:
         """Mode changes at the end of a cycle; ``*_left``: a side just left (no re-contact)."""
         x = self.ekf.kf.x
         a_gb = self.gb_alpha_wheel
-        if gb_left != GAP and gb_left * x[GB_ANGLE] >= a_gb:
+        if gb_left != GAP and gb_left * x.item(GB_ANGLE) >= a_gb:
             x[GB_ANGLE] = gb_left * a_gb * (1.0 - 1e-9)
-        if fd_left != GAP and fd_left * x[ANGLE] >= alpha:
+        if fd_left != GAP and fd_left * x.item(ANGLE) >= alpha:
             self._set_angle(fd_left * alpha * (1.0 - 1e-9))
         # gearbox gap
         if self.gb_mode == GAP:
-            if x[GB_ANGLE] >= a_gb:
+            if x.item(GB_ANGLE) >= a_gb:
                 self._pin(GB_ANGLE, a_gb)
                 self.gb_mode = CONTACT_POS
-            elif x[GB_ANGLE] <= -a_gb:
+            elif x.item(GB_ANGLE) <= -a_gb:
                 self._pin(GB_ANGLE, -a_gb)
                 self.gb_mode = CONTACT_NEG
         elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm and (
@@ -1070,10 +1074,10 @@ class BacklashPositionObserver:
             # the teeth met: the shaft wound up by at most that much (its relative speed
             # falls as it winds); half of it is credited to the twist, so the torque does
             # not start a cycle late and the next opening is not placed a cycle early
-            if x[ANGLE] >= a_pos:
+            if x.item(ANGLE) >= a_pos:
                 x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] - a_pos)
                 self._enter_contact(CONTACT_POS, a_pos)
-            elif x[ANGLE] <= -a_neg:
+            elif x.item(ANGLE) <= -a_neg:
                 x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] + a_neg)
                 self._enter_contact(CONTACT_NEG, a_neg)
             return

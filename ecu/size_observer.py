@@ -183,10 +183,10 @@ class BacklashSizeObserver:
         dynamics and the odometry's zero, keep the learned size (o+ - o-)."""
         kf = self.ekf.kf
         side = POSITIVE if torque_sign >= 0 else NEGATIVE
-        size = float(kf.x[O_POS] - kf.x[O_NEG])
+        size = kf.x.item(O_POS) - kf.x.item(O_NEG)
         kf.x[W1], kf.x[W2], kf.x[TWIST] = w1, w2, twist0_rad
         own = O_POS if side == POSITIVE else O_NEG
-        kf.x[own] = relative_angle_rad - float(kf.x[LAMBDA]) * twist0_rad
+        kf.x[own] = relative_angle_rad - kf.x.item(LAMBDA) * twist0_rad
         kf.x[O_NEG if side == POSITIVE else O_POS] = kf.x[own] - side * size
         self.mode = self.target = side
         self._in_contact_wait = False
@@ -208,7 +208,8 @@ class BacklashSizeObserver:
     def half_gap_rad(self) -> float:
         """Estimated final-drive half-gap at the pinion, rad."""
         x = self.ekf.kf.x
-        return 0.5 * float(x[O_POS] - x[O_NEG]) * self.n_fd
+        value: float = 0.5 * (x.item(O_POS) - x.item(O_NEG)) * self.n_fd
+        return value
 
     def _mode_matrices(
         self, gear_ratio: float, locked: bool, waiting: bool, mass_kg: float
@@ -227,32 +228,33 @@ class BacklashSizeObserver:
             gamma[:N_CORE] = gamma5
             gamma[ANGLE] = 0.0
             h_bar, u_bar = self.model.mean_speed_rows(gear_ratio, locked, waiting, False, mass_kg)
-            hit = (phi, gamma, h_bar, float(u_bar[0]), float(u_bar[1]))
+            hit = (phi, gamma, h_bar, u_bar.item(0), u_bar.item(1))
             self._mode_cache[key] = hit
         return hit
 
     def _alpha_wheel(self) -> float:
         """Current half-gap estimate at the wheel (rad), at least a tenth of the nominal."""
         x = self.ekf.kf.x
-        return max(0.5 * float(x[O_POS] - x[O_NEG]), 0.1 * self._nominal_alpha_wheel)
+        return max(0.5 * (x.item(O_POS) - x.item(O_NEG)), 0.1 * self._nominal_alpha_wheel)
 
     @property
     def compliance_scale(self) -> float:
         """λ alone (cheap: read every cycle)."""
-        return float(self.ekf.kf.x[LAMBDA])
+        value: float = self.ekf.kf.x.item(LAMBDA)
+        return value
 
     @property
     def compliance(self) -> tuple[float, float]:
         """(λ, std of λ): the shafts' compliance against the nominal model (true twist /
         model twist; 1.1 = 10 % softer than nominal)."""
         kf = self.ekf.kf
-        return float(kf.x[LAMBDA]), math.sqrt(max(float(kf.P[LAMBDA, LAMBDA]), 0.0))
+        return kf.x.item(LAMBDA), math.sqrt(max(kf.P.item(LAMBDA, LAMBDA), 0.0))
 
     @property
     def offsets_rad(self) -> tuple[float, float]:
         """(o+, o-) at the wheel, rad."""
         x = self.ekf.kf.x
-        return float(x[O_POS]), float(x[O_NEG])
+        return x.item(O_POS), x.item(O_NEG)
 
     def step(
         self,
@@ -311,8 +313,8 @@ class BacklashSizeObserver:
         # contact σ: speeds and the offset relation θd = λ s + o_σ in one update; the
         # relation is bilinear in (λ, s): linearised at the prediction, its row is
         # [.. λ at s, 1 at o_σ, s at λ] and z gets + λ s so that y = θd - (λ s + o_σ)
-        twist = float(kf.x[TWIST])
-        lam = float(kf.x[LAMBDA])
+        twist = kf.x.item(TWIST)
+        lam = kf.x.item(LAMBDA)
         own = O_POS if self.mode == POSITIVE else O_NEG
         h = h_pos if self.mode == POSITIVE else h_neg
         h[2, TWIST] = lam
@@ -325,7 +327,7 @@ class BacklashSizeObserver:
         # the first offset measurements after a crossing carry the news: never gate them;
         # and if the first one is far off (a size change: wear, a step), say so in P
         if self._fresh_cycles == _UNGATED_CYCLES:
-            y = relative_angle_rad - (lam * twist + float(kf.x[own]))
+            y = relative_angle_rad - (lam * twist + kf.x.item(own))
             row = h[2]
             s_row = float(row.dot(kf.P).dot(row)) + r[2, 2]
             if y * y > _CHANGE_SIGMAS**2 * s_row:
