@@ -191,7 +191,6 @@ class BacklashPositionObserver:
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
-        self._x_prev = np.zeros(N_FULL)
         self._p_prev = np.zeros((N_FULL, N_FULL))
         self._x_keep = np.zeros(N_FULL)
         self._initialised = False
@@ -433,9 +432,10 @@ class BacklashPositionObserver:
         phi, gamma = self.model.full_matrices(gear_ratio, self.locked, fd_gap, gb_gap, mass_kg)
         d0 = kf.x.item(ANGLE) + kf.x.item(TWIST)
         self._jump = 0.0
-        self._x_prev[:] = kf.x  # scratch for the likelihood test
-        self._x_keep[:] = kf.x  # start of the cycle, for a redo
-        np.copyto(self._p_prev, kf.P)
+        self._x_keep[:] = kf.x  # start of the cycle, for a redo and the likelihood test
+        # ... and its P, held, not copied: the prediction and the updates give kf.P new
+        # arrays and change only those in place, so this one stays as it is (a redo copies)
+        self._p_prev = kf.P
         q = self._q
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
@@ -912,9 +912,9 @@ class BacklashPositionObserver:
     ) -> None:
         """Compare 'still in the gap' with 'touched the near side during the last cycle'."""
         kf = self.ekf.kf
-        x_alt = self._x_prev
-        side = 1 if x_alt[ANGLE] >= 0.0 else -1
-        if side * x_alt[ANGLE] < _NEAR_CONTACT_FRACTION * alpha:
+        x_alt = self._x_keep
+        side = 1 if x_alt.item(ANGLE) >= 0.0 else -1
+        if side * x_alt.item(ANGLE) < _NEAR_CONTACT_FRACTION * alpha:
             return
         if side * (kf.x.item(ANGLE) - x_alt.item(ANGLE)) <= 0.0:
             # the prediction moves away from that side: it cannot have been touched in this
@@ -934,6 +934,7 @@ class BacklashPositionObserver:
         # the contact hypothesis: touched at α̂ (or, past α̂ in overtravel, about here)
         at = max(alpha, side * x_alt.item(ANGLE))
         delta = side * at - x_alt.item(ANGLE)
+        x_alt = x_alt.copy()  # the cycle's start stays as it was, for a redo
         x_alt[ANGLE] = side * at
         xc = phi_c.dot(x_alt) + gamma_c[:, 0] * u
         if self._period_means:

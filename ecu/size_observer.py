@@ -108,6 +108,8 @@ class BacklashSizeObserver:
         self._hm_speed = self._h_speed.copy()
         self._hm_pos = self._h_pos.copy()
         self._hm_neg = self._h_neg.copy()
+        # the H̄ each of them holds (the mode cache's arrays; None: not written yet)
+        self._hm_rows: list[FloatArray | None] = [None, None, None]
         self._z2 = np.zeros(2)
         self._r2 = np.zeros((2, 2))
         self._z3 = np.zeros(3)
@@ -294,15 +296,23 @@ class BacklashSizeObserver:
         ekf.predict(phi, gamma, source_torque_nm, q)
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:
+            # the mode's cycle-mean rows into its measurement matrix, only when they change
+            # (they are cached per mode: the same object while the mode holds)
             if waiting:
                 h_speed = self._hm_speed
-                h_speed[:2, :N_CORE] = h_bar
+                if self._hm_rows[0] is not h_bar:
+                    h_speed[:2, :N_CORE] = h_bar
+                    self._hm_rows[0] = h_bar
             elif self.mode == POSITIVE:
                 h_pos = self._hm_pos
-                h_pos[:2, :N_CORE] = h_bar
+                if self._hm_rows[1] is not h_bar:
+                    h_pos[:2, :N_CORE] = h_bar
+                    self._hm_rows[1] = h_bar
             else:
                 h_neg = self._hm_neg
-                h_neg[:2, :N_CORE] = h_bar
+                if self._hm_rows[2] is not h_bar:
+                    h_neg[:2, :N_CORE] = h_bar
+                    self._hm_rows[2] = h_bar
             w1 -= ub0 * source_torque_nm
             w2 -= ub1 * source_torque_nm
         if waiting:
