@@ -59,6 +59,9 @@ _F_POSITION_INVALID = Fault.POSITION_OBSERVER_INVALID.value
 _F_SIZE_INVALID = Fault.SIZE_OBSERVER_INVALID.value
 _F_CROSSING_TIMEOUT = Fault.CROSSING_TIMEOUT.value
 _F_REQUEST_LIMITED = Fault.REQUEST_LIMITED.value
+# the step's fault word as the Fault flag, built once per value (Fault(int) is ~0.5 us of
+# enum machinery; a run sees a handful of distinct words, and there are at most 2^flags)
+_FAULTS: dict[int, Fault] = {}
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
 COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
 ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
@@ -360,6 +363,9 @@ class Ecu:
         self._request_nm = value
         phase = self._active.phase if self._active is not None else Phase.CONTACT
         running = self._observers_running
+        flags = _FAULTS.get(faults)
+        if flags is None:
+            flags = _FAULTS[faults] = Fault(faults)
         return EcuOutputs(
             cycle=cycle,
             clutch_request_nm=value,
@@ -372,7 +378,7 @@ class Ecu:
             contact_side=self.position.contact_side if running else 0,
             position_valid=pos_ok,
             size_valid=running and self.size.valid,
-            faults=Fault(faults),
+            faults=flags,
             compliance_scale=self.size.compliance_scale if running else math.nan,
             engine_inertia_scale=self.inertia.scale,
         )

@@ -38,6 +38,7 @@ from ecu.params import FilterGuards
 _FULL_CHECK_CYCLES = 10
 _MAX_INFLATION = 10.0
 DROPPED_VAR = 1.0e6  # a measurement row's variance once it is left out of an update
+_INF = math.inf
 
 
 def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[float], float] | None:
@@ -50,7 +51,7 @@ def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[floa
     construction) of the covariance."""
     m = len(s)
     a = s[0][0]
-    if not (a > 0.0 and math.isfinite(a)):
+    if not 0.0 < a < _INF:  # (NaN fails both)
         return None
     l11 = math.sqrt(a)
     i11 = 1.0 / l11
@@ -59,7 +60,7 @@ def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[floa
         return np.array([[i11]]), [v1], v1 * v1
     l21 = s[1][0] * i11
     d2 = s[1][1] - l21 * l21
-    if not (d2 > 0.0 and math.isfinite(d2)):
+    if not 0.0 < d2 < _INF:
         return None
     l22 = math.sqrt(d2)
     i22 = 1.0 / l22
@@ -71,7 +72,7 @@ def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[floa
     l31 = s[2][0] * i11
     l32 = (s[2][1] - l31 * l21) * i22
     d3 = s[2][2] - l31 * l31 - l32 * l32
-    if not (d3 > 0.0 and math.isfinite(d3)):
+    if not 0.0 < d3 < _INF:
         return None
     i33 = 1.0 / math.sqrt(d3)
     i32 = -l32 * i22 * i33
