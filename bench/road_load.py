@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,9 @@ class LoadErrors:
     position_nm: float = 0.0
     size_nm: float = 0.0
     lines: list[str] = field(default_factory=list)
+    #: (t s, truck's T_L, position observer's T̂_L, truck's drive-shaft torque) per ECU
+    #: cycle from ``from_s`` on, N·m at the wheel
+    series: list[tuple[float, float, float, float]] = field(default_factory=list)
 
 
 def load_errors(
@@ -54,7 +58,9 @@ def load_errors(
     from hil.bench.suite import build_params, build_scenario, build_truck, full_suite
     from hil.closed_loop import build_ecu, ecu_inputs_from
 
-    case = next(c for c in full_suite() if c.key == key)
+    case = next((c for c in full_suite() if c.key == key), None)
+    if case is None:
+        raise ValueError(f"no bench-suite case {key!r} (keys look like {DEFAULT_CASES[0]!r})")
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
     params = build_params(case) if case.ecu_set else None
@@ -86,6 +92,9 @@ def load_errors(
             load = plant._load_torque(truth.wheel_speed_rad_s)  # the plant's own load law
             if t >= from_s:
                 out.position_nm = max(out.position_nm, abs(float(ekf.kf.x[LOAD]) - load))
+                out.series.append(
+                    (t, load, float(ekf.kf.x[LOAD]), float(truth.driveshaft_torque_nm))
+                )
                 out.size_nm = max(out.size_nm, abs(float(ecu.size.ekf.kf.x[LOAD]) - load))
             if trace is not None and trace[0] <= t + 1e-9 <= trace[1] + 1e-9:
                 out.lines.append(
@@ -109,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     keys = args.case or list(DEFAULT_CASES)
     result = {}
     for i, key in enumerate(keys):
-        e = load_errors(key, args.from_s, tuple(args.trace) if args.trace and i == 0 else None)
+        try:
+            e = load_errors(key, args.from_s, tuple(args.trace) if args.trace and i == 0 else None)
+        except ValueError as exc:
+            print(f"road_load: {exc}", file=sys.stderr)
+            return 2
         for line in e.lines:
             print(line)
         print(

@@ -484,8 +484,13 @@ class BacklashPositionObserver:
         # a few hundredths of a rad/s through any crossing, so such a sample is the
         # sensor's. In a crossing, where nothing is gated, it pulled the gap position as it
         # came (a 1 rad/s wheel spike in a gear 10 tip-in's gap: 34 % RMS)
+        # the road load learns where the wheels' balance shows it: in the gap (no shaft
+        # torque) and in settled contact. While the shafts wind or unwind in contact the
+        # innovations are the twist's and the inertias' model error, and a load that took
+        # them (a random walk, it keeps what it takes) drifted 0.6 kN·m in a 60 ms unloading
+        held = () if fd_gap or self.settled() else _SLOW
         accepted = ekf.update(
-            z, h, r, gated=not crossing, screen=(1, _ODO_OUTLIER_SIGMAS), slow=_SLOW
+            z, h, r, gated=not crossing, frozen=held, screen=(1, _ODO_OUTLIER_SIGMAS), slow=_SLOW
         )
         if ekf.last_dropped != 0.0 and self._period_means:
             self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
@@ -509,7 +514,8 @@ class BacklashPositionObserver:
             # in contact, winding or unwinding from a settled reference on the same flank:
             # the twist follows the measured angle, not the model's inertias, so the torque
             # reaches zero (the gap opens) where the truck's does
-            self._odometry_update(self._odo_settled, gated=True)
+            # (not settled, so the road load stays out of it, as in the speed update above)
+            self._odometry_update(self._odo_settled, gated=True, frozen=_SLOW)
         was_fd, was_gb = self.mode, self.gb_mode
         gb_end = kf.x_prior.item(GB_ANGLE)  # where the prediction took the gearbox gap
         self._switch(alpha)
@@ -647,7 +653,9 @@ class BacklashPositionObserver:
             twist_sd = accel * math.hypot(sj, sg) / self.model.k
             self._odo_settled.set(offset, var + twist_sd * twist_sd, self.mode)
 
-    def _odometry_update(self, ref: _OdometryReference, gated: bool = False) -> None:
+    def _odometry_update(
+        self, ref: _OdometryReference, gated: bool = False, frozen: tuple[int, ...] = ()
+    ) -> None:
         """θb + s = θd + the reference's offset: the angle travelled since, as measured
         (speed outliers screened out of θd, :meth:`_screen_output_shaft` and :meth:`step`).
 
@@ -655,7 +663,7 @@ class BacklashPositionObserver:
         on the estimate instead of pulling it (the angle and the model disagree beyond
         both their errors: a reference gone bad, or speeds no truck can have, such as a
         relative speed held while in contact); in the gap nothing is gated, as for the
-        speeds."""
+        speeds. ``frozen``: states this update leaves alone (consider states)."""
         if ref.side == GAP:
             return
         kf = self.ekf.kf
@@ -669,7 +677,9 @@ class BacklashPositionObserver:
                 ref.offset_rad -= y
                 return
         self._z_odo[0], self._r_odo[0, 0] = z, r
-        self.ekf.update(self._z_odo, self._h_odo, self._r_odo, gated=False, slow=_SLOW)
+        self.ekf.update(
+            self._z_odo, self._h_odo, self._r_odo, gated=False, frozen=frozen, slow=_SLOW
+        )
 
     # ------------------------------------------------------------ internals
     def _redo_gb_contact(

@@ -276,6 +276,23 @@ def test_stored_compliance_takes_the_stiffness_error_out_of_the_tip_out(scale: f
     assert delay <= 1.0
 
 
+@pytest.mark.parametrize("variant", ["stiffness_+10%_adapted", "stiffness_-10%_adapted"])
+def test_the_adapted_stiffness_variants_cross_the_bouncing_tip_out_inside_the_target(
+    variant: str,
+) -> None:
+    """Gear 4 tip-out, 15 t, ECU shafts 10 % off and started from the compliance learned
+    on `load_reversals`: the acceptance matrix's worst case for these variants, 10.2 %
+    RMS (+10 %) while the road load learned in the shafts' unloading too. With the load
+    learning only in the gap and in settled contact: 8.2 % and 5.2 % (docs/ecu.md)."""
+    params, _ = ecu_variant(variant)
+    case = acceptance_case("tip_out g4 15t")
+    rms, delay = observer_errors(
+        run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
+    )
+    assert rms <= 0.10
+    assert delay <= 1.0
+
+
 def test_a_fast_tip_out_is_not_pulled_back_to_the_flank_it_left() -> None:
     """Gear 7 tip-out, 40 t (the bench suite's case): three cycles in the gap, both gaps
     open in the first. The contact-by-likelihood test used to try the drive flank just
@@ -327,6 +344,25 @@ def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was(
     # docs quote
     errors = bench_script("road_load").load_errors(key)
     assert errors.position_nm <= load_bound_nm
+
+
+def test_the_road_load_estimate_holds_through_an_unloading(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    """Gear 13 tip-out at 40 t (bench-suite case): the shafts unload from 3.7 kNm to zero
+    in 60 ms, in contact. The position observer's road load learns only in the gap and in
+    settled contact; before, the unloading's updates (the speeds' and the odometry's)
+    carried it 1192 -> 599 Nm while the truck's stayed at 1703 Nm, and it was still
+    1.0 kNm off at 1.25 s. Now it holds through the unloading and is within 0.7 kNm of
+    the truth once the coast contact has settled."""
+    errors = bench_script("road_load").load_errors(
+        "gears/tip_out g13 (direct) 40t/observer", from_s=0.9
+    )
+    unloading = [e for t, _, e, shaft in errors.series if t >= 1.0 and shaft > 0.0]
+    assert len(unloading) >= 5
+    assert max(unloading) - min(unloading) <= 50.0
+    settled = [abs(e - truth) for t, truth, e, _ in errors.series if 1.25 <= t <= 1.35]
+    assert settled and max(settled) <= 700.0
 
 
 def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() -> None:
