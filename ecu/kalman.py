@@ -50,6 +50,8 @@ def _whiten(s: list[list[float]], y: list[float]) -> tuple[FloatArray, list[floa
     state (K = PHᵀS⁻¹ = G Wᵀ) and K S Kᵀ = G Gᵀ (= PHᵀS⁻¹HP, symmetric by
     construction) of the covariance."""
     m = len(s)
+    if m > 3:
+        raise ValueError(f"a Kalman update takes 1 to 3 measurement rows, not {m}")
     a = s[0][0]
     if not 0.0 < a < _INF:  # (NaN fails both)
         return None
@@ -167,8 +169,8 @@ class GuardedEkf:
         ``frozen``: *consider* states (Schmidt-Kalman): their gain rows are zero,
         so this measurement does not move them, while their covariance and
         cross-covariances stay consistent with the correction of the others (the
-        Joseph form's, :meth:`_correct`). For a parameter this measurement carries no trustworthy
-        information about (the compliance scale at low twist).
+        Joseph form's, :meth:`_correct`). For a parameter this measurement carries no
+        trustworthy information about (the compliance scale at low twist).
 
         ``screen`` (row, sigmas): that row, when its innovation is beyond ``sigmas``
         of its own variance, is left out (``r`` is diagonal: its variance becomes

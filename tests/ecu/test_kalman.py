@@ -205,3 +205,10 @@ def test_an_innovation_covariance_that_is_not_positive_definite_is_a_divergence(
     bad_r = np.array([[-2.0]])  # S = H P Hᵀ + R = -1: no Cholesky factor
     assert not f.update(np.array([0.0]), H, bad_r, gated=False)
     assert not f.valid and f.resets == 1
+
+
+def test_more_than_three_measurement_rows_is_a_one_line_error() -> None:
+    f = GuardedEkf(4, FilterGuards())
+    f.initialise(np.zeros(4), np.eye(4))
+    with pytest.raises(ValueError, match="1 to 3 measurement rows, not 4"):
+        f.update(np.zeros(4), np.eye(4), np.eye(4))
