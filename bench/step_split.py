@@ -48,9 +48,8 @@ def _wrapped(owner: Any, name: str, acc: dict[str, list[int]]) -> Callable[[], N
 
 def _dot_calls(recorded: list[Any]) -> float:
     """``ndarray.dot`` calls a step, counted with a C-call profile hook on one replay."""
-    from hil.closed_loop import build_ecu
+    from ecu.commands.bench import replay
 
-    ecu, _ = build_ecu("observer")
     calls = 0
 
     def hook(frame: Any, event: str, arg: Any) -> None:
@@ -60,8 +59,7 @@ def _dot_calls(recorded: list[Any]) -> float:
 
     sys.setprofile(hook)
     try:
-        for j, inputs in enumerate(recorded):
-            ecu.step(inputs, j)
+        replay(recorded)  # a fresh observer ECU through the inputs (its build makes no products)
     finally:
         sys.setprofile(None)
     return calls / len(recorded)

@@ -229,7 +229,7 @@ class GuardedEkf:
         self._consecutive_rejects = 0
         assert white is not None
         if slow and not gated and nis > gate:
-            frozen = (*frozen, *slow)
+            frozen = (*frozen, *(i for i in slow if i not in frozen))  # each state once
         self._correct(y, s, white[0], white[1], pht, frozen)
         self._repair()
         if not self.valid:
