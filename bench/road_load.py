@@ -45,9 +45,10 @@ class LoadErrors:
     position_nm: float = 0.0
     size_nm: float = 0.0
     lines: list[str] = field(default_factory=list)
-    #: (t s, truck's T_L, position observer's T̂_L, truck's drive-shaft torque) per ECU
-    #: cycle from ``from_s`` on, N·m at the wheel
-    series: list[tuple[float, float, float, float]] = field(default_factory=list)
+    #: (t s, truck's T_L, position observer's T̂_L, truck's drive-shaft torque, T̂_L's own
+    #: standard deviation from the filter's P) per ECU cycle from ``from_s`` on, N·m at the
+    #: wheel
+    series: list[tuple[float, float, float, float, float]] = field(default_factory=list)
 
 
 def load_errors(
@@ -93,7 +94,13 @@ def load_errors(
             if t >= from_s:
                 out.position_nm = max(out.position_nm, abs(float(ekf.kf.x[LOAD]) - load))
                 out.series.append(
-                    (t, load, float(ekf.kf.x[LOAD]), float(truth.driveshaft_torque_nm))
+                    (
+                        t,
+                        load,
+                        float(ekf.kf.x[LOAD]),
+                        float(truth.driveshaft_torque_nm),
+                        float(ekf.kf.P[LOAD, LOAD]) ** 0.5,
+                    )
                 )
                 out.size_nm = max(out.size_nm, abs(float(ecu.size.ekf.kf.x[LOAD]) - load))
             if trace is not None and trace[0] <= t + 1e-9 <= trace[1] + 1e-9:

@@ -9,7 +9,9 @@ within one actuator lag when a crossing starts). A crossing starts when the
 driver demand turns against the contact side by more than ``trigger_demand_nm``.
 
 * :class:`ObserverController`: the thesis's switching controller. Crossing:
-  capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side;
+  capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side, and at most
+  ``coast_gap_torque_nm`` in a tip-out's gap while the clutch does not slip against
+  the crossing;
   hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited,
   with s the share of the engine torque a locked clutch carries (both sides,
   see :attr:`ControlInputs.lock_share`), so the clutch locks with
@@ -173,6 +175,18 @@ class ObserverController:
                 t = p.kp_nm_per_rad * remaining
                 upper = max(p.min_torque_nm, min(p.max_crossing_torque_nm, abs(inp.demand_nm)))
                 t = min(upper, max(p.min_torque_nm, t))
+                if (
+                    self.target < 0
+                    and inp.contact_side == 0
+                    and self.target * inp.slip_rad_s > -p.lock_slip_rad_s
+                ):
+                    # a tip-out's gap, the clutch stuck or slipping towards the coast side:
+                    # what it carries pulls the light gap side onto the coast flank (the
+                    # engine's drag through a stuck clutch), so less is a softer impact. A
+                    # clutch slipping the other way (the unwound shafts throwing the input
+                    # side back, low gears) brakes the crossing instead and keeps the law's
+                    # torque (docs/ecu.md, "Coast gap torque")
+                    t = min(t, p.coast_gap_torque_nm)
                 self._last_nm = t
                 return t
         # HANDBACK: lock up with the slip going smoothly to zero. The clutch aims at the torque it

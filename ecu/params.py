@@ -231,6 +231,12 @@ class ObserverControllerParams:
     kp_nm_per_rad: float = 4000.0  # per rad (pinion) of remaining travel
     min_torque_nm: float = 30.0  # keeps the crossing going to the end
     max_crossing_torque_nm: float = 150.0
+    # a tip-out's gap (the observer's), the clutch stuck or slipping towards the coast
+    # side: the request is at most this. There the clutch torque is what pulls the light
+    # gap side onto the coast flank, so less is a softer impact; enough to finish the
+    # crossing (docs/ecu.md, "Coast gap torque"). Not below lock_slip_rad_s against the
+    # crossing: such a slipping clutch brakes the crossing and keeps the law's torque
+    coast_gap_torque_nm: float = 10.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     # shaped drive-side hand-back where the slipping driveline's mode is slow (period T of
@@ -254,6 +260,11 @@ class ObserverControllerParams:
 
     def __post_init__(self) -> None:
         _check_all(self, "observer_controller")
+        if self.coast_gap_torque_nm > self.max_crossing_torque_nm:
+            raise ConfigError(
+                "observer_controller.coast_gap_torque_nm must not exceed max_crossing_torque_nm, "
+                f"got {self.coast_gap_torque_nm} > {self.max_crossing_torque_nm}"
+            )
         levels, spans = self.handback_shape_levels, self.handback_shape_periods
         if len(levels) != len(spans):
             raise ConfigError(

@@ -42,6 +42,16 @@ def _crossing_law() -> tuple[float, float]:
     return crossing_law_torques()
 
 
+def _coast_gap_torque() -> float:
+    """The crossing law's torque in a tip-out's gap (docs/ecu.md, "Coast gap torque")."""
+    from ecu.params import EcuParams, load_params
+
+    try:
+        return load_params().observer_controller.coast_gap_torque_nm
+    except Exception:
+        return EcuParams().observer_controller.coast_gap_torque_nm
+
+
 def _peak_clutch_in_gap(results: Sequence[RunResult], controller: str) -> float:
     return _med(
         [
@@ -145,7 +155,9 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
         f"gap {peak:.0f} Nm) alone pushes the light gap side (J1) to ≈{floor10:.1f} rad/s at "
         f"contact in gear 10 ({floor4:.1f} in gear 4). What would close the gap: a law shaped "
         "like the bound — push, then release to ~0 Nm at a switching point from α̂ and θ̂b — "
-        "instead of a minimum torque held to contact; where the capacity cannot come down in "
+        "instead of a minimum torque held to contact (the tip-outs' gaps already hold the "
+        f"request at {_coast_gap_torque():.0f} Nm where the clutch does not brake the crossing: "
+        'docs/ecu.md, "Coast gap torque"); where the capacity cannot come down in '
         "time, authority before the gap opens: a clutch in micro-slip while coasting, or an "
         'engine torque request (TSC1; measured in docs/ecu.md, "An engine torque request, '
         'measured": it lifts the high-gear tip-ins, not the tip-outs inside the t90 box).'

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from ecu.controllers import ControlInputs, ObserverController, Phase
 from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
-from ecu.params import load_params
+from ecu.params import ConfigError, load_params
 from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
 from hil.closed_loop import acceptance_case, ecu_inputs_from, with_stored_compliance
 from plant_sim.scenario import load_scenario
@@ -421,6 +421,38 @@ def test_a_demand_reversed_during_the_hand_back_starts_a_new_crossing(target: in
     assert ctl.phase == Phase.CROSSING
     assert (ctl.side, ctl.target) == (target, -target)
     assert p.min_torque_nm <= out <= p.max_crossing_torque_nm
+
+
+def _crossing_request(target: int, slip: float, contact_side: int) -> float:
+    """One crossing cycle's request towards ``target``, far from the far flank (the law's
+    P term beyond its cap), at the slip (engine minus input side) and observer contact."""
+    ctl = ObserverController(PARAMS)
+    ctl.reset(-target, 150.0)
+    ctl.phase, ctl.target, ctl.side = Phase.CROSSING, target, -target
+    inp = ControlInputs(target * 150.0, -target * 20.0, slip, -target * 0.02, 0.02, contact_side)
+    return ctl.step(inp)
+
+
+def test_a_tip_out_gap_holds_the_coast_gap_torque_unless_the_clutch_brakes_it() -> None:
+    """Tip-out (target -1) in the gap: a stuck clutch or one slipping towards the coast
+    side gets the coast gap torque; one slipping against the crossing (engine faster than
+    the input side, beyond the lock-up slip) keeps the law's torque, as do a tip-out still
+    in contact and a tip-in's gap."""
+    p = PARAMS.observer_controller
+    law = p.max_crossing_torque_nm  # the P term is beyond the cap this far from the flank
+    assert p.coast_gap_torque_nm < p.min_torque_nm
+    assert _crossing_request(-1, 0.0, 0) == p.coast_gap_torque_nm
+    assert _crossing_request(-1, -3.0, 0) == p.coast_gap_torque_nm
+    assert _crossing_request(-1, p.lock_slip_rad_s - 0.1, 0) == p.coast_gap_torque_nm
+    assert _crossing_request(-1, p.lock_slip_rad_s + 0.1, 0) == law
+    assert _crossing_request(-1, 45.0, 0) == law
+    assert _crossing_request(-1, 0.0, 1) == law  # not yet in the gap
+    assert _crossing_request(1, 0.0, 0) == law  # a tip-in's gap
+
+
+def test_a_coast_gap_torque_above_the_crossing_cap_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"coast_gap_torque_nm must not exceed"):
+        replace(PARAMS.observer_controller, coast_gap_torque_nm=200.0)
 
 
 def _shaped(period_s: float, target: int = 1, slip: float = 5.0) -> list[float]:
