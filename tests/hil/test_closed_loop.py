@@ -157,7 +157,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 5-73 % (median 51 %); time to contact and impact speed are "
+    reason="measured: p-p cut 4-73 % (median 56 %); time to contact and impact speed are "
     "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
     "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
     "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
