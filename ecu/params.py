@@ -234,8 +234,9 @@ class ObserverControllerParams:
     # a tip-out's gap (the observer's), the clutch stuck or slipping towards the coast
     # side: the request is at most this. There the clutch torque is what pulls the light
     # gap side onto the coast flank, so less is a softer impact; enough to finish the
-    # crossing (docs/ecu.md, "Coast gap torque"). Not below lock_slip_rad_s against the
-    # crossing: such a slipping clutch brakes the crossing and keeps the law's torque
+    # crossing (docs/ecu.md, "Coast gap torque"). Not while the clutch slips against the
+    # crossing by more than lock_slip_rad_s: such a clutch brakes the crossing and keeps
+    # the law's torque
     coast_gap_torque_nm: float = 10.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
