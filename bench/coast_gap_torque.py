@@ -10,11 +10,22 @@ baseline (40 t and 15 t) and the whole matrix's cut median and t90 worst. The va
 request before the change.
 
     .venv/bin/python bench/coast_gap_torque.py [--values 2 5 8 10 12 15 20 25 150] [--json]
+    .venv/bin/python bench/coast_gap_torque.py --trace "tip_out g13 40t" --value 150 \
+        --from-s 1.0 --to-s 1.21
+    .venv/bin/python bench/coast_gap_torque.py --timeouts
 
 About 1 min on 2 cores. docs/ecu.md ("Coast gap torque") quotes its table. ``--json``
 prints one JSON object as the last line: ``{"rows": [{"coast_gap_torque_nm",
 "cut_median", "t90_ratio_max", "cases": {label: {"cut", "t90_ratio"}}}]}`` (cuts as
 fractions, t90 as observer / baseline).
+
+``--trace CASE`` prints that acceptance case's observer run every 5 ms instead, with the
+gap torque at ``--value``: the truck's demand, engine torque, clutch capacity and torque,
+clutch / gearbox / final-drive modes (+1 drive contact or engine faster, 0 gap or stuck,
+-1 coast), the final-drive and gearbox gap positions (mrad), the ECU's phase and
+request, engine and input-shaft speeds (rad/s). ``--timeouts`` runs the bench suite's
+observer and oracle cases (about 1.5 min) and counts those with a cycle flagged
+``CROSSING_TIMEOUT``.
 """
 
 from __future__ import annotations
@@ -85,12 +96,82 @@ def sweep(values: tuple[float, ...], labels: tuple[str, ...] | None = None) -> l
     return rows
 
 
+def trace_lines(label: str, value: float, t0: float, t1: float) -> list[str]:
+    """The observer run of acceptance case ``label`` with the gap torque at ``value``, one
+    line every 5 ms from ``t0`` to ``t1`` s (the columns of ``--trace``)."""
+    from ecu.params import load_params
+    from hil.closed_loop import acceptance_case, run_closed_loop
+
+    case = acceptance_case(label)
+    params = load_params()
+    law = replace(params.observer_controller, coast_gap_torque_nm=value)
+    run = run_closed_loop(
+        case.scenario, "observer", params=replace(params, observer_controller=law), truck=case.truck
+    )
+    tr, e = run.trace, run.ecu
+    t = tr["t_s"]
+    lines = []
+    for k in np.flatnonzero((t >= t0 - 1e-9) & (t <= t1 + 1e-9)):
+        if round(t[k] * 1000.0) % 5:
+            continue
+        # the ECU cycle whose request the truck's clutch is following at t[k]
+        j = max(0, min(int(np.searchsorted(e["ecu_t_s"], t[k] + 1e-9)) - 1, len(e["ecu_t_s"]) - 1))
+
+        def v(name: str, scale: float = 1.0, row: int = int(k)) -> float:
+            return scale * float(tr[name][row])
+
+        lines.append(
+            f"{t[k]:.3f} s  demand {v('demand_nm'):7.1f}  T_e {v('engine_torque_nm'):7.1f}  "
+            f"capacity {v('clutch_capacity_nm'):7.1f}  T_c {v('clutch_torque_nm'):7.1f}  "
+            f"modes {v('clutch_mode'):+.0f} {v('gb_mode'):+.0f} {v('fd_mode'):+.0f}  "
+            f"fd {v('fd_gap_position_rad', 1e3):6.2f}  gb {v('gb_gap_position_rad', 1e3):6.2f}  "
+            f"phase {e['ecu_phase'][j]:.0f}  request {e['ecu_request_nm'][j]:7.1f}  "
+            f"w_e {v('engine_speed_rad_s'):.2f}  w_in {v('input_shaft_speed_rad_s'):.2f}"
+        )
+    return lines
+
+
+def _timeouts(index: int) -> tuple[str, int]:
+    from ecu.signals import Fault
+    from hil.bench.runner import simulate
+    from hil.bench.suite import full_suite
+
+    case = full_suite()[index]
+    faults = simulate(case).ecu["ecu_faults"].astype(int)
+    return case.key, int(np.count_nonzero(faults & Fault.CROSSING_TIMEOUT.value))
+
+
+def crossing_timeouts() -> list[tuple[str, int]]:
+    """(case key, cycles flagged CROSSING_TIMEOUT) for the bench suite's observer and
+    oracle cases."""
+    from hil.bench.suite import full_suite
+
+    picked = [i for i, c in enumerate(full_suite()) if c.controller in ("observer", "oracle")]
+    with ProcessPoolExecutor(2) as ex:
+        return list(ex.map(_timeouts, picked))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--values", type=float, nargs="+", default=list(DEFAULT_VALUES))
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--trace", metavar="CASE", help="print one acceptance case's run instead")
+    ap.add_argument("--value", type=float, default=10.0, help="the gap torque for --trace")
+    ap.add_argument("--from-s", type=float, default=1.0)
+    ap.add_argument("--to-s", type=float, default=1.25)
+    ap.add_argument("--timeouts", action="store_true", help="count crossing timeouts instead")
     args = ap.parse_args(argv)
+    if args.timeouts:
+        res = crossing_timeouts()
+        hit = [key for key, n in res if n]
+        print(f"{len(res)} observer and oracle runs, {len(hit)} with a crossing timeout")
+        for key in hit:
+            print(f"  {key}")
+        return 0
     try:
+        if args.trace is not None:
+            print("\n".join(trace_lines(args.trace, args.value, args.from_s, args.to_s)))
+            return 0
         rows = sweep(tuple(args.values))
     except ValueError as e:
         ap.error(str(e))
