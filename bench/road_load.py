@@ -9,8 +9,9 @@ the wheel speed of the moment) every ECU cycle from ``--from-s`` on (default 0.5
 load has converged from its 3 kN·m prior by then). It prints the worst error per case and
 observer, and with ``--trace T0 T1`` one line per cycle of the first case in that window:
 the true and estimated drive-shaft torque, the true and estimated loads of the position
-observer, the contact modes and the NIS of every position-observer update of the cycle
-(``*`` marks one past its gate that was let through ungated).
+observer (± the estimate's own standard deviation, from the filter's P), the contact
+modes and the NIS of every position-observer update of the cycle (``*`` marks one past
+its gate that was let through ungated).
 
     .venv/bin/python bench/road_load.py
     .venv/bin/python bench/road_load.py --trace 1.1 1.3 \
@@ -107,7 +108,8 @@ def load_errors(
                 out.lines.append(
                     f"{t:5.2f} s  T {truth.driveshaft_torque_nm:8.0f} / "
                     f"{position.shaft_torque_nm:8.0f} Nm  T_L {load:6.0f} / "
-                    f"{float(ekf.kf.x[LOAD]):6.0f} Nm  mode {truth.fd_mode:+d} / "
+                    f"{float(ekf.kf.x[LOAD]):6.0f} ± {float(ekf.kf.P[LOAD, LOAD]) ** 0.5:4.0f} Nm  "
+                    f"mode {truth.fd_mode:+d} / "
                     f"{position.mode:+d}  NIS {' '.join(nis)}"
                 )
         scenario.apply(plant)
