@@ -5,9 +5,10 @@ ungated updates).
 Both observers carry the resisting load torque T_L at the wheel as a random walk. This
 runs bench-suite cases (observer controller, in process, the suite's sensor seed) and
 compares each observer's T̂_L with the plant's true load (rolling, air, grade, brake at
-the wheel speed of the moment) every ECU cycle from ``--from-s`` on (default 0.5 s: the
-load has converged from its 3 kN·m prior by then). It prints the worst error per case and
-observer, and with ``--trace T0 T1`` one line per cycle of the first case in that window:
+the wheel speed of the moment) every ECU cycle from ``--from-s`` on (default 0.5 s: past
+the first cycles' pull from its 3 kN·m prior; at 40 t its own σ is still ~1 kN·m a
+second in). It prints the worst error per case and observer, and with ``--trace T0 T1``
+one line per cycle of the first case in that window:
 the true and estimated drive-shaft torque, the true and estimated loads of the position
 observer (± the estimate's own standard deviation, from the filter's P), the contact
 modes and the NIS of every position-observer update of the cycle (``*`` marks one past
