@@ -133,12 +133,15 @@ def test_tip_out_gaps_hold_the_coast_gap_torque(
     coast gap torque (10 Nm), not the law's 30-150 Nm. Measured cuts 57 / 60 % (40 / 15 t)
     at t90 1.07x; with the law's torque in the gap 51 / 51 % at 1.00-1.01x. In gear 4 the
     clutch slips the other way (the unwound shafts throw the input side back) and brakes
-    the crossing: the law's torque stays (41 / 55 %, as before)."""
+    the crossing: the law's torque stays (41 / 55 %, as before). The teeth land softer
+    than the baseline's, the first crossing here that does: 1.16 / 1.17 rad/s at the pinion
+    against 1.42 / 1.46, the contact 11-12 ms later."""
     cap = load_params().observer_controller.coast_gap_torque_nm
     for label in ("tip_out g13 40t", "tip_out g13 15t"):
         assert _reduction(matrix[label]) >= 0.55, label
         obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
         assert obs.t90_s <= 1.10 * base.t90_s, label
+        assert obs.impact_speed_rad_s <= 0.9 * base.impact_speed_rad_s, label
         e = matrix[label]["observer"][1].ecu
         gap = (e["ecu_phase"] == 1) & (e["ecu_contact_side"] == 0)
         assert np.count_nonzero(gap) >= 5, label
@@ -157,10 +160,10 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 4-73 % (median 56 %); time to contact and impact speed are "
-    "the baseline's in every case: tip-in crossings finish ~30-60 ms after the demand step, "
-    "before a 10 ms ECU + 40 ms actuator can act, and on tip-out the clutch never gets below "
-    "the decaying engine torque; only the hand-back is the controller's (docs/ecu.md)",
+    reason="measured: p-p cut 4-73 % (median 56 %); tip-in crossings finish ~30-60 ms after "
+    "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the "
+    "clutch comes below the decaying engine torque in time only in the gear 13 gaps (the "
+    "coast gap torque); elsewhere only the hand-back is the controller's (docs/ecu.md)",
     strict=False,
 )
 def test_target_pp_cut_60_percent_everywhere(
