@@ -24,7 +24,7 @@ gap torque at ``--value``: the truck's demand, engine torque, clutch capacity an
 clutch / gearbox / final-drive modes (+1 drive contact or engine faster, 0 gap or stuck,
 -1 coast), the final-drive and gearbox gap positions (mrad), the ECU's phase and
 request, engine and input-shaft speeds (rad/s). ``--timeouts`` runs the bench suite's
-observer and oracle cases (about 1.5 min) and counts those with a cycle flagged
+observer and oracle cases (about 30 s) and counts those with a cycle flagged
 ``CROSSING_TIMEOUT``.
 """
 
@@ -34,28 +34,42 @@ import argparse
 import json
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from ecu.params import EcuParams
+
 DEFAULT_VALUES = (2.0, 5.0, 8.0, 10.0, 12.0, 15.0, 20.0, 25.0, 150.0)
 SHOWN = ("tip_out g13 40t", "tip_out g13 15t")
+_TRACED = (
+    "demand_nm", "engine_torque_nm", "clutch_capacity_nm", "clutch_torque_nm", "clutch_mode",
+    "gb_mode", "fd_mode", "fd_gap_position_rad", "gb_gap_position_rad", "engine_speed_rad_s",
+    "input_shaft_speed_rad_s",
+)  # fmt: skip
+
+
+def _params(value: float | None) -> EcuParams:
+    """The ECU's calibration with the coast gap torque at ``value`` (None: as it is)."""
+    from ecu.params import load_params
+
+    params = load_params()
+    if value is None:
+        return params
+    law = replace(params.observer_controller, coast_gap_torque_nm=value)
+    return replace(params, observer_controller=law)
 
 
 def _run(job: tuple[float | None, int]) -> tuple[float | None, str, float, float]:
     """(value, case label, p-p torque, t90) of one acceptance case; value None: the baseline."""
-    from ecu.params import load_params
     from hil.closed_loop import acceptance_cases, run_closed_loop
     from hil.metrics import manoeuvre_metrics
 
     value, index = job
     case = acceptance_cases(quick=True)[index]
-    params = load_params()
     controller = "baseline" if value is None else "observer"
-    if value is not None:
-        law = replace(params.observer_controller, coast_gap_torque_nm=value)
-        params = replace(params, observer_controller=law)
-    run = run_closed_loop(case.scenario, controller, params=params, truck=case.truck)  # type: ignore[arg-type]
+    run = run_closed_loop(case.scenario, controller, params=_params(value), truck=case.truck)  # type: ignore[arg-type]
     m = manoeuvre_metrics(run)
     return value, case.label, m.pp_torque_nm, m.t90_s
 
@@ -99,15 +113,10 @@ def sweep(values: tuple[float, ...], labels: tuple[str, ...] | None = None) -> l
 def trace_lines(label: str, value: float, t0: float, t1: float) -> list[str]:
     """The observer run of acceptance case ``label`` with the gap torque at ``value``, one
     line every 5 ms from ``t0`` to ``t1`` s (the columns of ``--trace``)."""
-    from ecu.params import load_params
     from hil.closed_loop import acceptance_case, run_closed_loop
 
     case = acceptance_case(label)
-    params = load_params()
-    law = replace(params.observer_controller, coast_gap_torque_nm=value)
-    run = run_closed_loop(
-        case.scenario, "observer", params=replace(params, observer_controller=law), truck=case.truck
-    )
+    run = run_closed_loop(case.scenario, "observer", params=_params(value), truck=case.truck)
     tr, e = run.trace, run.ecu
     t = tr["t_s"]
     lines = []
@@ -116,17 +125,14 @@ def trace_lines(label: str, value: float, t0: float, t1: float) -> list[str]:
             continue
         # the ECU cycle whose request the truck's clutch is following at t[k]
         j = max(0, min(int(np.searchsorted(e["ecu_t_s"], t[k] + 1e-9)) - 1, len(e["ecu_t_s"]) - 1))
-
-        def v(name: str, scale: float = 1.0, row: int = int(k)) -> float:
-            return scale * float(tr[name][row])
-
+        v = {name: float(tr[name][k]) for name in _TRACED}
         lines.append(
-            f"{t[k]:.3f} s  demand {v('demand_nm'):7.1f}  T_e {v('engine_torque_nm'):7.1f}  "
-            f"capacity {v('clutch_capacity_nm'):7.1f}  T_c {v('clutch_torque_nm'):7.1f}  "
-            f"modes {v('clutch_mode'):+.0f} {v('gb_mode'):+.0f} {v('fd_mode'):+.0f}  "
-            f"fd {v('fd_gap_position_rad', 1e3):6.2f}  gb {v('gb_gap_position_rad', 1e3):6.2f}  "
+            f"{t[k]:.3f} s  demand {v['demand_nm']:7.1f}  T_e {v['engine_torque_nm']:7.1f}  "
+            f"capacity {v['clutch_capacity_nm']:7.1f}  T_c {v['clutch_torque_nm']:7.1f}  "
+            f"modes {v['clutch_mode']:+.0f} {v['gb_mode']:+.0f} {v['fd_mode']:+.0f}  "
+            f"fd {1e3 * v['fd_gap_position_rad']:6.2f}  gb {1e3 * v['gb_gap_position_rad']:6.2f}  "
             f"phase {e['ecu_phase'][j]:.0f}  request {e['ecu_request_nm'][j]:7.1f}  "
-            f"w_e {v('engine_speed_rad_s'):.2f}  w_in {v('input_shaft_speed_rad_s'):.2f}"
+            f"w_e {v['engine_speed_rad_s']:.2f}  w_in {v['input_shaft_speed_rad_s']:.2f}"
         )
     return lines
 

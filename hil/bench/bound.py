@@ -35,11 +35,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from plant_sim.params import TruckParams
+
+if TYPE_CHECKING:
+    from ecu.params import ObserverControllerParams
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -186,8 +190,8 @@ def two_inertia_bound(
     return CrossingBound(2.0 * ti.half_gap_pinion_rad, a1, a0)
 
 
-def crossing_law_torques() -> tuple[float, float]:
-    """(minimum, cap) clutch torque of the ECU's crossing law from its calibration file.
+def crossing_law() -> ObserverControllerParams:
+    """The ECU's crossing law as its calibration file sets it.
 
     Falls back to the code defaults of ``ecu.params`` when the calibration cannot be
     loaded (the bound itself never depends on it; only the torques drawn and quoted do).
@@ -195,9 +199,14 @@ def crossing_law_torques() -> tuple[float, float]:
     from ecu.params import EcuParams, load_params
 
     try:
-        law = load_params().observer_controller
+        return load_params().observer_controller
     except Exception:
-        law = EcuParams().observer_controller
+        return EcuParams().observer_controller
+
+
+def crossing_law_torques() -> tuple[float, float]:
+    """(minimum, cap) clutch torque of the ECU's crossing law (:func:`crossing_law`)."""
+    law = crossing_law()
     return law.min_torque_nm, law.max_crossing_torque_nm
 
 

@@ -44,12 +44,9 @@ def _crossing_law() -> tuple[float, float]:
 
 def _coast_gap_torque() -> float:
     """The crossing law's torque in a tip-out's gap (docs/ecu.md, "Coast gap torque")."""
-    from ecu.params import EcuParams, load_params
+    from hil.bench.bound import crossing_law
 
-    try:
-        return load_params().observer_controller.coast_gap_torque_nm
-    except Exception:
-        return EcuParams().observer_controller.coast_gap_torque_nm
+    return crossing_law().coast_gap_torque_nm
 
 
 def _peak_clutch_in_gap(results: Sequence[RunResult], controller: str) -> float:
