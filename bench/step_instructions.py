@@ -14,10 +14,11 @@ microsecond: the figure that turns the count back into time.
 
     .venv/bin/python bench/step_instructions.py [--json]
 
-About 3 min on a usual machine (the two processes import numpy, scipy and filterpy under
-valgrind). Needs valgrind (Debian's package). Deterministic to a few instructions a
-step: the processes run with PYTHONHASHSEED=0 and one BLAS thread (two runs of the build-only
-process, by hand on 400 recorded steps, counted 5,602,584,268 and 5,602,590,602).
+About 4 min on a usual machine (the two processes import numpy, scipy, numba and filterpy
+under valgrind, after a third has compiled the ECU's kernels for valgrind's CPU). Needs
+valgrind (Debian's package). Deterministic to a few instructions a step: the processes
+run with PYTHONHASHSEED=0 and one BLAS thread (two runs of the build-only process, by hand
+on 400 recorded steps, counted 5,602,584,268 and 5,602,590,602).
 ``--json`` prints one JSON object as the last line: ``scenario``, ``steps``,
 ``instructions_per_step`` (mean, warm), ``wall_us_per_step`` (mean of the same replay on
 this machine, median of 3), ``instructions_per_us`` (their ratio: this machine's speed on
@@ -59,9 +60,34 @@ _CHILD = (
 )
 
 
-def _instructions(inputs: Path, mode: str, out: Path) -> int:
+def _env(numba_cache: Path) -> dict[str, str]:
+    return dict(
+        os.environ,
+        PYTHONPATH=str(REPO),
+        PYTHONHASHSEED="0",
+        NUMBA_CACHE_DIR=str(numba_cache),
+        **_ONE_THREAD,
+    )
+
+
+def _compile(numba_cache: Path) -> None:
+    """Compile the ECU's kernels under valgrind into ``numba_cache``, uncounted.
+
+    Valgrind's CPU is not the host's, so numba's cache from a plain run does not apply
+    there: without this, whichever counted process came first would compile (some 10^8
+    instructions) and the other load its result, and their difference would be that."""
+    subprocess.run(
+        ["valgrind", "--tool=none", sys.executable, "-c", "import ecu.kalman"],
+        cwd=tempfile.gettempdir(),
+        env=_env(numba_cache),
+        capture_output=True,
+        check=True,
+    )
+
+
+def _instructions(inputs: Path, mode: str, out: Path, numba_cache: Path) -> int:
     """Instructions cachegrind counted in one child process (``mode``: step or build)."""
-    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONHASHSEED="0", **_ONE_THREAD)
+    env = _env(numba_cache)
     subprocess.run(
         [
             "valgrind",
@@ -101,9 +127,11 @@ def measure(scenario: str = "load_reversals") -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "inputs.pickle"
         inputs.write_bytes(pickle.dumps(recorded))
+        numba_cache = Path(tmp) / "numba"
+        _compile(numba_cache)
         with ThreadPoolExecutor(2) as pool:  # the two processes side by side
             jobs = [
-                pool.submit(_instructions, inputs, mode, Path(tmp) / f"{mode}.out")
+                pool.submit(_instructions, inputs, mode, Path(tmp) / f"{mode}.out", numba_cache)
                 for mode in ("step", "build")
             ]
             stepped, built = (job.result() for job in jobs)

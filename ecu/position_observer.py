@@ -433,9 +433,8 @@ class BacklashPositionObserver:
         d0 = kf.x.item(ANGLE) + kf.x.item(TWIST)
         self._jump = 0.0
         self._x_keep[:] = kf.x  # start of the cycle, for a redo and the likelihood test
-        # ... and its P, held, not copied: the prediction and the updates give kf.P new
-        # arrays and change only those in place, so this one stays as it is (a redo copies)
-        self._p_prev = kf.P
+        # ... and its P (the prediction and the updates change kf.P in place)
+        self._p_prev[:] = kf.P
         q = self._q
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
 
+from ecu import kalman
 from ecu.kalman import DROPPED_VAR, GuardedEkf
 from ecu.params import FilterGuards
 
@@ -212,3 +215,60 @@ def test_more_than_three_measurement_rows_is_a_one_line_error() -> None:
     f.initialise(np.zeros(4), np.eye(4))
     with pytest.raises(ValueError, match="1 to 3 measurement rows, not 4"):
         f.update(np.zeros(4), np.eye(4), np.eye(4))
+
+
+def test_the_prediction_is_the_textbook_one_and_exactly_symmetric() -> None:
+    rng = np.random.default_rng(7)
+    n = 8
+    a = rng.normal(size=(n, n))
+    p = a @ a.T + 0.1 * np.eye(n)
+    x = rng.normal(size=n)
+    phi = np.eye(n) + 0.05 * rng.normal(size=(n, n))
+    gamma = rng.normal(size=(n, 1))
+    q = np.diag(rng.uniform(0.0, 1e-3, size=n))
+    f = GuardedEkf(n, FilterGuards())
+    f.initialise(x, p)
+    f.predict(phi, gamma, 2.5, q)
+    np.testing.assert_allclose(f.kf.x, phi @ x + gamma[:, 0] * 2.5, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(f.kf.P, phi @ p @ phi.T + q, rtol=1e-12, atol=1e-14)
+    assert np.array_equal(f.kf.P, f.kf.P.T)
+    assert np.array_equal(f.kf.x_prior, f.kf.x) and f.kf.x_prior is not f.kf.x
+
+
+def test_the_kernels_are_compiled_at_import_so_no_step_waits_for_the_compiler() -> None:
+    """Each kernel holds its one compiled signature before any filter runs, and running a
+    filter adds none (an ECU cycle never stalls for seconds in numba's compiler)."""
+    kernels = [
+        kalman._predict_kernel,
+        kalman._whiten_kernel,
+        kalman._innovation_kernel,
+        kalman._correct_kernel,
+        kalman._finite_kernel,
+    ]
+    assert [len(k.signatures) for k in kernels] == [1] * len(kernels)
+    f = _filter()
+    _run(f, 5)
+    assert f.check()
+    assert [len(k.signatures) for k in kernels] == [1] * len(kernels)
+
+
+def test_without_a_writable_cache_the_kernels_still_compile(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """numba raises when it finds no writable place for its cache (a read-only install
+    without NUMBA_CACHE_DIR): the kernel is then compiled without one, not lost."""
+    calls: list[bool] = []
+
+    def njit(signature: str, cache: bool = False) -> Callable[[Callable[..., Any]], Any]:
+        calls.append(cache)
+        if cache:
+            raise RuntimeError("cannot cache function 'f': no locator available for file 'f.py'")
+        return lambda fn: ("compiled", signature, fn)
+
+    monkeypatch.setattr(kalman, "njit", njit)
+
+    def double(x: float) -> float:
+        return 2.0 * x
+
+    assert kalman._kernel("float64(float64)")(double) == ("compiled", "float64(float64)", double)
+    assert calls == [True, False]

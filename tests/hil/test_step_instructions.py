@@ -15,12 +15,19 @@ def test_the_step_count_is_the_two_processes_difference_over_the_steps(
 ) -> None:
     mod = bench_script("step_instructions")
     seen: list[str] = []
+    caches: list[Path] = []
 
-    def fake(inputs: Path, mode: str, out: Path) -> int:
+    def compile_kernels(numba_cache: Path) -> None:
+        assert not seen  # before either counted process
+        caches.append(numba_cache)
+
+    def fake(inputs: Path, mode: str, out: Path, numba_cache: Path) -> int:
         seen.append(mode)
         assert inputs.stat().st_size > 0  # the recorded inputs reach the processes
+        assert caches == [numba_cache]  # ... and the kernels compiled for valgrind's CPU
         return 5_000_000_000 + (1600 * 700_000 if mode == "step" else 0)
 
+    monkeypatch.setattr(mod, "_compile", compile_kernels)
     monkeypatch.setattr(mod, "_instructions", fake)
     monkeypatch.setattr(mod.shutil, "which", lambda name: "/usr/bin/valgrind")
     r = mod.measure("load_reversals")
