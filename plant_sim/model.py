@@ -36,6 +36,7 @@ This module is pure: no I/O, no clock, no randomness.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -320,11 +321,9 @@ def interp(x: float, xs: tuple[float, ...], ys: tuple[float, ...]) -> float:
         return ys[0]
     if x >= xs[-1]:
         return ys[-1]
-    for i in range(1, len(xs)):
-        if x <= xs[i]:
-            x0, x1 = xs[i - 1], xs[i]
-            return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
-    return ys[-1]  # pragma: no cover - unreachable
+    i = bisect_left(xs, x, 1)  # the first breakpoint at or above x (xs ascending)
+    x0, x1 = xs[i - 1], xs[i]
+    return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - x0) / (x1 - x0)
 
 
 def smooth_sign(v: float, width: float) -> float:

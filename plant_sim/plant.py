@@ -67,6 +67,9 @@ TRACE_CHANNELS: tuple[str, ...] = (
 """Truth channels of :meth:`Plant.fill_trace`, in order (units in the names; modes as ints)."""
 
 
+_N_TRACE = len(TRACE_CHANNELS)
+
+
 @functools.lru_cache(maxsize=64)
 def driveline_model(truck: TruckParams, gear: int) -> DrivelineModel:
     """The (cached) linear-per-mode model of a truck in a gear: plants share its matrices."""
@@ -154,6 +157,8 @@ class Plant:
         self.demand_nm = demand_nm
         self.engine_request_nm: float | None = None
         self.grade_percent = grade_percent
+        self._trig_grade = math.nan  # the grade _cos_phi and _sin_phi are for (none yet)
+        self._cos_phi = self._sin_phi = 0.0
         self.brake_nm = brake_nm
         self.events_located = 0
         self.scenario_events_fired = 0
@@ -323,12 +328,15 @@ class Plant:
     def _load_torque(self, w_w: float) -> float:
         veh = self.truck.vehicle
         v = w_w * veh.wheel_radius_m
-        phi = math.atan(self.grade_percent / 100.0)
+        if self.grade_percent != self._trig_grade:  # the grade's cos and sin, once a grade
+            phi = math.atan(self.grade_percent / 100.0)
+            self._trig_grade = self.grade_percent
+            self._cos_phi, self._sin_phi = math.cos(phi), math.sin(phi)
         sgn = smooth_sign(v, veh.low_speed_smoothing_m_per_s)
         force = (
             veh.mass_kg
             * veh.gravity_m_per_s2
-            * (veh.rolling_resistance_coeff * math.cos(phi) * sgn + math.sin(phi))
+            * (veh.rolling_resistance_coeff * self._cos_phi * sgn + self._sin_phi)
         )
         force += 0.5 * veh.air_density_kg_per_m3 * veh.drag_area_m2 * v * abs(v)
         return force * veh.wheel_radius_m + self.brake_nm * sgn
@@ -354,9 +362,9 @@ class Plant:
         m = self._model
         u = self._u
         aim = self.demand_nm if self.engine_request_nm is None else self.engine_request_nm
-        u[U_TCMD] = self._engine_command(float(x[W_E]), aim)
+        u[U_TCMD] = self._engine_command(x.item(W_E), aim)
         u[U_CREQ] = delayed
-        u[U_LOAD] = self._load_torque(float(x[W_W]))
+        u[U_LOAD] = self._load_torque(x.item(W_W))
         if m.tau_e == 0.0:
             x[T_E] = u[U_TCMD]
         if m.tau_c == 0.0:
@@ -404,10 +412,10 @@ class Plant:
         g_off = self._event_offsets(mode)
         while pos < end:
             z[:N_STATES] = self.x
-            x1 = flows[EVENT_LEVELS - size.bit_length() + 1] @ z
-            g1 = g_mat @ x1
+            x1 = flows[EVENT_LEVELS - size.bit_length() + 1].dot(z)
+            g1 = g_mat.dot(x1)
             g1 += g_off
-            if events >= cap or not (g1 < 0.0).any():
+            if events >= cap or min(g1.tolist()) >= 0.0:
                 self.x = x1
                 pos += size
                 size = (pos & -pos) if pos else end
@@ -435,7 +443,7 @@ class Plant:
         if self.mode.clutch == STICK:
             # project onto the lock constraint so rounding cannot open a slip speed
             x = self.x
-            x[W_E] = x[W_IN] = (m.j_e * x[W_E] + m.j_in * x[W_IN]) / (m.j_e + m.j_in)
+            x[W_E] = x[W_IN] = (m.j_e * x.item(W_E) + m.j_in * x.item(W_IN)) / (m.j_e + m.j_in)
         self._clamp_gaps()
 
     def _switch(self, which: int) -> None:
@@ -460,7 +468,7 @@ class Plant:
             j_e, j_in = m.j_e, m.j_in
             w = (j_e * x[W_E] + j_in * x[W_IN]) / (j_e + j_in)
             x[W_E] = x[W_IN] = w
-            t_c = float(m.stick_clutch_row(mode.gearbox) @ x)
+            t_c = float(m.stick_clutch_row(mode.gearbox).dot(x))
             cap = float(x[CAP])
             if abs(t_c) <= cap:
                 self.mode = mode._replace(clutch=STICK)
@@ -479,9 +487,9 @@ class Plant:
         x = self.x
         a_gb, a_fd = self.gb_half_gap_rad, self.alpha_fd_wheel_rad
         if self.mode.gearbox == GAP:
-            x[B_GB] = min(a_gb, max(-a_gb, float(x[B_GB])))
+            x[B_GB] = min(a_gb, max(-a_gb, x.item(B_GB)))
         if self.mode.final_drive == GAP:
-            x[B_FD] = min(a_fd, max(-a_fd, float(x[B_FD])))
+            x[B_FD] = min(a_fd, max(-a_fd, x.item(B_FD)))
 
     # -------------------------------------------------------------- output
     def torques(self) -> tuple[float, float, float, float]:
@@ -489,11 +497,11 @@ class Plant:
         m = self._model
         x = self.x
         r_gb, r_p, r_d = m.rows
-        t_gb = float(r_gb @ x) if self.mode.gearbox != GAP else 0.0
-        t_p = float(r_p @ x)
-        t_d = float(r_d @ x) if self.mode.final_drive != GAP else 0.0
+        t_gb = float(r_gb.dot(x)) if self.mode.gearbox != GAP else 0.0
+        t_p = float(r_p.dot(x))
+        t_d = float(r_d.dot(x)) if self.mode.final_drive != GAP else 0.0
         if self.mode.clutch == STICK:
-            t_c = float(m.stick_clutch_row(self.mode.gearbox) @ x)
+            t_c = float(m.stick_clutch_row(self.mode.gearbox).dot(x))
         else:
             t_c = self.mode.clutch * float(x[CAP])
         return t_c, t_gb, t_p, t_d
@@ -530,34 +538,38 @@ class Plant:
         )
 
     def fill_trace(self, row: FloatArray) -> None:
-        """Write the plant's truth into ``row`` in :data:`TRACE_CHANNELS` order (no allocation
-        beyond the torque tuple; used for 1 kHz traces)."""
-        x = self.x
+        """Write the plant's truth into the first ``len(TRACE_CHANNELS)`` elements of ``row``
+        in :data:`TRACE_CHANNELS` order (one list of the values, assigned at once; used for
+        1 kHz traces)."""
         m = self._model
         t_c, t_gb, t_p, t_d = self.torques()
-        row[0] = self.cycle * self.dt_s
-        row[1] = self.demand_nm
-        row[2] = x[T_E]
-        row[3] = x[CAP]
-        row[4] = t_c
-        row[5] = x[W_E]
-        row[6] = x[W_IN]
-        row[7] = x[W_OS]
-        row[8] = x[W_P]
-        row[9] = x[W_W]
-        row[10] = x[W_W] * self.truck.vehicle.wheel_radius_m
-        row[11] = t_gb
-        row[12] = t_p
-        row[13] = t_d
-        row[14] = x[B_GB]
-        row[15] = self.gb_half_gap_rad
-        row[16] = x[B_FD] * m.n_fd
-        row[17] = self.fd_half_gap_rad
-        row[18] = x[TH_OS] / m.n_fd - x[TH_W]
-        row[19] = self.mode.clutch
-        row[20] = self.mode.gearbox
-        row[21] = self.mode.final_drive
-        row[22] = self.gear
+        x = self.x.tolist()  # Python floats: the same IEEE results, a tenth of the item cost
+        mode = self.mode
+        row[:_N_TRACE] = [
+            self.cycle * self.dt_s,
+            self.demand_nm,
+            x[T_E],
+            x[CAP],
+            t_c,
+            x[W_E],
+            x[W_IN],
+            x[W_OS],
+            x[W_P],
+            x[W_W],
+            x[W_W] * self.truck.vehicle.wheel_radius_m,
+            t_gb,
+            t_p,
+            t_d,
+            x[B_GB],
+            self.gb_half_gap_rad,
+            x[B_FD] * m.n_fd,
+            self.fd_half_gap_rad,
+            x[TH_OS] / m.n_fd - x[TH_W],
+            mode.clutch,
+            mode.gearbox,
+            mode.final_drive,
+            self.gear,
+        ]
 
     def measure(self) -> Measurement:
         """Sample the sensors now (noise from the seeded generator, then quantisation).

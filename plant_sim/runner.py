@@ -64,11 +64,11 @@ def run_open_loop(
     n_truth = len(TRACE_CHANNELS)
     sample_every = round(plant.truck.sensors.sample_period_s / plant.dt_s)
     closed = plant.truck.clutch.max_torque_nm
-    meas = (0.0, 0.0, 0.0, 0.0)
+    meas = np.zeros(len(SENSOR_CHANNELS))  # the last sample, held (an array: copied per row)
     for k in range(n + 1):
         if k % sample_every == 0:
             m = plant.measure()
-            meas = (
+            meas[:] = (
                 m.engine_speed_rad_s,
                 m.output_shaft_speed_rad_s,
                 m.wheel_speed_left_rad_s,

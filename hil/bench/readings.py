@@ -418,7 +418,8 @@ def _per_plant_step(figures: Sequence[Figure], ecu_median_us: float) -> str:
 
 def plant_speed(figures: Sequence[Figure]) -> str:
     return (
-        "The plant's own bench reported ~65× real time on a quiet machine (README)." + _load_note()
+        "The plant's own bench read 48-52× real time in idle minutes of the seventeenth session "
+        "(docs/plant.md, Speed)." + _load_note()
     )
 
 
