@@ -5,15 +5,22 @@ that the driver or scenario sets (demand torque, grade, brake, gear,
 backlash wear) are set with the ``set_*`` methods between steps. Truth is
 read with :meth:`Plant.truth` (evaluation only: the ECU must never see it),
 sensor readings with :meth:`Plant.measure`.
+
+The step's inner arithmetic (a chunk's flow and its event test, the shaft-torque rows)
+runs in compiled kernels (numba, compiled at import for one signature, cached): at 14
+states a numpy call is mostly its own overhead (docs/plant.md, "Speed").
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
+from numba import njit
 
 from plant_sim.errors import ConfigError
 from plant_sim.model import (
@@ -68,6 +75,67 @@ TRACE_CHANNELS: tuple[str, ...] = (
 
 
 _N_TRACE = len(TRACE_CHANNELS)
+
+
+_V = "float64[::1]"
+_M = "float64[:, ::1]"
+
+
+def _compiled(signature: str) -> Callable[[Callable[..., Any]], Any]:
+    """``numba.njit(signature, cache=True)``; without the cache where numba finds no
+    writable place for one (a read-only install without NUMBA_CACHE_DIR: it raises)."""
+
+    def wrap(fn: Callable[..., Any]) -> Any:
+        try:
+            return njit(signature, cache=True)(fn)
+        except RuntimeError:
+            return njit(signature)(fn)
+
+    return wrap
+
+
+@_compiled(f"boolean({_M}, {_V}, {_V}, {_M}, {_V}, {_V})")
+def _chunk_kernel(
+    flow: FloatArray,
+    x: FloatArray,
+    u: FloatArray,
+    g_mat: FloatArray,
+    g_off: FloatArray,
+    x1: FloatArray,
+) -> bool:
+    """One chunk's flow, x1 = F [x; u], into ``x1``; True if no event function of the
+    mode, G x1 + offsets, is negative at its end. One compiled call for what took four
+    numpy calls (about 1 µs each at this size), the sums in the source's order."""
+    n = x.shape[0]
+    nu = u.shape[0]
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += flow[i, k] * x[k]
+        for k in range(nu):
+            acc += flow[i, n + k] * u[k]
+        x1[i] = acc
+    for i in range(g_mat.shape[0]):
+        acc = 0.0
+        for k in range(n):
+            acc += g_mat[i, k] * x1[k]
+        if acc + g_off[i] < 0.0:
+            return False
+    return True
+
+
+@_compiled(f"UniTuple(float64, 3)({_V}, {_V}, {_V}, {_V})")
+def _rows_kernel(
+    a: FloatArray, b: FloatArray, c: FloatArray, x: FloatArray
+) -> tuple[float, float, float]:
+    """(a·x, b·x, c·x): the three shaft torque rows in one compiled call."""
+    ta = tb = tc = 0.0
+    for k in range(x.shape[0]):
+        xk = x[k]
+        ta += a[k] * xk
+        tb += b[k] * xk
+        tc += c[k] * xk
+    return ta, tb, tc
 
 
 @functools.lru_cache(maxsize=64)
@@ -169,7 +237,6 @@ class Plant:
         self._delay = [req] * self._delay_len
         self._delay_idx = 0
         self._u = np.zeros(N_INPUTS)
-        self._z = np.zeros(N_STATES + N_INPUTS)
         self.sensors = SensorModel(truck.sensors, seed)
         self.sensors_seed = seed
         self.x = np.zeros(N_STATES)
@@ -399,8 +466,6 @@ class Plant:
         Every chunk flow is an exact cached matrix, so no accuracy is lost.
         """
         m = self._model
-        z = self._z
-        z[N_STATES:] = self._u
         end = 1 << EVENT_LEVELS
         pos = 0
         size = end
@@ -410,12 +475,11 @@ class Plant:
         flows = m.flow_matrices(mode)
         g_mat = m.event_functions(mode)[0]
         g_off = self._event_offsets(mode)
+        u = self._u
         while pos < end:
-            z[:N_STATES] = self.x
-            x1 = flows[EVENT_LEVELS - size.bit_length() + 1].dot(z)
-            g1 = g_mat.dot(x1)
-            g1 += g_off
-            if events >= cap or min(g1.tolist()) >= 0.0:
+            x1 = np.empty(N_STATES)
+            flow = flows[EVENT_LEVELS - size.bit_length() + 1]
+            if _chunk_kernel(flow, self.x, u, g_mat, g_off, x1) or events >= cap:
                 self.x = x1
                 pos += size
                 size = (pos & -pos) if pos else end
@@ -428,7 +492,7 @@ class Plant:
             # bracketed to one tick: switch on the most violated event function
             self.x = x1
             pos += 1
-            self._switch(int(np.argmin(g1)))
+            self._switch(int(np.argmin(g_mat.dot(x1) + g_off)))
             events += 1
             self.events_located += 1
             if events >= cap:
@@ -497,9 +561,11 @@ class Plant:
         m = self._model
         x = self.x
         r_gb, r_p, r_d = m.rows
-        t_gb = float(r_gb.dot(x)) if self.mode.gearbox != GAP else 0.0
-        t_p = float(r_p.dot(x))
-        t_d = float(r_d.dot(x)) if self.mode.final_drive != GAP else 0.0
+        t_gb, t_p, t_d = _rows_kernel(r_gb, r_p, r_d, x)
+        if self.mode.gearbox == GAP:
+            t_gb = 0.0
+        if self.mode.final_drive == GAP:
+            t_d = 0.0
         if self.mode.clutch == STICK:
             t_c = float(m.stick_clutch_row(self.mode.gearbox).dot(x))
         else:

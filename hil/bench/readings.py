@@ -418,7 +418,7 @@ def _per_plant_step(figures: Sequence[Figure], ecu_median_us: float) -> str:
 
 def plant_speed(figures: Sequence[Figure]) -> str:
     return (
-        "The plant's own bench read 48-52× real time in idle minutes of the seventeenth session "
+        "The plant's own bench read 66-68× real time in idle minutes of the seventeenth session "
         "(docs/plant.md, Speed)." + _load_note()
     )
 
