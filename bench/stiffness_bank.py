@@ -6,6 +6,9 @@ ECU's shafts at the truck's stiffness x ``--ecu-stiffness``, for the ECU as
 built (``single``) and for a bank of three position observers at the ECU's
 stiffness x 0.9, 1.0 and 1.1, whose output is the member with the lowest
 exponentially weighted NIS (clipped) plus a prior for the nominal member.
+The ECU's own bank, built from what this found (windows in the unloading, inertia
+members too), is ecu.model_bank, off by default: these runs use the ECU as configured,
+so with it off (``bench/model_bank.py`` measures it).
 
     .venv/bin/python bench/stiffness_bank.py --ecu-stiffness 1.0 1.1 0.9
     .venv/bin/python bench/stiffness_bank.py --set position_observer.twist_process_noise_rad=5e-4
@@ -68,9 +71,9 @@ class Bank:
         self.sel = MEMBERS.index(1.0)
 
     def initialise(self, w1: float, w2: float, wu: float, side: int, alpha: float,
-                   twist0: float = 0.0) -> None:  # fmt: skip
+                   twist0: float = 0.0, slip_side: int = 0) -> None:  # fmt: skip
         for f, m in self.members:
-            m.initialise(w1, w2, wu, side, alpha, twist0 / f)
+            m.initialise(w1, w2, wu, side, alpha, twist0 / f, slip_side)
         self.score = [0.0] * len(self.members)
 
     def step(self, *args: Any) -> None:
