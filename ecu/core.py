@@ -21,7 +21,8 @@ from ecu.evaluation import Evaluation
 from ecu.inertia import EngineInertiaEstimator
 from ecu.kalman import DROPPED_VAR
 from ecu.limits import clip, rate_limit
-from ecu.model import adapted_driveline, shared_driveline
+from ecu.model import ReducedDriveline, adapted_driveline, shared_driveline
+from ecu.model_bank import ModelBank
 from ecu.params import EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
@@ -119,6 +120,9 @@ class Ecu:
         d = params.driveline
         self.model = shared_driveline(d, params.period_s)
         self.position = BacklashPositionObserver(params, self.model)
+        # members on other shaft stiffnesses and engine inertias while the shafts wind or
+        # unwind in locked contact; self.position is the one it selects (ecu.model_bank)
+        self.bank = ModelBank(params.position_observer, self._bank_model)
         self.size = BacklashSizeObserver(params, self.model)
         self.inertia = EngineInertiaEstimator(
             params.engine_inertia,
@@ -492,6 +496,7 @@ class Ecu:
                     sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction
                 )
             self.inertia.interrupt()
+            self.bank.close()
             self.position.initialise(
                 w1,
                 w2,
@@ -520,7 +525,7 @@ class Ecu:
         self.position.engine_inertia_std_fraction = math.hypot(
             est.std_fraction, est.scale / self._inertia_scale - 1.0
         )
-        self.position.step(
+        args = (
             w1,
             w2,
             w1_var,
@@ -536,6 +541,14 @@ class Ecu:
             w1_fresh,
             w2_fresh,
         )
+        self.position.step(*args)
+        bank = self.bank
+        if bank.open:
+            bank.step_members(self.position, *args)
+        selected = bank.step(self.position, self._inertia_scale)
+        if selected is not self.position:
+            self.position = selected
+            self._inertia_scale = bank.selected_inertia_scale
         self._prev_engine_nm = engine
         source = self.position.source_torque_nm
         locked = self.position.locked
@@ -590,6 +603,7 @@ class Ecu:
         # cheap test first, most cycles stop at it
         if (
             abs(self.size.compliance_scale - pos.compliance_scale) >= self._adopt_near
+            and not bank.open  # (a member's model is the bank's to choose)
             and pos.mode != GAP
             and pos.gb_mode != GAP
             and self.size.healthy
@@ -601,6 +615,7 @@ class Ecu:
         # change), the cheap test first
         if (
             abs(self.inertia.scale - self._inertia_scale) >= self._adopt_inertia_near
+            and not bank.open
             and pos.mode != GAP
             and pos.gb_mode != GAP
         ):
@@ -657,6 +672,13 @@ class Ecu:
             scale, std, adopted, pp.adopt_compliance_std, pp.adopt_compliance_step, COMPLIANCE_RANGE
         )
 
+    def _bank_model(self, compliance_scale: float, inertia_scale: float) -> ReducedDriveline:
+        """The position observer's model on shafts ``compliance_scale`` times as compliant
+        as nominal and an engine inertia ``inertia_scale`` × nominal: a bank member's."""
+        return adapted_driveline(
+            self.params.driveline, self.params.period_s, compliance_scale, inertia_scale
+        )
+
     def _adapt_compliance(self, scale: float, std: float) -> None:
         """Run the position observer on the learned shaft compliance λ (size observer, or a
         stored value at start) once it is known to ``adopt_compliance_std`` and differs
@@ -669,6 +691,7 @@ class Ecu:
             self.params.driveline, self.params.period_s, target, self._inertia_scale
         )
         self.position.adopt_model(model, target)
+        self.bank.anchor_at(target, self._inertia_scale)
 
     def _adapt_inertia(self, scale: float, std: float) -> None:
         """Run the position observer on the learned engine inertia (or a stored one at
@@ -684,6 +707,7 @@ class Ecu:
         )
         pos.adopt_model(model, pos.compliance_scale)
         self._inertia_scale = target
+        self.bank.anchor_at(pos.compliance_scale, target)
 
     def _inertia_target(self, scale: float, std: float, adopted: float) -> float | None:
         """The engine inertia scale to adopt for one known to ``std`` (1 % steps, within

@@ -152,9 +152,44 @@ class PositionObserverParams:
     # the adopted scale by adopt_compliance_step or more (in 1 % steps, in settled contact)
     adopt_compliance_std: float = 0.02
     adopt_compliance_step: float = 0.03
+    # the model bank (ecu.model_bank): while the shafts wind or unwind in locked contact,
+    # members on shafts stiffness_factors[i] times as stiff and an engine inertia
+    # inertia_factors[i] times the adopted one run beside the observer, and the one whose
+    # speeds fit best (NIS) is run on. Off by default: its five filters in a window take
+    # the step's p99 to 280-400 us on these machines (target 300; docs/ecu.md, "Model bank")
+    model_bank: bool = False
+    model_bank_stiffness_factors: tuple[float, ...] = (1.1, 0.9, 1.0, 1.0)
+    model_bank_inertia_factors: tuple[float, ...] = (1.0, 1.0, 1.1, 0.9)
+    model_bank_prior_nis: float = 0.5  # NIS units every member but the original pays
+    model_bank_forgetting: float = 0.95  # per cycle, of the members' NIS scores
+    model_bank_settled_cycles: int = 5  # locked contact before a cycle is scored
+    model_bank_end_cycles: int = 20  # settled cycles that close a window
+    model_bank_max_cycles: int = 100  # a window closes after this many cycles anyway
 
     def __post_init__(self) -> None:
-        _check_all(self, "position_observer", ("adopt_compliance_std",))
+        _check_all(self, "position_observer", ("adopt_compliance_std", "model_bank_prior_nis"))
+        k, j = self.model_bank_stiffness_factors, self.model_bank_inertia_factors
+        if len(k) != len(j):
+            raise ConfigError(
+                "position_observer.model_bank_stiffness_factors and model_bank_inertia_factors "
+                f"must be as long as each other (one member each), got {len(k)} and {len(j)}"
+            )
+        for f in k + j:
+            if not 0.5 <= f <= 2.0:
+                raise ConfigError(
+                    f"position_observer.model_bank factors must be within [0.5, 2.0], got {f}"
+                )
+        pairs = list(zip(k, j, strict=True))
+        if (1.0, 1.0) in pairs or len(set(pairs)) != len(pairs):
+            raise ConfigError(
+                "position_observer.model_bank members must differ from the observer (1, 1) "
+                "and from each other"
+            )
+        if not self.model_bank_forgetting < 1.0:
+            raise ConfigError(
+                "position_observer.model_bank_forgetting must be in (0, 1), got "
+                f"{self.model_bank_forgetting}"
+            )
 
 
 @dataclass(frozen=True)

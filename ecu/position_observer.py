@@ -241,8 +241,9 @@ class BacklashPositionObserver:
         kf.x[TWIST] *= f
         kf.P[TWIST, :] *= f
         kf.P[:, TWIST] *= f
-        self.model = model
-        self._mean_cache.clear()
+        if model is not self.model:
+            self.model = model
+            self._mean_cache.clear()
         self.compliance_scale = scale
         self._j_e = model.nominal.engine_inertia_kgm2
 
