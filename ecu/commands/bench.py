@@ -5,6 +5,9 @@ scenario sequence (so the observers see crossings, not just steady
 driving), then replayed into a fresh ECU with the garbage collector frozen;
 each ``Ecu.step`` is timed with ``time.perf_counter_ns``.
 
+``--ecu-config`` times an ECU built from that TOML instead of the bundled calibration
+(e.g. with ``position_observer.model_bank = true``); the inputs are recorded with it too.
+
 ``--json`` prints one JSON object as the last line with the keys:
 ``steps`` (timed steps), ``median_us``, ``p99_us``, ``max_us``,
 ``target_median_us`` (100), ``target_p99_us`` (300), ``ok`` (both met),
@@ -17,6 +20,7 @@ import argparse
 import gc
 import json
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -29,17 +33,21 @@ def add_subparser(sub: Any) -> None:
     p = sub.add_parser("bench", help="measure the ECU step cost (median / p99)")
     p.add_argument("--scenario", default="load_reversals", help="scenario to record inputs from")
     p.add_argument("--repeat", type=int, default=3, help="replays of the recorded inputs")
+    p.add_argument(
+        "--ecu-config", type=Path, default=None, help="ECU TOML (default: the bundled one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     p.set_defaults(func=run)
 
 
-def record_inputs(scenario: str = "load_reversals") -> list[Any]:
-    """The ECU inputs of one closed-loop run of ``scenario`` (observer ECU), one per cycle."""
+def record_inputs(scenario: str = "load_reversals", params: Any = None) -> list[Any]:
+    """The ECU inputs of one closed-loop run of ``scenario`` (observer ECU, ``params`` or
+    the bundled calibration), one per cycle."""
     from hil.closed_loop import build_ecu, ecu_inputs_from
     from plant_sim.scenario import load_scenario
 
     sc = load_scenario(scenario)
-    ecu, _ = build_ecu("observer")
+    ecu, _ = build_ecu("observer", params)
     plant = sc.build_plant()
     every = round(ecu.params.period_s / plant.dt_s)
     recorded = []
@@ -63,14 +71,17 @@ def replay(recorded: list[Any]) -> None:
         fresh.step(inputs, j)
 
 
-def measure(scenario: str = "load_reversals", repeat: int = 3) -> dict[str, Any]:
-    """Record the scenario's ECU inputs in closed loop, replay and time every step."""
+def measure(
+    scenario: str = "load_reversals", repeat: int = 3, params: Any = None
+) -> dict[str, Any]:
+    """Record the scenario's ECU inputs in closed loop, replay and time every step
+    (``params``: the ECU's, default the bundled calibration)."""
     from hil.closed_loop import build_ecu
 
-    recorded = record_inputs(scenario)
+    recorded = record_inputs(scenario, params)
     samples: list[int] = []
     for _ in range(max(1, repeat)):
-        fresh, _ = build_ecu("observer")
+        fresh, _ = build_ecu("observer", params)
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -97,7 +108,10 @@ def measure(scenario: str = "load_reversals", repeat: int = 3) -> dict[str, Any]
 
 
 def run(args: argparse.Namespace) -> int:
-    result = measure(args.scenario, args.repeat)
+    from ecu.params import load_params
+
+    params = load_params(args.ecu_config) if args.ecu_config is not None else None
+    result = measure(args.scenario, args.repeat, params)
     print(
         f"ecu step cost over {result['steps']} steps ({result['scenario']}): "
         f"median {result['median_us']:.1f} us (target <= {TARGET_MEDIAN_US:.0f}), "

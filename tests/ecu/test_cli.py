@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -26,3 +27,39 @@ def test_parser_is_extensible_with_subcommands() -> None:
     args = parser.parse_args(["bench"])
     assert args.command == "bench"
     assert callable(args.func)
+
+
+@pytest.mark.slow
+def test_bench_times_the_ecu_of_a_given_config(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``--ecu-config``: the timed ECU (and the one that records the inputs) is built from
+    that file: here with the model bank on, which the bundled calibration leaves off."""
+    import ecu.commands.bench as bench_mod
+
+    built: list[bool] = []
+    original = bench_mod.measure
+
+    def spy(scenario: str, repeat: int, params: object = None) -> dict[str, object]:
+        built.append(params is not None and params.position_observer.model_bank)  # type: ignore[attr-defined]
+        return original(scenario, repeat, params)
+
+    monkeypatch.setattr(bench_mod, "measure", spy)
+    config = tmp_path / "bank.toml"
+    config.write_text("[position_observer]\nmodel_bank = true\n")
+    assert (
+        main(["bench", "--scenario", "tip_in_coast", "--repeat", "1", "--ecu-config", str(config)])
+        == 0
+    )
+    assert built == [True]
+
+
+def test_bench_with_a_broken_config_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "bad.toml"
+    config.write_text("[position_observer]\nmodel_bank = 3\n")
+    code = main(["bench", "--ecu-config", str(config)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0
+    assert len(err) == 1 and "model_bank must be true or false" in err[0]
