@@ -26,7 +26,9 @@ acceptance figures.
   true twist / nominal model twist), as a stored adaptation value; the
   ``inertia_±10%_adapted`` ones from the engine inertia it learned there
   (``stored_engine_inertia_scale``, J_e / the ECU's nominal J_e; only the engine's
-  inertia is learned, the gearbox's stay 10 % off);
+  inertia is learned, the gearbox's stay 10 % off); the ``_bank`` variants are the
+  cold ECUs with the model bank on (``position_observer.model_bank``, off by default:
+  ecu.model_bank, docs/ecu.md "Model bank");
 * ``size_observer``: errors after 5 reversals, and reversals needed after the
   +30 % wear step to be back within 5 %;
 * ``wall_s``.
@@ -101,6 +103,7 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     shaft compliance or the engine inertia, as a stored adaptation value)."""
     names = [*ECU_VARIANTS, *(f"{v}_adapted" for v in ECU_VARIANTS[1:3])]
     names += [f"{v}_adapted" for v in ECU_VARIANTS[3:]]
+    names += [f"{v}_bank" for v in ECU_VARIANTS]  # the model bank on (off by default)
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
     for name in names:
@@ -192,7 +195,7 @@ def print_table(result: dict[str, Any]) -> None:
         if stored_j is not None:
             stored_text = f" (stored J_e x {stored_j:.3f})"
         print(
-            f"position observer {name:23s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
+            f"position observer {name:24s}: RMS worst {_f3(v['rms_fraction_worst'])} median "
             f"{_f3(v['rms_fraction_median'])} of the gap (target <= 0.10), contact delay worst "
             f"{delay_text} (target <= 1){stored_text}"
         )
