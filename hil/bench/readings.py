@@ -238,6 +238,7 @@ def position_rms(suite: Sequence[RunResult]) -> str:
         + "; ".join(f"{sit} {100 * v:.0f} %" for v, sit in worst)
         + "."
     )
+    text += _bank_note(suite)
     if size_err > 0.10:
         return text + (
             f" The position observer pins contact at ±α̂, so a size error is a position error: "
@@ -248,6 +249,31 @@ def position_rms(suite: Sequence[RunResult]) -> str:
         f" The size is not the cause (the α̂ in use within {100 * size_err:.0f} % of the truth "
         "in these crossings, median): the error builds up inside the crossing itself, worst "
         "on tip-outs (see the tip-out trace below)."
+    )
+
+
+def _bank_note(suite: Sequence[RunResult]) -> str:
+    """The ±10 % mismatch situations again with the model bank on (group ``bank``)."""
+    bank = [
+        (r.manoeuvres[0]["position_rms_fraction"], r.case.situation)
+        for r in select(suite, controller="observer", groups=["bank"])
+        if math.isfinite(r.manoeuvres[0].get("position_rms_fraction", math.nan))
+    ]
+    plain = [
+        r.manoeuvres[0]["position_rms_fraction"]
+        for r in select(suite, controller="observer", groups=["mismatch"])
+        if any(w in r.case.situation for w in ("stiffness", "inertia"))
+        and math.isfinite(r.manoeuvres[0].get("position_rms_fraction", math.nan))
+    ]
+    if not bank or not plain:
+        return ""
+    worst, sit = max(bank)
+    return (
+        f" With the model bank on (position_observer.model_bank, off in the calibration for "
+        f'the step\'s p99: docs/ecu.md, "Model bank") the ±10 % stiffness and inertia '
+        f"situations read {100 * _med([v for v, _ in bank]):.1f} % median, "
+        f"{100 * worst:.1f} % worst ({sit.removesuffix(', model bank on')}), against "
+        f"{100 * _med(plain):.1f} / {100 * max(plain):.1f} % with it off."
     )
 
 

@@ -148,6 +148,10 @@ def build_scenario(case: Case, truck: TruckParams) -> Scenario:
     )
 
 
+#: the ECU field that turns the model bank on (``ecu_set`` value 1.0)
+BANK_FIELD = "position_observer.model_bank"
+
+
 def for_controllers(
     group: str, situation: str, controllers: tuple[str, ...] = CONTROLLERS, **kw: object
 ) -> list[Case]:
@@ -229,6 +233,19 @@ def full_suite() -> list[Case]:
                 truck=truck,
                 truck_scale=factors,
                 send_mass=send_mass,
+            )
+    # the same ±10 % stiffness and inertia situations with the model bank on (off in the
+    # calibration: docs/ecu.md, "Model bank"); the position target reads the bank-off ones
+    for label, factors, truck, send_mass in mismatch[:4]:
+        for kind in ("tip_in", "tip_out"):
+            cases += for_controllers(
+                "bank",
+                f"{kind} g10 {label}, model bank on",
+                manoeuvre=_manoeuvre(kind, 10),
+                truck=truck,
+                truck_scale=factors,
+                send_mass=send_mass,
+                ecu_set=((BANK_FIELD, 1.0),),
             )
     # repeated reversals and the wear step (bundled scenarios)
     cases += for_controllers("reversals", "load_reversals", manoeuvre=Manoeuvre("load_reversals"))

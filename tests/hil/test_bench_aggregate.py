@@ -113,3 +113,27 @@ def test_position_reading_blames_the_half_gap_in_use_not_the_later_size_estimate
 
     assert "The size is not the cause" in position_rms([run(0.02)])
     assert "α̂ in use is off by 30 %" in position_rms([run(0.30)])
+
+
+def test_position_reading_quotes_the_model_bank_runs_against_the_same_situations_off() -> None:
+    """The ``bank`` group (the ±10 % mismatch situations with the model bank on) is read
+    against the ``mismatch`` group's stiffness and inertia runs, never mixed into them."""
+    from hil.bench.readings import position_rms
+
+    def run(group: str, situation: str, rms: float) -> RunResult:
+        full = {m.key: math.nan for m in METRICS}
+        full["position_rms_fraction"] = rms
+        case = Case(group, situation, Manoeuvre("tip_out", 10), "observer")
+        return RunResult(case, (full,), (), (), math.nan, math.nan, 0.0)
+
+    off = [run("mismatch", "tip_out g10 stiffness -10 %", 0.25), run("mismatch", "x inertia", 0.01)]
+    on = [
+        run("bank", "tip_out g10 stiffness -10 %, model bank on", 0.03),
+        run("bank", "tip_out g10 inertia +10 %, model bank on", 0.01),
+    ]
+    text = position_rms(off + on)
+    assert "With the model bank on" in text
+    assert "2.0 % median, 3.0 % worst (tip_out g10 stiffness -10 %)" in text
+    assert "against 13.0 / 25.0 % with it off" in text
+    assert "With the model bank on" not in position_rms(off)  # no bank runs, no sentence
+    assert "25 %" in text.split("With the model bank")[0]  # the worst quoted is the bank-off run
