@@ -156,7 +156,9 @@ class PositionObserverParams:
     # members on shafts stiffness_factors[i] times as stiff and an engine inertia
     # inertia_factors[i] times the adopted one run beside the observer, and the one whose
     # speeds fit best (NIS) is run on. Off by default: its five filters in a window take
-    # the step's p99 to 280-400 us on these machines (target 300; docs/ecu.md, "Model bank")
+    # the step's p99 to 270-400 us on these machines (target 300), and its gain is not
+    # robust (a lighter engine and softer shafts fit a short unloading alike; docs/ecu.md,
+    # "Model bank")
     model_bank: bool = False
     model_bank_stiffness_factors: tuple[float, ...] = (1.1, 0.9, 1.0, 1.0)
     model_bank_inertia_factors: tuple[float, ...] = (1.0, 1.0, 1.1, 0.9)

@@ -519,9 +519,11 @@ ECU's nominal, and a 60 t truck whose mass the ECU is not told (it assumes 40 t)
 gap +30 % at 15.5 s) scenarios, `load_reversals` on the worn truck (+50 % gaps)
 with the ECU starting from its nominal size, and `load_reversals` with the plant's
 shafts 10 % softer or stiffer than the ECU assumes, whose every reversal is one
-manoeuvre (1 s windows).
+manoeuvre (1 s windows); `bank` the `mismatch` stiffness and inertia situations again
+with the ECU's model bank on (off in the calibration; docs/ecu.md, "Model bank"), in
+the per-group tables only: the table just below is the calibration's.
 
-{aggregate.comparison_table(suite)}
+{aggregate.comparison_table([r for r in suite if r.case.group != "bank"])}
 {_group_tables(suite)}
 **Size observer over the reversal scenarios**
 
