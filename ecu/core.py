@@ -496,7 +496,7 @@ class Ecu:
                     sp.initial_compliance_scale, sp.stiffness_uncertainty_fraction
                 )
             self.inertia.interrupt()
-            self.bank.close()
+            self.bank.close(self.position)
             self.position.initialise(
                 w1,
                 w2,

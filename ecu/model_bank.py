@@ -169,11 +169,12 @@ class ModelBank:
         """The members of the open window (the original first), else ()."""
         return tuple(self._members)
 
-    def close(self) -> None:
-        """End a window without a selection change (an observer restart: the observer the
-        ECU runs stays, the others go back to the pool); the next window needs settling."""
+    def close(self, running: BacklashPositionObserver) -> None:
+        """End a window where it stands (an observer restart): ``running``, the observer
+        the ECU runs (the original or a member selected since), stays; the others go back
+        to the pool. The next window needs settling first."""
         if self._members:
-            self._pool = self._members[1:]
+            self._pool = [m for m in self._members if m is not running]
         self._members = []
         self._scores = []
         self._locked_run = 0

@@ -200,6 +200,27 @@ def test_the_bank_is_deterministic(tip_out_inputs: list[EcuInputs]) -> None:
     assert ea.bank.windows >= 1 and ea.bank.switches >= 1  # the bank ran and chose
 
 
+def test_a_restart_inside_a_window_keeps_the_selected_member_out_of_the_pool(
+    tip_out_inputs: list[EcuInputs],
+) -> None:
+    """An observer restart closes an open window where it stands; the observer the ECU
+    runs then may be a member selected inside it: it must not go back into the pool (the
+    next window would copy it into itself and run one member short)."""
+    ecu = Ecu(_bank_on(mismatched_ecu(PARAMS, stiffness=0.9)))
+    for j, i in enumerate(tip_out_inputs):
+        ecu.step(i, j)
+        bank = ecu.bank
+        if bank.open and ecu.position is not bank.members[0]:
+            break  # a member other than the original is running
+    else:
+        pytest.fail("no window selected another member")
+    running = ecu.position
+    bank.close(running)
+    assert not bank.open
+    assert running not in bank._pool
+    assert len(bank._pool) == 4 and len({id(m) for m in bank._pool}) == 4
+
+
 def test_an_adoption_recentres_the_grid() -> None:
     ecu = Ecu(_bank_on(PARAMS))
     bank = ecu.bank
