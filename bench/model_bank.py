@@ -32,28 +32,10 @@ COLD = ("nominal", "stiffness_+10%", "stiffness_-10%", "inertia_+10%", "inertia_
 
 
 def _position() -> dict[str, dict[str, Any]]:
-    from hil.closed_loop import acceptance_cases, ecu_variant, run_closed_loop
-    from hil.metrics import observer_errors
+    from hil.quick import position_figures
 
-    cases = acceptance_cases(quick=True)
-    out: dict[str, dict[str, Any]] = {}
-    for name in COLD:
-        out[name] = {}
-        for state, variant in (("off", name), ("on", f"{name}_bank")):
-            params, _ = ecu_variant(variant)
-            rms, delay = [], []
-            for case in cases:
-                r, d = observer_errors(
-                    run_closed_loop(case.scenario, "observer", params=params, truck=case.truck)
-                )
-                rms.append(r)
-                delay.append(d)
-            out[name][state] = {
-                "rms_fraction_worst": max(rms),
-                "rms_fraction_median": statistics.median(rms),
-                "contact_delay_cycles_worst": max(delay),
-            }
-    return out
+    figures = position_figures([n for name in COLD for n in (name, f"{name}_bank")])
+    return {name: {"off": figures[name], "on": figures[f"{name}_bank"]} for name in COLD}
 
 
 def _ecu_bench(config: Path | None) -> dict[str, Any]:

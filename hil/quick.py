@@ -104,6 +104,12 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     names = [*ECU_VARIANTS, *(f"{v}_adapted" for v in ECU_VARIANTS[1:3])]
     names += [f"{v}_adapted" for v in ECU_VARIANTS[3:]]
     names += [f"{v}_bank" for v in ECU_VARIANTS]  # the model bank on (off by default)
+    return position_figures(names)
+
+
+def position_figures(names: list[str]) -> dict[str, dict[str, float | None]]:
+    """Worst / median RMS fraction and worst contact delay over the tip-in/tip-out matrix
+    for each ECU variant in ``names`` (:func:`hil.closed_loop.ecu_variant`)."""
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
     for name in names:

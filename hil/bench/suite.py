@@ -224,29 +224,24 @@ def full_suite() -> list[Case]:
         ("inertia +10 %", _scale(UPSTREAM_INERTIA_FIELDS, 1.1), "default_40t", True),
         ("60 t, ECU told nothing (assumes 40 t)", (), "heavy_60t", False),
     )
-    for label, factors, truck, send_mass in mismatch:
-        for kind in ("tip_in", "tip_out"):
-            cases += for_controllers(
-                "mismatch",
-                f"{kind} g10 {label}",
-                manoeuvre=_manoeuvre(kind, 10),
-                truck=truck,
-                truck_scale=factors,
-                send_mass=send_mass,
-            )
-    # the same ±10 % stiffness and inertia situations with the model bank on (off in the
-    # calibration: docs/ecu.md, "Model bank"); the position target reads the bank-off ones
-    for label, factors, truck, send_mass in mismatch[:4]:
-        for kind in ("tip_in", "tip_out"):
-            cases += for_controllers(
-                "bank",
-                f"{kind} g10 {label}, model bank on",
-                manoeuvre=_manoeuvre(kind, 10),
-                truck=truck,
-                truck_scale=factors,
-                send_mass=send_mass,
-                ecu_set=((BANK_FIELD, 1.0),),
-            )
+    # ... and its ±10 % stiffness and inertia situations again with the model bank on (off
+    # in the calibration: docs/ecu.md, "Model bank"); the position target reads "mismatch"
+    bank_on: tuple[tuple[str, float], ...] = ((BANK_FIELD, 1.0),)
+    for group, situations, suffix, ecu_set in (
+        ("mismatch", mismatch, "", ()),
+        ("bank", mismatch[:4], ", model bank on", bank_on),
+    ):
+        for label, factors, truck, send_mass in situations:
+            for kind in ("tip_in", "tip_out"):
+                cases += for_controllers(
+                    group,
+                    f"{kind} g10 {label}{suffix}",
+                    manoeuvre=_manoeuvre(kind, 10),
+                    truck=truck,
+                    truck_scale=factors,
+                    send_mass=send_mass,
+                    ecu_set=ecu_set,
+                )
     # repeated reversals and the wear step (bundled scenarios)
     cases += for_controllers("reversals", "load_reversals", manoeuvre=Manoeuvre("load_reversals"))
     cases += for_controllers("reversals", "wear_step", manoeuvre=Manoeuvre("wear_step"))
