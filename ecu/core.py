@@ -122,7 +122,7 @@ class Ecu:
         self.position = BacklashPositionObserver(params, self.model)
         # members on other shaft stiffnesses and engine inertias while the shafts wind or
         # unwind in locked contact; self.position is the one it selects (ecu.model_bank)
-        self.bank = ModelBank(params.position_observer, self._bank_model)
+        self.bank = ModelBank(params.position_observer, self._model_for)
         self.size = BacklashSizeObserver(params, self.model)
         self.inertia = EngineInertiaEstimator(
             params.engine_inertia,
@@ -672,9 +672,10 @@ class Ecu:
             scale, std, adopted, pp.adopt_compliance_std, pp.adopt_compliance_step, COMPLIANCE_RANGE
         )
 
-    def _bank_model(self, compliance_scale: float, inertia_scale: float) -> ReducedDriveline:
+    def _model_for(self, compliance_scale: float, inertia_scale: float) -> ReducedDriveline:
         """The position observer's model on shafts ``compliance_scale`` times as compliant
-        as nominal and an engine inertia ``inertia_scale`` × nominal: a bank member's."""
+        as nominal and an engine inertia ``inertia_scale`` × nominal (adopted, or a model
+        bank member's)."""
         return adapted_driveline(
             self.params.driveline, self.params.period_s, compliance_scale, inertia_scale
         )
@@ -687,10 +688,7 @@ class Ecu:
         target = self._compliance_target(scale, std, self.position.compliance_scale)
         if target is None:
             return
-        model = adapted_driveline(
-            self.params.driveline, self.params.period_s, target, self._inertia_scale
-        )
-        self.position.adopt_model(model, target)
+        self.position.adopt_model(self._model_for(target, self._inertia_scale), target)
         self.bank.anchor_at(target, self._inertia_scale)
 
     def _adapt_inertia(self, scale: float, std: float) -> None:
@@ -702,10 +700,7 @@ class Ecu:
         if target is None:
             return
         pos = self.position
-        model = adapted_driveline(
-            self.params.driveline, self.params.period_s, pos.compliance_scale, target
-        )
-        pos.adopt_model(model, pos.compliance_scale)
+        pos.adopt_model(self._model_for(pos.compliance_scale, target), pos.compliance_scale)
         self._inertia_scale = target
         self.bank.anchor_at(pos.compliance_scale, target)
 
