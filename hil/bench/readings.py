@@ -269,8 +269,8 @@ def _bank_note(suite: Sequence[RunResult]) -> str:
         return ""
     worst, sit = max(bank)
     return (
-        f" With the model bank on (position_observer.model_bank, off in the calibration for "
-        f'the step\'s p99: docs/ecu.md, "Model bank") the ±10 % stiffness and inertia '
+        " With the model bank on (position_observer.model_bank, off in the calibration: "
+        'docs/ecu.md, "Model bank") the ±10 % stiffness and inertia '
         f"situations read {100 * _med([v for v, _ in bank]):.1f} % median, "
         f"{100 * worst:.1f} % worst ({sit.removesuffix(', model bank on')}), against "
         f"{100 * _med(plain):.1f} / {100 * max(plain):.1f} % with it off."
