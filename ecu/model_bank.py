@@ -37,9 +37,9 @@ well enough to adopt (:class:`ecu.core.Ecu`, in settled contact, never inside a 
 Off (``position_observer.model_bank = false``, the default) the bank never opens: the
 ECU is the single observer, bit for bit. On, a window's five filters take the step's
 p99 to 270-400 µs on these machines (target 300 µs), and what it buys on the acceptance
-manoeuvres it does not on the results page's suite (a 10 % lighter engine and 10 %
-softer shafts fit a six-cycle unloading alike), which is why it is off (docs/ecu.md,
-"Model bank").
+manoeuvres it buys only in part on the results page's suite, and not on every noise
+realisation (a 10 % lighter engine and 10 % softer shafts fit a six-cycle unloading
+alike), which is why it is off (docs/ecu.md, "Model bank").
 """
 
 from __future__ import annotations

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from ecu.params import EcuParams
 from hil.closed_loop import ECU_VARIANTS, acceptance_cases, ecu_variant, run_closed_loop
 from hil.metrics import (
     contacts,
@@ -107,13 +108,16 @@ def position_observer_figures() -> dict[str, dict[str, float | None]]:
     return position_figures(names)
 
 
-def position_figures(names: list[str]) -> dict[str, dict[str, float | None]]:
+def position_figures(
+    names: list[str], base: EcuParams | None = None
+) -> dict[str, dict[str, float | None]]:
     """Worst / median RMS fraction and worst contact delay over the tip-in/tip-out matrix
-    for each ECU variant in ``names`` (:func:`hil.closed_loop.ecu_variant`)."""
+    for each ECU variant in ``names`` (:func:`hil.closed_loop.ecu_variant`, from ``base``
+    or the bundled calibration)."""
     out: dict[str, dict[str, float | None]] = {}
     cases = acceptance_cases(quick=True)
     for name in names:
-        params, learned = ecu_variant(name)
+        params, learned = ecu_variant(name, base)
         rms, delay = [], []
         for case in cases:
             r, dly = observer_errors(

@@ -81,6 +81,9 @@ class Case:
     send_mass: bool = True
     ecu_set: tuple[tuple[str, float], ...] = ()  # ECU calibration values ("section.field")
     tags: tuple[tuple[str, float], ...] = field(default=())  # sweep coordinates, for plots
+    # the "group/situation" whose sensor noise this case shares ("": its own): a variant of
+    # a situation compared with it, run on the same noise
+    noise_of: str = ""
 
     @property
     def key(self) -> str:
@@ -88,8 +91,10 @@ class Case:
 
     @property
     def seed(self) -> int:
-        """Sensor-noise seed: a stable function of the situation (not of the controller)."""
-        return zlib.crc32(f"{self.group}/{self.situation}".encode()) & 0x7FFFFFFF
+        """Sensor-noise seed: a stable function of the situation (not of the controller),
+        or of the one named by ``noise_of``."""
+        key = self.noise_of or f"{self.group}/{self.situation}"
+        return zlib.crc32(key.encode()) & 0x7FFFFFFF
 
     def tag(self, name: str, default: float = math.nan) -> float:
         return dict(self.tags).get(name, default)
@@ -225,7 +230,8 @@ def full_suite() -> list[Case]:
         ("60 t, ECU told nothing (assumes 40 t)", (), "heavy_60t", False),
     )
     # ... and its ±10 % stiffness and inertia situations again with the model bank on (off
-    # in the calibration: docs/ecu.md, "Model bank"); the position target reads "mismatch"
+    # in the calibration: docs/ecu.md, "Model bank"), on the same sensor noise; the
+    # position target reads "mismatch"
     bank_on: tuple[tuple[str, float], ...] = ((BANK_FIELD, 1.0),)
     for group, situations, suffix, ecu_set in (
         ("mismatch", mismatch, "", ()),
@@ -233,14 +239,16 @@ def full_suite() -> list[Case]:
     ):
         for label, factors, truck, send_mass in situations:
             for kind in ("tip_in", "tip_out"):
+                situation = f"{kind} g10 {label}"
                 cases += for_controllers(
                     group,
-                    f"{kind} g10 {label}{suffix}",
+                    situation + suffix,
                     manoeuvre=_manoeuvre(kind, 10),
                     truck=truck,
                     truck_scale=factors,
                     send_mass=send_mass,
                     ecu_set=ecu_set,
+                    noise_of=f"mismatch/{situation}" if ecu_set else "",
                 )
     # repeated reversals and the wear step (bundled scenarios)
     cases += for_controllers("reversals", "load_reversals", manoeuvre=Manoeuvre("load_reversals"))

@@ -221,10 +221,19 @@ def test_a_restart_inside_a_window_keeps_the_selected_member_out_of_the_pool(
     assert len(bank._pool) == 4 and len({id(m) for m in bank._pool}) == 4
 
 
-def test_an_adoption_recentres_the_grid() -> None:
-    ecu = Ecu(_bank_on(PARAMS))
+def test_an_adoption_recentres_the_grid(tip_out_inputs: list[EcuInputs]) -> None:
+    """After a window ran on a member, the ECU adopting a learned λ or J_e puts the
+    observer it runs at the grid's centre, around the adopted values."""
+    ecu = Ecu(_bank_on(mismatched_ecu(PARAMS, stiffness=0.9)))
+    for j, i in enumerate(tip_out_inputs):
+        ecu.step(i, j)
     bank = ecu.bank
-    bank.anchor_at(1.05, 0.95)
+    assert bank._at != 0  # the bank chose a member other than the original's model
+    ecu._adapt_compliance(1.05, 0.001)
+    assert bank._anchor == (1.05, 1.0) and bank._at == 0
+    assert ecu.position.compliance_scale == 1.05
+    bank._at = 3
+    ecu._adapt_inertia(0.95, 0.001)
     assert bank._anchor == (1.05, 0.95) and bank._at == 0
     # the grid: the anchor, then λ / k-factor and J x inertia factor per member
     assert bank._grid == ((1.0, 1.0), (1 / 1.1, 1.0), (1 / 0.9, 1.0), (1.0, 1.1), (1.0, 0.9))

@@ -56,6 +56,25 @@ def test_suite_keys_are_unique_and_cover_the_issue() -> None:
     assert {c.manoeuvre.gear for c in cases if c.group == "gears"} >= {2, 13}
 
 
+def test_the_bank_group_reruns_the_mismatch_situations_on_their_noise() -> None:
+    """The model bank's runs are compared with the mismatch runs they repeat: same truck,
+    manoeuvre and sensor noise, only the ECU's bank on (the only ECU change)."""
+    cases = full_suite()
+    twins = {(c.situation, c.controller): c for c in cases if c.group == "mismatch"}
+    bank = [c for c in cases if c.group == "bank"]
+    assert len(bank) == 8 * 3
+    for c in bank:
+        twin = twins[(c.situation.removesuffix(", model bank on"), c.controller)]
+        assert c.seed == twin.seed and c.seed != Case("bank", c.situation, c.manoeuvre, "x").seed
+        assert (c.truck, c.truck_scale, c.manoeuvre, c.send_mass) == (
+            twin.truck,
+            twin.truck_scale,
+            twin.manoeuvre,
+            twin.send_mass,
+        )
+        assert c.ecu_set == (("position_observer.model_bank", 1.0),) and twin.ecu_set == ()
+
+
 def test_monte_carlo_cases_are_a_pure_function_of_n_and_seed() -> None:
     a = sweep.monte_carlo_cases(5, seed=3)
     assert a == sweep.monte_carlo_cases(5, seed=3)
