@@ -116,7 +116,11 @@ def main() -> None:
         "--variants",
         nargs="+",
         default=["nominal"],
-        choices=[*ECU_VARIANTS, *(f"{v}_adapted" for v in ECU_VARIANTS[1:])],
+        choices=[
+            *ECU_VARIANTS,
+            *(f"{v}_adapted" for v in ECU_VARIANTS[1:]),
+            *(f"{v}_bank" for v in ECU_VARIANTS),
+        ],
     )
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as ex:

@@ -386,7 +386,10 @@ def _fault_phase(cycle: int) -> str:
 def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
     from ecu.params import load_params
 
-    rate = load_params().observer_controller.handback_rate_wheel_nm_per_s
+    params = load_params()
+    law, d = params.observer_controller, params.driveline
+    rate, cap = law.handback_rate_wheel_nm_per_s, law.handback_rate_clutch_nm_per_s
+    n10, n13 = (d.gear_ratios[g - 1] * d.final_drive_ratio for g in (10, 13))
     yes, no = tradeoff.situations_in_box(sweeps)
     if not yes and not no:
         return ""
@@ -413,7 +416,11 @@ calibration value in opposite directions: the observer's ramp hand-back rate
 slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). The shaped
 hand-back, the default where the slipping driveline's mode is slow (gear 4 here), does
 not use that rate and is switched off for this sweep (docs/ecu.md, "Shaped hand-back":
-it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at the ramp's cut). Observer runs at
+it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at the ramp's cut). So is the
+drive side's cap on the rate at the clutch ({cap / 1e3:g} kNm/s, binding in gears 8 and up;
+docs/ecu.md, "Hand-back rate at the clutch"), so this is the wheel rate alone: the
+calibration's tip-ins in gears 10 and 13 run at the cap, {cap * n10 / 1e3:.0f} and
+{cap * n13 / 1e3:.0f} kNm/s at the wheel. Observer runs at
 {n_rates} rates, everything else at its calibration, against the
 baseline of the same situation (40 t, tip-in -150 → 1500 Nm, tip-out 1200 → -150 Nm, at
 1100 rpm). Each cell: p-p cut vs baseline / t90 ratio; ✅ = both targets met.

@@ -3,7 +3,8 @@
 The observer controller's ramp hand-back (slip-controlled lock-up after contact,
 ``ecu.controllers.ObserverController``) closes the clutch at a drive-shaft
 torque rate ``observer_controller.handback_rate_wheel_nm_per_s`` (the shaped
-hand-back, the default in low gears, is switched off for the sweep). Slow
+hand-back, the default in low gears, and the drive side's cap on the clutch-side rate,
+which binds in the high gears, are switched off for the sweep). Slow
 lock-up rings the driveline less but reaches the requested acceleration
 later; fast lock-up is the baseline's fast ramp. This sweep runs the observer
 at several rates (every other value at its calibration) with the baseline as
@@ -28,6 +29,9 @@ RATE_FIELD = "observer_controller.handback_rate_wheel_nm_per_s"
 #: the sweep is of the ramp hand-back: the shaped one (low gears, the default there) does
 #: not use the rate, so it is switched off here and reported beside the sweep
 SHAPE_OFF = ("observer_controller.handback_shape_min_period_s", 1.0e9)
+#: and the drive side's clutch-rate cap is lifted, so the wheel rate alone is swept (the
+#: calibration's cap, 10 kNm/s, is 62 kNm/s at the wheel in gear 10 and 31 in gear 13)
+CLUTCH_CAP_OFF = ("observer_controller.handback_rate_clutch_nm_per_s", 1.0e9)
 RATES_WHEEL_NM_PER_S = (60_000.0, 120_000.0, 180_000.0, 240_000.0, 360_000.0, 480_000.0)
 GEARS = (4, 10, 13)
 PP_CUT_TARGET = 0.60
@@ -48,7 +52,7 @@ def tradeoff_cases(
                     label,
                     m,
                     "observer",
-                    ecu_set=((RATE_FIELD, rate), SHAPE_OFF),
+                    ecu_set=((RATE_FIELD, rate), SHAPE_OFF, CLUTCH_CAP_OFF),
                     tags=(("handback_rate", rate),),
                 )
             )

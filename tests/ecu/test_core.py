@@ -505,6 +505,27 @@ def test_a_fast_slipping_mode_and_the_coast_side_keep_the_calibrated_ramp() -> N
     assert coast[1] - coast[0] == pytest.approx(step)
 
 
+def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
+    """Gear 13 (total ratio 3.08): the wheel rate alone would be 390 Nm a cycle at the
+    clutch, so the drive side's ramp is the clutch rate (100 Nm a cycle); the coast side
+    keeps the wheel rate. In gear 4 (28) the wheel rate is the slower and stays."""
+    p = PARAMS.observer_controller
+    wheel_step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 3.08
+    assert wheel_step > 3.0 * p.handback_rate_clutch_nm_per_s * PARAMS.period_s
+    for target, step in ((1, p.handback_rate_clutch_nm_per_s * PARAMS.period_s), (-1, wheel_step)):
+        ctl = ObserverController(PARAMS)
+        ctl.reset(-target, 150.0)
+        ctl.phase, ctl.target = Phase.CROSSING, target
+        inp = ControlInputs(
+            target * 1500.0, target * 1500.0, target * 5.0, 0.0, 0.02, target, 3.08, 0.99, 0.02
+        )
+        out = [ctl.step(inp) for _ in range(3)]  # still short of the lock torque
+        assert [b - a for a, b in itertools.pairwise(out)] == [pytest.approx(step)] * 2, target
+    assert _shaped(0.07)[1] - _shaped(0.07)[0] == pytest.approx(
+        p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 28.0
+    )
+
+
 @pytest.mark.parametrize(("gear", "mass_kg"), [(4, 15000.0), (4, 40000.0), (13, 40000.0)])
 def test_lock_share_gives_a_slipping_clutch_zero_slip_acceleration(
     gear: int, mass_kg: float

@@ -29,8 +29,8 @@ def test_cases_pair_every_rate_with_one_baseline_reference() -> None:
         mine = [c for c in cases if c.situation == situation]
         assert [c.controller for c in mine] == ["baseline", "observer", "observer"]
         assert [c.ecu_set for c in mine[1:]] == [
-            ((tradeoff.RATE_FIELD, 1e5), tradeoff.SHAPE_OFF),
-            ((tradeoff.RATE_FIELD, 2e5), tradeoff.SHAPE_OFF),
+            ((tradeoff.RATE_FIELD, 1e5), tradeoff.SHAPE_OFF, tradeoff.CLUTCH_CAP_OFF),
+            ((tradeoff.RATE_FIELD, 2e5), tradeoff.SHAPE_OFF, tradeoff.CLUTCH_CAP_OFF),
         ]
         assert mine[0].ecu_set == ()
 

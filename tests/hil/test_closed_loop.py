@@ -103,6 +103,24 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert obs.t90_s <= 1.10 * base.t90_s, label
 
 
+def test_high_gear_tip_ins_hand_back_at_the_clutch_rate(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    """Gears 10 and 13: the drive hand-back ramps at 10 kNm/s at the clutch, about one
+    locked first-mode period in gear 10 and 1.4-2 in gear 13, not the wheel rate's 0.4
+    period. Measured cuts 80 % in gear 10 and 18 / 19 % in gear 13 (40 / 15 t) at t90
+    0.96-0.98x; at the wheel rate alone 73 % and 4 / 6 % at 0.54-0.72x."""
+    for label, cut in (
+        ("tip_in g10 40t", 0.77),
+        ("tip_in g10 15t", 0.77),
+        ("tip_in g13 40t", 0.15),
+        ("tip_in g13 15t", 0.15),
+    ):
+        assert _reduction(matrix[label]) >= cut, label
+        obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
+        assert obs.t90_s <= 1.10 * base.t90_s, label
+
+
 def test_tip_outs_lock_up_at_near_zero_slip(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
