@@ -71,19 +71,31 @@ def _run(
     return index, rate, level, m.pp_torque_nm, m.t90_s
 
 
-def sweep(rates: list[float], levels: list[float | None]) -> list[dict[str, Any]]:
-    """One row per (clutch rate, level): the cut and t90 ratio against the baseline."""
+def sweep(
+    rates: list[float], levels: list[float | None], labels: tuple[str, ...] | None = None
+) -> list[dict[str, Any]]:
+    """One row per (clutch rate, level): the cut and t90 ratio against the baseline, per
+    case (``labels``: only those acceptance cases; None: all twelve) and over them."""
     from hil.closed_loop import acceptance_cases
 
-    labels = [c.label for c in acceptance_cases(quick=True)]
-    jobs = [(i, r, lv) for lv in levels for r in (None, *rates) for i in range(len(labels))]
+    known = [c.label for c in acceptance_cases(quick=True)]
+    unknown = sorted(set(labels or ()) - set(known))
+    if unknown:
+        raise ValueError(f"unknown acceptance case {unknown[0]!r} (known: {', '.join(known)})")
+    if any(not 0.0 < r <= OFF for r in rates):
+        raise ValueError(f"clutch rates must be > 0 Nm/s, got {rates}")
+    if any(lv is not None and not 0.0 < lv <= 3000.0 for lv in levels):
+        raise ValueError(f"levels must be within (0, 3000] Nm, got {levels}")
+    picked = [i for i, label in enumerate(known) if labels is None or label in labels]
+    jobs = [(i, r, lv) for lv in levels for r in (None, *rates) for i in picked]
     with ProcessPoolExecutor(2) as ex:
         res = {(i, r, lv): (pp, t90) for i, r, lv, pp, t90 in ex.map(_run, jobs)}
     rows = []
     for lv in levels:
         for r in rates:
             cases = {}
-            for i, label in enumerate(labels):
+            for i in picked:
+                label = known[i]
                 (pp, t90), (b_pp, b_t90) = res[(i, r, lv)], res[(i, None, lv)]
                 cases[label] = {
                     "cut": 1.0 - pp / b_pp,
@@ -131,12 +143,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{100 * row['cut_worst']:5.1f} % | {row['t90_ratio_max']:.2f}x | {per}"
             )
     else:
-        if any(not 0.0 < v <= 3000.0 for v in args.levels):
-            ap.error(f"levels must be within (0, 3000] Nm, got {args.levels}")
         from ecu.params import load_params
 
         cal = load_params().observer_controller.handback_rate_clutch_nm_per_s
-        rows = sweep([OFF, cal], list(args.levels))
+        try:
+            rows = sweep([OFF, cal], list(args.levels))
+        except ValueError as e:
+            ap.error(str(e))
         by = {(row["clutch_rate_nm_per_s"], row["level_nm"]): row for row in rows}
         for rate in (None, cal):
             print(f"clutch rate {_name(rate)}: cut / t90 ratio (baseline p-p kN·m) per level, Nm")

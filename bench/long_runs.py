@@ -16,7 +16,8 @@ the acceptance matrix, observer controller, in process:
   ``nominal``, ``stiffness_+10%``, ``inertia_-10%``, ...; ``_adapted``: started from the
   shaft compliance or engine inertia learned on ``load_reversals``): the position RMS
   per seed (worst over the cases), per case (median over the seeds), and how many runs
-  are over 10 % of the gap or flag a contact more than a cycle off. A single seed's
+  are over 10 % of the gap or flag a contact more than a cycle off; ``_bank``: the cold
+  ECU with its model bank on (ecu.model_bank). A single seed's
   worst is one draw of the bouncing gear 4 tip-outs; this says what is systematic.
 
     .venv/bin/python bench/long_runs.py seeds --seeds 12

@@ -178,7 +178,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 4-73 % (median 56 %); tip-in crossings finish ~30-60 ms after "
+    reason="measured: p-p cut 11-80 % (median 56 %); tip-in crossings finish ~30-60 ms after "
     "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the "
     "clutch comes below the decaying engine torque in time only in the gear 13 gaps (the "
     "coast gap torque); elsewhere only the hand-back is the controller's (docs/ecu.md)",
