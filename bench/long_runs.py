@@ -23,6 +23,7 @@ the acceptance matrix, observer controller, in process:
     .venv/bin/python bench/long_runs.py seeds --seeds 12
     .venv/bin/python bench/long_runs.py stiffness --factors 0.9 1.0 1.1
     .venv/bin/python bench/long_runs.py matrix --seeds 8 --variants nominal inertia_+10%_adapted
+    .venv/bin/python bench/long_runs.py matrix --variants inertia_+10%_bank --members 1.1:1,0.9:1
 
 The "before" figures in the docs were measured with the same command on the commit
 they name. About 10 s (seeds, 12), 10 s (stiffness) and 15 s per variant (matrix, 8
@@ -33,9 +34,11 @@ from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
+from ecu.errors import ConfigError
 from ecu.params import EcuParams, load_params
 from hil.closed_loop import (
     ECU_VARIANTS,
@@ -83,11 +86,30 @@ def _matrix_run(job: tuple[EcuParams, int, int]) -> tuple[int, int, float, float
     return case_index, seed, rms, delay
 
 
-def _matrix(ex: ProcessPoolExecutor, variants: list[str], seeds: int) -> None:
+def _with_members(params: EcuParams, members: str | None) -> EcuParams:
+    """``params`` with the model bank's members as ``K:J,...`` (stiffness factor, engine
+    inertia factor) pairs; None: as they are."""
+    if members is None:
+        return params
+    pairs = [item.partition(":") for item in members.split(",")]
+    try:
+        k = tuple(float(k) for k, _, _ in pairs)
+        j = tuple(float(j or 1.0) for _, _, j in pairs)
+    except ValueError:
+        raise ValueError(f"--members wants K:J,... pairs of numbers, got {members!r}") from None
+    po = replace(
+        params.position_observer, model_bank_stiffness_factors=k, model_bank_inertia_factors=j
+    )
+    return replace(params, position_observer=po)
+
+
+def _matrix(
+    ex: ProcessPoolExecutor, variants: list[str], seeds: int, members: str | None = None
+) -> None:
     cases = acceptance_cases(quick=True)
     print(f"cases: {', '.join(c.label for c in cases)}; seeds 0-{seeds - 1}")
     for name in variants:
-        params, _ = ecu_variant(name)
+        params, _ = ecu_variant(name, _with_members(load_params(), members))
         jobs = [(params, i, k) for i in range(len(cases)) for k in range(seeds)]
         rms = np.full((len(cases), seeds), np.nan)
         delay = np.full((len(cases), seeds), np.nan)
@@ -123,10 +145,19 @@ def main() -> None:
             *(f"{v}_bank" for v in ECU_VARIANTS),
         ],
     )
+    m.add_argument(
+        "--members",
+        default=None,
+        help="the model bank's members as K:J,... (stiffness x, engine inertia x) for the "
+        "_bank variants; 1.1:1,0.9:1 is the stiffness-only bank (default: the calibration's)",
+    )
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as ex:
         if args.report == "matrix":
-            _matrix(ex, args.variants, args.seeds)
+            try:
+                _matrix(ex, args.variants, args.seeds, args.members)
+            except (ValueError, ConfigError) as e:
+                ap.error(str(e))
         elif args.report == "seeds":
             jobs = [(n, k) for n in SETTLED_FROM_S for k in range(args.seeds)]
             for name, seed, worst, median in ex.map(_seed_run, jobs):
