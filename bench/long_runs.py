@@ -143,6 +143,7 @@ def main() -> None:
             *ECU_VARIANTS,
             *(f"{v}_adapted" for v in ECU_VARIANTS[1:]),
             *(f"{v}_bank" for v in ECU_VARIANTS),
+            *(f"{v}_adapted_bank" for v in ECU_VARIANTS[1:]),
         ],
     )
     m.add_argument(

@@ -250,16 +250,13 @@ def ecu_variant(name: str, base: EcuParams | None = None) -> tuple[EcuParams, fl
     """The ECU parameters of an acceptance variant (:data:`ECU_VARIANTS`, or a mismatched one
     with ``_adapted``: started from what it learned driving ``load_reversals`` on the truck,
     the shaft compliance λ for a stiffness mismatch, the engine inertia scale for an
-    inertia one, as a stored adaptation value; or any of :data:`ECU_VARIANTS` with
-    ``_bank``: the cold ECU with its model bank on, ecu.model_bank). Returns (params, the
-    learned value or None)."""
+    inertia one, as a stored adaptation value; or any of those with ``_bank``: the same ECU
+    with its model bank on, ecu.model_bank). Returns (params, the learned value or None)."""
     base = base or load_params()
     if name.endswith("_bank"):
-        params, _ = ecu_variant(name.removesuffix("_bank"), base)
-        if name.removesuffix("_bank").endswith("_adapted"):
-            raise ValueError("the model bank variants are cold ECUs: no _adapted_bank")
+        params, learned = ecu_variant(name.removesuffix("_bank"), base)
         po = replace(params.position_observer, model_bank=True)
-        return replace(params, position_observer=po), None
+        return replace(params, position_observer=po), learned
     kind = name.removesuffix("_adapted")
     if kind not in ECU_VARIANTS:
         raise ValueError(f"unknown ECU variant {name!r} (known: {', '.join(ECU_VARIANTS)})")

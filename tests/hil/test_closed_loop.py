@@ -933,3 +933,14 @@ def test_a_gross_output_shaft_spike_in_a_hand_back_stays_out_of_the_size(rad_s: 
     assert np.array_equal(hit.ecu["ecu_mode"], clean.ecu["ecu_mode"])
     size_clean = clean.ecu["ecu_half_gap_estimate_rad"][-1]
     assert hit.ecu["ecu_half_gap_estimate_rad"][-1] == pytest.approx(size_clean, rel=0.01)
+
+
+def test_an_adapted_variant_with_the_bank_is_that_ecu_with_the_bank_on() -> None:
+    """``inertia_-10%_adapted_bank`` (bench/long_runs.py matrix): the adapted ECU, the same
+    stored engine inertia, and only the model bank switched on."""
+    adapted, learned = ecu_variant("inertia_-10%_adapted")
+    banked, learned_too = ecu_variant("inertia_-10%_adapted_bank")
+    assert learned is not None and learned_too == learned
+    assert not adapted.position_observer.model_bank and banked.position_observer.model_bank
+    po = replace(banked.position_observer, model_bank=False)
+    assert replace(banked, position_observer=po) == adapted
