@@ -216,11 +216,11 @@ class ObserverController:
             out = want
         else:
             # the same drive-shaft torque rate in every gear: slower at the clutch in low
-            # gears; on the drive side at most the clutch rate too, which binds in the high
-            # gears: there the wheel rate rang the locked driveline's first mode, and a tip-in
-            # has the time (docs/ecu.md, "Hand-back rate at the clutch")
+            # gears; on the drive side in the high gears at most the clutch rate too: there
+            # the wheel rate rang the locked driveline's first mode, and a tip-in has the
+            # time (docs/ecu.md, "Hand-back rate at the clutch")
             rate = p.handback_rate_wheel_nm_per_s / inp.total_ratio
-            if self.target > 0:
+            if self.target > 0 and inp.total_ratio <= p.handback_rate_clutch_max_total_ratio:
                 rate = min(rate, p.handback_rate_clutch_nm_per_s)
             step = rate * self.dt_s
             out = min(want, self._last_nm + step)

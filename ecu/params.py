@@ -277,20 +277,22 @@ class ObserverControllerParams:
     coast_gap_torque_nm: float = 10.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
-    # drive side: and at most this at the clutch. It binds where the total ratio is under
-    # 12 (gears 8 and up), where the wheel rate alone ramped the clutch up in under half
-    # the locked driveline's first mode (gear 13: 39 kNm/s, 1500 Nm in 0.4 T) and left
-    # that mode ringing; a tip-in there reaches its acceleration sooner than the baseline
-    # anyway, so the slower ramp fits in the t90 target (docs/ecu.md, "Hand-back rate at
-    # the clutch")
+    # drive side, where the total ratio is at most handback_rate_clutch_max_total_ratio
+    # (gears 10 and up): and at most this at the clutch. There the wheel rate alone ramped
+    # the clutch up in under half the locked driveline's first mode (gear 13: 39 kNm/s,
+    # 1500 Nm in 0.4 T) and left that mode ringing, and a tip-in reached its acceleration
+    # sooner than the baseline anyway, so the slower ramp fits in the t90 target. Not in
+    # gear 9 (7.64): a 1000 Nm tip-in there went 0.96 -> 1.13x (docs/ecu.md, "Hand-back
+    # rate at the clutch")
     handback_rate_clutch_nm_per_s: float = 10000.0
+    handback_rate_clutch_max_total_ratio: float = 7.0
     # shaped drive-side hand-back where the slipping driveline's mode is slow (period T of
     # at least handback_shape_min_period_s: gears 1-7 at 40 t): the lock-share torque F
     # times handback_shape_levels[i] for handback_shape_periods[i] x T each, in turn, then
     # F and the slip term without the calibrated rate (docs/ecu.md, "Shaped hand-back");
     # shorter periods keep the calibrated ramp
     handback_shape_min_period_s: float = 0.12
-    handback_shape_levels: tuple[float, ...] = (1.53, 0.35, 1.67, 0.78)
+    handback_shape_levels: tuple[float, ...] = (1.65, 0.35, 1.67, 0.78)
     handback_shape_periods: tuple[float, ...] = (0.225, 0.334, 0.2, 0.15)
     lock_slip_rad_s: float = 2.0  # drive side: slip below this: clutch locked, contact mode
     # coast side: the hand-back ends only below this slip. The contact capacity that

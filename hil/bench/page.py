@@ -417,7 +417,7 @@ slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). The sha
 hand-back, the default where the slipping driveline's mode is slow (gear 4 here), does
 not use that rate and is switched off for this sweep (docs/ecu.md, "Shaped hand-back":
 it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at the ramp's cut). So is the
-drive side's cap on the rate at the clutch ({cap / 1e3:g} kNm/s, binding in gears 8 and up;
+drive side's cap on the rate at the clutch ({cap / 1e3:g} kNm/s in gears 10 and up;
 docs/ecu.md, "Hand-back rate at the clutch"), so this is the wheel rate alone: the
 calibration's tip-ins in gears 10 and 13 run at the cap, {cap * n10 / 1e3:.0f} and
 {cap * n13 / 1e3:.0f} kNm/s at the wheel. Observer runs at

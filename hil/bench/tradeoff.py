@@ -3,8 +3,8 @@
 The observer controller's ramp hand-back (slip-controlled lock-up after contact,
 ``ecu.controllers.ObserverController``) closes the clutch at a drive-shaft
 torque rate ``observer_controller.handback_rate_wheel_nm_per_s`` (the shaped
-hand-back, the default in low gears, and the drive side's cap on the clutch-side rate,
-which binds in the high gears, are switched off for the sweep). Slow
+hand-back, the default in low gears, and the drive side's cap on the clutch-side rate in
+the high gears are switched off for the sweep). Slow
 lock-up rings the driveline less but reaches the requested acceleration
 later; fast lock-up is the baseline's fast ramp. This sweep runs the observer
 at several rates (every other value at its calibration) with the baseline as

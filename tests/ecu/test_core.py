@@ -508,7 +508,8 @@ def test_a_fast_slipping_mode_and_the_coast_side_keep_the_calibrated_ramp() -> N
 def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
     """Gear 13 (total ratio 3.08): the wheel rate alone would be 390 Nm a cycle at the
     clutch, so the drive side's ramp is the clutch rate (100 Nm a cycle); the coast side
-    keeps the wheel rate. In gear 4 (28) the wheel rate is the slower and stays."""
+    keeps the wheel rate. In gear 4 (28) the wheel rate is the slower and stays; in gear 9
+    (7.64) it is the faster, but the cap stops at gear 10's ratio."""
     p = PARAMS.observer_controller
     wheel_step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 3.08
     assert wheel_step > 3.0 * p.handback_rate_clutch_nm_per_s * PARAMS.period_s
@@ -524,6 +525,15 @@ def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
     assert _shaped(0.07)[1] - _shaped(0.07)[0] == pytest.approx(
         p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 28.0
     )
+    # gear 9 (7.64), above the cap's total ratio: the wheel rate (157 Nm a cycle) stays
+    ctl = ObserverController(PARAMS)
+    ctl.reset(-1, 150.0)
+    ctl.phase, ctl.target = Phase.CROSSING, 1
+    inp = ControlInputs(1500.0, 1500.0, 5.0, 0.0, 0.02, 1, 7.64, 0.98, 0.02)
+    out = [ctl.step(inp) for _ in range(3)]
+    assert p.handback_rate_clutch_max_total_ratio < 7.64
+    step9 = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 7.64
+    assert [b - a for a, b in itertools.pairwise(out)] == [pytest.approx(step9)] * 2
 
 
 @pytest.mark.parametrize(("gear", "mass_kg"), [(4, 15000.0), (4, 40000.0), (13, 40000.0)])

@@ -94,7 +94,8 @@ def test_observer_beats_baseline_on_tip_in_in_gears_4_and_10(
         assert obs.t90_s <= 1.10 * base.t90_s, label
     # gear 4: the shaped hand-back (two pushes on the slipping driveline's mode, then the
     # lock share of the engine torque, 0.77 at 40 t and 0.57 at 15 t) reaches the
-    # acceleration as fast as the baseline's fast ramp: measured 61 % and 59 % at t90 1.01x
+    # acceleration as fast as the baseline's fast ramp: measured 62 % and 58 % at t90
+    # 1.01-1.02x (61 % and 59 % with the first push at 1.53 instead of 1.65)
     # (the calibrated ramp: 64 % and 58 % at 1.64x and 1.67x; aiming at the full engine
     # torque: 53 % and 5 %)
     for label, cut in (("tip_in g4 40t", 0.58), ("tip_in g4 15t", 0.56)):
@@ -944,3 +945,19 @@ def test_an_adapted_variant_with_the_bank_is_that_ecu_with_the_bank_on() -> None
     assert not adapted.position_observer.model_bank and banked.position_observer.model_bank
     po = replace(banked.position_observer, model_bank=False)
     assert replace(banked, position_observer=po) == adapted
+
+
+def test_a_1000_nm_gear_7_tip_in_reaches_its_acceleration_in_the_t90_target() -> None:
+    """Gear 7, 40 t, tip-in to 1000 Nm (bench/gear_scan.py): the shaped hand-back's first
+    push (1.65 x the lock torque) brings the shafts past the torque 90 % of the
+    acceleration needs, so t90 comes on it: 0.95x the baseline's. With the push at 1.53 it
+    fell just short and t90 came on the second push, 1.31x."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import Case, Manoeuvre
+
+    m = Manoeuvre("tip_in", 7, drive_nm=1000.0)
+    t90 = {
+        c: manoeuvre_metrics(simulate(Case("scan", "tip_in g7 default_40t 1000", m, c))).t90_s
+        for c in ("baseline", "observer")
+    }
+    assert t90["observer"] <= 1.10 * t90["baseline"]

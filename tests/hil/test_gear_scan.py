@@ -1,0 +1,49 @@
+"""bench/gear_scan.py: the scan docs/ecu.md ("Both targets over every gear") reads, its
+--set, and its one-line errors."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import ModuleType
+
+import pytest
+
+from ecu.params import load_params
+
+
+def test_the_clutch_cap_down_to_gear_9_costs_its_1000_nm_tip_in_the_t90_target(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    """Gear 9, 40 t, 1000 Nm: inside t90 1.10x as calibrated (0.96x), over it with the
+    drive hand-back's clutch-rate cap reaching down to gear 9's ratio (1.13x)."""
+    mod = bench_script("gear_scan")
+    args = ([9], ["default_40t"], [1000.0], ["tip_in"])
+    (cal,) = mod.scan(*args)
+    (capped,) = mod.scan(
+        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", (12.0,)),)
+    )
+    assert (cal["gear"], cal["kind"], cal["level_nm"]) == (9, "tip_in", 1000.0)
+    assert cal["t90_ratio"] <= 1.0 < 1.10 < capped["t90_ratio"]
+
+
+def test_sets_change_the_observer_calibration_and_bad_ones_are_one_line_errors(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    mod = bench_script("gear_scan")
+    sets = (
+        mod.parse_set("observer_controller.handback_shape_levels=1.53,0.35,1.67,0.78"),
+        mod.parse_set("observer_controller.kp_nm_per_rad=5000"),
+    )
+    p = mod.with_sets(load_params(), sets)
+    assert p.observer_controller.handback_shape_levels == (1.53, 0.35, 1.67, 0.78)
+    assert p.observer_controller.kp_nm_per_rad == 5000.0
+    with pytest.raises(ValueError, match=r"--set wants SECTION.FIELD=VALUE\[,VALUE...\], got 'x'"):
+        mod.parse_set("x")
+    with pytest.raises(ValueError, match=r"the ECU calibration has no 'foo\.bar'"):
+        mod.with_sets(load_params(), (("foo.bar", (1.0,)),))
+    with pytest.raises(ValueError, match="kp_nm_per_rad takes one value, got 2"):
+        mod.with_sets(load_params(), (("observer_controller.kp_nm_per_rad", (1.0, 2.0)),))
+    with pytest.raises(ValueError, match="gears must be within 1-14"):
+        mod.scan([15], ["default_40t"], [1000.0], ["tip_in"])
+    with pytest.raises(ValueError, match="kinds must be tip_in or tip_out"):
+        mod.scan([4], ["default_40t"], [1000.0], ["launch"])
