@@ -336,7 +336,10 @@ class Ecu:
         oracle = self.evaluation.oracle
         observers_ok = oracle is not None or (pos_ok and size_ok)
         in_contact = self._active is None or self._active.phase == Phase.CONTACT
-        mode = self.supervisor.step(baseline_ok, observer_inputs_ok, observers_ok, in_contact)
+        in_handback = self._active is not None and self._active.phase == Phase.HANDBACK
+        mode = self.supervisor.step(
+            baseline_ok, observer_inputs_ok, observers_ok, in_contact, in_handback
+        )
         if mode != self._mode:
             self._switch_controller(mode)
         half_gap = self._half_gap_rad()

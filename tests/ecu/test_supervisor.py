@@ -9,14 +9,19 @@ from ecu.supervisor import Supervisor
 
 R = 3  # recovery cycles in these tests
 
-# events: (baseline_inputs_ok, observer_inputs_ok, observers_ok, controller_in_contact)
+# events: (baseline_inputs_ok, observer_inputs_ok, observers_ok, controller_in_contact,
+# controller_in_handback)
 EVENTS = {
-    "all_good": (True, True, True, True),
-    "all_good_mid_crossing": (True, True, True, False),
-    "observer_inputs_lost": (True, False, True, True),
-    "observer_invalid": (True, True, False, True),
-    "baseline_inputs_lost": (False, True, True, True),
-    "everything_lost": (False, False, False, True),
+    "all_good": (True, True, True, True, False),
+    "all_good_mid_crossing": (True, True, True, False, False),
+    "observer_inputs_lost": (True, False, True, True, False),
+    "observer_invalid": (True, True, False, True, False),
+    "observer_invalid_mid_crossing": (True, True, False, False, False),
+    "observer_invalid_in_handback": (True, True, False, False, True),
+    "observer_inputs_lost_in_handback": (True, False, True, False, True),
+    "baseline_inputs_lost": (False, True, True, True, False),
+    "baseline_inputs_lost_in_handback": (False, True, False, False, True),
+    "everything_lost": (False, False, False, True, False),
 }
 
 
@@ -32,19 +37,32 @@ ONE_STEP = {
     (M.OBSERVER, "all_good_mid_crossing"): M.OBSERVER,
     (M.OBSERVER, "observer_inputs_lost"): M.BASELINE,
     (M.OBSERVER, "observer_invalid"): M.BASELINE,
+    (M.OBSERVER, "observer_invalid_mid_crossing"): M.BASELINE,
+    # the hand-back uses neither estimate: a bad observer waits for it to end
+    (M.OBSERVER, "observer_invalid_in_handback"): M.OBSERVER,
+    (M.OBSERVER, "observer_inputs_lost_in_handback"): M.BASELINE,
     (M.OBSERVER, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.OBSERVER, "baseline_inputs_lost_in_handback"): M.PASS_THROUGH,
     (M.OBSERVER, "everything_lost"): M.PASS_THROUGH,
     (M.BASELINE, "all_good"): M.BASELINE,  # needs R good cycles first
     (M.BASELINE, "all_good_mid_crossing"): M.BASELINE,
     (M.BASELINE, "observer_inputs_lost"): M.BASELINE,
     (M.BASELINE, "observer_invalid"): M.BASELINE,
+    (M.BASELINE, "observer_invalid_mid_crossing"): M.BASELINE,
+    (M.BASELINE, "observer_invalid_in_handback"): M.BASELINE,
+    (M.BASELINE, "observer_inputs_lost_in_handback"): M.BASELINE,
     (M.BASELINE, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.BASELINE, "baseline_inputs_lost_in_handback"): M.PASS_THROUGH,
     (M.BASELINE, "everything_lost"): M.PASS_THROUGH,
     (M.PASS_THROUGH, "all_good"): M.PASS_THROUGH,  # needs R good cycles first
     (M.PASS_THROUGH, "all_good_mid_crossing"): M.PASS_THROUGH,
     (M.PASS_THROUGH, "observer_inputs_lost"): M.PASS_THROUGH,
     (M.PASS_THROUGH, "observer_invalid"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "observer_invalid_mid_crossing"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "observer_invalid_in_handback"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "observer_inputs_lost_in_handback"): M.PASS_THROUGH,
     (M.PASS_THROUGH, "baseline_inputs_lost"): M.PASS_THROUGH,
+    (M.PASS_THROUGH, "baseline_inputs_lost_in_handback"): M.PASS_THROUGH,
     (M.PASS_THROUGH, "everything_lost"): M.PASS_THROUGH,
 }
 
@@ -55,6 +73,9 @@ REPEATED[(M.PASS_THROUGH, "all_good")] = M.BASELINE
 REPEATED[(M.PASS_THROUGH, "all_good_mid_crossing")] = M.BASELINE
 REPEATED[(M.PASS_THROUGH, "observer_inputs_lost")] = M.BASELINE
 REPEATED[(M.PASS_THROUGH, "observer_invalid")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "observer_invalid_mid_crossing")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "observer_invalid_in_handback")] = M.BASELINE
+REPEATED[(M.PASS_THROUGH, "observer_inputs_lost_in_handback")] = M.BASELINE
 
 
 @pytest.mark.parametrize(("state", "event"), sorted(ONE_STEP, key=str))
@@ -76,6 +97,24 @@ def test_upgrade_waits_for_the_crossing_to_end() -> None:
     for _ in range(2 * R):
         assert sup.step(*EVENTS["all_good_mid_crossing"]) == M.BASELINE
     assert sup.step(*EVENTS["all_good"]) == M.OBSERVER
+
+
+def test_a_bad_observer_in_a_hand_back_degrades_once_it_ends() -> None:
+    """The hand-back runs to its end on the observer law; the cycle it is over (contact, or
+    a new crossing), a still-bad observer hands over to the baseline."""
+    sup = _in_state(M.OBSERVER)
+    for _ in range(2 * R):
+        assert sup.step(*EVENTS["observer_invalid_in_handback"]) == M.OBSERVER
+    assert sup.step(*EVENTS["observer_invalid"]) == M.BASELINE
+    sup = _in_state(M.OBSERVER)
+    sup.step(*EVENTS["observer_invalid_in_handback"])
+    assert sup.step(*EVENTS["observer_invalid_mid_crossing"]) == M.BASELINE
+
+
+def test_oracle_keeps_a_hand_back_like_the_observer() -> None:
+    sup = _in_state(M.ORACLE, preferred=M.ORACLE)
+    assert sup.step(*EVENTS["observer_invalid_in_handback"]) == M.ORACLE
+    assert sup.step(*EVENTS["observer_inputs_lost_in_handback"]) == M.BASELINE
 
 
 def test_baseline_preferred_never_goes_to_observer() -> None:

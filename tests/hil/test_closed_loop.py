@@ -961,3 +961,29 @@ def test_a_1000_nm_gear_7_tip_in_reaches_its_acceleration_in_the_t90_target() ->
         for c in ("baseline", "observer")
     }
     assert t90["observer"] <= 1.10 * t90["baseline"]
+
+
+def test_a_size_observer_diverging_in_a_hand_back_does_not_end_it() -> None:
+    """Gear 2 tip-in to 2000 Nm at 40 t (bench/gear_scan.py's noise): the size observer
+    diverges while the clutch slips in the shaped hand-back. The hand-back uses neither
+    estimate, so the observer law finishes it and the ECU stays in OBSERVER; handed to
+    the baseline mid-way the clutch went to full capacity against the slipping engine
+    and the cut was 3 %, now 58 %."""
+    from ecu.controllers import Phase
+    from ecu.signals import ControllerMode
+    from hil.bench.runner import simulate
+    from hil.bench.suite import Case, Manoeuvre
+
+    m = Manoeuvre("tip_in", 2, drive_nm=2000.0)
+    runs = {
+        c: simulate(Case("scan", "tip_in g2 default_40t 2000", m, c))
+        for c in ("baseline", "observer")
+    }
+    e = runs["observer"].ecu
+    faults = e["ecu_faults"].astype(int)
+    handback = e["ecu_phase"] == Phase.HANDBACK
+    invalid = (faults & int(Fault.SIZE_OBSERVER_INVALID)) != 0
+    assert np.any(handback & invalid)  # the situation this test is about
+    assert np.all(e["ecu_mode"][handback] == ControllerMode.OBSERVER)
+    pp = {c: manoeuvre_metrics(r).pp_torque_nm for c, r in runs.items()}
+    assert 1.0 - pp["observer"] / pp["baseline"] >= 0.50
