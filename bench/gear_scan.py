@@ -5,7 +5,8 @@ The acceptance matrix (gears 4, 10, 13) and the results page's suite (gears 2, 4
 and tip-outs (driving at the level, lift off) at 1100 rpm in ``--gears`` x ``--trucks``
 x ``--levels``, observer against baseline on the same sensor noise (the bench suite's
 cases, ``hil.bench.suite.Case``), and prints per situation the p-p cut and the t90
-ratio, then the situations where t90 is over the 1.10x target and the median cut.
+ratio, then the situations where t90 is over the 1.10x target and the median cut, and
+the observer's position RMS in the crossings (fraction of the gap) where it is over 10 %.
 ``--clutch-cap off`` runs the observer without the drive hand-back's clutch-rate cap
 (docs/ecu.md, "Hand-back rate at the clutch"); ``--set SECTION.FIELD=VALUE[,VALUE...]``
 changes any other value of the observer ECU's calibration (a list for a tuple field), e.g.
@@ -17,10 +18,10 @@ before the scan) or ``--set observer_controller.handback_rate_clutch_max_total_r
         [--trucks light_15t default_40t heavy_60t] [--kinds tip_in tip_out]
         [--clutch-cap off] [--json]
 
-About 2 min on 2 cores with the defaults. ``--json`` prints one JSON object as the last
+About 1 min on 2 cores with the defaults. ``--json`` prints one JSON object as the last
 line: ``{"clutch_cap_off", "sets", "rows": [{"gear", "truck", "kind", "level_nm", "cut",
-"t90_ratio", "baseline_pp_nm", "observer_pp_nm"}], "t90_misses": [index into rows],
-"cut_median"}`` (cuts as fractions).
+"t90_ratio", "baseline_pp_nm", "observer_pp_nm", "position_rms_fraction"}],
+"t90_misses": [index into rows], "cut_median"}`` (cuts and RMS as fractions).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from ecu.params import EcuParams
 
 CAP_FIELD = "observer_controller.handback_rate_clutch_nm_per_s"
 T90_TARGET = 1.10
+POSITION_TARGET = 0.10
 TRUCKS = ("light_15t", "default_40t", "heavy_60t")
 
 
@@ -73,7 +75,9 @@ def with_sets(params: EcuParams, sets: Sets) -> EcuParams:
     return params
 
 
-def _run(job: tuple[int, str, str, float, str, Sets]) -> tuple[tuple[Any, ...], float, float]:
+def _run(
+    job: tuple[int, str, str, float, str, Sets],
+) -> tuple[tuple[Any, ...], float, float, float]:
     from hil.bench.runner import simulate
     from hil.bench.suite import Case, Manoeuvre, build_params
     from hil.metrics import manoeuvre_metrics
@@ -88,7 +92,7 @@ def _run(job: tuple[int, str, str, float, str, Sets]) -> tuple[tuple[Any, ...], 
     )
     params = with_sets(build_params(case), sets) if controller == "observer" else None
     m = manoeuvre_metrics(simulate(case, params=params))
-    return job, m.pp_torque_nm, m.t90_s
+    return job, m.pp_torque_nm, m.t90_s, m.position_rms_fraction
 
 
 def scan(
@@ -121,10 +125,13 @@ def scan(
     keys = [(g, t, k, v) for g in gears for t in trucks for k in kinds for v in levels]
     jobs = [(*key, c, sets) for key in keys for c in ("baseline", "observer")]
     with ProcessPoolExecutor(2) as ex:
-        res = {job[:5]: (pp, t90) for job, pp, t90 in ex.map(_run, jobs)}
+        res = {job[:5]: (pp, t90, rms) for job, pp, t90, rms in ex.map(_run, jobs)}
     rows = []
     for g, t, k, v in keys:
-        (b_pp, b_t90), (o_pp, o_t90) = res[(g, t, k, v, "baseline")], res[(g, t, k, v, "observer")]
+        (b_pp, b_t90, _), (o_pp, o_t90, rms) = (
+            res[(g, t, k, v, "baseline")],
+            res[(g, t, k, v, "observer")],
+        )
         rows.append(
             {
                 "gear": g,
@@ -135,6 +142,7 @@ def scan(
                 "t90_ratio": o_t90 / b_t90,
                 "baseline_pp_nm": b_pp,
                 "observer_pp_nm": o_pp,
+                "position_rms_fraction": rms,
             }
         )
     return rows
@@ -187,6 +195,21 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  {r['kind']} g{r['gear']} {r['truck']} {r['level_nm']:g} Nm: "
             f"{r['t90_ratio']:.2f}x (cut {100 * r['cut']:.0f} %)"
+        )
+    rms = [
+        r["position_rms_fraction"]
+        for r in rows
+        if r["position_rms_fraction"] == r["position_rms_fraction"]
+    ]
+    over = [r for r in rows if r["position_rms_fraction"] > POSITION_TARGET]
+    print(
+        f"position RMS in the crossings (observer): median {100 * float(np.median(rms)):.1f} %, "
+        f"over {100 * POSITION_TARGET:.0f} % of the gap in {len(over)} of {len(rows)}"
+    )
+    for r in sorted(over, key=lambda r: -r["position_rms_fraction"])[:10]:
+        print(
+            f"  {r['kind']} g{r['gear']} {r['truck']} {r['level_nm']:g} Nm: "
+            f"{100 * r['position_rms_fraction']:.1f} %"
         )
     if args.json:
         print(

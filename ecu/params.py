@@ -214,6 +214,13 @@ class SizeObserverParams:
     compliance_process_noise: float = 1.0e-4  # per cycle, random walk of λ
     compliance_min_twist_gaps: float = 4.0  # λ learned only at |twist| >= this x half-gap
     twist_model_error_fraction: float = 0.01  # adds (frac · twist)² to the relation's variance
+    # while the clutch slips its torque (the model's input) is the actuator model's capacity
+    # estimate, not a measurement: frac · |T_c| + nm of it (std) enters the process noise
+    # through the model's input column. Without it a low-gear shaped hand-back (gear 1-2,
+    # 2000 Nm) drove the speed rows off and the filter diverged (docs/observer-model.md,
+    # "Size observer")
+    slip_torque_error_fraction: float = 0.1
+    slip_torque_error_nm: float = 30.0
     sign_hysteresis_nm: float = 30.0  # input-torque sign change threshold (engine side)
     wait_time_s: float = 0.1  # minimum time in the waiting mode
     max_wait_time_s: float = 0.8  # waiting ends here even if the position observer disagrees
@@ -221,7 +228,11 @@ class SizeObserverParams:
     offset_forgetting_fraction: float = 0.0  # of the nominal half-gap, added at each new contact
 
     def __post_init__(self) -> None:
-        _check_all(self, "size_observer", ("offset_forgetting_fraction",))
+        _check_all(
+            self,
+            "size_observer",
+            ("offset_forgetting_fraction", "slip_torque_error_fraction", "slip_torque_error_nm"),
+        )
         if not 0.5 <= self.initial_compliance_scale <= 2.0:
             raise ConfigError(
                 "size_observer.initial_compliance_scale must be within [0.5, 2.0], got "

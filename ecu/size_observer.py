@@ -293,6 +293,11 @@ class BacklashSizeObserver:
         # the odometry drifts (integrated speed noise): o+ and o- follow it together
         q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
         q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
+        if not locked:
+            # the slipping clutch's torque is the capacity estimate, not a measurement
+            p = self.p
+            sig = p.slip_torque_error_fraction * abs(source_torque_nm) + p.slip_torque_error_nm
+            q = q + (gamma @ gamma.T) * (sig * sig)
         ekf.predict(phi, gamma, source_torque_nm, q)
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:

@@ -963,22 +963,35 @@ def test_a_1000_nm_gear_7_tip_in_reaches_its_acceleration_in_the_t90_target() ->
     assert t90["observer"] <= 1.10 * t90["baseline"]
 
 
-def test_a_size_observer_diverging_in_a_hand_back_does_not_end_it() -> None:
-    """Gear 2 tip-in to 2000 Nm at 40 t (bench/gear_scan.py's noise): the size observer
-    diverges while the clutch slips in the shaped hand-back. The hand-back uses neither
-    estimate, so the observer law finishes it and the ECU stays in OBSERVER; handed to
-    the baseline mid-way the clutch went to full capacity against the slipping engine
-    and the cut was 3 %, now 58 %."""
-    from ecu.controllers import Phase
-    from ecu.signals import ControllerMode
-    from hil.bench.runner import simulate
+def _gear_2_tip_in_2000(slip_torque_error: bool = True) -> dict[str, ClosedLoopRun]:
+    """Gear 2 tip-in to 2000 Nm at 40 t on bench/gear_scan.py's noise, baseline and
+    observer; ``slip_torque_error`` False: the size observer without the slipping clutch's
+    torque error in its process noise (as before the nineteenth session)."""
+    from hil.bench.runner import build_params, simulate
     from hil.bench.suite import Case, Manoeuvre
 
     m = Manoeuvre("tip_in", 2, drive_nm=2000.0)
-    runs = {
-        c: simulate(Case("scan", "tip_in g2 default_40t 2000", m, c))
-        for c in ("baseline", "observer")
+    cases = {c: Case("scan", "tip_in g2 default_40t 2000", m, c) for c in ("baseline", "observer")}
+    params = build_params(cases["observer"])
+    if not slip_torque_error:
+        so = replace(params.size_observer, slip_torque_error_fraction=0.0, slip_torque_error_nm=0.0)
+        params = replace(params, size_observer=so)
+    return {
+        "baseline": simulate(cases["baseline"]),
+        "observer": simulate(cases["observer"], params=params),
     }
+
+
+def test_a_size_observer_diverging_in_a_hand_back_does_not_end_it() -> None:
+    """The gear 2 tip-in to 2000 Nm with the size observer as it was before its slipping
+    clutch's torque error (next test): it diverges while the clutch slips in the shaped
+    hand-back. The hand-back uses neither estimate, so the observer law finishes it and
+    the ECU stays in OBSERVER; handed to the baseline mid-way the clutch went to full
+    capacity against the slipping engine and the cut was 3 %."""
+    from ecu.controllers import Phase
+    from ecu.signals import ControllerMode
+
+    runs = _gear_2_tip_in_2000(slip_torque_error=False)
     e = runs["observer"].ecu
     faults = e["ecu_faults"].astype(int)
     handback = e["ecu_phase"] == Phase.HANDBACK
@@ -987,3 +1000,13 @@ def test_a_size_observer_diverging_in_a_hand_back_does_not_end_it() -> None:
     assert np.all(e["ecu_mode"][handback] == ControllerMode.OBSERVER)
     pp = {c: manoeuvre_metrics(r).pp_torque_nm for c, r in runs.items()}
     assert 1.0 - pp["observer"] / pp["baseline"] >= 0.50
+
+
+def test_the_size_observer_keeps_a_low_gear_shaped_hand_back() -> None:
+    """The same tip-in as calibrated: the clutch torque the size observer's model takes
+    while the clutch slips is the capacity estimate, and its error (10 % + 30 Nm) in the
+    process noise keeps the filter through the shaped hand-back. Without it the speed
+    rows drifted off (NIS 450 -> 3200 in four cycles) and it diverged for 30 cycles."""
+    e = _gear_2_tip_in_2000()["observer"].ecu
+    faults = e["ecu_faults"].astype(int)
+    assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.FILTER_RESET))
