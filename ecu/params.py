@@ -215,8 +215,8 @@ class SizeObserverParams:
     compliance_min_twist_gaps: float = 4.0  # λ learned only at |twist| >= this x half-gap
     twist_model_error_fraction: float = 0.01  # adds (frac · twist)² to the relation's variance
     # while the clutch slips its torque (the model's input) is the actuator model's capacity
-    # estimate, not a measurement: frac · |T_c| + nm of it (std) enters the process noise
-    # through the model's input column. Without it a low-gear shaped hand-back (gear 1-2,
+    # estimate, not a measurement: frac · |T_c| + nm of it (std) enters the speeds' process
+    # noise through the model's input column. Without it a low-gear shaped hand-back (gear 1-2,
     # 2000 Nm) drove the speed rows off and the filter diverged (docs/observer-model.md,
     # "Size observer")
     slip_torque_error_fraction: float = 0.1

@@ -294,10 +294,14 @@ class BacklashSizeObserver:
         q[O_POS, O_POS] = q[O_NEG, O_NEG] = relative_angle_var + self._q_size
         q[O_POS, O_NEG] = q[O_NEG, O_POS] = relative_angle_var - self._q_size
         if not locked:
-            # the slipping clutch's torque is the capacity estimate, not a measurement
+            # the slipping clutch's torque is the capacity estimate, not a measurement: its
+            # error into the speeds' process noise (into the twist's too, the size beside the
+            # baseline controller on softer shafts ended 23 % off: docs/observer-model.md)
             p = self.p
             sig = p.slip_torque_error_fraction * abs(source_torque_nm) + p.slip_torque_error_nm
-            q = q + (gamma @ gamma.T) * (sig * sig)
+            q = q.copy()
+            g2 = gamma[:2, 0] * sig
+            q[:2, :2] += np.outer(g2, g2)  # the speeds only
         ekf.predict(phi, gamma, source_torque_nm, q)
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:

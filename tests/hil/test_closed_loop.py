@@ -1005,7 +1005,7 @@ def test_a_size_observer_diverging_in_a_hand_back_does_not_end_it() -> None:
 def test_the_size_observer_keeps_a_low_gear_shaped_hand_back() -> None:
     """The same tip-in as calibrated: the clutch torque the size observer's model takes
     while the clutch slips is the capacity estimate, and its error (10 % + 30 Nm) in the
-    process noise keeps the filter through the shaped hand-back. Without it the speed
+    speeds' process noise keeps the filter through the shaped hand-back. Without it the speed
     rows drifted off (NIS 450 -> 3200 in four cycles) and it diverged for 30 cycles."""
     e = _gear_2_tip_in_2000()["observer"].ecu
     faults = e["ecu_faults"].astype(int)
