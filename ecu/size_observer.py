@@ -93,6 +93,7 @@ class BacklashSizeObserver:
         # size change (wear, temperature): o+ - o- random walk, split over both offsets
         self._q_size = 0.5 * p.size_process_noise_rad**2
         self._q_wait = q.copy()
+        self._q_slip = np.zeros((N_SIZE, N_SIZE))  # the cycle's Q while the clutch slips
         self._q_wait[W1, W1] = p.gap_speed_process_noise_rad_s**2
         self._h_speed = np.zeros((2, N_SIZE))
         self._h_speed[0, W1] = 1.0
@@ -299,9 +300,15 @@ class BacklashSizeObserver:
             # baseline controller on softer shafts ended 23 % off: docs/observer-model.md)
             p = self.p
             sig = p.slip_torque_error_fraction * abs(source_torque_nm) + p.slip_torque_error_nm
-            q = q.copy()
-            g2 = gamma[:2, 0] * sig
-            q[:2, :2] += np.outer(g2, g2)  # the speeds only
+            var = sig * sig
+            g1, g2 = gamma.item(W1, 0), gamma.item(W2, 0)
+            qs = self._q_slip
+            np.copyto(qs, q)  # scalar writes: np.outer and a copy cost ~13 µs a cycle
+            qs[W1, W1] += g1 * g1 * var
+            qs[W2, W2] += g2 * g2 * var
+            qs[W1, W2] += g1 * g2 * var
+            qs[W2, W1] = qs[W1, W2]
+            q = qs  # the speeds only
         ekf.predict(phi, gamma, source_torque_nm, q)
         h_speed, h_pos, h_neg = self._h_speed, self._h_pos, self._h_neg
         if self._period_means:
