@@ -29,12 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
-
-from ecu.params import EcuParams
 
 CAP_FIELD = "observer_controller.handback_rate_clutch_nm_per_s"
 T90_TARGET = 1.10
@@ -42,44 +39,27 @@ POSITION_TARGET = 0.10
 TRUCKS = ("light_15t", "default_40t", "heavy_60t")
 
 
-Sets = tuple[tuple[str, tuple[float, ...]], ...]
+Sets = tuple[tuple[str, float | tuple[float, ...]], ...]
 
 
-def parse_set(text: str) -> tuple[str, tuple[float, ...]]:
-    """``SECTION.FIELD=V[,V...]`` as (path, values); a one-line error when malformed."""
+def parse_set(text: str) -> tuple[str, float | tuple[float, ...]]:
+    """``SECTION.FIELD=V`` as (path, V), ``SECTION.FIELD=V,V,...`` as (path, (V, ...)) for a
+    tuple field; a one-line error when malformed."""
     path, eq, values = text.partition("=")
     try:
         if not eq or path.count(".") != 1:
             raise ValueError
-        return path, tuple(float(v) for v in values.split(","))
+        numbers = tuple(float(v) for v in values.split(","))
     except ValueError:
         raise ValueError(f"--set wants SECTION.FIELD=VALUE[,VALUE...], got {text!r}") from None
-
-
-def with_sets(params: EcuParams, sets: Sets) -> EcuParams:
-    """``params`` with each (section.field, values) set; a tuple field takes them all, a
-    number the one. An unknown name or a value out of range is a one-line error."""
-    for path, values in sets:
-        sec, name = path.split(".")
-        section = getattr(params, sec, None)
-        if section is None or not hasattr(section, name):
-            raise ValueError(f"--set: the ECU calibration has no {path!r}")
-        old = getattr(section, name)
-        if isinstance(old, tuple):
-            value: Any = values
-        elif len(values) == 1:
-            value = type(old)(values[0])
-        else:
-            raise ValueError(f"--set: {path} takes one value, got {len(values)}")
-        params = replace(params, **{sec: replace(section, **{name: value})})
-    return params
+    return path, numbers[0] if len(numbers) == 1 else numbers
 
 
 def _run(
     job: tuple[int, str, str, float, str, Sets],
 ) -> tuple[tuple[Any, ...], float, float, float]:
     from hil.bench.runner import simulate
-    from hil.bench.suite import Case, Manoeuvre, build_params
+    from hil.bench.suite import Case, Manoeuvre, apply_ecu_sets, build_params
     from hil.metrics import manoeuvre_metrics
 
     gear, truck, kind, level, controller, sets = job
@@ -90,7 +70,7 @@ def _run(
         controller,
         truck=truck,
     )
-    params = with_sets(build_params(case), sets) if controller == "observer" else None
+    params = apply_ecu_sets(build_params(case), sets) if controller == "observer" else None
     m = manoeuvre_metrics(simulate(case, params=params))
     return job, m.pp_torque_nm, m.t90_s, m.position_rms_fraction
 
@@ -106,11 +86,12 @@ def scan(
     """One row per (gear, truck, kind, level): the observer's cut and t90 ratio, the
     observer ECU's calibration with ``sets`` (and the clutch cap lifted if ``cap_off``)."""
     from ecu.params import load_params
+    from hil.bench.suite import apply_ecu_sets
     from plant_sim.params import load_truck
 
     if cap_off:
-        sets = (*sets, (CAP_FIELD, (1.0e9,)))
-    with_sets(load_params(), sets)  # a bad set is an error before any run
+        sets = (*sets, (CAP_FIELD, 1.0e9))
+    apply_ecu_sets(load_params(), sets)  # a bad set is an error before any run
 
     for truck in trucks:
         load_truck(truck)  # an unknown name is the loader's one-line error, before any run

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 
 import numpy as np
 
@@ -45,7 +44,9 @@ from hil.closed_loop import (
     acceptance_cases,
     ecu_variant,
     mismatched_ecu,
+    parse_bank_members,
     run_closed_loop,
+    with_bank_members,
 )
 from hil.metrics import observer_errors, size_errors_after_reversals
 from plant_sim.scenario import load_scenario
@@ -86,30 +87,14 @@ def _matrix_run(job: tuple[EcuParams, int, int]) -> tuple[int, int, float, float
     return case_index, seed, rms, delay
 
 
-def _with_members(params: EcuParams, members: str | None) -> EcuParams:
-    """``params`` with the model bank's members as ``K:J,...`` (stiffness factor, engine
-    inertia factor) pairs; None: as they are."""
-    if members is None:
-        return params
-    pairs = [item.partition(":") for item in members.split(",")]
-    try:
-        k = tuple(float(k) for k, _, _ in pairs)
-        j = tuple(float(j or 1.0) for _, _, j in pairs)
-    except ValueError:
-        raise ValueError(f"--members wants K:J,... pairs of numbers, got {members!r}") from None
-    po = replace(
-        params.position_observer, model_bank_stiffness_factors=k, model_bank_inertia_factors=j
-    )
-    return replace(params, position_observer=po)
-
-
 def _matrix(
     ex: ProcessPoolExecutor, variants: list[str], seeds: int, members: str | None = None
 ) -> None:
     cases = acceptance_cases(quick=True)
     print(f"cases: {', '.join(c.label for c in cases)}; seeds 0-{seeds - 1}")
     for name in variants:
-        params, _ = ecu_variant(name, _with_members(load_params(), members))
+        base = with_bank_members(load_params(), parse_bank_members(members) if members else None)
+        params, _ = ecu_variant(name, base)
         jobs = [(params, i, k) for i in range(len(cases)) for k in range(seeds)]
         rms = np.full((len(cases), seeds), np.nan)
         delay = np.full((len(cases), seeds), np.nan)

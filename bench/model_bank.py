@@ -35,25 +35,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from ecu.errors import ConfigError
 from ecu.params import EcuParams, load_params
+from hil.closed_loop import ecu_variant, parse_bank_members, with_bank_members
 
 ROOT = Path(__file__).resolve().parents[1]
 COLD = ("nominal", "stiffness_+10%", "stiffness_-10%", "inertia_+10%", "inertia_-10%")
-
-
-def _with_members(params: EcuParams, members: list[tuple[float, float]] | None) -> EcuParams:
-    if members is None:
-        return params
-    po = replace(
-        params.position_observer,
-        model_bank_stiffness_factors=tuple(k for k, _ in members),
-        model_bank_inertia_factors=tuple(j for _, j in members),
-    )
-    return replace(params, position_observer=po)
-
-
-def _bank_on(params: EcuParams) -> EcuParams:
-    return replace(params, position_observer=replace(params.position_observer, model_bank=True))
 
 
 def _position(base: EcuParams) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -76,15 +63,15 @@ def _position(base: EcuParams) -> tuple[dict[str, Any], dict[str, Any]]:
 
 def _suite(base: EcuParams) -> dict[str, Any]:
     """The results page's ``bank`` situations (observer), bank off and on."""
-    from hil.bench.runner import build_params, simulate
-    from hil.bench.suite import full_suite
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, full_suite
     from hil.metrics import observer_errors
 
     out: dict[str, Any] = {}
     for case in full_suite():
         if case.group != "bank" or case.controller != "observer":
             continue
-        on = _with_members(build_params(case), _members_of(base))
+        on = with_bank_members(build_params(case), _members_of(base))
         off = replace(on, position_observer=replace(on.position_observer, model_bank=False))
         name = case.situation.removesuffix(", model bank on")
         out[name] = {
@@ -116,7 +103,7 @@ def _windows() -> dict[str, float]:
     from ecu.model_bank import _copy_into, clone
     from hil.closed_loop import build_ecu
 
-    params = _bank_on(load_params())
+    params, _ = ecu_variant("nominal_bank")
     recorded = record_inputs("load_reversals", params)
     ecu, _ = build_ecu("observer", params)
     inside: list[float] = []
@@ -147,23 +134,17 @@ def _windows() -> dict[str, float]:
     }
 
 
-def _parse_members(text: str | None) -> list[tuple[float, float]] | None:
-    if text is None:
-        return None
-    pairs = []
-    for item in text.split(","):
-        k, _, j = item.partition(":")
-        pairs.append((float(k), float(j or 1.0)))
-    return pairs
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=3, help="fresh `ecu bench` processes per state")
     ap.add_argument("--members", default=None, help="K:J,... (default: the calibration's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    base = _with_members(load_params(), _parse_members(args.members))
+    try:
+        asked = parse_bank_members(args.members) if args.members else None
+        base = with_bank_members(load_params(), asked)
+    except (ValueError, ConfigError) as e:
+        ap.error(str(e))
     position, single = _position(base)
     suite = _suite(base)
     runs: dict[str, list[dict[str, Any]]] = {"off": [], "on": []}

@@ -303,7 +303,7 @@ class BacklashSizeObserver:
             var = sig * sig
             g1, g2 = gamma.item(W1, 0), gamma.item(W2, 0)
             qs = self._q_slip
-            np.copyto(qs, q)  # scalar writes: np.outer and a copy cost ~13 µs a cycle
+            np.copyto(qs, q)  # and scalar writes: with np.outer the ECU step was 13 µs slower
             qs[W1, W1] += g1 * g1 * var
             qs[W2, W2] += g2 * g2 * var
             qs[W1, W2] += g1 * g2 * var

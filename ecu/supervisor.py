@@ -54,7 +54,7 @@ class Supervisor:
         observer_inputs_ok: bool,
         observers_ok: bool,
         controller_in_contact: bool,
-        controller_in_handback: bool = False,
+        controller_in_handback: bool,
     ) -> ControllerMode:
         observer_usable = observer_inputs_ok and observers_ok
         self._baseline_good = self._baseline_good + 1 if baseline_inputs_ok else 0

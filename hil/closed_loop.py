@@ -12,7 +12,7 @@ Truth reaches it only through the explicit evaluation hooks (oracle).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
@@ -273,6 +273,34 @@ def ecu_variant(name: str, base: EcuParams | None = None) -> tuple[EcuParams, fl
         return with_stored_engine_inertia(params, learned), learned
     learned = learned_compliance_scale(params)
     return with_stored_compliance(params, learned), learned
+
+
+def parse_bank_members(text: str) -> tuple[tuple[float, float], ...]:
+    """``K:J,K:J,...`` (a model bank member's stiffness factor and engine inertia factor;
+    ``K`` alone is ``K:1``) as pairs; a one-line error when malformed."""
+    try:
+        pairs = [item.partition(":") for item in text.split(",")]
+        return tuple((float(k), float(j or 1.0)) for k, _, j in pairs)
+    except ValueError:
+        raise ValueError(
+            f"model bank members want K:J,... pairs of numbers, got {text!r}"
+        ) from None
+
+
+def with_bank_members(
+    params: EcuParams, members: Sequence[tuple[float, float]] | None
+) -> EcuParams:
+    """``params`` with the model bank's members (stiffness factor, engine inertia factor)
+    instead of the calibration's; None: as they are. Factors out of range are the
+    parameters' one-line ``ConfigError``."""
+    if members is None:
+        return params
+    po = replace(
+        params.position_observer,
+        model_bank_stiffness_factors=tuple(k for k, _ in members),
+        model_bank_inertia_factors=tuple(j for _, j in members),
+    )
+    return replace(params, position_observer=po)
 
 
 def with_stored_compliance(params: EcuParams, scale: float, std: float = 0.01) -> EcuParams:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 from ecu.params import EcuParams, load_params
@@ -281,10 +282,25 @@ def quick_suite() -> list[Case]:
 
 def build_params(case: Case) -> EcuParams:
     """The ECU calibration of a case: ecu_default.toml with the case's ``ecu_set`` values."""
-    params = load_params()
-    for path, value in case.ecu_set:
-        sec, name = path.split(".")
-        section = getattr(params, sec)
-        kind = type(getattr(section, name))
-        params = replace(params, **{sec: replace(section, **{name: kind(value)})})
+    return apply_ecu_sets(load_params(), case.ecu_set)
+
+
+def apply_ecu_sets(
+    params: EcuParams, sets: Iterable[tuple[str, float | tuple[float, ...]]]
+) -> EcuParams:
+    """``params`` with each ("section.field", value) set: a number for a number or a bool
+    field (converted to its type), a tuple of numbers for a tuple field. An unknown name,
+    the wrong kind of value or one out of range is a one-line error (``ValueError`` or the
+    section's ``ConfigError``)."""
+    for path, value in sets:
+        sec, _, name = path.partition(".")
+        section = getattr(params, sec, None)
+        if section is None or not name or not hasattr(section, name):
+            raise ValueError(f"the ECU calibration has no {path!r}")
+        old = getattr(section, name)
+        if isinstance(old, tuple) != isinstance(value, tuple):
+            want = "a list of numbers" if isinstance(old, tuple) else "one number"
+            raise ValueError(f"{path} takes {want}, got {value!r}")
+        new = value if isinstance(value, tuple) else type(old)(value)
+        params = replace(params, **{sec: replace(section, **{name: new})})
     return params

@@ -1010,3 +1010,18 @@ def test_the_size_observer_keeps_a_low_gear_shaped_hand_back() -> None:
     e = _gear_2_tip_in_2000()["observer"].ecu
     faults = e["ecu_faults"].astype(int)
     assert not np.any(faults & int(Fault.SIZE_OBSERVER_INVALID | Fault.FILTER_RESET))
+
+
+def test_bank_members_parse_and_replace_the_calibrations() -> None:
+    """``K:J,...`` (bench/model_bank.py and bench/long_runs.py ``--members``): ``K`` alone is
+    ``K:1``; the members replace the calibration's, and bad text is a one-line error."""
+    from hil.closed_loop import parse_bank_members, with_bank_members
+
+    members = parse_bank_members("1.1:1,0.9")
+    assert members == ((1.1, 1.0), (0.9, 1.0))
+    po = with_bank_members(load_params(), members).position_observer
+    assert po.model_bank_stiffness_factors == (1.1, 0.9)
+    assert po.model_bank_inertia_factors == (1.0, 1.0)
+    assert with_bank_members(load_params(), None) == load_params()
+    with pytest.raises(ValueError, match=r"want K:J,\.\.\. pairs of numbers, got '1\.1:x'"):
+        parse_bank_members("1.1:x")

@@ -9,6 +9,7 @@ from types import ModuleType
 import pytest
 
 from ecu.params import load_params
+from hil.bench.suite import apply_ecu_sets
 
 
 def test_the_clutch_cap_down_to_gear_9_costs_its_1000_nm_tip_in_the_t90_target(
@@ -20,7 +21,7 @@ def test_the_clutch_cap_down_to_gear_9_costs_its_1000_nm_tip_in_the_t90_target(
     args = ([9], ["default_40t"], [1000.0], ["tip_in"])
     (cal,) = mod.scan(*args)
     (capped,) = mod.scan(
-        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", (12.0,)),)
+        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", 12.0),)
     )
     assert (cal["gear"], cal["kind"], cal["level_nm"]) == (9, "tip_in", 1000.0)
     assert cal["t90_ratio"] <= 1.0 < 1.10 < capped["t90_ratio"]
@@ -34,15 +35,18 @@ def test_sets_change_the_observer_calibration_and_bad_ones_are_one_line_errors(
         mod.parse_set("observer_controller.handback_shape_levels=1.53,0.35,1.67,0.78"),
         mod.parse_set("observer_controller.kp_nm_per_rad=5000"),
     )
-    p = mod.with_sets(load_params(), sets)
+    assert sets[1] == ("observer_controller.kp_nm_per_rad", 5000.0)
+    p = apply_ecu_sets(load_params(), sets)
     assert p.observer_controller.handback_shape_levels == (1.53, 0.35, 1.67, 0.78)
     assert p.observer_controller.kp_nm_per_rad == 5000.0
     with pytest.raises(ValueError, match=r"--set wants SECTION.FIELD=VALUE\[,VALUE...\], got 'x'"):
         mod.parse_set("x")
     with pytest.raises(ValueError, match=r"the ECU calibration has no 'foo\.bar'"):
-        mod.with_sets(load_params(), (("foo.bar", (1.0,)),))
-    with pytest.raises(ValueError, match="kp_nm_per_rad takes one value, got 2"):
-        mod.with_sets(load_params(), (("observer_controller.kp_nm_per_rad", (1.0, 2.0)),))
+        apply_ecu_sets(load_params(), (("foo.bar", 1.0),))
+    with pytest.raises(ValueError, match=r"kp_nm_per_rad takes one number, got \(1\.0, 2\.0\)"):
+        apply_ecu_sets(load_params(), (("observer_controller.kp_nm_per_rad", (1.0, 2.0)),))
+    with pytest.raises(ValueError, match="handback_shape_levels takes a list of numbers"):
+        apply_ecu_sets(load_params(), (("observer_controller.handback_shape_levels", 1.5),))
     with pytest.raises(ValueError, match="gears must be within 1-14"):
         mod.scan([15], ["default_40t"], [1000.0], ["tip_in"])
     with pytest.raises(ValueError, match="kinds must be tip_in or tip_out"):
