@@ -6,7 +6,8 @@ and tip-outs (driving at the level, lift off) at 1100 rpm in ``--gears`` x ``--t
 x ``--levels``, observer against baseline on the same sensor noise (the bench suite's
 cases, ``hil.bench.suite.Case``), and prints per situation the p-p cut and the t90
 ratio, then the situations where t90 is over the 1.10x target and the median cut, and
-the observer's position RMS in the crossings (fraction of the gap) where it is over 10 %.
+the observer's position RMS in the crossings (fraction of the gap) where it is over 10 %,
+and the observer runs whose size observer went invalid.
 ``--clutch-cap off`` runs the observer without the drive hand-back's clutch-rate cap
 (docs/ecu.md, "Hand-back rate at the clutch"); ``--set SECTION.FIELD=VALUE[,VALUE...]``
 changes any other value of the observer ECU's calibration (a list for a tuple field), e.g.
@@ -20,7 +21,8 @@ before the scan) or ``--set observer_controller.handback_rate_clutch_max_total_r
 
 About 1 min on 2 cores with the defaults. ``--json`` prints one JSON object as the last
 line: ``{"clutch_cap_off", "sets", "rows": [{"gear", "truck", "kind", "level_nm", "cut",
-"t90_ratio", "baseline_pp_nm", "observer_pp_nm", "position_rms_fraction"}],
+"t90_ratio", "baseline_pp_nm", "observer_pp_nm", "position_rms_fraction",
+"size_observer_invalid"}],
 "t90_misses": [index into rows], "cut_median"}`` (cuts and RMS as fractions).
 """
 
@@ -57,7 +59,8 @@ def parse_set(text: str) -> tuple[str, float | tuple[float, ...]]:
 
 def _run(
     job: tuple[int, str, str, float, str, Sets],
-) -> tuple[tuple[Any, ...], float, float, float]:
+) -> tuple[tuple[Any, ...], float, float, float, bool]:
+    from ecu.signals import Fault
     from hil.bench.runner import simulate
     from hil.bench.suite import Case, Manoeuvre, apply_ecu_sets, build_params
     from hil.metrics import manoeuvre_metrics
@@ -71,8 +74,10 @@ def _run(
         truck=truck,
     )
     params = apply_ecu_sets(build_params(case), sets) if controller == "observer" else None
-    m = manoeuvre_metrics(simulate(case, params=params))
-    return job, m.pp_torque_nm, m.t90_s, m.position_rms_fraction
+    run = simulate(case, params=params)
+    m = manoeuvre_metrics(run)
+    size_invalid = bool(np.any(run.ecu["ecu_faults"].astype(int) & Fault.SIZE_OBSERVER_INVALID))
+    return job, m.pp_torque_nm, m.t90_s, m.position_rms_fraction, size_invalid
 
 
 def scan(
@@ -106,10 +111,10 @@ def scan(
     keys = [(g, t, k, v) for g in gears for t in trucks for k in kinds for v in levels]
     jobs = [(*key, c, sets) for key in keys for c in ("baseline", "observer")]
     with ProcessPoolExecutor(2) as ex:
-        res = {job[:5]: (pp, t90, rms) for job, pp, t90, rms in ex.map(_run, jobs)}
+        res = {job[:5]: out for job, *out in ex.map(_run, jobs)}
     rows = []
     for g, t, k, v in keys:
-        (b_pp, b_t90, _), (o_pp, o_t90, rms) = (
+        (b_pp, b_t90, _, _), (o_pp, o_t90, rms, size_invalid) = (
             res[(g, t, k, v, "baseline")],
             res[(g, t, k, v, "observer")],
         )
@@ -124,6 +129,7 @@ def scan(
                 "baseline_pp_nm": b_pp,
                 "observer_pp_nm": o_pp,
                 "position_rms_fraction": rms,
+                "size_observer_invalid": size_invalid,
             }
         )
     return rows
@@ -192,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             f"  {r['kind']} g{r['gear']} {r['truck']} {r['level_nm']:g} Nm: "
             f"{100 * r['position_rms_fraction']:.1f} %"
         )
+    invalid = [r for r in rows if r["size_observer_invalid"]]
+    print(f"observer runs with the size observer invalid at some cycle: {len(invalid)}")
+    for r in invalid:
+        print(f"  {r['kind']} g{r['gear']} {r['truck']} {r['level_nm']:g} Nm")
     if args.json:
         print(
             json.dumps(

@@ -27,6 +27,19 @@ def test_the_clutch_cap_down_to_gear_9_costs_its_1000_nm_tip_in_the_t90_target(
     assert cal["t90_ratio"] <= 1.0 < 1.10 < capped["t90_ratio"]
 
 
+def test_the_scan_flags_a_size_observer_that_went_invalid(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    """Gear 2 tip-in to 2000 Nm at 40 t: the size observer keeps the shaped hand-back as
+    calibrated, and diverges in it without the slipping clutch's torque error."""
+    mod = bench_script("gear_scan")
+    args = ([2], ["default_40t"], [2000.0], ["tip_in"])
+    (cal,) = mod.scan(*args)
+    off = tuple((f"size_observer.slip_torque_error_{k}", 0.0) for k in ("fraction", "nm"))
+    (before,) = mod.scan(*args, sets=off)
+    assert not cal["size_observer_invalid"] and before["size_observer_invalid"]
+
+
 def test_sets_change_the_observer_calibration_and_bad_ones_are_one_line_errors(
     bench_script: Callable[[str], ModuleType],
 ) -> None:
