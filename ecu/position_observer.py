@@ -22,7 +22,8 @@ gearbox α is nominal.
 Clutch state: locked -> slipping when the clutch torque the locked model
 needs exceeds the estimated capacity by 5 %; slipping -> locked when the
 engine speed meets the estimated input-shaft speed (the slip changes sign
-between two cycles or is below 0.3 rad/s), or when a break-away inferred
+between two cycles, unless the measured slip is beyond max(4 rad/s, 6σ), or is below
+0.3 rad/s), or when a break-away inferred
 from the torque never shows in the measured slip. Locked: the engine torque
 drives the upstream inertia (engine included) and the engine speed is a
 measurement of it; slipping: the clutch transmits ±capacity.
@@ -873,6 +874,19 @@ class BacklashPositionObserver:
                 and abs(measured) < evidence
                 and abs(slip - measured) > evidence
             )
+            if crossed and meshed and abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S):
+                # the model's slip changed sign, but the speeds show a slip far beyond their
+                # noise (the locked branch's unlock bound): the clutch passed through zero
+                # slip without sticking, or the model's slip crossed on its own error, so
+                # it slips on, the way the speeds show. Locked there, a lift-off's unloading
+                # ran with the engine's inertia on the shafts until the slip unlocked it
+                # again, and the gap opened at the wrong time (gear 7 tip-out at 15 t from
+                # 2000 Nm: the one sample of its 17 ms crossing 28 % of the gap off, now
+                # 5 %; a coast impact's slip reversal in gear 4 at 60 t locked the same way;
+                # bench/gear_scan.py, docs/ecu.md "Both targets over every gear")
+                crossed = False
+                if measured * self._slip_side < 0.0:
+                    self._slip_side = -self._slip_side
             if abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self._relock(w_e, n_tot)
 

@@ -41,6 +41,35 @@ def test_clutch_locks_when_the_slip_changes_sign_even_between_large_samples() ->
     assert abs(obs.ekf.kf.x[WU] * n_tot - (10.0 * n_tot - 1.9)) < 1e-9  # input side = engine
 
 
+@pytest.mark.parametrize("measured", [-6.0, 6.0])
+def test_a_slip_sign_change_the_speeds_do_not_show_near_zero_does_not_lock(
+    measured: float,
+) -> None:
+    """The model's slip goes +2 -> -1.9 rad/s, but the speeds show 6 rad/s of slip, beyond
+    the 4 rad/s unlock bound: the clutch went through zero slip without sticking (-6: it
+    slips on the other way) or the model's slip crossed on its own error (+6: on the same
+    way). It stays slipping, on the side the speeds show (it locked, and a gear 7
+    tip-out's gap opened at the wrong time: 28 % of the gap off)."""
+    n_tot = 6.19
+    obs = _slipping_observer()
+    obs._slip_side = 1  # the engine ahead of the input side
+    _slip_state(obs, 2.0, n_tot)
+    _slip_state(obs, -1.9, n_tot, measured=measured)
+    assert not obs.locked
+    assert obs._slip_side == (1 if measured > 0.0 else -1)
+
+
+def test_a_slip_sign_change_with_the_speeds_within_the_unlock_bound_still_locks() -> None:
+    """3.9 rad/s of measured slip is beyond the noise but inside the 4 rad/s bound (the
+    output shaft's window mean lags an accelerating engine by ~2 rad/s in gear 1): a
+    fast lock-up, as before."""
+    n_tot = 6.19
+    obs = _slipping_observer()
+    _slip_state(obs, 2.0, n_tot)
+    _slip_state(obs, -1.9, n_tot, measured=3.9)
+    assert obs.locked
+
+
 def test_clutch_still_slips_while_the_slip_creeps_down_slowly() -> None:
     n_tot = 6.19
     obs = _slipping_observer()
