@@ -7,7 +7,10 @@ x ``--levels``, observer against baseline on the same sensor noise (the bench su
 cases, ``hil.bench.suite.Case``), and prints per situation the p-p cut and the t90
 ratio, then the situations where t90 is over the 1.10x target and the median cut, and
 the observer's position RMS in the crossings (fraction of the gap) where it is over 10 %,
-and the observer runs whose size observer went invalid.
+with the ECU cycles it is taken over and the gaps they fall in (the crossing and any
+rebound that reopened the gap: most outliers are crossings of 1-4 cycles, or a rebound
+in gears 1-2 read from the twist of the contact before it, docs/ecu.md), and the
+observer runs whose size observer went invalid.
 ``--clutch-cap off`` runs the observer without the drive hand-back's clutch-rate cap
 (docs/ecu.md, "Hand-back rate at the clutch"); ``--set SECTION.FIELD=VALUE[,VALUE...]``
 changes any other value of the observer ECU's calibration (a list for a tuple field), e.g.
@@ -22,7 +25,7 @@ before the scan) or ``--set observer_controller.handback_rate_clutch_max_total_r
 About 1 min on 2 cores with the defaults. ``--json`` prints one JSON object as the last
 line: ``{"clutch_cap_off", "sets", "rows": [{"gear", "truck", "kind", "level_nm", "cut",
 "t90_ratio", "baseline_pp_nm", "observer_pp_nm", "position_rms_fraction",
-"size_observer_invalid"}],
+"gap_cycles", "gaps", "size_observer_invalid"}],
 "t90_misses": [index into rows], "cut_median"}`` (cuts and RMS as fractions).
 """
 
@@ -38,6 +41,7 @@ import numpy as np
 CAP_FIELD = "observer_controller.handback_rate_clutch_nm_per_s"
 T90_TARGET = 1.10
 POSITION_TARGET = 0.10
+SHORT_CROSSING_CYCLES = 4  # a crossing this short is a few samples of the RMS
 TRUCKS = ("light_15t", "default_40t", "heavy_60t")
 
 
@@ -59,11 +63,11 @@ def parse_set(text: str) -> tuple[str, float | tuple[float, ...]]:
 
 def _run(
     job: tuple[int, str, str, float, str, Sets],
-) -> tuple[tuple[Any, ...], float, float, float, bool]:
+) -> tuple[tuple[Any, ...], float, float, float, int, int, bool]:
     from ecu.signals import Fault
     from hil.bench.runner import simulate
     from hil.bench.suite import Case, Manoeuvre, apply_ecu_sets, build_params
-    from hil.metrics import manoeuvre_metrics
+    from hil.metrics import GAP, manoeuvre_metrics
 
     gear, truck, kind, level, controller, sets = job
     case = Case(
@@ -77,7 +81,18 @@ def _run(
     run = simulate(case, params=params)
     m = manoeuvre_metrics(run)
     size_invalid = bool(np.any(run.ecu["ecu_faults"].astype(int) & Fault.SIZE_OBSERVER_INVALID))
-    return job, m.pp_torque_nm, m.t90_s, m.position_rms_fraction, size_invalid
+    # the ECU cycles the RMS is taken over (in a true final-drive gap), and the gaps
+    in_gap = run.ecu["true_fd_mode"] == GAP
+    gaps = int(np.count_nonzero(in_gap[1:] & ~in_gap[:-1]) + int(in_gap[0]))
+    return (
+        job,
+        m.pp_torque_nm,
+        m.t90_s,
+        m.position_rms_fraction,
+        int(np.count_nonzero(in_gap)),
+        gaps,
+        size_invalid,
+    )
 
 
 def scan(
@@ -114,7 +129,7 @@ def scan(
         res = {job[:5]: out for job, *out in ex.map(_run, jobs)}
     rows = []
     for g, t, k, v in keys:
-        (b_pp, b_t90, _, _), (o_pp, o_t90, rms, size_invalid) = (
+        (b_pp, b_t90, *_), (o_pp, o_t90, rms, gap_cycles, gaps, size_invalid) = (
             res[(g, t, k, v, "baseline")],
             res[(g, t, k, v, "observer")],
         )
@@ -129,6 +144,8 @@ def scan(
                 "baseline_pp_nm": b_pp,
                 "observer_pp_nm": o_pp,
                 "position_rms_fraction": rms,
+                "gap_cycles": gap_cycles,
+                "gaps": gaps,
                 "size_observer_invalid": size_invalid,
             }
         )
@@ -196,8 +213,15 @@ def main(argv: list[str] | None = None) -> int:
     for r in sorted(over, key=lambda r: -r["position_rms_fraction"])[:10]:
         print(
             f"  {r['kind']} g{r['gear']} {r['truck']} {r['level_nm']:g} Nm: "
-            f"{100 * r['position_rms_fraction']:.1f} %"
+            f"{100 * r['position_rms_fraction']:.1f} % over {r['gap_cycles']} "
+            f"cycle{'s' if r['gap_cycles'] != 1 else ''} "
+            f"in {r['gaps']} gap{'s' if r['gaps'] != 1 else ''}"
         )
+    short = sum(1 for r in over if r["gap_cycles"] <= SHORT_CROSSING_CYCLES)
+    print(
+        f"  ({short} of the {len(over)} over at most {SHORT_CROSSING_CYCLES} cycles in the gap, "
+        f"the other {len(over) - short} over more)"
+    )
     invalid = [r for r in rows if r["size_observer_invalid"]]
     print(f"observer runs with the size observer invalid at some cycle: {len(invalid)}")
     for r in invalid:
