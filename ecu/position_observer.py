@@ -22,8 +22,8 @@ gearbox α is nominal.
 Clutch state: locked -> slipping when the clutch torque the locked model
 needs exceeds the estimated capacity by 5 %; slipping -> locked when the
 engine speed meets the estimated input-shaft speed (the slip changes sign
-between two cycles, unless the measured slip is beyond max(4 rad/s, 6σ), or is below
-0.3 rad/s), or when a break-away inferred
+between two cycles or is below 0.3 rad/s, unless the measured slip is beyond
+max(4 rad/s, 6σ, the slip's change over the cycle)), or when a break-away inferred
 from the torque never shows in the measured slip. Locked: the engine torque
 drives the upstream inertia (engine included) and the engine speed is a
 measurement of it; slipping: the clutch transmits ±capacity.
@@ -874,20 +874,29 @@ class BacklashPositionObserver:
                 and abs(measured) < evidence
                 and abs(slip - measured) > evidence
             )
-            if crossed and meshed and abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S):
-                # the model's slip changed sign, but the speeds show a slip far beyond their
-                # noise (the locked branch's unlock bound): the clutch passed through zero
-                # slip without sticking, or the model's slip crossed on its own error, so
-                # it slips on, the way the speeds show. Locked there, a lift-off's unloading
-                # ran with the engine's inertia on the shafts until the slip unlocked it
-                # again, and the gap opened at the wrong time (gear 7 tip-out at 15 t from
-                # 2000 Nm: the one sample of its 17 ms crossing 28 % of the gap off, now
-                # 5 %; a coast impact's slip reversal in gear 4 at 60 t locked the same way;
-                # bench/gear_scan.py, docs/ecu.md "Both targets over every gear")
-                crossed = False
+            # the measured slip is the engine's sample against the output shaft's window
+            # mean: in a slip that closes fast it lags by up to half the cycle's change, so
+            # the bound takes the model slip's change over the cycle too (a gear 4 tip-out's
+            # coast lock-up closing 6 rad/s a cycle read 4.7 rad/s at the cycle it stuck;
+            # on the unlock bound alone it slipped on, and bench/spike_faults.py counted
+            # 24 and 4 hurt runs where it counts 18 and 1 now, 19 and 1 before this test)
+            change = abs(slip - prev) if prev is not None else 0.0
+            speeds_slip = meshed and abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S, change)
+            if speeds_slip and (crossed or abs(slip) < _LOCKED_SLIP_RAD_S):
+                # the model's slip is at zero or changed sign, but the speeds show a slip far
+                # beyond their noise (the locked branch's unlock bound): the clutch passed
+                # through zero slip without sticking, or the model's slip is at zero on its
+                # own error (a break-away inferred from the torque, the model's input side
+                # not yet apart from the engine), so it slips on, the way the speeds show.
+                # Locked there, a lift-off's unloading ran a cycle with the engine's inertia
+                # on the shafts, their torque estimate then 1.3-1.8 kN·m behind the truck's,
+                # and the gap opened late (gear 6 tip-out at 60 t from 1500 Nm: the one
+                # sample of its 13 ms crossing 31 % of the gap off; gear 7 at 15 t from
+                # 2000 Nm 28 %; bench/gear_scan.py, docs/ecu.md "Both targets over every
+                # gear")
                 if measured * self._slip_side < 0.0:
                     self._slip_side = -self._slip_side
-            if abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
+            elif abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self._relock(w_e, n_tot)
 
     def _unlock_one_sample(self, side: int, when: str) -> None:

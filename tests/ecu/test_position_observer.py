@@ -59,6 +59,34 @@ def test_a_slip_sign_change_the_speeds_do_not_show_near_zero_does_not_lock(
     assert obs._slip_side == (1 if measured > 0.0 else -1)
 
 
+def test_a_model_slip_at_zero_the_speeds_contradict_does_not_lock() -> None:
+    """Just broken away on the torque test, the model's input side is still at the
+    engine's speed (0.1 rad/s of slip), while the speeds show 5.5 rad/s: the clutch slips
+    (it locked, and a gear 6 tip-out's unloading ran a cycle with the engine's inertia on
+    the shafts: the gap opened late, 31 % of the gap off)."""
+    n_tot = 6.19
+    obs = _slipping_observer()
+    obs._slip_side = 1
+    _slip_state(obs, 0.1, n_tot, measured=5.5)
+    assert not obs.locked
+    assert obs._slip_side == 1
+    _slip_state(obs, 0.1, n_tot, measured=0.5)  # the speeds agree: the usual lock-up
+    assert obs.locked
+
+
+def test_a_fast_lock_up_locks_though_the_measured_slip_lags_it() -> None:
+    """A coast lock-up closing 6.5 rad/s in a cycle (-6.05 -> +0.5): the measured slip,
+    the engine sample against the output shaft's window mean, still reads -4.7 rad/s,
+    within the cycle's change: the clutch stuck (kept slipping, the model's slip ran to
+    +8 rad/s against a locked truck after a lost ETC1 frame)."""
+    n_tot = 6.19
+    obs = _slipping_observer()
+    obs._slip_side = -1
+    _slip_state(obs, -6.05, n_tot)
+    _slip_state(obs, 0.5, n_tot, measured=-4.7)
+    assert obs.locked
+
+
 def test_a_slip_sign_change_with_the_speeds_within_the_unlock_bound_still_locks() -> None:
     """3.9 rad/s of measured slip is beyond the noise but inside the 4 rad/s bound (the
     output shaft's window mean lags an accelerating engine by ~2 rad/s in gear 1): a

@@ -43,16 +43,18 @@ def test_the_scan_flags_a_size_observer_that_went_invalid(
 def test_the_scan_says_how_many_cycles_a_position_rms_is_taken_over(
     bench_script: Callable[[str], ModuleType],
 ) -> None:
-    """The worst position outlier of the scan, the gear 6 tip-out at 60 t from 1500 Nm, is
-    one ECU sample of a 13 ms crossing; the gear 2 tip-out at 40 t is a crossing and two
-    rebounds that reopened the gap in coast, 52 cycles (docs/ecu.md, "Both targets over
-    every gear")."""
+    """The gear 6 tip-out at 60 t from 1500 Nm is one ECU sample of a 13 ms crossing
+    (31.5 % of the gap while the model clutch locked against the speeds' slip, 1.5 % now);
+    the gear 2 tip-out at 40 t is a crossing and two rebounds that reopened the gap in
+    coast, 52 cycles, carrying the twist error of the contact before them (docs/ecu.md,
+    "Both targets over every gear")."""
     mod = bench_script("gear_scan")
     (short,) = mod.scan([6], ["heavy_60t"], [1500.0], ["tip_out"])
     (floats,) = mod.scan([2], ["default_40t"], [1500.0], ["tip_out"])
     assert (short["gap_cycles"], short["gaps"]) == (1, 1)
-    assert short["position_rms_fraction"] > 0.10
+    assert short["position_rms_fraction"] < 0.05
     assert (floats["gap_cycles"], floats["gaps"]) == (52, 3)
+    assert floats["position_rms_fraction"] > 0.10
 
 
 def test_sets_change_the_observer_calibration_and_bad_ones_are_one_line_errors(
