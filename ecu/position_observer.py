@@ -879,7 +879,8 @@ class BacklashPositionObserver:
             # the bound takes the model slip's change over the cycle too (a gear 4 tip-out's
             # coast lock-up closing 6 rad/s a cycle read 4.7 rad/s at the cycle it stuck;
             # on the unlock bound alone it slipped on, and bench/spike_faults.py counted
-            # 24 and 4 hurt runs where it counts 18 and 1 now, 19 and 1 before this test)
+            # 24 and 4 hurt runs (spikes, drops) where it counts 18 and 1 now, and 19 and 1
+            # before the slipping model looked at the measured slip here at all)
             change = abs(slip - prev) if prev is not None else 0.0
             speeds_slip = meshed and abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S, change)
             if speeds_slip and (crossed or abs(slip) < _LOCKED_SLIP_RAD_S):
