@@ -735,7 +735,12 @@ class BacklashPositionObserver:
                 kf.x, kf.P = x_end, p_end
                 return
             self.locked = False
-            self._slip_side = 1 if t_clutch > 0.0 else -1
+            # the impact decelerates the input side: the engine runs on ahead, towards the
+            # flank just hit. Not the sign of t_clutch, which is the locked pair's need at the
+            # cycle's end: the model's mesh, linear in contact, can ring into tension by then
+            # (a gear 10 tip-in whose clutch came down to 84 Nm before the impact: -1, the
+            # truck's clutch slipping +1, the engine inertia learned 10 % off)
+            self._slip_side = side
             self._slip_confirmed = True  # an impact: the redo is validated as it stands
             self._prev_slip = None
             kf.x, kf.P = x_mid, p_mid
