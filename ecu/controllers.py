@@ -11,7 +11,8 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
 * :class:`ObserverController`: the thesis's switching controller. Crossing:
   capacity = clamp(Kp·(α̂ - d·θ̂b), min, max) with d the target side, and at most
   ``coast_gap_torque_nm`` in a tip-out's gap while the clutch does not slip against
-  the crossing;
+  the crossing, and at most ``high_gear_crossing_torque_nm`` in a tip-in's crossing in
+  the high gears (total ratio up to ``high_gear_crossing_max_total_ratio``);
   hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited,
   with s the share of the engine torque a locked clutch carries (both sides,
   see :attr:`ControlInputs.lock_share`), so the clutch locks with
@@ -173,7 +174,13 @@ class ObserverController:
             else:
                 remaining = max(0.0, inp.half_gap_rad - self.target * inp.position_rad)
                 t = p.kp_nm_per_rad * remaining
-                upper = max(p.min_torque_nm, min(p.max_crossing_torque_nm, abs(inp.demand_nm)))
+                cap = p.max_crossing_torque_nm
+                if self.target > 0 and inp.total_ratio <= p.high_gear_crossing_max_total_ratio:
+                    # a high gear's tip-in: the clutch must come down far enough to break
+                    # loose before the contact (docs/ecu.md, "High-gear tip-in crossing
+                    # torque")
+                    cap = p.high_gear_crossing_torque_nm
+                upper = max(p.min_torque_nm, min(cap, abs(inp.demand_nm)))
                 t = min(upper, max(p.min_torque_nm, t))
                 if (
                     self.target < 0

@@ -286,6 +286,14 @@ class ObserverControllerParams:
     # crossing by more than lock_slip_rad_s: such a clutch brakes the crossing and keeps
     # the law's torque
     coast_gap_torque_nm: float = 10.0
+    # a tip-in's crossing where the total ratio is at most high_gear_crossing_max_total_ratio
+    # (gears 10 and up): the law's cap is this instead of max_crossing_torque_nm. There the
+    # clutch stays stuck through the crossing (it carries the share of the engine torque
+    # that accelerates the light input side), so the capacity it comes down to before the
+    # contact is what breaks it loose and sets the impact speed; 150 Nm left it stuck and
+    # the gear 13 impact at 3.5 rad/s (docs/ecu.md, "High-gear tip-in crossing torque")
+    high_gear_crossing_torque_nm: float = 30.0
+    high_gear_crossing_max_total_ratio: float = 7.0
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     # drive side, where the total ratio is at most handback_rate_clutch_max_total_ratio
@@ -322,6 +330,12 @@ class ObserverControllerParams:
             raise ConfigError(
                 "observer_controller.coast_gap_torque_nm must not exceed max_crossing_torque_nm, "
                 f"got {self.coast_gap_torque_nm} > {self.max_crossing_torque_nm}"
+            )
+        if self.high_gear_crossing_torque_nm > self.max_crossing_torque_nm:
+            raise ConfigError(
+                "observer_controller.high_gear_crossing_torque_nm must not exceed "
+                f"max_crossing_torque_nm, got {self.high_gear_crossing_torque_nm} > "
+                f"{self.max_crossing_torque_nm}"
             )
         levels, spans = self.handback_shape_levels, self.handback_shape_periods
         if len(levels) != len(spans):

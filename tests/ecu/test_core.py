@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from ecu.controllers import ControlInputs, ObserverController, Phase
 from ecu.core import Ecu
 from ecu.evaluation import Evaluation, OracleFeed
-from ecu.params import ConfigError, load_params
+from ecu.params import ConfigError, EcuParams, load_params
 from ecu.signals import ControllerMode, EcuInputs, EcuOutputs, Fault, RequestMode
 from hil.closed_loop import acceptance_case, ecu_inputs_from, with_stored_compliance
 from plant_sim.scenario import load_scenario
@@ -423,13 +423,22 @@ def test_a_demand_reversed_during_the_hand_back_starts_a_new_crossing(target: in
     assert p.min_torque_nm <= out <= p.max_crossing_torque_nm
 
 
-def _crossing_request(target: int, slip: float, contact_side: int) -> float:
+def _crossing_request(
+    target: int,
+    slip: float,
+    contact_side: int,
+    total_ratio: float = 28.2,
+    params: EcuParams = PARAMS,
+) -> float:
     """One crossing cycle's request towards ``target``, far from the far flank (the law's
-    P term beyond its cap), at the slip (engine minus input side) and observer contact."""
-    ctl = ObserverController(PARAMS)
+    P term beyond its cap), at the slip (engine minus input side) and observer contact;
+    ``total_ratio`` gearbox x final drive (28.2: gear 4)."""
+    ctl = ObserverController(params)
     ctl.reset(-target, 150.0)
     ctl.phase, ctl.target, ctl.side = Phase.CROSSING, target, -target
-    inp = ControlInputs(target * 150.0, -target * 20.0, slip, -target * 0.02, 0.02, contact_side)
+    inp = ControlInputs(
+        target * 150.0, -target * 20.0, slip, -target * 0.02, 0.02, contact_side, total_ratio
+    )
     return ctl.step(inp)
 
 
@@ -447,7 +456,32 @@ def test_a_tip_out_gap_holds_the_coast_gap_torque_unless_the_clutch_brakes_it() 
     assert _crossing_request(-1, p.lock_slip_rad_s + 0.1, 0) == law
     assert _crossing_request(-1, 45.0, 0) == law
     assert _crossing_request(-1, 0.0, 1) == law  # not yet in the gap
-    assert _crossing_request(1, 0.0, 0) == law  # a tip-in's gap
+    assert _crossing_request(1, 0.0, 0) == law  # a tip-in's gap (gear 4)
+    assert _crossing_request(-1, 0.0, 1, total_ratio=3.08) == law  # gear 13, not in the gap
+    assert _crossing_request(-1, 0.0, 0, total_ratio=3.08) == p.coast_gap_torque_nm
+
+
+@pytest.mark.parametrize("contact_side", [-1, 0])
+def test_a_high_gear_tip_in_crosses_at_the_high_gear_crossing_torque(contact_side: int) -> None:
+    """A tip-in (target +1) at a total ratio up to high_gear_crossing_max_total_ratio
+    (gears 10 and up) asks for the high-gear cap from the crossing's first cycle, before
+    the gap opens too (the clutch must come down far enough to break loose before the
+    contact); above that ratio, the law's cap; never below the minimum torque."""
+    p = PARAMS.observer_controller
+    high = p.high_gear_crossing_max_total_ratio
+    assert p.high_gear_crossing_torque_nm < p.max_crossing_torque_nm
+    for ratio in (0.81 * 3.08, 6.19, high):
+        assert _crossing_request(1, 0.0, contact_side, ratio) == p.high_gear_crossing_torque_nm
+    for ratio in (high + 0.01, 7.64, 28.2):
+        assert _crossing_request(1, 0.0, contact_side, ratio) == p.max_crossing_torque_nm
+    low = replace(p, high_gear_crossing_torque_nm=p.min_torque_nm / 2.0)
+    params = replace(PARAMS, observer_controller=low)
+    assert _crossing_request(1, 0.0, contact_side, 6.19, params) == p.min_torque_nm
+
+
+def test_a_high_gear_crossing_torque_above_the_crossing_cap_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match=r"high_gear_crossing_torque_nm must not exceed"):
+        replace(PARAMS.observer_controller, high_gear_crossing_torque_nm=151.0)
 
 
 def test_a_coast_gap_torque_above_the_crossing_cap_is_a_config_error() -> None:

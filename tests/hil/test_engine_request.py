@@ -47,7 +47,8 @@ def test_an_engine_ramp_over_one_mode_period_lifts_the_gear_13_tip_in_cut(
 ) -> None:
     # docs/ecu.md, "An engine torque request": 5 % -> 47 %, t90 0.54x -> 0.78x, from one
     # ECU cycle after the demand step, measured before the drive hand-back's clutch-rate
-    # cap; with it 18 % -> 43 %, t90 0.96x -> 0.99x. The clutch law is unchanged
+    # cap; with it 18 % -> 43 %, t90 0.96x -> 0.99x; since the high-gear tip-in crossing
+    # torque 28 % -> 45 %, t90 0.97x -> 1.04x. The clutch law is unchanged
     mod = bench_script("engine_torque_shapes")
     case = acceptance_case("tip_in g13 40t")
     sc = case.scenario
@@ -63,6 +64,6 @@ def test_an_engine_ramp_over_one_mode_period_lifts_the_gear_13_tip_in_cut(
     plain = manoeuvre_metrics(run_closed_loop(sc, "observer", truck=case.truck))
     shaped_run = run_closed_loop(sc, "observer", truck=case.truck, engine_request=hook)
     shaped = manoeuvre_metrics(shaped_run)
-    assert 1.0 - plain.pp_torque_nm / base.pp_torque_nm < 0.25
+    assert 1.0 - plain.pp_torque_nm / base.pp_torque_nm < 0.35
     assert 1.0 - shaped.pp_torque_nm / base.pp_torque_nm > 0.40
     assert shaped.t90_s < 1.1 * base.t90_s
