@@ -27,19 +27,21 @@ def test_golden_log_replays_bit_exact():
 
 
 def test_replay_catches_a_changed_calibration(tmp_path: Path):
-    """The bundled calibration with only the crossing gain doubled: the diff bites."""
+    """The bundled calibration with only the high gears' tip-in crossing torque doubled (the
+    golden log is a gear 10 tip-in: there the crossing asks for that torque, not the P
+    law's, so the crossing gain would change nothing): the diff bites."""
     text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
     changed, n = re.subn(
-        r"^kp_nm_per_rad = (.*)$",
-        lambda m: f"kp_nm_per_rad = {float(m.group(1).split('#')[0]) * 2.0}",
+        r"^high_gear_crossing_torque_nm = (.*)$",
+        lambda m: f"high_gear_crossing_torque_nm = {float(m.group(1).split('#')[0]) * 2.0}",
         text,
         flags=re.MULTILINE,
     )
     assert n == 1
     toml = tmp_path / "ecu.toml"
     toml.write_text(changed)
-    assert load_params(toml).observer_controller.kp_nm_per_rad == pytest.approx(
-        2.0 * load_params().observer_controller.kp_nm_per_rad
+    assert load_params(toml).observer_controller.high_gear_crossing_torque_nm == pytest.approx(
+        2.0 * load_params().observer_controller.high_gear_crossing_torque_nm
     )
     report = replay_log(GOLDEN, ecu_config=toml, controller="observer")
     assert not report.ok
