@@ -33,9 +33,10 @@ def _bound_section(summary: dict[str, Any], cfg: Any) -> str:
     truck = load_truck("default_40t")
     ti = TwoInertia.from_truck(truck, 10)
     b_full = two_inertia_bound(truck, 10, direction=1)
-    from hil.bench.bound import crossing_law_torques
+    from hil.bench.bound import crossing_law, crossing_law_torques
 
     c_min, cap = crossing_law_torques()
+    hg_torque = crossing_law().high_gear_crossing_torque_nm
     b_cap = two_inertia_bound(truck, 10, direction=1, clutch_torque_nm=cap)
     n_fd = truck.final_drive.ratio
     rows = []
@@ -94,7 +95,8 @@ at the wheel; D = 2 × {alpha:g} rad = {2 * alpha:g} rad at the pinion.
 In the pinion frame (the plant's truth frame, accelerations × n_fd = {n_fd}):
 a1 = {b_full.push_accel_rad_s2:.0f} rad/s² at the clutch's full {c_max:.0f} Nm,
 {b_cap.push_accel_rad_s2:.0f} rad/s² at the observer law's {cap:.0f} Nm crossing cap
-(ecu/data/ecu_default.toml; its minimum crossing torque {c_min:.0f} Nm);
+(ecu/data/ecu_default.toml; its minimum crossing torque {c_min:.0f} Nm; a tip-in's crossing
+in gears 10 and up asks for {hg_torque:.0f} Nm, the clutch being stuck there until it comes down);
 a0 = {b_full.drift_accel_rad_s2:.3f} rad/s² (rolling resistance at standstill, flat road).
 At {cap:.0f} Nm the reachable impact speeds are {lo:.2f}..{hi:.2f} rad/s; a 1 rad/s impact takes
 at least {1e3 * b_cap.min_time_s(1.0):.1f} ms (full capacity: {1e3 * b_full.min_time_s(1.0):.1f} ms)

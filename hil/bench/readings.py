@@ -49,6 +49,15 @@ def _coast_gap_torque() -> float:
     return crossing_law().coast_gap_torque_nm
 
 
+def _high_gear_crossing() -> tuple[float, float]:
+    """The crossing law's torque in a high gear's tip-in and the largest total ratio it
+    applies at (docs/ecu.md, "High-gear tip-in crossing torque")."""
+    from hil.bench.bound import crossing_law
+
+    law = crossing_law()
+    return law.high_gear_crossing_torque_nm, law.high_gear_crossing_max_total_ratio
+
+
 def _peak_clutch_in_gap(results: Sequence[RunResult], controller: str) -> float:
     return _med(
         [
@@ -69,6 +78,7 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
         manoeuvre_values(select(suite, controller="baseline", groups=g), "impact_speed_rad_s")
     )
     c_min, c_max = _crossing_law()
+    hg_torque, hg_ratio = _high_gear_crossing()
     peak = _peak_clutch_in_gap(suite, "observer")
     floor10 = _impact_floor(10, c_min)
     floor4 = _impact_floor(4, c_min)
@@ -148,16 +158,20 @@ def pp_cut(suite: Sequence[RunResult]) -> str:
         f"impact speed: fast and hard. The bound prices a soft landing: 0.5 rad/s costs "
         f"≥{_soft_time_ms(10, 0.5):.0f} ms in the gap (gear 10) and needs the clutch torque near "
         f"zero over the last part of the gap, whereas the crossing law's minimum torque of "
-        f"{c_min:.0f} Nm (clamp [{c_min:.0f}, {c_max:.0f}] Nm; median peak clutch torque in the "
+        f"{c_min:.0f} Nm (clamp [{c_min:.0f}, {c_max:.0f}] Nm, {hg_torque:.0f} Nm in a tip-in's "
+        f"crossing at total ratios up to {hg_ratio:g}, where the clutch stays stuck: docs/ecu.md, "
+        '"High-gear tip-in crossing torque"; median peak clutch torque in the '
         f"gap {peak:.0f} Nm) alone pushes the light gap side (J1) to ≈{floor10:.1f} rad/s at "
         f"contact in gear 10 ({floor4:.1f} in gear 4). What would close the gap: a law shaped "
         "like the bound — push, then release to ~0 Nm at a switching point from α̂ and θ̂b — "
         "instead of a minimum torque held to contact (the tip-outs' gaps already hold the "
         f"request at {_coast_gap_torque():.0f} Nm where the clutch does not brake the crossing: "
         'docs/ecu.md, "Coast gap torque"); where the capacity cannot come down in '
-        "time, authority before the gap opens: a clutch in micro-slip while coasting, or an "
-        'engine torque request (TSC1; measured in docs/ecu.md, "An engine torque request, '
-        'measured": it lifts the high-gear tip-ins, not the tip-outs inside the t90 box).'
+        "time, authority before the gap opens: an engine torque request (TSC1; measured in "
+        'docs/ecu.md, "An engine torque request, measured": it lifts the high-gear tip-ins, '
+        "not the tip-outs inside the t90 box), or a clutch in micro-slip while coasting "
+        '(measured there too, "Why the cut target is out of reach": it lifts the gear 13 '
+        "tip-ins at a cost in t90 and in the position observer's engine-speed measurement)."
     )
 
 
