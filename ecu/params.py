@@ -137,6 +137,13 @@ class PositionObserverParams:
     """Switching EKF on the final-drive gap position (wheel frame inside)."""
 
     speed_process_noise_rad_s: float = 0.02  # per cycle, on each speed state
+    # the locked upstream speed's process noise instead (never above the one above): the
+    # engine torque's error on J_e + J_in (~2 % of a 2400 Nm reference torque: EEC1's torque
+    # is the engine's own model), plus the engine inertia's uncertainty on the cycle's
+    # predicted change; the speeds' value for this many cycles after a lock-up
+    # (docs/observer-model.md, "Upstream speed noise")
+    locked_upstream_torque_noise_nm: float = 45.0
+    lockup_settle_cycles: int = 10
     twist_process_noise_rad: float = 2.0e-5  # per cycle
     gap_process_noise_rad: float = 2.0e-5  # per cycle, in the gap
     load_process_noise_nm: float = 50.0  # per cycle, random-walk load torque
@@ -169,7 +176,11 @@ class PositionObserverParams:
     model_bank_max_cycles: int = 100  # a window closes after this many cycles anyway
 
     def __post_init__(self) -> None:
-        _check_all(self, "position_observer", ("adopt_compliance_std", "model_bank_prior_nis"))
+        _check_all(
+            self,
+            "position_observer",
+            ("adopt_compliance_std", "model_bank_prior_nis", "lockup_settle_cycles"),
+        )
         k, j = self.model_bank_stiffness_factors, self.model_bank_inertia_factors
         if len(k) != len(j):
             raise ConfigError(

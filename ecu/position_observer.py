@@ -81,6 +81,7 @@ _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel whe
 #: wheel (docs/observer-model.md, "Speed spikes")
 _SIZE_OUTLIER_RAD_S: Final = 0.75
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
+_NEVER_LOCKED_UP: Final = 1 << 30  # locked since the start: no lock-up to settle from
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
@@ -167,6 +168,7 @@ class BacklashPositionObserver:
         p = self.p
         self._q = np.zeros((N_FULL, N_FULL))
         self._q[W1, W1] = self._q[W2, W2] = self._q[WU, WU] = p.speed_process_noise_rad_s**2
+        self._q_speed_var = p.speed_process_noise_rad_s**2
         self._q[TWIST, TWIST] = p.twist_process_noise_rad**2
         self._q[LOAD, LOAD] = p.load_process_noise_nm**2
         self._q_diag_gap = p.gap_process_noise_rad**2
@@ -189,6 +191,9 @@ class BacklashPositionObserver:
         # that cycle's prediction), _PREDICTED_SLIPPING (before it), or None
         self._one_sample: str | None = None
         self._unlock_after_predict = 0  # a one-sample slip into the flank: its side, 0 none
+        self._w_e_last = math.nan  # the engine speed sample of the cycle before, rad/s
+        self._w_e_now = math.nan  # ... and this cycle's (the lock-up's covariance widening)
+        self._since_lock_up = _NEVER_LOCKED_UP  # locked cycles since the last lock-up
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -364,6 +369,7 @@ class BacklashPositionObserver:
         the clutch state is not decided on a slip it enters."""
         ekf = self.ekf
         kf = ekf.kf
+        self._w_e_last, self._w_e_now = self._w_e_now, engine_speed_rad_s
         self.contact_event = False
         self.contact_due = GAP
         self.wheel_outlier_rad = 0.0
@@ -438,6 +444,7 @@ class BacklashPositionObserver:
         # ... and its P (the prediction and the updates change kf.P in place)
         self._p_prev[:] = kf.P
         q = self._q
+        q[WU, WU] = self._upstream_speed_var(phi, gamma, u, n_tot)
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
         ekf.predict(phi, gamma, u, q)
@@ -905,6 +912,34 @@ class BacklashPositionObserver:
             elif abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self._relock(w_e, n_tot)
 
+    def _upstream_speed_var(
+        self, phi: FloatArray, gamma: FloatArray, u: float, n_tot: float
+    ) -> float:
+        """This cycle's process noise on the upstream speed ω_u (wheel frame, rad²/s²).
+
+        Slipping, and for ``lockup_settle_cycles`` after a lock-up: the speed states'
+        ``speed_process_noise_rad_s``. Locked after that, what the locked pair's model does
+        not know: the engine torque's error ``locked_upstream_torque_noise_nm`` on J_e + J_in,
+        σ = σ_T·T / ((J_e + J_in)·n_tot), and the engine inertia's uncertainty on this
+        cycle's predicted change, σ = std(J_e)/J_e · |Δω_u|; never above the slipping value.
+        The calibrated 0.02 rad/s is ~50 Nm in gear 10 but 0.8 rad/s a cycle at the engine
+        in gear 2, 16x the engine speed's noise: there the engine speed reset ω_u every
+        cycle and said nothing of the shafts' torque (docs/observer-model.md, "Upstream
+        speed noise")."""
+        slipping_var = self._q_speed_var
+        if not self.locked:
+            return slipping_var
+        if self._since_lock_up < self.p.lockup_settle_cycles:
+            self._since_lock_up += 1
+            return slipping_var
+        nom = self.model.nominal
+        j_u = nom.engine_inertia_kgm2 + nom.gearbox_input_inertia_kgm2
+        sigma_t = self.p.locked_upstream_torque_noise_nm * self.params.period_s / (j_u * n_tot)
+        x = self.ekf.kf.x
+        change = float(phi[WU] @ x) + gamma.item(WU) * u - x.item(WU)
+        sigma_j = self.engine_inertia_std_fraction * change
+        return min(slipping_var, sigma_t * sigma_t + sigma_j * sigma_j)
+
     def _unlock_one_sample(self, side: int, when: str) -> None:
         """Slipping to ``side`` on one sample's evidence, confirmed only if the next
         samples show it; ``when``: this cycle's prediction was the locked model's
@@ -915,13 +950,20 @@ class BacklashPositionObserver:
         self._one_sample = when
 
     def _relock(self, w_e: float, n_tot: float) -> None:
-        """The clutch sticks: the input side runs with the engine."""
+        """The clutch sticks: the input side runs with the engine, its speed known to the
+        engine's change over the cycle (the lock-up was somewhere inside it, and the locked
+        prediction that follows starts from this sample's engine speed)."""
         self._relock_state()
-        self.ekf.kf.x[WU] = w_e / n_tot
+        kf = self.ekf.kf
+        kf.x[WU] = w_e / n_tot
+        if math.isfinite(self._w_e_last):
+            d = (w_e - self._w_e_last) / n_tot
+            kf.P[WU, WU] += d * d
 
     def _relock_state(self) -> None:
         """Locked again, the state left as it is."""
         self.locked = True
+        self._since_lock_up = 0
         self._prev_slip = None
         self._slip_side = 0
         self._slip_seen = 0

@@ -1,4 +1,5 @@
-"""Position observer details: the clutch lock-up decision and the slip direction."""
+"""Position observer details: the clutch lock-up decision, the slip direction and the
+upstream speed's process noise."""
 
 from __future__ import annotations
 
@@ -347,3 +348,68 @@ def test_a_reset_while_slipping_puts_the_input_side_on_the_output_shaft() -> Non
     obs.step(10.0, 10.0, 1e-4, 1e-4, 10.0 * 6.19 + 3.0, 1e-2, 500.0, 600.0, 2.01, 40000.0, 0.0065)
     assert obs.ekf.resets == 1
     assert abs(obs.ekf.kf.x[WU] - obs.ekf.kf.x[0]) < 0.05  # not the engine's 10.48 rad/s
+
+
+def _locked_observer() -> BacklashPositionObserver:
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    obs.initialise(10.0, 10.0, 10.0, 1, 0.0065)
+    assert obs.locked
+    return obs
+
+
+def _upstream_var(obs: BacklashPositionObserver, n_tot: float, mass_kg: float = 40000.0) -> float:
+    gear = n_tot / obs.n_fd
+    phi, gamma = obs.model.full_matrices(gear, obs.locked, False, False, mass_kg)
+    return obs._upstream_speed_var(phi, gamma, 500.0, n_tot)
+
+
+@pytest.mark.parametrize("gear", [16.41, 9.16, 2.01, 1.0])
+def test_the_locked_upstream_speed_noise_is_the_engine_torque_error_at_most_the_speeds(
+    gear: float,
+) -> None:
+    """Locked and settled: σ = σ_T·T/((J_e + J_in)·n_tot) on ω_u (wheel frame) plus the
+    engine inertia's uncertainty on the cycle's predicted change, never above the speed
+    states' noise, which slipping and the first cycles after a lock-up keep. In gear 1
+    that is a ninth of the speeds' 0.02 rad/s (1 rad/s a cycle at the engine, which the
+    engine speed then overrode every cycle); in gear 13, the speeds' value."""
+    p = load_params()
+    po, d = p.position_observer, p.driveline
+    obs = _locked_observer()
+    n_tot = gear * obs.n_fd
+    sigma_t = po.locked_upstream_torque_noise_nm * p.period_s
+    sigma_t /= (d.engine_inertia_kgm2 + d.gearbox_input_inertia_kgm2) * n_tot
+    speeds = po.speed_process_noise_rad_s**2
+    obs.engine_inertia_std_fraction = 0.0
+    assert _upstream_var(obs, n_tot) == pytest.approx(min(speeds, sigma_t**2), rel=1e-12)
+    if gear == 1.0:
+        assert _upstream_var(obs, n_tot) == speeds
+    elif gear == 2.01:
+        assert _upstream_var(obs, n_tot) < speeds
+    else:
+        assert _upstream_var(obs, n_tot) < speeds / 10.0
+    obs.engine_inertia_std_fraction = 0.2  # a cold ECU's engine inertia: more noise, capped
+    assert _upstream_var(obs, n_tot) >= min(speeds, sigma_t**2)
+    assert _upstream_var(obs, n_tot) <= speeds
+    obs.locked = False
+    assert _upstream_var(obs, n_tot) == speeds
+
+
+def test_a_lock_up_widens_the_upstream_speed_and_settles_on_the_speeds_noise() -> None:
+    """The clutch sticks somewhere inside the cycle: the input side is set to the engine
+    speed, known to the engine's change over the cycle (added to its variance), and the
+    speeds' process noise holds for lockup_settle_cycles before the locked pair's."""
+    p = load_params()
+    n_tot = 9.16 * 3.08
+    obs = _slipping_observer()
+    obs._w_e_last, obs._w_e_now = 10.0 * n_tot, 10.0 * n_tot + 4.0  # 4 rad/s in the cycle
+    before = obs.ekf.kf.P[WU, WU]
+    obs._relock(10.0 * n_tot + 4.0, n_tot)
+    assert obs.locked
+    assert obs.ekf.kf.P[WU, WU] == pytest.approx(before + (4.0 / n_tot) ** 2, rel=1e-12)
+    obs.engine_inertia_std_fraction = 0.0
+    speeds = p.position_observer.speed_process_noise_rad_s**2
+    settle = p.position_observer.lockup_settle_cycles
+    assert settle > 0
+    assert [_upstream_var(obs, n_tot) == speeds for _ in range(settle)] == [True] * settle
+    assert _upstream_var(obs, n_tot) < speeds / 10.0

@@ -421,7 +421,8 @@ def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() ->
     after, 1.2 and 1.4 cycles late. The flag now goes up where the estimate's speed
     reaches the flank within half a cycle: 0.2 and 0.4 cycle. The positions and the
     control are the filter's either way (the RMS errors and the clutch requests do not
-    move)."""
+    move; the gear 2 tip-in's RMS, 5.12 % then, reads 1.47 % since the locked upstream
+    speed's noise is the engine torque's error, docs/observer-model.md)."""
     from hil.bench.runner import simulate
     from hil.bench.suite import full_suite
 
@@ -430,7 +431,7 @@ def test_a_contact_just_before_a_sample_is_flagged_at_the_sample_nearest_it() ->
         "mismatch/tip_out g10 stiffness +10 %/observer",
     )
     cases = {c.key: c for c in full_suite()}
-    for key, rms_before in zip(keys, (0.0512, 0.1743), strict=True):
+    for key, rms_before in zip(keys, (0.0147, 0.1744), strict=True):
         rms, delay = observer_errors(simulate(cases[key]))
         assert delay <= 0.5, key
         assert rms == pytest.approx(rms_before, abs=5e-4), key
