@@ -445,6 +445,8 @@ class BacklashPositionObserver:
         self._p_prev[:] = kf.P
         q = self._q
         q[WU, WU] = self._upstream_speed_var(phi, gamma, u, n_tot)
+        if self.locked:
+            self._since_lock_up = min(self._since_lock_up + 1, _NEVER_LOCKED_UP)
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
         ekf.predict(phi, gamma, u, q)
@@ -927,10 +929,7 @@ class BacklashPositionObserver:
         cycle and said nothing of the shafts' torque (docs/observer-model.md, "Upstream
         speed noise")."""
         slipping_var = self._q_speed_var
-        if not self.locked:
-            return slipping_var
-        if self._since_lock_up < self.p.lockup_settle_cycles:
-            self._since_lock_up += 1
+        if not self.locked or self._since_lock_up < self.p.lockup_settle_cycles:
             return slipping_var
         nom = self.model.nominal
         j_u = nom.engine_inertia_kgm2 + nom.gearbox_input_inertia_kgm2

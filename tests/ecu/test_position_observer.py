@@ -411,5 +411,9 @@ def test_a_lock_up_widens_the_upstream_speed_and_settles_on_the_speeds_noise() -
     speeds = p.position_observer.speed_process_noise_rad_s**2
     settle = p.position_observer.lockup_settle_cycles
     assert settle > 0
-    assert [_upstream_var(obs, n_tot) == speeds for _ in range(settle)] == [True] * settle
+    assert obs._since_lock_up == 0  # the locked cycles since it: step counts them
+    assert _upstream_var(obs, n_tot) == speeds
+    obs._since_lock_up = settle - 1
+    assert _upstream_var(obs, n_tot) == speeds
+    obs._since_lock_up = settle
     assert _upstream_var(obs, n_tot) < speeds / 10.0
