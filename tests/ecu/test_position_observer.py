@@ -417,3 +417,23 @@ def test_a_lock_up_widens_the_upstream_speed_and_settles_on_the_speeds_noise() -
     assert _upstream_var(obs, n_tot) == speeds
     obs._since_lock_up = settle
     assert _upstream_var(obs, n_tot) < speeds / 10.0
+
+
+def test_each_locked_step_counts_towards_the_settled_upstream_noise() -> None:
+    """After a lock-up the speeds' noise holds for lockup_settle_cycles locked steps, then
+    the locked pair's; a step slipping does not count."""
+    p = load_params()
+    settle = p.position_observer.lockup_settle_cycles
+    obs = _locked_observer()
+    obs._relock_state()  # a lock-up
+    n_tot, w = 9.16 * 3.08, 10.0
+    for k in range(settle + 2):
+        assert obs._since_lock_up == k
+        obs.step(w, w, 1e-4, 1e-4, w * n_tot, 1e-2, 200.0, 600.0, 9.16, 40000.0, 0.0065)
+        assert obs.locked
+    obs.locked = False
+    before = obs._since_lock_up
+    obs._one_sample = None
+    obs.step(w, w, 1e-4, 1e-4, w * n_tot + 20.0, 1e-2, 200.0, 600.0, 9.16, 40000.0, 0.0065)
+    assert not obs.locked
+    assert obs._since_lock_up == before
