@@ -81,7 +81,6 @@ _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel whe
 #: wheel (docs/observer-model.md, "Speed spikes")
 _SIZE_OUTLIER_RAD_S: Final = 0.75
 _UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
-_NEVER_LOCKED_UP: Final = 1 << 30  # locked since the start: no lock-up to settle from
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
@@ -193,7 +192,7 @@ class BacklashPositionObserver:
         self._unlock_after_predict = 0  # a one-sample slip into the flank: its side, 0 none
         self._w_e_last = math.nan  # the engine speed sample of the cycle before, rad/s
         self._w_e_now = math.nan  # ... and this cycle's (the lock-up's covariance widening)
-        self._since_lock_up = _NEVER_LOCKED_UP  # locked cycles since the last lock-up
+        self._settle_left = 0  # locked cycles still on the speeds' noise after a lock-up
         self._mean_cache: dict[
             tuple[float, bool, bool, bool, int], tuple[FloatArray, FloatArray, float, float]
         ] = {}
@@ -445,8 +444,8 @@ class BacklashPositionObserver:
         self._p_prev[:] = kf.P
         q = self._q
         q[WU, WU] = self._upstream_speed_var(phi, gamma, u, n_tot)
-        if self.locked:
-            self._since_lock_up = min(self._since_lock_up + 1, _NEVER_LOCKED_UP)
+        if self.locked and self._settle_left > 0:
+            self._settle_left -= 1
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
         ekf.predict(phi, gamma, u, q)
@@ -929,7 +928,7 @@ class BacklashPositionObserver:
         cycle and said nothing of the shafts' torque (docs/observer-model.md, "Upstream
         speed noise")."""
         slipping_var = self._q_speed_var
-        if not self.locked or self._since_lock_up < self.p.lockup_settle_cycles:
+        if not self.locked or self._settle_left > 0:
             return slipping_var
         nom = self.model.nominal
         j_u = nom.engine_inertia_kgm2 + nom.gearbox_input_inertia_kgm2
@@ -962,7 +961,7 @@ class BacklashPositionObserver:
     def _relock_state(self) -> None:
         """Locked again, the state left as it is."""
         self.locked = True
-        self._since_lock_up = 0
+        self._settle_left = self.p.lockup_settle_cycles
         self._prev_slip = None
         self._slip_side = 0
         self._slip_seen = 0

@@ -411,11 +411,11 @@ def test_a_lock_up_widens_the_upstream_speed_and_settles_on_the_speeds_noise() -
     speeds = p.position_observer.speed_process_noise_rad_s**2
     settle = p.position_observer.lockup_settle_cycles
     assert settle > 0
-    assert obs._since_lock_up == 0  # the locked cycles since it: step counts them
+    assert obs._settle_left == settle  # the locked cycles left: step counts them down
     assert _upstream_var(obs, n_tot) == speeds
-    obs._since_lock_up = settle - 1
+    obs._settle_left = 1
     assert _upstream_var(obs, n_tot) == speeds
-    obs._since_lock_up = settle
+    obs._settle_left = 0
     assert _upstream_var(obs, n_tot) < speeds / 10.0
 
 
@@ -428,12 +428,13 @@ def test_each_locked_step_counts_towards_the_settled_upstream_noise() -> None:
     obs._relock_state()  # a lock-up
     n_tot, w = 9.16 * 3.08, 10.0
     for k in range(settle + 2):
-        assert obs._since_lock_up == k
+        assert obs._settle_left == max(0, settle - k)
         obs.step(w, w, 1e-4, 1e-4, w * n_tot, 1e-2, 200.0, 600.0, 9.16, 40000.0, 0.0065)
         assert obs.locked
+    obs._relock_state()  # a fresh lock-up, then a slipping step
     obs.locked = False
-    before = obs._since_lock_up
+    before = obs._settle_left
     obs._one_sample = None
     obs.step(w, w, 1e-4, 1e-4, w * n_tot + 20.0, 1e-2, 200.0, 600.0, 9.16, 40000.0, 0.0065)
     assert not obs.locked
-    assert obs._since_lock_up == before
+    assert obs._settle_left == before == settle
