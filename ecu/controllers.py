@@ -73,6 +73,10 @@ class ControlInputs(NamedTuple):
     #: either is held (a frame not received, a screened sample): a held engine speed
     #: against a fresh output shaft reads the slip closing when it is not
     slip_fresh: bool = True
+    #: the ECU's estimate of the clutch capacity this cycle (Nm): its own requests through
+    #: the actuator's dead time and lag (``ecu.core.ClutchActuatorModel``); 0: unknown.
+    #: A drive hand-back's ramp starts from it (docs/ecu.md, "Hand-back from the capacity")
+    capacity_nm: float = 0.0
 
 
 class ClutchController(Protocol):
@@ -131,10 +135,18 @@ class ObserverController:
         self._cycles = 0
         self.timed_out = False
 
-    def _start_handback(self) -> None:
+    def _start_handback(self, capacity_nm: float) -> None:
         self.phase = Phase.HANDBACK
         self._locked_cycles = 0
         self._handback_cycles = 0
+        if self.target > 0:
+            # the drive ramp starts from the capacity the clutch still has, not from the
+            # crossing's last request: the actuator is 10 + 30 ms behind, and a ramp from
+            # the request first takes the capacity further down, to raise it again later
+            # (gears 8 and up, where the hand-back is a ramp: t90 up to 1.13x in gear 8;
+            # docs/ecu.md, "Hand-back from the capacity"). Not on the coast side: there
+            # it cost the tip-outs' cut and the low gears' rebounds
+            self._last_nm = max(self._last_nm, capacity_nm)
 
     def _lock_up(self) -> None:
         self.phase = Phase.CONTACT
@@ -159,7 +171,7 @@ class ObserverController:
         if self.phase == Phase.CROSSING:
             self._cycles += 1
             if inp.contact_side == self.target:
-                self._start_handback()
+                self._start_handback(inp.capacity_nm)
             elif (
                 inp.contact_side == self.side and self.target * inp.demand_nm < -p.trigger_demand_nm
             ):
@@ -170,7 +182,7 @@ class ObserverController:
                 return out
             elif self._cycles >= self._timeout:
                 self.timed_out = True
-                self._start_handback()
+                self._start_handback(inp.capacity_nm)
             else:
                 remaining = max(0.0, inp.half_gap_rad - self.target * inp.position_rad)
                 t = p.kp_nm_per_rad * remaining

@@ -653,6 +653,7 @@ class Ecu:
                 share,
                 period,
                 fresh,
+                self.actuator.capacity_nm,
             )
         if self._observers_running:
             # the hand-back starts on the filter's own contact, not on the reported flag
@@ -663,7 +664,17 @@ class Ecu:
         else:
             side, pos = (1 if engine >= 0 else -1), 0.0
         return ControlInputs(
-            demand, engine, slip, pos, half_gap_rad, side, n_tot, share, period, fresh
+            demand,
+            engine,
+            slip,
+            pos,
+            half_gap_rad,
+            side,
+            n_tot,
+            share,
+            period,
+            fresh,
+            self.actuator.capacity_nm,
         )
 
     def _compliance_target(self, scale: float, std: float, adopted: float) -> float | None:

@@ -570,6 +570,49 @@ def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
     assert [b - a for a, b in itertools.pairwise(out)] == [pytest.approx(step9)] * 2
 
 
+def test_the_drive_hand_back_ramps_from_the_capacity_the_clutch_still_has() -> None:
+    """A gear 13 tip-in's crossing asks for 30 Nm, but the actuator (10 + 30 ms) has only
+    come down to ~150 Nm by the contact: the drive ramp starts there (150 + one clutch-rate
+    step), not from the 30 Nm request, which would first take the capacity further down.
+    The coast side keeps ramping from its last request, and so does an unknown capacity."""
+    p = PARAMS.observer_controller
+    step = p.handback_rate_clutch_nm_per_s * PARAMS.period_s
+
+    def first_handback(target: int, capacity_nm: float) -> float:
+        ctl = ObserverController(PARAMS)
+        ctl.reset(-target, 0.0)
+        inp = ControlInputs(
+            target * 1500.0, target * 1500.0, target * 5.0, 0.0, 0.02, 0, 3.08, 0.99, 0.02
+        )
+        ctl.step(inp)  # crossing: 30 Nm (high-gear tip-in), 10 Nm (a tip-out's gap)
+        assert ctl.phase == Phase.CROSSING
+        last = ctl._last_nm
+        out = ctl.step(inp._replace(contact_side=target, capacity_nm=capacity_nm))
+        assert ctl.phase == Phase.HANDBACK
+        return out - last
+
+    lift = 150.0 - p.high_gear_crossing_torque_nm
+    assert first_handback(1, 150.0) == pytest.approx(lift + step)
+    assert first_handback(1, 0.0) == pytest.approx(step)
+    assert first_handback(1, 10.0) == pytest.approx(step)  # below the request: from the request
+    wheel_step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 3.08
+    assert first_handback(-1, 150.0) == pytest.approx(wheel_step)
+
+
+def test_the_controller_gets_the_actuator_models_capacity(recorded: list[EcuInputs]) -> None:
+    """The capacity a hand-back starts from is the ECU's own estimate: its requests
+    through the actuator's dead time and lag, as the observers use it."""
+    ecu = Ecu(PARAMS)
+    seen: list[tuple[float, float]] = []
+    for j, inputs in enumerate(recorded[:150]):
+        ecu.step(inputs, j)
+        inp = ecu._control_inputs(ecu._half_gap_rad())
+        assert inp is not None
+        seen.append((inp.capacity_nm, ecu.actuator.capacity_nm))
+    assert all(a == b for a, b in seen)
+    assert len({a for a, _ in seen}) > 10  # it moves with the requests
+
+
 @pytest.mark.parametrize(("gear", "mass_kg"), [(4, 15000.0), (4, 40000.0), (13, 40000.0)])
 def test_lock_share_gives_a_slipping_clutch_zero_slip_acceleration(
     gear: int, mass_kg: float

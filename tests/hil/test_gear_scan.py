@@ -12,19 +12,22 @@ from ecu.params import load_params
 from hil.bench.suite import apply_ecu_sets
 
 
-def test_the_clutch_cap_down_to_gear_9_costs_its_1000_nm_tip_in_the_t90_target(
+def test_the_clutch_cap_in_gear_9_keeps_its_1000_nm_tip_in_inside_the_t90_target(
     bench_script: Callable[[str], ModuleType],
 ) -> None:
-    """Gear 9, 40 t, 1000 Nm: inside t90 1.10x as calibrated (0.96x), over it with the
-    drive hand-back's clutch-rate cap reaching down to gear 9's ratio (1.13x)."""
+    """Gear 9, 40 t, 1000 Nm, the drive hand-back ramping from the capacity the clutch
+    still has: with the clutch-rate cap reaching down to gear 9's ratio it cuts more and
+    stays inside t90 1.10x (1.07x; 1.13x when the ramp started from the crossing's
+    request, which is why the cap stopped at gear 10)."""
     mod = bench_script("gear_scan")
     args = ([9], ["default_40t"], [1000.0], ["tip_in"])
     (cal,) = mod.scan(*args)
     (capped,) = mod.scan(
-        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", 12.0),)
+        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", 8.0),)
     )
     assert (cal["gear"], cal["kind"], cal["level_nm"]) == (9, "tip_in", 1000.0)
-    assert cal["t90_ratio"] <= 1.0 < 1.10 < capped["t90_ratio"]
+    assert capped["cut"] > cal["cut"] + 0.02
+    assert cal["t90_ratio"] < capped["t90_ratio"] <= 1.10
 
 
 def test_the_scan_flags_a_size_observer_that_went_invalid(
