@@ -308,14 +308,16 @@ class ObserverControllerParams:
     handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     # drive side, where the total ratio is at most handback_rate_clutch_max_total_ratio
-    # (gears 10 and up): and at most this at the clutch. There the wheel rate alone ramped
+    # (gears 9 and up): and at most this at the clutch. There the wheel rate alone ramped
     # the clutch up in under half the locked driveline's first mode (gear 13: 39 kNm/s,
     # 1500 Nm in 0.4 T) and left that mode ringing, and a tip-in reached its acceleration
     # sooner than the baseline anyway, so the slower ramp fits in the t90 target. Not in
-    # gear 9 (7.64): a 1000 Nm tip-in there went 0.96 -> 1.13x (docs/ecu.md, "Hand-back
-    # rate at the clutch")
+    # gear 8 (11.4): its 1000 Nm tip-ins go 1.08-1.09 -> 1.10-1.11x for under a point of
+    # cut. Gear 9 (7.64) joined once the ramp started from the clutch's capacity (a 1000
+    # Nm tip-in there had gone 0.96 -> 1.13x; now 0.93 -> 1.07x; docs/ecu.md, "Hand-back
+    # rate at the clutch", "Hand-back from the capacity")
     handback_rate_clutch_nm_per_s: float = 10000.0
-    handback_rate_clutch_max_total_ratio: float = 7.0
+    handback_rate_clutch_max_total_ratio: float = 8.0
     # shaped drive-side hand-back where the slipping driveline's mode is slow (period T of
     # at least handback_shape_min_period_s: gears 1-7 at 40 t): the lock-share torque F
     # times handback_shape_levels[i] for handback_shape_periods[i] x T each, in turn, then

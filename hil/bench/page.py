@@ -392,6 +392,13 @@ def _tradeoff_section(sweeps: Sequence[RunResult], cfg: Any) -> str:
     law, d = params.observer_controller, params.driveline
     rate, cap = law.handback_rate_wheel_nm_per_s, law.handback_rate_clutch_nm_per_s
     n10, n13 = (d.gear_ratios[g - 1] * d.final_drive_ratio for g in (10, 13))
+    # the lowest gear the clutch-rate cap reaches (total ratio at most the calibration's)
+    capped = [
+        g
+        for g, n in enumerate(d.gear_ratios, 1)
+        if n * d.final_drive_ratio <= law.handback_rate_clutch_max_total_ratio
+    ]
+    cap_gears = f"gears {capped[0]} and up" if capped else "no gear"
     yes, no = tradeoff.situations_in_box(sweeps)
     if not yes and not no:
         return ""
@@ -419,7 +426,7 @@ slip-controlled lock-up after contact; calibrated {rate / 1e3:g} kNm/s). The sha
 hand-back, the default where the slipping driveline's mode is slow (gear 4 here), does
 not use that rate and is switched off for this sweep (docs/ecu.md, "Shaped hand-back":
 it moves gear 4 from this sweep's slow end to t90 ≈ 1.0× at the ramp's cut). So is the
-drive side's cap on the rate at the clutch ({cap / 1e3:g} kNm/s in gears 10 and up;
+drive side's cap on the rate at the clutch ({cap / 1e3:g} kNm/s in {cap_gears};
 docs/ecu.md, "Hand-back rate at the clutch"), so this is the wheel rate alone: the
 calibration's tip-ins in gears 10 and 13 run at the cap, {cap * n10 / 1e3:.0f} and
 {cap * n13 / 1e3:.0f} kNm/s at the wheel. Observer runs at

@@ -542,8 +542,9 @@ def test_a_fast_slipping_mode_and_the_coast_side_keep_the_calibrated_ramp() -> N
 def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
     """Gear 13 (total ratio 3.08): the wheel rate alone would be 390 Nm a cycle at the
     clutch, so the drive side's ramp is the clutch rate (100 Nm a cycle); the coast side
-    keeps the wheel rate. In gear 4 (28) the wheel rate is the slower and stays; in gear 9
-    (7.64) it is the faster, but the cap stops at gear 10's ratio."""
+    keeps the wheel rate. In gear 4 (28) the wheel rate is the slower and stays; gear 9
+    (7.64) is capped too; in gear 8 (11.4) the wheel rate is still the faster (105 Nm a
+    cycle), but the cap stops at gear 9's ratio."""
     p = PARAMS.observer_controller
     wheel_step = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 3.08
     assert wheel_step > 3.0 * p.handback_rate_clutch_nm_per_s * PARAMS.period_s
@@ -559,15 +560,18 @@ def test_high_gears_ramp_the_drive_hand_back_at_the_clutch_rate() -> None:
     assert _shaped(0.07)[1] - _shaped(0.07)[0] == pytest.approx(
         p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 28.0
     )
-    # gear 9 (7.64), above the cap's total ratio: the wheel rate (157 Nm a cycle) stays
-    ctl = ObserverController(PARAMS)
-    ctl.reset(-1, 150.0)
-    ctl.phase, ctl.target = Phase.CROSSING, 1
-    inp = ControlInputs(1500.0, 1500.0, 5.0, 0.0, 0.02, 1, 7.64, 0.98, 0.02)
-    out = [ctl.step(inp) for _ in range(3)]
-    assert p.handback_rate_clutch_max_total_ratio < 7.64
-    step9 = p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 7.64
-    assert [b - a for a, b in itertools.pairwise(out)] == [pytest.approx(step9)] * 2
+    clutch_step = p.handback_rate_clutch_nm_per_s * PARAMS.period_s
+    for ratio, share, step in ((7.64, 0.98, clutch_step), (11.4, 0.95, None)):
+        # gear 9 inside the cap's total ratio; gear 8 above it: the wheel rate stays
+        ctl = ObserverController(PARAMS)
+        ctl.reset(-1, 150.0)
+        ctl.phase, ctl.target = Phase.CROSSING, 1
+        inp = ControlInputs(1500.0, 1500.0, 5.0, 0.0, 0.02, 1, ratio, share, 0.02)
+        out = [ctl.step(inp) for _ in range(3)]
+        want = step or p.handback_rate_wheel_nm_per_s * PARAMS.period_s / ratio
+        assert (ratio <= p.handback_rate_clutch_max_total_ratio) == (step is not None)
+        assert [b - a for a, b in itertools.pairwise(out)] == [pytest.approx(want)] * 2
+    assert p.handback_rate_wheel_nm_per_s * PARAMS.period_s / 11.4 > clutch_step * 1.04
 
 
 def test_the_drive_hand_back_ramps_from_the_capacity_the_clutch_still_has() -> None:

@@ -11,23 +11,28 @@ import pytest
 from ecu.params import load_params
 from hil.bench.suite import apply_ecu_sets
 
+CAP_RATIO = "observer_controller.handback_rate_clutch_max_total_ratio"
 
-def test_the_clutch_cap_in_gear_9_keeps_its_1000_nm_tip_in_inside_the_t90_target(
+
+def test_the_clutch_cap_reaches_down_to_gear_9_and_not_to_gear_8(
     bench_script: Callable[[str], ModuleType],
 ) -> None:
-    """Gear 9, 40 t, 1000 Nm, the drive hand-back ramping from the capacity the clutch
-    still has: with the clutch-rate cap reaching down to gear 9's ratio it cuts more and
-    stays inside t90 1.10x (1.07x; 1.13x when the ramp started from the crossing's
-    request, which is why the cap stopped at gear 10)."""
+    """Gear 9 (7.64), 40 t, 1000 Nm: the drive hand-back at the clutch rate cuts more than
+    at the wheel rate (the cap stopped at gear 10 until the ramp started from the clutch's
+    capacity: 68 -> 71 %) and stays inside t90 1.10x (1.07x). Gear 8 (11.4), 15 t, 1000
+    Nm: the cap would take it over 1.10x (1.09 -> 1.105x) for under a point of cut."""
     mod = bench_script("gear_scan")
-    args = ([9], ["default_40t"], [1000.0], ["tip_in"])
-    (cal,) = mod.scan(*args)
-    (capped,) = mod.scan(
-        *args, sets=(("observer_controller.handback_rate_clutch_max_total_ratio", 8.0),)
-    )
-    assert (cal["gear"], cal["kind"], cal["level_nm"]) == (9, "tip_in", 1000.0)
-    assert capped["cut"] > cal["cut"] + 0.02
-    assert cal["t90_ratio"] < capped["t90_ratio"] <= 1.10
+    args9 = ([9], ["default_40t"], [1000.0], ["tip_in"])
+    (cal9,) = mod.scan(*args9)
+    (wheel9,) = mod.scan(*args9, sets=((CAP_RATIO, 7.0),))
+    assert (cal9["gear"], cal9["kind"], cal9["level_nm"]) == (9, "tip_in", 1000.0)
+    assert cal9["cut"] > wheel9["cut"] + 0.02
+    assert wheel9["t90_ratio"] < cal9["t90_ratio"] <= 1.10
+    args8 = ([8], ["light_15t"], [1000.0], ["tip_in"])
+    (cal8,) = mod.scan(*args8)
+    (capped8,) = mod.scan(*args8, sets=((CAP_RATIO, 12.0),))
+    assert cal8["t90_ratio"] <= 1.10 < capped8["t90_ratio"]
+    assert capped8["cut"] < cal8["cut"] + 0.01
 
 
 def test_the_scan_flags_a_size_observer_that_went_invalid(
