@@ -13,7 +13,8 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
   ``coast_gap_torque_nm`` in a tip-out's gap while the clutch does not slip against
   the crossing, and at most ``high_gear_crossing_torque_nm`` in a tip-in's crossing in
   the high gears (total ratio up to ``high_gear_crossing_max_total_ratio``);
-  hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited,
+  hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited (on the
+  coast side below gear 12 s·max(|engine torque|, |demand|): the drag it falls to),
   with s the share of the engine torque a locked clutch carries (both sides,
   see :attr:`ControlInputs.lock_share`), so the clutch locks with
   zero slip derivative instead of throwing the engine's flare into the
@@ -218,7 +219,14 @@ class ObserverController:
         # lock-up bump (docs/ecu.md, "Coast lock-up")
         slip = self.target * inp.slip_rad_s
         share = inp.lock_share
-        lock_torque = share * abs(inp.engine_torque_nm)
+        engine = abs(inp.engine_torque_nm)
+        if self.target < 0 and inp.total_ratio > p.coast_handback_drag_min_total_ratio:
+            # a tip-out's contact comes while the engine torque is still falling through
+            # zero to its drag: aim at the drag (the coast demand) so the request does not
+            # dip below it and let the clutch go of the engine while the shafts ring
+            # (docs/ecu.md, "Coast hand-back on the drag")
+            engine = max(engine, abs(inp.demand_nm))
+        lock_torque = share * engine
         want = lock_torque + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
         k = self._handback_cycles
         self._handback_cycles += 1

@@ -326,6 +326,16 @@ class ObserverControllerParams:
     handback_shape_min_period_s: float = 0.12
     handback_shape_levels: tuple[float, ...] = (1.65, 0.35, 1.67, 0.78)
     handback_shape_periods: tuple[float, ...] = (0.225, 0.334, 0.2, 0.15)
+    # a tip-out's (coast) hand-back where the total ratio is above this (gears 11 and
+    # down): the lock torque is the lock share of the larger of the engine torque and the
+    # demand, the drag the engine is falling to, not of the engine torque alone, which is
+    # still passing through zero at the contact: aimed at it, the request dipped below the
+    # drag while the capacity was still coming down from the drive side's, the clutch let
+    # go of the engine and the shafts rang (gear 10 tip-outs, the acceptance matrix's worst:
+    # 11 -> 23 %). Not in gears 12 and up (3.94): there the quicker coast lock-up it brings
+    # cost the tip-outs 4-30 points; gears 13-14 do not move (docs/ecu.md, "Coast hand-back
+    # on the drag")
+    coast_handback_drag_min_total_ratio: float = 4.4
     lock_slip_rad_s: float = 2.0  # drive side: slip below this: clutch locked, contact mode
     # coast side: the hand-back ends only below this slip. The contact capacity that
     # follows sticks the clutch at once, so the slip left is a torque step into the

@@ -359,6 +359,32 @@ def test_drive_side_handback_aims_at_the_locked_share_of_the_engine_torque() -> 
     assert math.isclose(_handback(-1, -150.0, 0.57), 0.57 * 150.0, rel_tol=1e-9)
 
 
+def test_the_coast_hand_back_aims_at_the_drag_below_gear_12() -> None:
+    """A tip-out's contact comes while the engine torque is still falling through zero (+50
+    Nm here) to its drag (the coast demand, -150 Nm): in gears 11 and down the coast
+    hand-back aims at the lock share of the drag, not of the torque passing zero (gear 10,
+    total ratio 6.19); in gear 12 (3.94) and up at the engine torque, as on the drive side."""
+    p = PARAMS.observer_controller
+
+    def settled(target: int, engine_nm: float, demand_nm: float, ratio: float) -> float:
+        ctl = ObserverController(PARAMS)
+        ctl.reset(-target, 0.0)
+        ctl.phase, ctl.target = Phase.HANDBACK, target
+        inp = ControlInputs(demand_nm, engine_nm, 0.0, 0.0, 0.02, target, ratio, 0.98)
+        out = 0.0
+        for _ in range(400):
+            out = ctl.step(inp)
+            ctl.phase = Phase.HANDBACK  # hold it there: slip 0 would end the hand-back
+        return out
+
+    assert 3.94 < p.coast_handback_drag_min_total_ratio < 4.87  # between gears 12 and 11
+    assert settled(-1, 50.0, -150.0, 6.19) == pytest.approx(0.98 * 150.0)
+    assert settled(-1, -200.0, -150.0, 6.19) == pytest.approx(0.98 * 200.0)  # the larger
+    assert settled(-1, 50.0, -150.0, 3.94) == pytest.approx(0.98 * 50.0)
+    # the drive side keeps the engine torque: its demand is far above it at the contact
+    assert settled(1, 800.0, 1500.0, 6.19) == pytest.approx(0.98 * 800.0)
+
+
 def _handback_phase_after(
     target: int, slips: list[float], fresh: list[bool] | None = None
 ) -> Phase:

@@ -171,6 +171,25 @@ def test_tip_out_gaps_hold_the_coast_gap_torque(
         assert _reduction(matrix[label]) >= cut, label
 
 
+def test_gear_10_tip_outs_hand_back_on_the_drag(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    """The gear 10 tip-outs, the matrix's worst: their coast contact comes while the engine
+    torque still passes through zero, and a hand-back aimed at it dipped the capacity below
+    the drag while the shafts rang (cut 11 %). Aimed at the drag (the coast demand), the
+    clutch keeps the engine on the driveline: 23 % at 40 and 15 t, t90 1.00x."""
+    for label in ("tip_out g10 40t", "tip_out g10 15t"):
+        assert _reduction(matrix[label]) >= 0.20, label
+        obs, base = matrix[label]["observer"][0], matrix[label]["baseline"][0]
+        assert obs.t90_s <= 1.10 * base.t90_s, label
+        e = matrix[label]["observer"][1].ecu
+        handback = np.flatnonzero(e["ecu_phase"] == 2)
+        assert handback.size > 0, label
+        # from the third hand-back cycle on the request holds at least the drag's share
+        # (the first two are still on their way up from the gap's 10 Nm through the ramp)
+        assert np.min(e["ecu_request_nm"][handback[2:]]) >= 100.0, label
+
+
 def test_observer_never_worse_than_baseline(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
@@ -179,7 +198,7 @@ def test_observer_never_worse_than_baseline(
 
 
 @pytest.mark.xfail(
-    reason="measured: p-p cut 11-80 % (median 56 %); tip-in crossings finish ~30-60 ms after "
+    reason="measured: p-p cut 23-81 % (median 56 %); tip-in crossings finish ~30-60 ms after "
     "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the "
     "clutch comes below the decaying engine torque in time only in the gear 13 gaps (the "
     "coast gap torque); elsewhere only the hand-back is the controller's (docs/ecu.md)",
