@@ -223,7 +223,7 @@ class ObserverController:
         if self.target < 0 and inp.total_ratio > p.coast_handback_drag_min_total_ratio:
             # a tip-out's contact comes while the engine torque is still falling through
             # zero to its drag: aim at the drag (the coast demand) so the request does not
-            # dip below it and let the clutch go of the engine while the shafts ring
+            # dip below it, the clutch letting go of the engine while the shafts ring
             # (docs/ecu.md, "Coast hand-back on the drag")
             engine = max(engine, abs(inp.demand_nm))
         lock_torque = share * engine
