@@ -93,9 +93,15 @@ class ClutchController(Protocol):
     def step(self, inp: ControlInputs) -> float: ...
 
 
+def _engine_or_demand_nm(inp: ControlInputs) -> float:
+    """The larger of |engine torque| and |demand| (Nm): where the engine torque is going
+    as well as where it is (its own lag trails a demand step)."""
+    return max(abs(inp.engine_torque_nm), abs(inp.demand_nm))
+
+
 def contact_capacity_nm(p: ObserverControllerParams, inp: ControlInputs) -> float:
     """Capacity passing the full engine torque with a reserve (plus a lock-up term if slipping)."""
-    torque = max(abs(inp.engine_torque_nm), abs(inp.demand_nm))
+    torque = _engine_or_demand_nm(inp)
     return (
         p.reserve_gain * torque
         + p.reserve_offset_nm
@@ -219,13 +225,14 @@ class ObserverController:
         # lock-up bump (docs/ecu.md, "Coast lock-up")
         slip = self.target * inp.slip_rad_s
         share = inp.lock_share
-        engine = abs(inp.engine_torque_nm)
         if self.target < 0 and inp.total_ratio > p.coast_handback_drag_min_total_ratio:
             # a tip-out's contact comes while the engine torque is still falling through
             # zero to its drag: aim at the drag (the coast demand) so the request does not
             # dip below it, the clutch letting go of the engine while the shafts ring
             # (docs/ecu.md, "Coast hand-back on the drag")
-            engine = max(engine, abs(inp.demand_nm))
+            engine = _engine_or_demand_nm(inp)
+        else:
+            engine = abs(inp.engine_torque_nm)
         lock_torque = share * engine
         want = lock_torque + p.handback_slip_gain_nms_per_rad * max(0.0, slip)
         k = self._handback_cycles

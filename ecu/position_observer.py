@@ -168,6 +168,8 @@ class BacklashPositionObserver:
         self._q = np.zeros((N_FULL, N_FULL))
         self._q[W1, W1] = self._q[W2, W2] = self._q[WU, WU] = p.speed_process_noise_rad_s**2
         self._q_speed_var = p.speed_process_noise_rad_s**2
+        # the locked upstream speed's torque error over one cycle, N·m·s (_upstream_speed_var)
+        self._upstream_impulse_nms = p.locked_upstream_torque_noise_nm * params.period_s
         self._q[TWIST, TWIST] = p.twist_process_noise_rad**2
         self._q[LOAD, LOAD] = p.load_process_noise_nm**2
         self._q_diag_gap = p.gap_process_noise_rad**2
@@ -930,9 +932,8 @@ class BacklashPositionObserver:
         slipping_var = self._q_speed_var
         if not self.locked or self._settle_left > 0:
             return slipping_var
-        nom = self.model.nominal
-        j_u = nom.engine_inertia_kgm2 + nom.gearbox_input_inertia_kgm2
-        sigma_t = self.p.locked_upstream_torque_noise_nm * self.params.period_s / (j_u * n_tot)
+        # J_e + J_in of the model run on (J_e the adopted one, adopt_model keeps _j_e so)
+        sigma_t = self._upstream_impulse_nms / ((self._j_e + self._j_in) * n_tot)
         x = self.ekf.kf.x
         change = float(phi[WU] @ x) + gamma.item(WU) * u - x.item(WU)
         sigma_j = self.engine_inertia_std_fraction * change
