@@ -66,17 +66,11 @@ def _run(
 ) -> tuple[tuple[Any, ...], float, float, float, int, int, bool]:
     from ecu.signals import Fault
     from hil.bench.runner import simulate
-    from hil.bench.suite import Case, Manoeuvre, apply_ecu_sets, build_params
+    from hil.bench.suite import apply_ecu_sets, build_params, scan_case
     from hil.metrics import GAP, manoeuvre_metrics
 
     gear, truck, kind, level, controller, sets = job
-    case = Case(
-        "scan",
-        f"{kind} g{gear} {truck} {level:g}",  # the noise seed: the same for both controllers
-        Manoeuvre(kind, gear, drive_nm=level),
-        controller,
-        truck=truck,
-    )
+    case = scan_case(kind, gear, truck, level, controller)
     params = apply_ecu_sets(build_params(case), sets) if controller == "observer" else None
     run = simulate(case, params=params)
     m = manoeuvre_metrics(run)

@@ -327,6 +327,12 @@ class BacklashPositionObserver:
         return self.mode if self.mode != GAP else self.contact_due
 
     @property
+    def clutch_side(self) -> int:
+        """The model's clutch: 0 locked, +1 slipping with the engine faster than its input
+        side, -1 slower (the side it carries its capacity to)."""
+        return 0 if self.locked else self._slip_side
+
+    @property
     def gb_position_rad(self) -> float:
         """Gearbox gap position at the output shaft, rad."""
         value: float = self.ekf.kf.x.item(GB_ANGLE) * self.n_fd

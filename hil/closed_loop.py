@@ -126,6 +126,7 @@ def run_closed_loop(
     send_mass: bool = True,
     fault: object | None = None,
     engine_request: Callable[[float], float | None] | None = None,
+    after_step: Callable[[int, Ecu, Plant], None] | None = None,
 ) -> ClosedLoopRun:
     """Run ``scenario`` with the ECU closing the clutch loop.
 
@@ -134,7 +135,10 @@ def run_closed_loop(
     optional study input: plant time (s) -> engine torque request (Nm, or None
     for the driver's demand), set before every plant step
     (:meth:`plant_sim.plant.Plant.set_engine_torque_request`; what a TSC1
-    torque request could do, bench/engine_torque_shapes.py).
+    torque request could do, bench/engine_torque_shapes.py). ``after_step`` is an
+    optional probe ``(cycle, ecu, plant)`` called after every ECU step, the plant at the
+    sample instant: it reads the ECU's internals against the truck's truth
+    (bench/trace_case.py) and must not change either.
     """
     ecu, feed = build_ecu(controller, params, size_scale)
     plant = scenario.build_plant(truck, seed)
@@ -160,6 +164,8 @@ def run_closed_loop(
             if feed is not None:
                 feed.set(float(row_truth[_POS]), float(row_truth[_HALF]), side)
             o = ecu.step(inputs, j)
+            if after_step is not None:
+                after_step(j, ecu, plant)
             request = o.clutch_request_nm
             _record(out[j], o, row_truth, j * period)
             j += 1

@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +27,10 @@ from hil.closed_loop import ClosedLoopRun, run_closed_loop
 from hil.metrics import manoeuvre_metrics, size_errors_after_reversals
 from plant_sim.model import STICK
 from plant_sim.runner import Trace, crossings
+
+if TYPE_CHECKING:
+    from ecu.core import Ecu
+    from plant_sim.plant import Plant
 
 SIZE_TOLERANCE = 0.05  # issue 4: size within 5 % of the true gap
 SIZE_AFTER_REVERSALS = 5  # issue 4: ... after 5 load reversals
@@ -236,11 +241,15 @@ def _reconvergence(run: ClosedLoopRun, t_change: float) -> float:
 
 
 def simulate(
-    case: Case, params: EcuParams | None = None, fault: object | None = None
+    case: Case,
+    params: EcuParams | None = None,
+    fault: object | None = None,
+    after_step: Callable[[int, Ecu, Plant], None] | None = None,
 ) -> ClosedLoopRun:
     """The closed-loop run of a case (also used to draw representative traces); ``params``
     replaces the case's ECU calibration (experiments with values ``ecu_set`` cannot hold);
-    ``fault``: :func:`hil.closed_loop.run_closed_loop`'s bus-view hook."""
+    ``fault`` and ``after_step``: :func:`hil.closed_loop.run_closed_loop`'s bus-view hook
+    and probe."""
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
     if params is None and case.ecu_set:
@@ -254,6 +263,7 @@ def simulate(
         size_scale=case.size_scale,
         send_mass=case.send_mass,
         fault=fault,
+        after_step=after_step,
     )
 
 

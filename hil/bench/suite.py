@@ -164,6 +164,19 @@ def for_controllers(
     return [Case(group, situation, controller=c, **kw) for c in controllers]  # type: ignore[arg-type]
 
 
+def scan_case(kind: str, gear: int, truck: str, level_nm: float, controller: str) -> Case:
+    """A tip-in (coasting at -150 Nm, step to ``level_nm``) or tip-out (driving at
+    ``level_nm``, lift off) of ``bench/gear_scan.py``'s at 1100 rpm in ``gear``; the sensor
+    noise is the situation's, the same for every controller."""
+    return Case(
+        "scan",
+        f"{kind} g{gear} {truck} {level_nm:g}",
+        Manoeuvre(kind, gear, drive_nm=level_nm),
+        controller,
+        truck=truck,
+    )
+
+
 def _manoeuvre(kind: str, gear: int, grade_percent: float = 0.0) -> Manoeuvre:
     """A suite manoeuvre with the suite's driving torque: 1500 Nm tip-in, from 1200 Nm tip-out."""
     drive = 1200.0 if kind == "tip_out" else 1500.0
