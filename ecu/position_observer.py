@@ -457,6 +457,11 @@ class BacklashPositionObserver:
         q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
         q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
         ekf.predict(phi, gamma, u, q)
+        if not self.locked and speeds_fresh and not gb_gap and abs(measured) < evidence:
+            # the speeds show no slip now: did the model's slip reach zero inside this cycle?
+            u = self._lock_inside_cycle(
+                u, engine_torque_nm, engine_speed_rad_s, n_tot, gear_ratio, mass_kg, fd_gap
+            )
         locked_pred = self.locked
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
@@ -964,6 +969,50 @@ class BacklashPositionObserver:
         if math.isfinite(self._w_e_last):
             d = (w_e - self._w_e_last) / n_tot
             kf.P[WU, WU] += d * d
+
+    def _lock_inside_cycle(
+        self,
+        u: float,
+        engine_torque_nm: float,
+        w_e: float,
+        n_tot: float,
+        gear_ratio: float,
+        mass_kg: float,
+        fd_gap: bool,
+    ) -> float:
+        """A slipping clutch that stuck inside the cycle just predicted: the model's slip
+        (engine against input side) has reached zero from the side it slipped on, and the
+        speeds now show no slip. Redo the cycle slipping up to the zero crossing (to a
+        quarter cycle, as a gap opening is located) and locked after it, the input side
+        taking the engine's speed there. Decided at the next cycle's start instead, the
+        model slipped on for the rest of this one, still pushing the input side with the
+        capacity the truck's clutch no longer passed, and the gap of a tip-out that opened
+        just after the lock-up opened a cycle late in the model (the gear 7-9 tip-outs at
+        15 t: 11-16 % of the gap, 1-5 % located; docs/observer-model.md, "Switching
+        conditions"). Returns the gearbox-input torque the cycle ends on. The gearbox mesh
+        is closed (the caller's condition: the measured slip means nothing otherwise)."""
+        kf = self.ekf.kf
+        w_last = self._w_e_last
+        side = self._slip_side
+        if side == 0 or not math.isfinite(w_last):
+            return u
+        s0 = w_last - self._x_keep.item(WU) * n_tot
+        s1 = w_e - kf.x.item(WU) * n_tot
+        if not (s0 * side > 0.0 and s1 * side <= 0.0):
+            return u
+        frac = min(0.75, max(0.0, round(4.0 * s0 / (s0 - s1)) / 4.0))
+        q = self._q
+        kf.x = self._x_keep.copy()
+        kf.P = self._p_prev.copy()
+        if frac > 0.0:
+            phi, gamma = self.model.full_matrices(gear_ratio, False, fd_gap, False, mass_kg, frac)
+            self.ekf.predict(phi, gamma, u, q * frac)
+        self._relock_state()
+        kf.x[WU] = (w_last + frac * (w_e - w_last)) / n_tot
+        phi, gamma = self.model.full_matrices(gear_ratio, True, fd_gap, False, mass_kg, 1.0 - frac)
+        self.ekf.predict(phi, gamma, engine_torque_nm, q * (1.0 - frac))
+        self.source_torque_nm = engine_torque_nm
+        return engine_torque_nm
 
     def _relock_state(self) -> None:
         """Locked again, the state left as it is."""

@@ -1045,3 +1045,33 @@ def test_bank_members_parse_and_replace_the_calibrations() -> None:
     assert with_bank_members(load_params(), None) == load_params()
     with pytest.raises(ValueError, match=r"want K:J,\.\.\. pairs of numbers, got '1\.1:x'"):
         parse_bank_members("1.1:x")
+
+
+def test_a_clutch_that_sticks_inside_a_cycle_is_locked_there() -> None:
+    """Gear 8 tip-out at 15 t from 1500 Nm (bench/gear_scan.py's): the truck's clutch slips
+    in the unloading, sticks again ~7 ms before a sample, and both gaps open just before
+    that sample. The model locks at that sample too (the lock-up located inside the cycle
+    it happened in, not decided at the next), so the gap opens at the right sample and
+    the crossing reads within 5 % of the gap; locked a cycle late, it read 12.8 %
+    (bench/trace_case.py --gear 8 --truck light_15t --from 0.08 --to 0.15)."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, scan_case
+    from plant_sim.model import STICK
+
+    case = scan_case("tip_out", 8, "light_15t", 1500.0, "observer")
+    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
+    run = simulate(
+        case,
+        params=build_params(case),
+        after_step=lambda _j, ecu, plant: sides.append(
+            (ecu.position.clutch_side, plant.truth().clutch_mode)
+        ),
+    )
+    step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
+    slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
+    stuck = next(j for j in range(slipped, len(sides)) if sides[j][1] == STICK)
+    assert sides[stuck - 1][0] != 0  # the model slipped with the truck
+    assert sides[stuck][0] == 0  # ... and is locked at the first sample the truck is
+    rms, delay = observer_errors(run)
+    assert rms <= 0.05
+    assert delay <= 1.0
