@@ -7,8 +7,9 @@ The table a control engineer reads a crossing, an impact or a rebound off: one l
 it), each column the ECU's estimate / the truck's truth at that sample instant.
 
 - ``req`` the clutch request (Nm), ``ph`` the observer controller's phase (0 contact,
-  1 crossing, 2 hand-back), ``cap`` the truck's clutch capacity (Nm), ``slip`` the truck's
-  clutch slip, engine minus gearbox input (rad/s at the engine);
+  1 crossing, 2 hand-back), ``cap`` the clutch capacity (Nm: the ECU's actuator model /
+  the truck's actuator), ``slip`` the truck's clutch slip, engine minus gearbox input
+  (rad/s at the engine);
 - ``clutch``: L locked, + slipping with the engine faster, - slower: the position
   observer's clutch model / the truck's clutch;
 - ``fd``: the final-drive side (+1 drive flank, -1 coast, 0 gap; the ECU's is its filter's
@@ -25,8 +26,10 @@ It found the gear 1-2 coast rebounds' cause (docs/observer-model.md, "Known limi
         --level 1500 --from 0.17 --to 0.27
 
 ``--controller baseline|oracle`` runs another controller on the same situation (the
-observers run alongside either); ``--csv FILE`` writes every cycle of the run, the same
-columns, times from the run's start. About a second. Deterministic: the same arguments
+observers run alongside either); ``--case KEY`` traces a run of the results page's suite
+instead (``hil bench``; a key is "group/situation/controller", e.g. "mass/tip_out g10
+light_15t/baseline"); ``--csv FILE`` writes every cycle of the run, the same columns,
+times from the run's start. About a second. Deterministic: the same arguments
 print the same table.
 """
 
@@ -41,6 +44,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from ecu.core import Ecu
+    from hil.bench.suite import Case
     from hil.metrics import ManoeuvreMetrics
     from plant_sim.plant import Plant
 
@@ -55,7 +59,8 @@ class TraceRow:
     t_s: float
     request_nm: float
     phase: int
-    capacity_nm: float
+    capacity_est_nm: float
+    capacity_true_nm: float
     slip_rad_s: float
     clutch_est: int
     clutch_true: int
@@ -85,11 +90,8 @@ class CaseTrace:
 
 
 def trace(gear: int, truck: str, kind: str, level_nm: float, controller: str) -> CaseTrace:
-    """Run the scan situation and record every ECU cycle (a probe that only reads)."""
-    from ecu.model import W1
-    from hil.bench.runner import simulate
-    from hil.bench.suite import build_params, scan_case
-    from hil.metrics import demand_step_time_s, manoeuvre_metrics
+    """Run the scan situation and record every ECU cycle."""
+    from hil.bench.suite import scan_case
     from plant_sim.params import load_truck
 
     if kind not in KINDS:
@@ -101,19 +103,41 @@ def trace(gear: int, truck: str, kind: str, level_nm: float, controller: str) ->
     n_gears = len(load_truck(truck).gearbox.ratios)  # an unknown truck: the loader's error
     if not 1 <= gear <= n_gears:
         raise ValueError(f"--gear must be within 1-{n_gears} for truck {truck!r}, got {gear}")
-    case = scan_case(kind, gear, truck, level_nm, controller)
+    return trace_run(scan_case(kind, gear, truck, level_nm, controller))
+
+
+def suite_case(key: str) -> Case:
+    """The bench suite's case ``key`` (``hil bench``'s results page: "group/situation/
+    controller")."""
+    from hil.bench.suite import full_suite
+
+    case = next((c for c in full_suite() if c.key == key), None)
+    if case is None:
+        raise ValueError(
+            f"no bench-suite case {key!r} (e.g. 'gears/tip_out g4 (9.16) 40t/observer')"
+        )
+    return case
+
+
+def trace_run(case: Case) -> CaseTrace:
+    """Run ``case`` (its calibration, truck and sensor noise) and record every ECU cycle
+    through a probe that only reads."""
+    from ecu.model import W1
+    from hil.bench.runner import simulate
+    from hil.metrics import demand_step_time_s, manoeuvre_metrics
+
     rows: list[TraceRow] = []
 
     def probe(cycle: int, ecu: Ecu, plant: Plant) -> None:
         pos = ecu.position
         t = plant.truth()
-        n_fd = pos.n_fd
         rows.append(
             TraceRow(
                 t_s=t.t_s,
                 request_nm=math.nan,  # the step's outputs: filled in from the run below
                 phase=0,
-                capacity_nm=t.clutch_capacity_nm,
+                capacity_est_nm=ecu.actuator.capacity_nm,
+                capacity_true_nm=t.clutch_capacity_nm,
                 slip_rad_s=t.clutch_slip_rad_s,
                 clutch_est=pos.clutch_side,
                 clutch_true=t.clutch_mode,
@@ -127,13 +151,12 @@ def trace(gear: int, truck: str, kind: str, level_nm: float, controller: str) ->
                 gb_pos_true_mrad=t.gb_gap_position_rad * 1e3,
                 shaft_torque_est_nm=pos.shaft_torque_nm,
                 shaft_torque_true_nm=t.driveshaft_torque_nm,
-                output_shaft_est_rad_s=pos.ekf.kf.x.item(W1) * n_fd,
+                output_shaft_est_rad_s=pos.ekf.kf.x.item(W1) * pos.n_fd,
                 output_shaft_true_rad_s=t.output_shaft_speed_rad_s,
             )
         )
 
-    params = build_params(case) if controller == "observer" else None
-    run = simulate(case, params=params, after_step=probe)
+    run = simulate(case, after_step=probe)
     request, phase = run.ecu["ecu_request_nm"], run.ecu["ecu_phase"]
     rows = [
         replace(r, request_nm=float(request[i]), phase=int(phase[i])) for i, r in enumerate(rows)
@@ -154,7 +177,7 @@ def _side(side: int) -> str:
 def format_rows(tr: CaseTrace, t0: float, t1: float) -> list[str]:
     """The table's lines for the cycles ``t0``..``t1`` s after the demand step."""
     head = (
-        f"{'t s':>6} {'req':>5} ph {'cap':>5} {'slip':>6} clutch {'fd':>5} {'fd pos':>13} "
+        f"{'t s':>6} {'req':>5} ph {'cap':>11} {'slip':>6} clutch {'fd':>5} {'fd pos':>13} "
         f"{'gb':>5} {'gb pos':>13} {'T Nm':>13} {'w_os':>13}"
     )
     out = [head]
@@ -164,7 +187,8 @@ def format_rows(tr: CaseTrace, t0: float, t1: float) -> list[str]:
             continue
         clutch = f"{_clutch(r.clutch_est)}/{_clutch(r.clutch_true)}"
         out.append(
-            f"{t:6.3f} {r.request_nm:5.0f} {r.phase:2d} {r.capacity_nm:5.0f} {r.slip_rad_s:6.1f}"
+            f"{t:6.3f} {r.request_nm:5.0f} {r.phase:2d}"
+            f" {r.capacity_est_nm:5.0f}/{r.capacity_true_nm:5.0f} {r.slip_rad_s:6.1f}"
             f"   {clutch} {_side(r.fd_est)}/{_side(r.fd_true)}"
             f" {r.fd_pos_est_mrad:6.1f}/{r.fd_pos_true_mrad:6.1f}"
             f" {_side(r.gb_est)}/{_side(r.gb_true)}"
@@ -193,27 +217,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--from", dest="t0", type=float, default=0.0, help="s after the step")
     ap.add_argument("--to", dest="t1", type=float, default=0.5, help="s after the step")
     ap.add_argument("--csv", help="write every cycle of the run to this file")
+    ap.add_argument(
+        "--case", help="a bench-suite case key instead (the results page's runs; see hil bench)"
+    )
     args = ap.parse_args(argv)
     from plant_sim.errors import ConfigError
 
     try:
         if not args.t0 <= args.t1:
             raise ValueError(f"--from must not be after --to, got {args.t0} > {args.t1}")
-        tr = trace(args.gear, args.truck, args.kind, args.level, args.controller)
+        if args.case:
+            tr = trace_run(suite_case(args.case))
+        else:
+            tr = trace(args.gear, args.truck, args.kind, args.level, args.controller)
     except (ValueError, OSError, ConfigError) as exc:
         print(f"trace_case: {exc}", file=sys.stderr)
         return 2
+    if args.csv:
+        write_csv(tr, args.csv)
     m = tr.metrics
     print(
-        f"{args.kind} gear {args.gear} {args.truck} {args.level:g} Nm, {args.controller}: "
+        f"{args.case or f'{args.kind} gear {args.gear} {args.truck} {args.level:g} Nm'}"
+        f"{'' if args.case else ', ' + args.controller}: "
         f"p-p {m.pp_torque_nm:.0f} Nm, t90 {m.t90_s:.3f} s, "
         f"position RMS {m.position_rms_fraction:.3f} of the gap, "
         f"hg {tr.half_gap_mrad:.1f} mrad; est/truck per column"
     )
     for line in format_rows(tr, args.t0, args.t1):
         print(line)
-    if args.csv:
-        write_csv(tr, args.csv)
     return 0
 
 
