@@ -78,6 +78,7 @@ def test_the_table_follows_a_gear_10_tip_out(
         (["--controller", "pid"], "--controller must be one of observer, baseline, oracle"),
         (["--from", "0.3", "--to", "0.1"], "--from must not be after --to, got 0.3 > 0.1"),
         (["--truck", "no_such_truck"], "no_such_truck"),
+        (["--case", "gears/no such situation/observer"], "no bench-suite case"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(
