@@ -58,12 +58,10 @@ def load_errors(
 ) -> LoadErrors:
     """Run the bench-suite case ``key`` and measure both observers' road-load errors."""
     from ecu.model import LOAD
-    from hil.bench.suite import build_params, build_scenario, build_truck, full_suite
+    from hil.bench.suite import build_params, build_scenario, build_truck, suite_case
     from hil.closed_loop import build_ecu, ecu_inputs_from
 
-    case = next((c for c in full_suite() if c.key == key), None)
-    if case is None:
-        raise ValueError(f"no bench-suite case {key!r} (keys look like {DEFAULT_CASES[0]!r})")
+    case = suite_case(key)
     truck = build_truck(case)
     scenario = build_scenario(case, truck)
     params = build_params(case) if case.ecu_set else None

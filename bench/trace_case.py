@@ -106,19 +106,6 @@ def trace(gear: int, truck: str, kind: str, level_nm: float, controller: str) ->
     return trace_run(scan_case(kind, gear, truck, level_nm, controller))
 
 
-def suite_case(key: str) -> Case:
-    """The bench suite's case ``key`` (``hil bench``'s results page: "group/situation/
-    controller")."""
-    from hil.bench.suite import full_suite
-
-    case = next((c for c in full_suite() if c.key == key), None)
-    if case is None:
-        raise ValueError(
-            f"no bench-suite case {key!r} (e.g. 'gears/tip_out g4 (9.16) 40t/observer')"
-        )
-    return case
-
-
 def trace_run(case: Case) -> CaseTrace:
     """Run ``case`` (its calibration, truck and sensor noise) and record every ECU cycle
     through a probe that only reads."""
@@ -227,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.t0 <= args.t1:
             raise ValueError(f"--from must not be after --to, got {args.t0} > {args.t1}")
         if args.case:
+            from hil.bench.suite import suite_case
+
             tr = trace_run(suite_case(args.case))
         else:
             tr = trace(args.gear, args.truck, args.kind, args.level, args.controller)

@@ -164,6 +164,17 @@ def for_controllers(
     return [Case(group, situation, controller=c, **kw) for c in controllers]  # type: ignore[arg-type]
 
 
+def suite_case(key: str) -> Case:
+    """The case of :func:`full_suite` (the results page's runs) with this ``key``
+    ("group/situation/controller"); a one-line ValueError naming it when there is none."""
+    case = next((c for c in full_suite() if c.key == key), None)
+    if case is None:
+        raise ValueError(
+            f"no bench-suite case {key!r} (keys look like 'gears/tip_out g4 (9.16) 40t/observer')"
+        )
+    return case
+
+
 def scan_case(kind: str, gear: int, truck: str, level_nm: float, controller: str) -> Case:
     """A tip-in (coasting at -150 Nm, step to ``level_nm``) or tip-out (driving at
     ``level_nm``, lift off) of ``bench/gear_scan.py``'s at 1100 rpm in ``gear``; the sensor

@@ -399,10 +399,9 @@ def test_a_coast_impact_leaves_the_road_load_estimate_where_it_was(
     the oscillation after the impact, and every contact is flagged within a cycle
     (`bench/road_load.py` prints the figures; on 65637d0, before, the old ones)."""
     from hil.bench.runner import simulate
-    from hil.bench.suite import full_suite
+    from hil.bench.suite import suite_case
 
-    case = next(c for c in full_suite() if c.key == key)
-    rms, delay = observer_errors(simulate(case))
+    rms, delay = observer_errors(simulate(suite_case(key)))
     assert delay <= 1.0
     assert rms <= 0.10
     # the load itself, from 0.5 s on (converged from its prior), by the bench script the
