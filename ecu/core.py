@@ -642,20 +642,8 @@ class Ecu:
         fresh = age[_ENGINE] == 0 and age["output_shaft_speed_rad_s"] == 0
         oracle = self.evaluation.oracle
         if oracle is not None and self._mode == ControllerMode.ORACLE:
-            return ControlInputs(
-                demand,
-                engine,
-                slip,
-                oracle.position_rad,
-                half_gap_rad,
-                oracle.contact_side,
-                n_tot,
-                share,
-                period,
-                fresh,
-                self.actuator.capacity_nm,
-            )
-        if self._observers_running:
+            side, pos = oracle.contact_side, oracle.position_rad
+        elif self._observers_running:
             # the hand-back starts on the filter's own contact, not on the reported flag
             # that goes up half a cycle early: ramping the clutch up before the teeth meet
             # pushes torque into the impact (docs/observer-model.md, "Contact flag")
