@@ -38,6 +38,8 @@ from scipy.linalg import expm
 from ecu.params import DrivelineNominal
 
 FloatArray = npt.NDArray[np.float64]
+# one stretch of a cycle of the gearbox-aware model: (locked, fd_gap, gb_gap, fraction)
+Segment = tuple[bool, bool, bool, float]
 
 W1: Final = 0
 W2: Final = 1
@@ -72,6 +74,9 @@ class ReducedDriveline:
         self._mean_cache: dict[tuple[float | bool, ...], tuple[FloatArray, FloatArray]] = {}
         self._full_cache: dict[
             tuple[float, bool, bool, bool, float, float], tuple[FloatArray, FloatArray]
+        ] = {}
+        self._split_cache: dict[
+            tuple[float, float, tuple[Segment, ...]], tuple[FloatArray, FloatArray]
         ] = {}
 
     def _upstream_drag(self, gear_ratio: float, locked: bool) -> float:
@@ -216,6 +221,46 @@ class ReducedDriveline:
         if hit is None:
             self.full_matrices(gear_ratio, locked, fd_gap, gb_gap, mass_kg)
             hit = self._mean_rows_of(key)
+        return hit
+
+    def split_mean_speed_rows(
+        self, gear_ratio: float, mass_kg: float, segments: tuple[Segment, ...]
+    ) -> tuple[FloatArray, FloatArray]:
+        """(H, C) of a cycle run as ``segments`` of the gearbox-aware model, in order:
+        the window mean of (ω1, ω2) over the whole cycle (rad/s, wheel frame) is
+        H x⁺ + C u, x⁺ the state at the cycle's end and u the gearbox-input torque (Nm)
+        each segment ran on, one column of C per segment. A segment is (locked, fd_gap,
+        gb_gap, fraction of the period); the fractions sum to 1. Cached.
+
+        The mean of segment i is H̄ᵢ xᵢ⁺ + ūᵢ uᵢ (:func:`_mean_rows` over its fraction),
+        its end state xᵢ⁺ taken back from x⁺ through the later segments' Φ⁺ (x - Γ u).
+        Exact for linear modes; what a cycle with a mode switch inside reports. Meant
+        for cycles that end in contact: taken back through a gap mode, whose shaft
+        twist decays within the segment, Φ⁺ would amplify what x⁺ barely holds.
+        """
+        mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
+        key = (gear_ratio, mass, segments)
+        hit = self._split_cache.get(key)
+        if hit is not None:
+            return hit
+        to_end = np.eye(N_FULL)  # segment i's end state = to_end x⁺ + from_u u
+        from_u = np.zeros((N_FULL, len(segments)))
+        h = np.zeros((2, N_FULL))
+        c = np.zeros((2, len(segments)))
+        for i in range(len(segments) - 1, -1, -1):
+            locked, fd_gap, gb_gap, fraction = segments[i]
+            phi, gamma = self.full_matrices(gear_ratio, locked, fd_gap, gb_gap, mass_kg, fraction)
+            a, b = self._ab[(gear_ratio, locked, fd_gap, gb_gap, mass, fraction)]
+            h_bar, u_bar = _mean_rows(a, b, self.period_s * fraction)
+            h += fraction * (h_bar @ to_end)
+            c += fraction * (h_bar @ from_u)
+            c[:, i] += fraction * u_bar.ravel()
+            back = np.linalg.pinv(phi, rcond=1e-10)
+            to_end = back @ to_end
+            from_u = back @ from_u
+            from_u[:, i] -= (back @ gamma).ravel()
+        hit = (np.ascontiguousarray(h), np.ascontiguousarray(c))
+        self._split_cache[key] = hit
         return hit
 
     def mesh_torque_nm(self, x: FloatArray) -> float:

@@ -59,6 +59,7 @@ from ecu.model import (
     WU,
     FloatArray,
     ReducedDriveline,
+    Segment,
 )
 from ecu.params import EcuParams
 
@@ -570,7 +571,17 @@ class BacklashPositionObserver:
             )
             q[ANGLE, ANGLE] = self._q_diag_gap if fd_gap else _PINNED_VAR_RAD2
             q[GB_ANGLE, GB_ANGLE] = self._q_diag_gap if gb_gap else _PINNED_VAR_RAD2
+            x_open, p_open = kf.x.copy(), kf.P.copy()
             ekf.predict(phi, gamma, u, q * (1.0 - frac))
+            if gb_gap and was_gb != GAP and -was_gb * kf.x.item(GB_ANGLE) >= self.gb_alpha_wheel:
+                # ... and the gearbox mesh crossed its whole gap after it, inside the same
+                # cycle: locate that impact too, and take this sample as the mean over
+                # the three stretches the cycle ran
+                cascade = (x_open, p_open, frac, -was_gb, was_fd == GAP, fd_gap, u)
+                located = self._cascade_gb_impact(gear_ratio, mass_kg, q, cascade)
+                if located is not None:
+                    h, z = self._sample_rows(gear_ratio, mass_kg, located, u, use_engine, z, w1, w2)
+                    gb_gap = False
             ekf.update(z, h, r, gated=False, slow=_SLOW)
             if fd_gap:
                 self._odometry_update(self._odo_last)
@@ -773,6 +784,81 @@ class BacklashPositionObserver:
         if fd_gap:
             self._odometry_update(self._odo_last)
         self._pin(GB_ANGLE, target)
+
+    def _cascade_gb_impact(
+        self,
+        gear_ratio: float,
+        mass_kg: float,
+        q: FloatArray,
+        cascade: tuple[FloatArray, FloatArray, float, int, bool, bool, float],
+    ) -> tuple[Segment, ...] | None:
+        """A gearbox mesh that opened inside this cycle and hit its far flank inside it too
+        (the prediction from the opening took it past that flank): redo the cycle's part
+        after the opening as gearbox gap up to the flank (to a quarter cycle) and mesh
+        closed on that side after it. Returns the stretches the cycle ran, for the
+        sample's rows (:meth:`_sample_rows`), or None when the flank is reached only at
+        the cycle's end (the end-of-cycle switch closes the mesh, as before).
+
+        The gear 1-2 coast rebounds' double impact (docs/observer-model.md, "Known
+        limits"): the final drive closes in coast, the light output shaft is yanked round
+        and the gearbox mesh crosses its whole gap within the same 10 ms. Followed a cycle
+        late, the model's mesh was mid-gap at that sample, the speed update (taken as one
+        mode's mean) pulled its input side onto the engine, its clutch locked while the
+        truck's slipped, and the shaft torque estimate fell 3 kN·m behind: the gear 2
+        tip-out from 1500 Nm at 40 t read 23 % of the gap, 2.5 % located.
+
+        ``cascade``: the state and covariance at the opening, the opening's fraction of
+        the cycle, the far flank's side, the final drive's gap flags before and after the
+        cycle's switch, and the source torque (Nm at the gearbox input)."""
+        x_open, p_open, frac, far, fd_gap_before, fd_gap, u = cascade
+        kf = self.ekf.kf
+        target = far * self.gb_alpha_wheel
+        g0, g1 = x_open.item(GB_ANGLE), kf.x.item(GB_ANGLE)
+        reach = frac + (1.0 - frac) * ((target - g0) / (g1 - g0) if g1 != g0 else 1.0)
+        reach = max(frac, round(4.0 * reach) / 4.0)
+        if reach >= 1.0:
+            return None
+        kf.x, kf.P = x_open, p_open
+        segments: list[Segment] = []
+        if frac > 0.0:
+            segments.append((self.locked, fd_gap_before, False, frac))
+        if reach > frac:
+            phi, gamma = self.model.full_matrices(
+                gear_ratio, self.locked, fd_gap, True, mass_kg, reach - frac
+            )
+            self.ekf.predict(phi, gamma, u, q * (reach - frac))
+            segments.append((self.locked, fd_gap, True, reach - frac))
+        self._pin(GB_ANGLE, target)
+        self.gb_mode = far
+        q[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
+        phi, gamma = self.model.full_matrices(
+            gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - reach
+        )
+        self.ekf.predict(phi, gamma, u, q * (1.0 - reach))
+        segments.append((self.locked, fd_gap, False, 1.0 - reach))
+        return tuple(segments)
+
+    def _sample_rows(
+        self,
+        gear_ratio: float,
+        mass_kg: float,
+        segments: tuple[Segment, ...],
+        u: float,
+        use_engine: bool,
+        z: FloatArray,
+        w1: float,
+        w2: float,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Measurement rows and measurement for a cycle run as ``segments`` on one source
+        torque ``u``: the speed samples (rad/s, wheel frame) as the window mean over the
+        stretches, the engine-speed row (when ``use_engine``) as it is."""
+        rows, inputs = self.model.split_mean_speed_rows(gear_ratio, mass_kg, segments)
+        h = (self._h3 if use_engine else self._h2).copy()
+        h[:2] = rows
+        z = z.copy()
+        offset = inputs.sum(axis=1) * u
+        z[0], z[1] = w1 - offset.item(0), w2 - offset.item(1)
+        return h, z
 
     def _mean_rows(
         self, gear_ratio: float, locked: bool, fd_gap: bool, gb_gap: bool, mass_kg: float

@@ -58,6 +58,52 @@ def test_mean_speed_rows_are_the_mean_over_the_cycle(
     assert np.all(np.isfinite(h_bar)) and np.abs(h_bar).max() < 1e3
 
 
+@pytest.mark.parametrize(
+    ("segments", "atol"),
+    [
+        # a coast impact's cascade: the gearbox mesh open for a quarter, then closed on its
+        # far side, the final drive in contact; the clutch slipping. Exact
+        (((False, False, True, 0.25), (False, False, False, 0.75)), 1e-6),
+        # a quarter meshed before it, the clutch locked: the mesh twist at the opening is
+        # gone from x⁺ (it decays in ~30 µs in the gap), taken back as the least-norm one;
+        # with the mesh near zero torque there (it opens at the zero crossing) 5e-5 rad/s
+        (((True, False, False, 0.25), (True, False, True, 0.25), (True, False, False, 0.5)), 1e-4),
+        # one stretch: the one-mode rows
+        (((False, True, False, 1.0),), 1e-6),
+    ],
+)
+def test_split_mean_rows_are_the_mean_over_a_cycle_with_mode_switches(
+    segments: tuple[tuple[bool, bool, bool, float], ...], atol: float
+) -> None:
+    """H x⁺ + C u equals the mean of ω1, ω2 (rad/s, wheel frame) over a cycle run in
+    stretches of different modes, each on its own source torque, from a fine simulation
+    of those stretches; a single stretch gives the one-mode rows."""
+    m = _model()
+    gear, mass = 13.28, 40000.0
+    torques = (150.0, 120.0, 90.0)[: len(segments)]
+    x = np.zeros(8)
+    x[W1], x[W2], x[WU] = 15.0, 15.1, 15.0  # the mesh unloaded, the shafts winding up
+    x[TWIST] = 1e-4
+    integral = np.zeros(2)
+    n = 2000
+    for (locked, fd_gap, gb_gap, fraction), u in zip(segments, torques, strict=True):
+        m.full_matrices(gear, locked, fd_gap, gb_gap, mass, fraction)
+        a, b = m._ab[(gear, locked, fd_gap, gb_gap, mass, fraction)]
+        t = m.period_s * fraction / n
+        phi_f, gamma_f = _discretise(a, b, t)
+        for _ in range(n):
+            x_next = phi_f @ x + gamma_f[:, 0] * u
+            integral += 0.5 * (x[[W1, W2]] + x_next[[W1, W2]]) * t
+            x = x_next
+    h, c = m.split_mean_speed_rows(gear, mass, segments)
+    mean = integral / m.period_s
+    assert np.allclose(h @ x + c @ np.array(torques), mean, rtol=0.0, atol=atol)
+    if len(segments) == 1:
+        h_bar, u_bar = m.full_mean_speed_rows(gear, *segments[0][:3], mass)
+        assert np.allclose(h, h_bar) and np.allclose(c[:, 0], u_bar.ravel())
+    assert m.split_mean_speed_rows(gear, mass, segments)[0] is h  # cached
+
+
 def test_upstream_drag_slows_the_upstream_side_in_proportion_to_its_speed() -> None:
     with_drag = _model()
     without = _model(engine_viscous_loss_nms_per_rad=0.0, gearbox_viscous_loss_nms_per_rad=0.0)

@@ -1074,3 +1074,37 @@ def test_a_clutch_that_sticks_inside_a_cycle_is_locked_there() -> None:
     rms, delay = observer_errors(run)
     assert rms <= 0.05
     assert delay <= 1.0
+
+
+def test_a_double_impact_inside_one_cycle_is_followed_in_order() -> None:
+    """Gear 2 tip-out at 40 t from 1500 Nm (bench/gear_scan.py's): within the 10 ms after
+    the final drive's coast impact the gearbox mesh crosses its whole gap and hits its
+    coast flank. The model follows both inside that cycle (the mesh's impact located
+    after its opening, the sample taken as the mean over the cycle's stretches), its
+    clutch slips on with the truck's, and the crossings read within 5 % of the gap;
+    followed a cycle late, its clutch locked while the truck's slipped by 17 rad/s and
+    they read 23 % (bench/trace_case.py --gear 2 --kind tip_out --level 1500)."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, scan_case
+    from plant_sim.model import STICK
+
+    case = scan_case("tip_out", 2, "default_40t", 1500.0, "observer")
+    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
+    run = simulate(
+        case,
+        params=build_params(case),
+        after_step=lambda _j, ecu, plant: sides.append(
+            (ecu.position.clutch_side, plant.truth().clutch_mode)
+        ),
+    )
+    step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
+    slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
+    stuck = next(j for j in range(slipped, len(sides)) if sides[j][1] == STICK)
+    # from its first cycle on, the model's clutch slips the way the truck's does until it
+    # sticks again, but for the one cycle its slip passes zero where the truck's reverses
+    # (three cycles locked, the truck's slipping, when the impact was followed late)
+    off = sum(model != truck for model, truck in sides[slipped + 1 : stuck])
+    assert off <= 1
+    rms, delay = observer_errors(run)
+    assert rms <= 0.05
+    assert delay <= 1.0

@@ -53,15 +53,20 @@ def test_the_scan_says_how_many_cycles_a_position_rms_is_taken_over(
 ) -> None:
     """The gear 6 tip-out at 60 t from 1500 Nm is one ECU sample of a 13 ms crossing
     (31.5 % of the gap while the model clutch locked against the speeds' slip, 1.5 % now);
-    the gear 2 tip-out at 40 t is a crossing and two rebounds that reopened the gap in
-    coast, 52 cycles, carrying the twist error of the contact before them (docs/ecu.md,
-    "Both targets over every gear")."""
+    the gear 2 tip-out at 40 t from 1500 Nm is a crossing and two rebounds that reopened
+    the gap in coast, 52 cycles (23 % of the gap before the double impact inside one cycle
+    was followed in order, 2.5 % now), and the gear 1 tip-out at 40 t from 1000 Nm a
+    crossing and one rebound, 40 cycles, that still carries the twist error of the contact
+    before it (docs/ecu.md, "Both targets over every gear")."""
     mod = bench_script("gear_scan")
     (short,) = mod.scan([6], ["heavy_60t"], [1500.0], ["tip_out"])
-    (floats,) = mod.scan([2], ["default_40t"], [1500.0], ["tip_out"])
+    (rebounds,) = mod.scan([2], ["default_40t"], [1500.0], ["tip_out"])
+    (floats,) = mod.scan([1], ["default_40t"], [1000.0], ["tip_out"])
     assert (short["gap_cycles"], short["gaps"]) == (1, 1)
     assert short["position_rms_fraction"] < 0.05
-    assert (floats["gap_cycles"], floats["gaps"]) == (52, 3)
+    assert (rebounds["gap_cycles"], rebounds["gaps"]) == (52, 3)
+    assert rebounds["position_rms_fraction"] < 0.05
+    assert (floats["gap_cycles"], floats["gaps"]) == (40, 2)
     assert floats["position_rms_fraction"] > 0.10
 
 
