@@ -917,8 +917,12 @@ class BacklashPositionObserver:
             # locked at a slip reversal (the input side thrown past the engine by a coast
             # impact) with a torque share that hid the break-away stays locked, the engine
             # measuring its input side, and explains the output shaft by chattering its
-            # gearbox gap
-            if abs(measured) <= max(evidence, _UNLOCK_SLIP_RAD_S):
+            # gearbox gap. With the model's mesh open the measured slip means nothing, and
+            # a cycle of it is no part of the three: counted there (the model's mesh closed
+            # two cycles before the truck's, a gear 1 rebound at 15 t), the cycle its mesh
+            # closed completed them, the model slipped 18 cycles under a truck locked in its
+            # gap, and its shafts wound to 7 kN·m (49 % of the gap, 16 % not counted)
+            if abs(measured) <= max(evidence, _UNLOCK_SLIP_RAD_S) or self.gb_mode == GAP:
                 self._slip_seen = 0  # the usual locked cycle: nothing more to test
                 return
             self._slip_seen += 1

@@ -1108,3 +1108,33 @@ def test_a_double_impact_inside_one_cycle_is_followed_in_order() -> None:
     rms, delay = observer_errors(run)
     assert rms <= 0.05
     assert delay <= 1.0
+
+
+def test_a_slip_measured_with_the_model_mesh_open_does_not_unlock_its_clutch() -> None:
+    """Gear 1 tip-out at 15 t from 1000 Nm (bench/gear_scan.py's): in a rebound the model's
+    gearbox mesh closes two cycles before the truck's, and the slip the speeds show while
+    a mesh is open (engine against output shaft) is no clutch slip. Counted towards the
+    locked clutch's three-cycle slip confirmation, the cycle the model's mesh closed
+    completed it: the model slipped 19 cycles under a truck locked in its gap and its
+    shafts wound to 7 kN·m (49 % of the gap RMS, contacts 10.8 cycles off). Now it slips
+    for one cycle at most (the impact's break-away) and reads 16 %."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, scan_case
+    from plant_sim.model import STICK
+
+    case = scan_case("tip_out", 1, "light_15t", 1000.0, "observer")
+    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
+    run = simulate(
+        case,
+        params=build_params(case),
+        after_step=lambda _j, ecu, plant: sides.append(
+            (ecu.position.clutch_side, plant.truth().clutch_mode)
+        ),
+    )
+    longest = running = 0  # cycles in a row the model slips while the truck's clutch holds
+    for model, truck in sides:
+        running = running + 1 if model != 0 and truck == STICK else 0
+        longest = max(longest, running)
+    assert longest <= 2
+    rms, _delay = observer_errors(run)
+    assert rms <= 0.25
