@@ -237,6 +237,9 @@ class ReducedDriveline:
         Exact for linear modes; what a cycle with a mode switch inside reports. Meant
         for cycles that end in contact: taken back through a gap mode, whose shaft
         twist decays within the segment, Φ⁺ would amplify what x⁺ barely holds.
+        Built on first use, about 0.5 ms per sequence of stretches (not prewarmed: the
+        position observer needs one only in a cycle with a double impact, and that cost
+        sits well inside the 10 ms cycle).
         """
         mass = round(mass_kg / _MASS_BUCKET_KG) * _MASS_BUCKET_KG
         key = (gear_ratio, mass, segments)
