@@ -18,7 +18,11 @@ it), each column the ECU's estimate / the truck's truth at that sample instant.
 - ``gb`` and ``gb pos``: the gearbox mesh's side and gap position (mrad at the output
   shaft);
 - ``T``: the shaft torque at the wheel (N·m; the ECU's lumped shafts' k·s + c·Δω against
-  the truck's drive shafts), ``w_os``: the gearbox output-shaft speed (rad/s).
+  the truck's drive shafts), ``w_os``: the gearbox output-shaft speed (rad/s);
+- ``events``: what the position observer's switching logic did in that cycle, in order
+  (``BacklashPositionObserver.events``: "fd opens", "gb opening located at 0",
+  "gb impact - located at 0.75", "clutch breaks away + (torque)", "clutch locks (slip at
+  zero)", ...).
 
 It found the gear 1-2 coast rebounds' cause (docs/observer-model.md, "Known limits"):
 
@@ -76,6 +80,7 @@ class TraceRow:
     shaft_torque_true_nm: float
     output_shaft_est_rad_s: float
     output_shaft_true_rad_s: float
+    events: str  # what the position observer's switching logic did this cycle, "; "-joined
 
 
 @dataclass(frozen=True)
@@ -140,6 +145,7 @@ def trace_run(case: Case) -> CaseTrace:
                 shaft_torque_true_nm=t.driveshaft_torque_nm,
                 output_shaft_est_rad_s=pos.ekf.kf.x.item(W1) * pos.n_fd,
                 output_shaft_true_rad_s=t.output_shaft_speed_rad_s,
+                events="; ".join(pos.events),
             )
         )
 
@@ -165,7 +171,7 @@ def format_rows(tr: CaseTrace, t0: float, t1: float) -> list[str]:
     """The table's lines for the cycles ``t0``..``t1`` s after the demand step."""
     head = (
         f"{'t s':>6} {'req':>5} ph {'cap':>11} {'slip':>6} clutch {'fd':>5} {'fd pos':>13} "
-        f"{'gb':>5} {'gb pos':>13} {'T Nm':>13} {'w_os':>13}"
+        f"{'gb':>5} {'gb pos':>13} {'T Nm':>13} {'w_os':>13}  events"
     )
     out = [head]
     for r in tr.rows:
@@ -182,6 +188,7 @@ def format_rows(tr: CaseTrace, t0: float, t1: float) -> list[str]:
             f" {r.gb_pos_est_mrad:6.1f}/{r.gb_pos_true_mrad:6.1f}"
             f" {r.shaft_torque_est_nm:6.0f}/{r.shaft_torque_true_nm:6.0f}"
             f" {r.output_shaft_est_rad_s:6.2f}/{r.output_shaft_true_rad_s:6.2f}"
+            f"{'  ' + r.events if r.events else ''}"
         )
     return out
 

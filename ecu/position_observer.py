@@ -113,6 +113,10 @@ def _nis2(y: FloatArray, s: FloatArray) -> float:
     return (d * y0 * y0 - (b + c) * y0 * y1 + a * y1 * y1) / det
 
 
+def _sign(side: int) -> str:
+    return "+" if side > 0 else "-"
+
+
 def _angle_sum_var(p: FloatArray) -> float:
     """Variance of θb + s (the odometry's quantity) in covariance ``p``."""
     return p.item(ANGLE, ANGLE) + p.item(TWIST, TWIST) + 2.0 * p.item(ANGLE, TWIST)
@@ -149,6 +153,7 @@ class BacklashPositionObserver:
         self.ekf = GuardedEkf(N_FULL, params.guards)
         self.mode = CONTACT_POS  # final drive
         self.gb_mode = CONTACT_POS
+        self._events: list[str] = []  # what the switching logic did this step (events)
         self._gb_opened_from = CONTACT_POS  # the side the gearbox gap last opened from
         self._fd_opened_from = CONTACT_POS  # ... and the final-drive gap
         self.locked = True
@@ -334,6 +339,13 @@ class BacklashPositionObserver:
         return 0 if self.locked else self._slip_side
 
     @property
+    def events(self) -> tuple[str, ...]:
+        """What the switching logic did in the last step, in order ("fd opens", "gb impact
+        located at 0.75", "clutch breaks away +", ...); empty on a quiet cycle. For the
+        engineer reading a trace (bench/trace_case.py): nothing decides on it."""
+        return tuple(self._events)
+
+    @property
     def gb_position_rad(self) -> float:
         """Gearbox gap position at the output shaft, rad."""
         value: float = self.ekf.kf.x.item(GB_ANGLE) * self.n_fd
@@ -378,6 +390,7 @@ class BacklashPositionObserver:
         ekf = self.ekf
         kf = ekf.kf
         self._w_e_last, self._w_e_now = self._w_e_now, engine_speed_rad_s
+        self._events.clear()
         self.contact_event = False
         self.contact_due = GAP
         self.wheel_outlier_rad = 0.0
@@ -442,6 +455,7 @@ class BacklashPositionObserver:
                 # through the gear ratio, and the side it flipped to threw the filters off
                 # for good (the size observer reset, the ECU fell back to the baseline)
                 self._slip_side = -self._slip_side
+                self._events.append(f"slip side flips {_sign(self._slip_side)} (speeds)")
             u = self._slip_side * capacity_nm
         self.source_torque_nm = u
         fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
@@ -475,6 +489,8 @@ class BacklashPositionObserver:
             # slip shows it in the cycles after, the truck's clutch held
             side = into_flank if into_flank != 0 else (1 if run_away > 0.0 else -1)
             self._unlock_one_sample(side, _PREDICTED_LOCKED)
+            why = "slip into the flank" if into_flank != 0 else "engine runs away"
+            self._events.append(f"clutch slips {_sign(side)} ({why}, one sample)")
             use_engine = False
         if use_engine:
             z, r, h = self._z3, self._r3, self._h3
@@ -560,6 +576,8 @@ class BacklashPositionObserver:
                 t1 = self.model.mesh_torque_nm(x_end)
             frac = t0 / (t0 - t1) if t0 != t1 else 0.0
             frac = min(0.75, max(0.0, round(4.0 * frac) / 4.0))
+            which = "fd" if was_fd != GAP and self.mode == GAP else "gb"
+            self._events.append(f"{which} opening located at {frac:g}")
             fd_gap, gb_gap = self.mode == GAP, self.gb_mode == GAP
             if frac > 0.0:
                 phi, gamma = self.model.full_matrices(
@@ -736,6 +754,7 @@ class BacklashPositionObserver:
         g0 = self._x_keep.item(GB_ANGLE)
         frac = (target - g0) / (gb_end - g0) if gb_end != g0 else 1.0
         frac = min(0.75, max(0.0, round(4.0 * frac) / 4.0))
+        self._events.append(f"gb impact {_sign(side)} located at {frac:g}")
         kf.x = self._x_keep.copy()
         kf.P = self._p_prev.copy()
         q = self._q
@@ -765,8 +784,10 @@ class BacklashPositionObserver:
             t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
             if abs(t_clutch) <= cap:
                 kf.x, kf.P = x_end, p_end
+                self._events[-1] += " (the cycle kept as run: the clutch holds)"
                 return
             self.locked = False
+            self._events.append(f"clutch breaks away {_sign(side)} at the impact")
             # the impact decelerates the input side: the engine runs on ahead, towards the
             # flank just hit. Not the sign of t_clutch, which is the locked pair's need at the
             # cycle's end: the model's mesh, linear in contact, can ring into tension by then
@@ -830,6 +851,7 @@ class BacklashPositionObserver:
             segments.append((self.locked, fd_gap, True, reach - frac))
         self._pin(GB_ANGLE, target)
         self.gb_mode = far
+        self._events.append(f"gb impact {_sign(far)} located at {reach:g}")
         q[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
         phi, gamma = self.model.full_matrices(
             gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - reach
@@ -905,6 +927,7 @@ class BacklashPositionObserver:
             if abs(t_clutch) > cap * _BREAKAWAY_MARGIN:
                 self.locked = False
                 self._slip_side = 1 if t_clutch > 0.0 else -1
+                self._events.append(f"clutch breaks away {_sign(self._slip_side)} (torque)")
                 self._slip_confirmed = False
                 self._slip_seen = 0
                 return
@@ -931,6 +954,9 @@ class BacklashPositionObserver:
                 # three cycles running are a confirmation
                 self.locked = False
                 self._slip_side = 1 if measured > 0.0 else -1
+                self._events.append(
+                    f"clutch slips {_sign(self._slip_side)} (measured, three cycles)"
+                )
                 self._slip_confirmed = True
                 self._one_sample = None
                 self._slip_seen = 0
@@ -951,6 +977,7 @@ class BacklashPositionObserver:
                     self._unlock_after_predict = side
                     return
                 self._unlock_one_sample(side, _PREDICTED_SLIPPING)
+                self._events.append(f"clutch slips {_sign(side)} (into the flank, one sample)")
         else:
             if not speeds_fresh:
                 return
@@ -981,6 +1008,7 @@ class BacklashPositionObserver:
                     self._relock_state()
                 else:
                     self._relock(w_e, n_tot)
+                self._events.append("clutch locks again (the one-sample slip was not seen)")
                 return
             if meshed and abs(measured) >= evidence:
                 self._slip_confirmed = True
@@ -1013,8 +1041,11 @@ class BacklashPositionObserver:
                 # gear")
                 if measured * self._slip_side < 0.0:
                     self._slip_side = -self._slip_side
+                    self._events.append(f"slip side flips {_sign(self._slip_side)} (measured)")
             elif abs(slip) < _LOCKED_SLIP_RAD_S or crossed or held:
                 self._relock(w_e, n_tot)
+                why = "the speeds show none" if held else "slip at zero"
+                self._events.append(f"clutch locks ({why})")
 
     def _upstream_speed_var(
         self, phi: FloatArray, gamma: FloatArray, u: float, n_tot: float
@@ -1098,6 +1129,7 @@ class BacklashPositionObserver:
             phi, gamma = self.model.full_matrices(gear_ratio, False, fd_gap, False, mass_kg, frac)
             self.ekf.predict(phi, gamma, u, q * frac)
         self._relock_state()
+        self._events.append(f"clutch lock-up located at {frac:g}")
         kf.x[WU] = (w_last + frac * (w_e - w_last)) / n_tot
         phi, gamma = self.model.full_matrices(gear_ratio, True, fd_gap, False, mass_kg, 1.0 - frac)
         self.ekf.predict(phi, gamma, engine_torque_nm, q * (1.0 - frac))
@@ -1113,6 +1145,7 @@ class BacklashPositionObserver:
         self._slip_seen = 0
 
     def _after_reset(self, w1: float, w2: float, wu: float, alpha: float) -> None:
+        self._events.append("filter reset")
         x = self.ekf.kf.x
         # a slipping clutch's input side turns with the output shaft while the mesh is
         # closed, not with the engine (``wu``, the engine speed / n_tot): as at a start
@@ -1181,6 +1214,7 @@ class BacklashPositionObserver:
             kf.x[:] = xc
             self._jump += delta
             self._enter_contact(side, at)
+            self._events.append(f"fd contact {_sign(side)} (likelihood)")
 
     def _premature_contact(
         self,
@@ -1217,6 +1251,7 @@ class BacklashPositionObserver:
         self.contact_event = False
         self._overtravel = side
         self.premature_contacts += 1
+        self._events.append("fd reopens (premature contact)")
         return True
 
     def _set_angle(self, value: float) -> None:
@@ -1272,9 +1307,11 @@ class BacklashPositionObserver:
             if x.item(GB_ANGLE) >= a_gb:
                 self._pin(GB_ANGLE, a_gb)
                 self.gb_mode = CONTACT_POS
+                self._events.append("gb contact +")
             elif x.item(GB_ANGLE) <= -a_gb:
                 self._pin(GB_ANGLE, -a_gb)
                 self.gb_mode = CONTACT_NEG
+                self._events.append("gb contact -")
         elif self.gb_mode * self.model.mesh_torque_nm(x) < -self.p.gb_open_torque_nm and (
             # both joints on the same flank (a hand-back after the impact): the mesh rings
             # at ~0.5 ms, barely damped within a cycle, so its torque at the sample instant
@@ -1287,6 +1324,7 @@ class BacklashPositionObserver:
         ):
             self._gb_opened_from = self.gb_mode
             self.gb_mode = GAP
+            self._events.append("gb opens")
         # final-drive gap (in overtravel, that side's contact is the measurements' call,
         # up to a hard limit of twice α̂)
         if self.mode == GAP:
@@ -1303,13 +1341,16 @@ class BacklashPositionObserver:
             if x.item(ANGLE) >= a_pos:
                 x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] - a_pos)
                 self._enter_contact(CONTACT_POS, a_pos)
+                self._events.append("fd contact +")
             elif x.item(ANGLE) <= -a_neg:
                 x[TWIST] += _IMPACT_WINDUP_FRACTION * (x[ANGLE] + a_neg)
                 self._enter_contact(CONTACT_NEG, a_neg)
+                self._events.append("fd contact -")
             return
         if self.mode * self.model.shaft_torque_nm(x) < -self.p.open_torque_nm:
             self._fd_opened_from = self.mode
             self.mode = GAP
+            self._events.append("fd opens")
             return
         # the pinned side follows a changing α̂ (size estimate) while in contact
         self._set_angle(self.mode * alpha)

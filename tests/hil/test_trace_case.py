@@ -56,6 +56,8 @@ def test_the_table_follows_a_gear_10_tip_out(
     after = [r for r in tr.rows if r.t_s >= tr.step_s]
     opened = next(i for i, r in enumerate(after) if r.fd_true == 0)
     assert after[opened].fd_est == 0
+    assert "fd opens" in after[opened].events.split("; ")  # the row says what switched
+    assert all(r.events == "" for r in before)  # a steady drive is a quiet cycle
     coast = next(i for i, r in enumerate(after) if r.fd_true == -1)
     ecu_coast = next(i for i, r in enumerate(after) if r.fd_est == -1)
     assert abs(ecu_coast - coast) <= 1
@@ -68,6 +70,26 @@ def test_the_table_follows_a_gear_10_tip_out(
     assert len(table) == len(tr.rows)
     last = tr.rows[-1].shaft_torque_true_nm
     assert float(table[-1]["shaft_torque_true_nm"]) == pytest.approx(last)
+
+
+def test_the_events_column_names_the_double_impact_located_in_one_cycle(
+    bench_script: Callable[[str], ModuleType],
+) -> None:
+    """The gear 2 tip-out at 40 t from 1500 Nm: in the cycle the truck's final drive hits
+    its coast flank and its gearbox mesh crosses and hits too, the row names, in order, the
+    final drive's contact, the mesh's opening and its impact located inside that cycle
+    (docs/observer-model.md, "Known limits"); the table prints them after the columns."""
+    tc = bench_script("trace_case")
+    tr = tc.trace(2, "default_40t", "tip_out", 1500.0, "observer")
+    after = [r for r in tr.rows if r.t_s >= tr.step_s]
+    hit = next(r for r in after if r.fd_true == -1)
+    assert hit.gb_true == -1 and hit.gb_est == -1 and hit.fd_est == -1
+    events = hit.events.split("; ")
+    assert events[0].startswith("fd contact -")
+    assert events.index("gb opens") < events.index("gb impact - located at 0.75")
+    t = hit.t_s - tr.step_s
+    (line,) = tc.format_rows(tr, t, t)[1:]
+    assert line.endswith("  " + hit.events)
 
 
 @pytest.mark.parametrize(
