@@ -830,7 +830,10 @@ class BacklashPositionObserver:
 
         ``cascade``: the state and covariance at the opening, the opening's fraction of
         the cycle, the far flank's side, the final drive's gap flags before and after the
-        cycle's switch, and the source torque (Nm at the gearbox input)."""
+        cycle's switch, and the source torque (Nm at the gearbox input). A locked clutch
+        stays locked through the located impact: its break-away is the next cycle's
+        torque test (the gearbox-closing redo tests it at the impact); the measured
+        cascade had the clutch slipping."""
         x_open, p_open, frac, far, fd_gap_before, fd_gap, u = cascade
         kf = self.ekf.kf
         target = far * self.gb_alpha_wheel
