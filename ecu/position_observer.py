@@ -832,8 +832,9 @@ class BacklashPositionObserver:
         the cycle, the far flank's side, the final drive's gap flags before and after the
         cycle's switch, and the source torque (Nm at the gearbox input). A locked clutch
         stays locked through the located impact: its break-away is the next cycle's
-        torque test (the gearbox-closing redo tests it at the impact); the measured
-        cascade had the clutch slipping."""
+        torque test (the gearbox-closing redo tests it at the impact). Over the gear scan
+        (252 situations) seven cycles are such cascades, five with the clutch slipping;
+        the two locked ones (gear 9 tip-outs from 2000 Nm) read as before."""
         x_open, p_open, frac, far, fd_gap_before, fd_gap, u = cascade
         kf = self.ekf.kf
         target = far * self.gb_alpha_wheel
@@ -854,7 +855,7 @@ class BacklashPositionObserver:
             segments.append((self.locked, fd_gap, True, reach - frac))
         self._pin(GB_ANGLE, target)
         self.gb_mode = far
-        self._events.append(f"gb impact {_sign(far)} located at {reach:g}")
+        self._events.append(f"gb impact {_sign(far)} located at {reach:g} (after its opening)")
         q[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
         phi, gamma = self.model.full_matrices(
             gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - reach

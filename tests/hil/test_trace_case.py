@@ -86,7 +86,9 @@ def test_the_events_column_names_the_double_impact_located_in_one_cycle(
     assert hit.gb_true == -1 and hit.gb_est == -1 and hit.fd_est == -1
     events = hit.events.split("; ")
     assert events[0].startswith("fd contact -")
-    assert events.index("gb opens") < events.index("gb impact - located at 0.75")
+    assert events.index("gb opens") < events.index(
+        "gb impact - located at 0.75 (after its opening)"
+    )
     t = hit.t_s - tr.step_s
     (line,) = tc.format_rows(tr, t, t)[1:]
     assert line.endswith("  " + hit.events)
