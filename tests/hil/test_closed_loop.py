@@ -1046,19 +1046,16 @@ def test_bank_members_parse_and_replace_the_calibrations() -> None:
         parse_bank_members("1.1:x")
 
 
-def test_a_clutch_that_sticks_inside_a_cycle_is_locked_there() -> None:
-    """Gear 8 tip-out at 15 t from 1500 Nm (bench/gear_scan.py's): the truck's clutch slips
-    in the unloading, sticks again ~7 ms before a sample, and both gaps open just before
-    that sample. The model locks at that sample too (the lock-up located inside the cycle
-    it happened in, not decided at the next), so the gap opens at the right sample and
-    the crossing reads within 5 % of the gap; locked a cycle late, it read 12.8 %
-    (bench/trace_case.py --gear 8 --truck light_15t --from 0.08 --to 0.15)."""
+def _clutch_sides(
+    kind: str, gear: int, truck: str, level_nm: float
+) -> tuple[ClosedLoopRun, list[tuple[int, int]]]:
+    """Run a gear-scan situation with the observer controller and record, per ECU cycle,
+    (the position observer's clutch side, the truck's clutch mode)."""
     from hil.bench.runner import simulate
     from hil.bench.suite import build_params, scan_case
-    from plant_sim.model import STICK
 
-    case = scan_case("tip_out", 8, "light_15t", 1500.0, "observer")
-    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
+    case = scan_case(kind, gear, truck, level_nm, "observer")
+    sides: list[tuple[int, int]] = []
     run = simulate(
         case,
         params=build_params(case),
@@ -1066,6 +1063,19 @@ def test_a_clutch_that_sticks_inside_a_cycle_is_locked_there() -> None:
             (ecu.position.clutch_side, plant.truth().clutch_mode)
         ),
     )
+    return run, sides
+
+
+def test_a_clutch_that_sticks_inside_a_cycle_is_locked_there() -> None:
+    """Gear 8 tip-out at 15 t from 1500 Nm (bench/gear_scan.py's): the truck's clutch slips
+    in the unloading, sticks again ~7 ms before a sample, and both gaps open just before
+    that sample. The model locks at that sample too (the lock-up located inside the cycle
+    it happened in, not decided at the next), so the gap opens at the right sample and
+    the crossing reads within 5 % of the gap; locked a cycle late, it read 12.8 %
+    (bench/trace_case.py --gear 8 --truck light_15t --from 0.08 --to 0.15)."""
+    from plant_sim.model import STICK
+
+    run, sides = _clutch_sides("tip_out", 8, "light_15t", 1500.0)
     step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
     slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
     stuck = next(j for j in range(slipped, len(sides)) if sides[j][1] == STICK)
@@ -1084,19 +1094,9 @@ def test_a_double_impact_inside_one_cycle_is_followed_in_order() -> None:
     clutch slips on with the truck's, and the crossings read within 5 % of the gap;
     followed a cycle late, its clutch locked while the truck's slipped by 17 rad/s and
     they read 23 % (bench/trace_case.py --gear 2 --kind tip_out --level 1500)."""
-    from hil.bench.runner import simulate
-    from hil.bench.suite import build_params, scan_case
     from plant_sim.model import STICK
 
-    case = scan_case("tip_out", 2, "default_40t", 1500.0, "observer")
-    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
-    run = simulate(
-        case,
-        params=build_params(case),
-        after_step=lambda _j, ecu, plant: sides.append(
-            (ecu.position.clutch_side, plant.truth().clutch_mode)
-        ),
-    )
+    run, sides = _clutch_sides("tip_out", 2, "default_40t", 1500.0)
     step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
     slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
     stuck = next(j for j in range(slipped, len(sides)) if sides[j][1] == STICK)
@@ -1118,19 +1118,9 @@ def test_a_slip_measured_with_the_model_mesh_open_does_not_unlock_its_clutch() -
     completed it: the model slipped 19 cycles under a truck locked in its gap and its
     shafts wound to 7 kN·m (49 % of the gap RMS, contacts 10.8 cycles off). Now it slips
     for one cycle at most (the impact's break-away) and reads 16 %."""
-    from hil.bench.runner import simulate
-    from hil.bench.suite import build_params, scan_case
     from plant_sim.model import STICK
 
-    case = scan_case("tip_out", 1, "light_15t", 1000.0, "observer")
-    sides: list[tuple[int, int]] = []  # (the model's clutch side, the truck's clutch mode)
-    run = simulate(
-        case,
-        params=build_params(case),
-        after_step=lambda _j, ecu, plant: sides.append(
-            (ecu.position.clutch_side, plant.truth().clutch_mode)
-        ),
-    )
+    run, sides = _clutch_sides("tip_out", 1, "light_15t", 1000.0)
     longest = running = 0  # cycles in a row the model slips while the truck's clutch holds
     for model, truck in sides:
         running = running + 1 if model != 0 and truck == STICK else 0
