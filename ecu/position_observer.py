@@ -615,6 +615,11 @@ class BacklashPositionObserver:
             self._redo_gb_contact(
                 gb_end, gear_ratio, mass_kg, u, fd_gap, z, h, r, self._q_diag_gap, capacity_nm
             )
+            if self.mode == GAP:
+                # the redone cycle (a clutch broken away at the impact frees the input side)
+                # can carry the final drive past its flank: its contact is this sample's, not
+                # the next likelihood test's (a gear 10 tip-in: 1.1 cycles late)
+                self._switch(alpha)
         self.relative_angle_increment_rad = (kf.x.item(ANGLE) + kf.x.item(TWIST)) - d0 - self._jump
         if self.mode == GAP:
             self.contact_due = self._contact_due(alpha)
@@ -773,16 +778,22 @@ class BacklashPositionObserver:
         )
         self.ekf.predict(phi, gamma, u, q * (1.0 - frac))
         if self.locked:
-            # the impact loads the mesh at once: if the locked pair cannot carry what it
-            # then needs, the clutch broke away at the impact, not a cycle later. If the
-            # model says it held, keep the cycle as run: the engine's inertia behind a
-            # locked clutch makes the estimate jump at a closing the model places a little
-            # early, while the truck's clutch has often broken away already (gear 10
-            # tip-ins: 1.4 -> 4 % RMS when redone, commit 05cc8b8)
+            # the impact stops the mesh's relative speed within its ring's half period
+            # (~1 ms): a locked clutch would have to take the engine along with the input
+            # side that fast, J_e·Δω_in/τ, 190-1300 Nm at a 1500 Nm tip-in's impact in
+            # gears 7-13 against a crossing capacity of 120-180 Nm, so it breaks away at
+            # the impact, not a cycle later. Until the twenty-fourth session it broke away
+            # only if the locked pair's torque at the cycle's end (the mesh's ringing
+            # phase there: 22-80 Nm in gears 7-10) exceeded the capacity; the model's
+            # clutch held while the truck's slipped, the engine's inertia behind the model's
+            # input side, and the gear 7-10 tip-ins read 5-10 % of the gap, 1-4 % now
+            # (bench/gear_scan.py). With a speed sample held this cycle that test stays: a
+            # slipping model with its output shaft unmeasured for two cycles drifted (a lost
+            # ETC1 frame at a gear 10 tip-in's impact: 10 % RMS)
             # (no _BREAKAWAY_MARGIN here: the impact's mesh load is a step far beyond 5 %
             # of the capacity, and the redo was measured without it, commit a8d7713)
             t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
-            if abs(t_clutch) <= cap:
+            if not self._speeds_were_fresh and abs(t_clutch) <= cap:
                 kf.x, kf.P = x_end, p_end
                 self._events[-1] += " (the cycle kept as run: the clutch holds)"
                 return

@@ -1128,3 +1128,22 @@ def test_a_slip_measured_with_the_model_mesh_open_does_not_unlock_its_clutch() -
     assert longest <= 2
     rms, _delay = observer_errors(run)
     assert rms <= 0.25
+
+
+def test_a_locked_clutch_breaks_away_at_a_located_gearbox_impact() -> None:
+    """Gear 9 tip-in at 40 t to 1500 Nm (bench/gear_scan.py's): the clutch is still locked
+    when the gearbox mesh closes in the crossing, and the mesh stops its relative speed
+    within about a millisecond, far more torque than the 176 Nm capacity can pass to take
+    the engine along: the truck's clutch slips from that sample on. So does the model's
+    (its impact located inside the cycle); the crossing reads within 5 % of the gap.
+    Held locked on the torque its locked pair carried at the cycle's end (67 Nm), it
+    slipped two cycles late, the engine's inertia behind its input side, and read 8.5 %."""
+    from plant_sim.model import STICK
+
+    run, sides = _clutch_sides("tip_in", 9, "default_40t", 1500.0)
+    step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
+    slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
+    assert all(model == truck for model, truck in sides[slipped : slipped + 4])
+    rms, delay = observer_errors(run)
+    assert rms <= 0.05
+    assert delay <= 1.0
