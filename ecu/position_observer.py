@@ -792,8 +792,9 @@ class BacklashPositionObserver:
             # ETC1 frame at a gear 10 tip-in's impact: 10 % RMS)
             # (no _BREAKAWAY_MARGIN here: the impact's mesh load is a step far beyond 5 %
             # of the capacity, and the redo was measured without it, commit a8d7713)
-            t_clutch = self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)
-            if not self._speeds_were_fresh and abs(t_clutch) <= cap:
+            if not self._speeds_were_fresh and (
+                abs(self._locked_clutch_torque_nm(kf.x, u, gear_ratio * self.n_fd)) <= cap
+            ):
                 kf.x, kf.P = x_end, p_end
                 self._events[-1] += " (the cycle kept as run: the clutch holds)"
                 return
