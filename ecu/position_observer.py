@@ -846,7 +846,8 @@ class BacklashPositionObserver:
         stays locked through the located impact: its break-away is the next cycle's
         torque test (the gearbox-closing redo tests it at the impact). Over the gear scan
         (252 situations) seven cycles are such cascades, five with the clutch slipping;
-        the two locked ones (gear 9 tip-outs from 2000 Nm) read as before."""
+        the two locked ones (gear 9 tip-outs from 2000 Nm) read as before (counted from
+        the "(after its opening)" rows of bench/trace_case.py's events column)."""
         x_open, p_open, frac, far, fd_gap_before, fd_gap, u = cascade
         kf = self.ekf.kf
         target = far * self.gb_alpha_wheel
