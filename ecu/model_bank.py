@@ -102,14 +102,16 @@ def _copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> 
     and P; filterpy's other members are references each predict and update sets), and
     its odometry references. What :func:`clone` would give, for a fraction of the time;
     ``dst`` keeps its model (the caller adopts the one it is to run on)."""
-    ekf, odo_last, odo_settled = dst.ekf, dst._odo_last, dst._odo_settled
+    refs = dst._odo_last, dst._odo_settled, dst._odo_float
+    ekf = dst.ekf
     vars(dst).update(_state_of(src))
-    dst.ekf, dst._odo_last, dst._odo_settled = ekf, odo_last, odo_settled
+    dst.ekf = ekf
+    dst._odo_last, dst._odo_settled, dst._odo_float = refs
     vars(ekf).update(_state_of(src.ekf))
     kf, skf = ekf.kf, src.ekf.kf
     kf.x, kf.P = skf.x.copy(), skf.P.copy()
     kf.x_prior, kf.P_prior = ekf._x_prior, kf.P  # as the guarded predict leaves them
-    for mine, theirs in ((odo_last, src._odo_last), (odo_settled, src._odo_settled)):
+    for mine, theirs in zip(refs, (src._odo_last, src._odo_settled, src._odo_float), strict=True):
         mine.set(theirs.offset_rad, theirs.var_rad2, theirs.side)
         mine.cycles = theirs.cycles
 

@@ -91,6 +91,11 @@ _ODO_SETTLED_CYCLES: Final = 10  # contact cycles settled: the twist is the torq
 _GEARBOX_INERTIA_STD: Final = 0.1  # not learned (docs/observer-model.md)
 _ODO_OUTLIER_SIGMAS: Final = 8.0  # speed innovation this far out: not in the odometry
 _SETTLED_RATE_RAD_S: Final = 0.05  # |ω̂1 - ω̂2| below this: the shafts' twist is settled
+#: a final drive in contact below this many opening torques with the gearbox mesh open
+#: carries only the output side's inertia torque, and can float off its flank unseen by
+#: the torque test (:meth:`BacklashPositionObserver._floated_off`)
+_FLOAT_BAND_OPEN_TORQUES: Final = 2.0
+_FLOAT_SIGMAS: Final = 4.0  # ... off by this many σ of the odometry beyond that twist: open
 _CONTACT_DUE_FRACTION: Final = 0.5  # of the last cycle's travel left to the flank: due now
 _PREDICTED_LOCKED: Final = "predicted locked"  # a one-sample unlock after the prediction
 _PREDICTED_SLIPPING: Final = "predicted slipping"  # ... before it
@@ -217,6 +222,7 @@ class BacklashPositionObserver:
         self._odo_edge_var = 0.0  # this cycle's speed noise in the angle, rad²
         self._odo_last = _OdometryReference()  # the last contact cycle: for the gap
         self._odo_settled = _OdometryReference()  # settled contact: for its unloading
+        self._odo_float = _OdometryReference()  # near-zero torque, mesh open: floating off
         self._odo_calm = 0  # contact cycles running with the shafts settled
         #: θd correction (rad, wheel frame) for this cycle's wheel-speed outlier, 0 if none
         #: (left out of the speed update, :meth:`step`), for the size observer's odometry too
@@ -303,6 +309,7 @@ class BacklashPositionObserver:
         self._odo_rad, self._odo_calm = 0.0, 0
         self._odo_last.clear()
         self._odo_settled.clear()
+        self._odo_float.clear()
         self._initialised = True
 
     @property
@@ -415,6 +422,7 @@ class BacklashPositionObserver:
             self._odo_rad += (w1 - w2) * self.params.period_s
             self._odo_last.cycles += 1
             self._odo_settled.cycles += 1
+            self._odo_float.cycles += 1
             self._odo_edge_var = (w1_var + w2_var) * self.params.period_s**2
         # the clutch slip the speeds show, engine against the output shaft (meaningful with
         # the gearbox mesh closed), and what "far beyond their noise" is for it
@@ -555,6 +563,8 @@ class BacklashPositionObserver:
             # reaches zero (the gap opens) where the truck's does
             # (not settled, so the road load stays out of it, as in the speed update above)
             self._odometry_update(self._odo_settled, gated=True, frozen=_SLOW)
+        if self.mode != GAP and self.mode == self._odo_float.side and self.gb_mode == GAP:
+            self._floated_off(alpha)
         was_fd, was_gb = self.mode, self.gb_mode
         gb_end = kf.x_prior.item(GB_ANGLE)  # where the prediction took the gearbox gap
         self._switch(alpha)
@@ -685,7 +695,9 @@ class BacklashPositionObserver:
 
     def _odometry_references(self, gear_ratio: float) -> None:
         """In contact: where θ̂b + ŝ sits against the measured odometry θd, every cycle for
-        the gap, and after ``_ODO_SETTLED_CYCLES`` settled cycles for the next unloading.
+        the gap, after ``_ODO_SETTLED_CYCLES`` settled cycles for the next unloading, and at
+        the first cycle of a stretch at near-zero torque with the gearbox mesh open for
+        :meth:`_floated_off`.
 
         The settled reference's twist is the torque's, only as good as the model's
         inertias while the truck accelerates (the upstream side takes J·a of the engine
@@ -697,6 +709,11 @@ class BacklashPositionObserver:
         offset = (x.item(ANGLE) + x.item(TWIST)) - self._odo_rad
         var = _angle_sum_var(pp)
         self._odo_last.set(offset, var, self.mode)
+        band = _FLOAT_BAND_OPEN_TORQUES * self.p.open_torque_nm
+        if self.gb_mode != GAP or abs(self.model.shaft_torque_nm(x)) >= band:
+            self._odo_float.clear()
+        elif self._odo_float.side != self.mode:
+            self._odo_float.set(offset, var, self.mode)
         self._odo_calm = self._odo_calm + 1 if self.settled() else 0
         if self._odo_calm >= _ODO_SETTLED_CYCLES:
             d = self.model.nominal
@@ -708,6 +725,45 @@ class BacklashPositionObserver:
             )
             twist_sd = accel * math.hypot(sj, sg) / self.model.k
             self._odo_settled.set(offset, var + twist_sd * twist_sd, self.mode)
+
+    def _floated_off(self, alpha: float) -> None:
+        """In contact at near-zero torque with the gearbox mesh open: has the final drive
+        floated off its flank? Then open its gap, at the angle the odometry says.
+
+        With the mesh open the final drive carries only the output side's inertia torque,
+        and a relative speed of a few hundredths of a rad/s, below the speeds' noise, takes
+        the pinion off its flank unseen: the torque test never fires (the shafts do not
+        wind), while the truck drifts into its gap. The measured angle since the stretch
+        began (:attr:`_odo_float`, θd + its offset) sees it: off the model's θ̂b + ŝ
+        towards the gap by more than the twist of the opening torque plus
+        ``_FLOAT_SIGMAS`` of that angle's noise, the gap is open. The gear scan's gear 4
+        tip-out at 60 t from 2000 Nm (`bench/trace_case.py --gear 4 --truck heavy_60t
+        --kind tip_out --level 2000 --from 0.97 --to 1.3`): 0.9 s after the lift-off a
+        rebound lands on the drive flank and floats off it, 8 mrad at the pinion in
+        160 ms; the model stayed in contact at −5 to −21 Nm until its mesh closed,
+        4-7 mrad behind (10.8 % of the gap RMS; 5.8 % with this test, which opens it
+        90 ms after the truck's, 3 mrad into the gap)."""
+        ref = self._odo_float
+        kf = self.ekf.kf
+        x = kf.x
+        drift = self.params.size_observer.offset_drift_noise_rad
+        z = self._odo_rad + ref.offset_rad  # θb + s as measured since the reference
+        var = ref.var_rad2 + ref.cycles * drift * drift + self._odo_edge_var + _angle_sum_var(kf.P)
+        off = z - (x.item(ANGLE) + x.item(TWIST))
+        limit = self.p.open_torque_nm / self.model.k + _FLOAT_SIGMAS * math.sqrt(var)
+        side = self.mode
+        if side * off >= -limit:
+            return
+        x[ANGLE] = max(-alpha, min(alpha, z - x.item(TWIST)))  # not a jump: relative motion
+        kf.P[ANGLE, ANGLE] = self._q_diag_gap  # pinned: its cross-covariances are zero
+        self._fd_opened_from = side
+        self.mode = GAP
+        # the gap's odometry goes on from this reference (the last contact cycle's offset
+        # is the model's contact, already off)
+        self._odo_last.set(ref.offset_rad, ref.var_rad2, side)
+        self._odo_last.cycles = ref.cycles
+        self._odo_float.clear()
+        self._events.append(f"fd floats off {_sign(side)} ({off * 1e3:.2f} mrad)")
 
     def _odometry_update(
         self, ref: _OdometryReference, gated: bool = False, frozen: tuple[int, ...] = ()
@@ -1170,6 +1226,7 @@ class BacklashPositionObserver:
         x[W1], x[W2], x[WU] = w1, w2, (w1 if slipping_on_mesh else wu)
         self._odo_last.clear()  # the reset position is no reference
         self._odo_settled.clear()
+        self._odo_float.clear()
         x[ANGLE] = self.mode * alpha if self.mode != GAP else 0.0
         x[GB_ANGLE] = self.gb_mode * self.gb_alpha_wheel if self.gb_mode != GAP else 0.0
 

@@ -1147,3 +1147,36 @@ def test_a_locked_clutch_breaks_away_at_a_located_gearbox_impact() -> None:
     rms, delay = observer_errors(run)
     assert rms <= 0.05
     assert delay <= 1.0
+
+
+def test_a_final_drive_floating_off_its_flank_at_zero_torque_opens_its_gap() -> None:
+    """Gear 4 tip-out at 60 t from 2000 Nm (bench/gear_scan.py's): 0.9 s after the lift-off
+    a rebound lands on the drive flank with the gearbox mesh open, and the truck's final
+    drive floats off it at zero torque, 8 mrad at the pinion in 160 ms, on a relative speed
+    below the speeds' noise. The model's torque test cannot see it (its shafts do not
+    wind); the angle measured since that contact began does, and the model opens its gap
+    7 cycles after the truck's (15 before, at its own mesh's closing, 4-7 mrad behind:
+    10.8 % of the gap RMS; bench/trace_case.py --gear 4 --truck heavy_60t --kind tip_out
+    --level 2000 --from 0.97 --to 1.3)."""
+    from hil.bench.runner import simulate
+    from hil.bench.suite import build_params, scan_case
+
+    case = scan_case("tip_out", 4, "heavy_60t", 2000.0, "observer")
+    modes: list[tuple[int, int, int]] = []  # the model's fd and gb sides, the truck's fd side
+    run = simulate(
+        case,
+        params=build_params(case),
+        after_step=lambda _j, ecu, plant: modes.append(
+            (ecu.position.mode, ecu.position.gb_mode, plant.truth().fd_mode)
+        ),
+    )
+    # the longest run of cycles with the model in final-drive contact, its mesh open,
+    # while the truck's final drive is in its gap
+    longest = running = 0
+    for fd, gb, truck in modes:
+        running = running + 1 if fd != GAP and gb == GAP and truck == GAP else 0
+        longest = max(longest, running)
+    assert longest <= 8
+    rms, delay = observer_errors(run)
+    assert rms <= 0.08
+    assert delay <= 1.0
