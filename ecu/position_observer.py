@@ -606,9 +606,18 @@ class BacklashPositionObserver:
                 # cycle: locate that impact too, and take this sample as the mean over
                 # the three stretches the cycle ran
                 cascade = (x_open, p_open, frac, -was_gb, was_fd == GAP, fd_gap, u)
-                located = self._cascade_gb_impact(gear_ratio, mass_kg, q, cascade)
+                located = self._cascade_gb_impact(gear_ratio, mass_kg, q, cascade, capacity_nm)
                 if located is not None:
-                    h, z = self._sample_rows(gear_ratio, mass_kg, located, u, use_engine, z, w1, w2)
+                    segments, inputs = located
+                    if use_engine and not self.locked:
+                        # broken away at the impact: the engine no longer turns with the
+                        # input side, its speed is no row of this sample
+                        use_engine = False
+                        z, r = self._z2, self._r2
+                        r[0, 0], r[1, 1] = w1_var, w2_var
+                    h, z = self._sample_rows(
+                        gear_ratio, mass_kg, segments, inputs, use_engine, z, w1, w2
+                    )
                     gb_gap = False
             ekf.update(z, h, r, gated=False, slow=_SLOW)
             if fd_gap:
@@ -864,6 +873,7 @@ class BacklashPositionObserver:
             self._slip_side = side
             self._slip_confirmed = True  # an impact: the redo is validated as it stands
             self._prev_slip = None
+            self.source_torque_nm = self._slip_side * cap  # the cycle's last stretch ran on it
             kf.x, kf.P = x_mid, p_mid
             phi, gamma = self.model.full_matrices(
                 gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
@@ -880,7 +890,8 @@ class BacklashPositionObserver:
         mass_kg: float,
         q: FloatArray,
         cascade: tuple[FloatArray, FloatArray, float, int, bool, bool, float],
-    ) -> tuple[Segment, ...] | None:
+        cap: float,
+    ) -> tuple[tuple[Segment, ...], tuple[float, ...]] | None:
         """A gearbox mesh that opened inside this cycle and hit its far flank inside it too
         (the prediction from the opening took it past that flank): redo the cycle's part
         after the opening as gearbox gap up to the flank (to a quarter cycle) and mesh
@@ -898,12 +909,19 @@ class BacklashPositionObserver:
 
         ``cascade``: the state and covariance at the opening, the opening's fraction of
         the cycle, the far flank's side, the final drive's gap flags before and after the
-        cycle's switch, and the source torque (Nm at the gearbox input). A locked clutch
-        stays locked through the located impact: its break-away is the next cycle's
-        torque test (the gearbox-closing redo tests it at the impact). Over the gear scan
-        (252 situations) seven cycles are such cascades, five with the clutch slipping;
-        the two locked ones (gear 9 tip-outs from 2000 Nm) read as before (counted from
-        the "(after its opening)" rows of bench/trace_case.py's events column)."""
+        cycle's switch, and the source torque (Nm at the gearbox input); ``cap`` the
+        clutch capacity (Nm). Returns the stretches and the source torque each ran on.
+
+        A locked clutch breaks away at the located impact, this cycle's speeds fresh, as
+        at the gearbox-closing redo's (:meth:`_redo_gb_contact`): its last stretch runs
+        on the capacity, towards the flank just hit. Over the gear scan (252 situations)
+        seven cycles are such cascades (counted from the "(after its opening)" rows of
+        bench/trace_case.py's events column), five with the clutch slipping. The two
+        locked ones are the gear 9 tip-outs from 2000 Nm at 15 and 40 t, whose truck's
+        clutch slips from that sample on: held locked to the next cycle's torque test,
+        the model slipped two cycles late and its shaft torque ran 1.5-1.7 kN·m ahead of
+        the truck's (−4.5 against −2.9 kN·m); now 0.2-0.3 kN·m. Their gap RMS and cut do
+        not move (the crossing is over at that sample)."""
         x_open, p_open, frac, far, fd_gap_before, fd_gap, u = cascade
         kf = self.ekf.kf
         target = far * self.gb_alpha_wheel
@@ -914,44 +932,60 @@ class BacklashPositionObserver:
             return None
         kf.x, kf.P = x_open, p_open
         segments: list[Segment] = []
+        inputs: list[float] = []
         if frac > 0.0:
             segments.append((self.locked, fd_gap_before, False, frac))
+            inputs.append(u)
         if reach > frac:
             phi, gamma = self.model.full_matrices(
                 gear_ratio, self.locked, fd_gap, True, mass_kg, reach - frac
             )
             self.ekf.predict(phi, gamma, u, q * (reach - frac))
             segments.append((self.locked, fd_gap, True, reach - frac))
+            inputs.append(u)
         self._pin(GB_ANGLE, target)
         self.gb_mode = far
         self._events.append(f"gb impact {_sign(far)} located at {reach:g} (after its opening)")
         q[GB_ANGLE, GB_ANGLE] = _PINNED_VAR_RAD2
+        if self.locked and self._speeds_were_fresh:
+            # a locked clutch breaks away at the impact, as in the gearbox-closing redo
+            # (:meth:`_redo_gb_contact`, the impulse argument there), this cycle's speeds
+            # fresh; the engine runs on ahead, towards the flank just hit
+            self.locked = False
+            self._events.append(f"clutch breaks away {_sign(far)} at the impact")
+            self._slip_side = far
+            self._slip_confirmed = True
+            self._prev_slip = None
+            u = far * cap
+            self.source_torque_nm = u  # the cycle's last stretch ran on it
         phi, gamma = self.model.full_matrices(
             gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - reach
         )
         self.ekf.predict(phi, gamma, u, q * (1.0 - reach))
         segments.append((self.locked, fd_gap, False, 1.0 - reach))
-        return tuple(segments)
+        inputs.append(u)
+        return tuple(segments), tuple(inputs)
 
     def _sample_rows(
         self,
         gear_ratio: float,
         mass_kg: float,
         segments: tuple[Segment, ...],
-        u: float,
+        inputs: tuple[float, ...],
         use_engine: bool,
         z: FloatArray,
         w1: float,
         w2: float,
     ) -> tuple[FloatArray, FloatArray]:
-        """Measurement rows and measurement for a cycle run as ``segments`` on one source
-        torque ``u``: the speed samples (rad/s, wheel frame) as the window mean over the
-        stretches, the engine-speed row (when ``use_engine``) as it is."""
-        rows, inputs = self.model.split_mean_speed_rows(gear_ratio, mass_kg, segments)
+        """Measurement rows and measurement for a cycle run as ``segments``, each on its
+        source torque (``inputs``, Nm at the gearbox input): the speed samples (rad/s,
+        wheel frame) as the window mean over the stretches, the engine-speed row (when
+        ``use_engine``) as it is."""
+        rows, columns = self.model.split_mean_speed_rows(gear_ratio, mass_kg, segments)
         h = (self._h3 if use_engine else self._h2).copy()
         h[:2] = rows
         z = z.copy()
-        offset = inputs.sum(axis=1) * u
+        offset = columns @ np.array(inputs)
         z[0], z[1] = w1 - offset.item(0), w2 - offset.item(1)
         return h, z
 

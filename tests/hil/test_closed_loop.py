@@ -1180,3 +1180,21 @@ def test_a_final_drive_floating_off_its_flank_at_zero_torque_opens_its_gap() -> 
     rms, delay = observer_errors(run)
     assert rms <= 0.08
     assert delay <= 1.0
+
+
+def test_a_locked_clutch_breaks_away_at_a_cascade_impact() -> None:
+    """Gear 9 tip-out at 15 t from 2000 Nm (bench/gear_scan.py's): at the final drive's
+    coast contact the gearbox mesh opens and hits its coast flank inside the same cycle,
+    the clutch still locked; the truck's clutch slips from that sample on. So does the
+    model's (the break-away at the cascade's located impact). Held locked to the next
+    cycle's torque test, it slipped two cycles late and its shaft torque ran 1.5 kN·m
+    ahead of the truck's."""
+    from plant_sim.model import STICK
+
+    run, sides = _clutch_sides("tip_out", 9, "light_15t", 2000.0)
+    step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
+    slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
+    assert all(model == truck for model, truck in sides[slipped : slipped + 4])
+    rms, delay = observer_errors(run)
+    assert rms <= 0.05
+    assert delay <= 1.0
