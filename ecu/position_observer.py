@@ -1218,7 +1218,18 @@ class BacklashPositionObserver:
         just after the lock-up opened a cycle late in the model (the gear 7-9 tip-outs at
         15 t: 11-16 % of the gap, 1-5 % located; docs/observer-model.md, "Switching
         conditions"). Returns the gearbox-input torque the cycle ends on. The gearbox mesh
-        is closed (the caller's condition: the measured slip means nothing otherwise)."""
+        is closed (the caller's condition: the measured slip means nothing otherwise).
+
+        A break-away the speeds have not confirmed may start the cycle with its slip still
+        at zero, or a hair the other way (within ``_LOCKED_SLIP_RAD_S``): the model's slip
+        never opened the way the torque pushed. If the prediction leaves it against that
+        side, the clutch held: locked from the cycle's start (the lock-up located at 0).
+        The gear 9 tip-outs at 40 t from 1000 and 1500 Nm, whose truck's clutch
+        micro-slips 0.1-0.4 rad/s for two cycles: the model broke away on its torque with
+        its slip at −0.03 rad/s, its prediction on the capacity left it at −0.02 and the
+        next took it to −0.7, and it slipped on two cycles with the capacity pushing its
+        input side, its shafts 0.5 kN·m ahead, and the gap opened late: 8.4 and 8.0 % of
+        the gap (bench/gear_scan.py)."""
         kf = self.ekf.kf
         w_last = self._w_e_last
         side = self._slip_side
@@ -1226,9 +1237,12 @@ class BacklashPositionObserver:
             return u
         s0 = w_last - self._x_keep.item(WU) * n_tot
         s1 = w_e - kf.x.item(WU) * n_tot
-        if not (s0 * side > 0.0 and s1 * side <= 0.0):
+        opened = s0 * side > 0.0 or (
+            not self._slip_confirmed and s0 * side > -_LOCKED_SLIP_RAD_S
+        )  # the slip started on its side, or at zero in a break-away the speeds never saw
+        if not (opened and s1 * side <= 0.0):
             return u
-        frac = min(0.75, max(0.0, round(4.0 * s0 / (s0 - s1)) / 4.0))
+        frac = min(0.75, max(0.0, round(4.0 * s0 / (s0 - s1)) / 4.0)) if s0 * side > 0.0 else 0.0
         q = self._q
         kf.x = self._x_keep.copy()
         kf.P = self._p_prev.copy()
