@@ -1130,20 +1130,36 @@ def test_a_slip_measured_with_the_model_mesh_open_does_not_unlock_its_clutch() -
     assert rms <= 0.25
 
 
-def test_a_locked_clutch_breaks_away_at_a_located_gearbox_impact() -> None:
-    """Gear 9 tip-in at 40 t to 1500 Nm (bench/gear_scan.py's): the clutch is still locked
-    when the gearbox mesh closes in the crossing, and the mesh stops its relative speed
-    within about a millisecond, far more torque than the 176 Nm capacity can pass to take
-    the engine along: the truck's clutch slips from that sample on. So does the model's
-    (its impact located inside the cycle); the crossing reads within 5 % of the gap.
-    Held locked on the torque its locked pair carried at the cycle's end (67 Nm), it
-    slipped two cycles late, the engine's inertia behind its input side, and read 8.5 %."""
+@pytest.mark.parametrize(
+    ("kind", "gear", "truck", "level_nm"),
+    [
+        pytest.param("tip_in", 9, "default_40t", 1500.0, id="closing redo, gear 9 tip-in 40 t"),
+        pytest.param("tip_out", 9, "light_15t", 2000.0, id="cascade, gear 9 tip-out 15 t"),
+    ],
+)
+def test_a_locked_clutch_breaks_away_at_a_located_gearbox_impact(
+    kind: str, gear: int, truck: str, level_nm: float
+) -> None:
+    """The clutch is still locked when the gearbox mesh hits a flank inside a cycle, and
+    the mesh stops its relative speed within about a millisecond, far more torque than the
+    capacity can pass to take the engine along: the truck's clutch slips from that sample
+    on. So does the model's, its impact located inside the cycle; the crossing reads
+    within 5 % of the gap (bench/gear_scan.py's situations).
+
+    - Gear 9 tip-in at 40 t to 1500 Nm, the mesh closing in the crossing (the
+      gearbox-closing redo). Held locked on the torque its locked pair carried at the
+      cycle's end (67 Nm against a 176 Nm capacity), it slipped two cycles late, the
+      engine's inertia behind its input side, and read 8.5 %.
+    - Gear 9 tip-out at 15 t from 2000 Nm: at the final drive's coast contact the mesh
+      opens and hits its coast flank inside the same cycle (a cascade). Held locked to
+      the next cycle's torque test, it slipped two cycles late and its shaft torque ran
+      1.5 kN·m ahead of the truck's."""
     from plant_sim.model import STICK
 
-    run, sides = _clutch_sides("tip_in", 9, "default_40t", 1500.0)
+    run, sides = _clutch_sides(kind, gear, truck, level_nm)
     step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
     slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
-    assert all(model == truck for model, truck in sides[slipped : slipped + 4])
+    assert all(model == plant for model, plant in sides[slipped : slipped + 4])
     rms, delay = observer_errors(run)
     assert rms <= 0.05
     assert delay <= 1.0
@@ -1183,24 +1199,6 @@ def test_a_final_drive_floating_off_its_flank_at_zero_torque_opens_its_gap() -> 
     # late, the model's pinion 0.3 mrad short of the flank at the first; 0.9 before a
     # break-away whose slip never opens was locked from its cycle's start)
     assert delay <= 1.5
-
-
-def test_a_locked_clutch_breaks_away_at_a_cascade_impact() -> None:
-    """Gear 9 tip-out at 15 t from 2000 Nm (bench/gear_scan.py's): at the final drive's
-    coast contact the gearbox mesh opens and hits its coast flank inside the same cycle,
-    the clutch still locked; the truck's clutch slips from that sample on. So does the
-    model's (the break-away at the cascade's located impact). Held locked to the next
-    cycle's torque test, it slipped two cycles late and its shaft torque ran 1.5 kN·m
-    ahead of the truck's."""
-    from plant_sim.model import STICK
-
-    run, sides = _clutch_sides("tip_out", 9, "light_15t", 2000.0)
-    step = int(np.argmax(run.ecu["ecu_phase"] != 0))  # the crossing's first cycle
-    slipped = next(j for j in range(step, len(sides)) if sides[j][1] != STICK)
-    assert all(model == truck for model, truck in sides[slipped : slipped + 4])
-    rms, delay = observer_errors(run)
-    assert rms <= 0.05
-    assert delay <= 1.0
 
 
 def test_a_break_away_whose_slip_never_opens_is_locked_from_the_cycle_start() -> None:
