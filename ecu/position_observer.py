@@ -751,7 +751,7 @@ class BacklashPositionObserver:
         rebound lands on the drive flank and floats off it, 8 mrad at the pinion in
         160 ms; the model stayed in contact at −5 to −21 Nm until its mesh closed,
         4-7 mrad behind (10.8 % of the gap RMS; 5.8 % with this test, which opens it
-        90 ms after the truck's, 3 mrad into the gap)."""
+        70 ms after the truck's, 2.4 mrad into the gap and 1.9 mrad behind the truck)."""
         ref = self._odo_float
         kf = self.ekf.kf
         x = kf.x
