@@ -112,8 +112,7 @@ def _copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> 
     kf.x, kf.P = skf.x.copy(), skf.P.copy()
     kf.x_prior, kf.P_prior = ekf._x_prior, kf.P  # as the guarded predict leaves them
     for mine, theirs in zip(refs, (src._odo_last, src._odo_settled, src._odo_float), strict=True):
-        mine.set(theirs.offset_rad, theirs.var_rad2, theirs.side)
-        mine.cycles = theirs.cycles
+        mine.copy_from(theirs)
 
 
 class ModelBank:

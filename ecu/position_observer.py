@@ -142,6 +142,11 @@ class _OdometryReference:
     def set(self, offset_rad: float, var_rad2: float, side: int) -> None:
         self.offset_rad, self.var_rad2, self.side, self.cycles = offset_rad, var_rad2, side, 0
 
+    def copy_from(self, other: _OdometryReference) -> None:
+        """Hold what ``other`` holds, its cycles since included."""
+        self.offset_rad, self.var_rad2 = other.offset_rad, other.var_rad2
+        self.side, self.cycles = other.side, other.cycles
+
 
 class BacklashPositionObserver:
     """Switching EKF estimating the final-drive (and gearbox) gap positions."""
@@ -769,8 +774,7 @@ class BacklashPositionObserver:
         self.mode = GAP
         # the gap's odometry goes on from this reference (the last contact cycle's offset
         # is the model's contact, already off)
-        self._odo_last.set(ref.offset_rad, ref.var_rad2, side)
-        self._odo_last.cycles = ref.cycles
+        self._odo_last.copy_from(ref)
         self._odo_float.clear()
         self._events.append(f"fd floats off {_sign(side)} ({off * 1e3:.2f} mrad)")
 
@@ -863,22 +867,12 @@ class BacklashPositionObserver:
                 kf.x, kf.P = x_end, p_end
                 self._events[-1] += " (the cycle kept as run: the clutch holds)"
                 return
-            self.locked = False
-            self._events.append(f"clutch breaks away {_sign(side)} at the impact")
-            # the impact decelerates the input side: the engine runs on ahead, towards the
-            # flank just hit. Not the sign of t_clutch, which is the locked pair's need at the
-            # cycle's end: the model's mesh, linear in contact, can ring into tension by then
-            # (a gear 10 tip-in whose clutch came down to 84 Nm before the impact: -1, the
-            # truck's clutch slipping +1, the engine inertia learned 10 % off)
-            self._slip_side = side
-            self._slip_confirmed = True  # an impact: the redo is validated as it stands
-            self._prev_slip = None
-            self.source_torque_nm = self._slip_side * cap  # the cycle's last stretch ran on it
+            u_after = self._break_away_at_impact(side, cap)
             kf.x, kf.P = x_mid, p_mid
             phi, gamma = self.model.full_matrices(
                 gear_ratio, False, fd_gap, False, mass_kg, 1.0 - frac
             )
-            self.ekf.predict(phi, gamma, self._slip_side * cap, q * (1.0 - frac))
+            self.ekf.predict(phi, gamma, u_after, q * (1.0 - frac))
         self.ekf.update(z, h, r, gated=False, slow=_SLOW)
         if fd_gap:
             self._odometry_update(self._odo_last)
@@ -950,14 +944,8 @@ class BacklashPositionObserver:
         if self.locked and self._speeds_were_fresh:
             # a locked clutch breaks away at the impact, as in the gearbox-closing redo
             # (:meth:`_redo_gb_contact`, the impulse argument there), this cycle's speeds
-            # fresh; the engine runs on ahead, towards the flank just hit
-            self.locked = False
-            self._events.append(f"clutch breaks away {_sign(far)} at the impact")
-            self._slip_side = far
-            self._slip_confirmed = True
-            self._prev_slip = None
-            u = far * cap
-            self.source_torque_nm = u  # the cycle's last stretch ran on it
+            # fresh
+            u = self._break_away_at_impact(far, cap)
         phi, gamma = self.model.full_matrices(
             gear_ratio, self.locked, fd_gap, False, mass_kg, 1.0 - reach
         )
@@ -965,6 +953,24 @@ class BacklashPositionObserver:
         segments.append((self.locked, fd_gap, False, 1.0 - reach))
         inputs.append(u)
         return tuple(segments), tuple(inputs)
+
+    def _break_away_at_impact(self, side: int, cap: float) -> float:
+        """A locked clutch unlocks at a located gearbox impact on flank ``side``: it slips
+        that way on the capacity ``cap`` (Nm) from then on, the torque returned (and kept
+        as the cycle's source torque, which its last stretch runs on).
+
+        The impact decelerates the input side: the engine runs on ahead, towards the flank
+        just hit. Not the sign of the locked pair's need at the cycle's end: the model's
+        mesh, linear in contact, can ring into tension by then (a gear 10 tip-in whose
+        clutch came down to 84 Nm before the impact: -1, the truck's clutch slipping +1,
+        the engine inertia learned 10 % off)."""
+        self.locked = False
+        self._events.append(f"clutch breaks away {_sign(side)} at the impact")
+        self._slip_side = side
+        self._slip_confirmed = True  # an impact: the redo is validated as it stands
+        self._prev_slip = None
+        self.source_torque_nm = side * cap
+        return self.source_torque_nm
 
     def _sample_rows(
         self,
@@ -1227,9 +1233,10 @@ class BacklashPositionObserver:
         The gear 9 tip-outs at 40 t from 1000 and 1500 Nm, whose truck's clutch
         micro-slips 0.1-0.4 rad/s for two cycles: the model broke away on its torque with
         its slip at −0.03 rad/s, its prediction on the capacity left it at −0.02 and the
-        next took it to −0.7, and it slipped on two cycles with the capacity pushing its
-        input side, its shafts 0.5 kN·m ahead, and the gap opened late: 8.4 and 8.0 % of
-        the gap (bench/gear_scan.py)."""
+        next took it to −0.7 (the test's s0 and s1, printed in a scratch copy), and it
+        slipped on two cycles with the capacity pushing its input side, its shafts
+        0.5 kN·m ahead, and the gap opened late: 8.4 and 8.0 % of the gap
+        (bench/gear_scan.py; bench/trace_case.py --gear 9 --kind tip_out --level 1000)."""
         kf = self.ekf.kf
         w_last = self._w_e_last
         side = self._slip_side
