@@ -798,14 +798,22 @@ def _config(args: Any, controller: str, out: Path) -> RehearsalConfig:
     )
 
 
+def _figure(value: float | None, decimals: int) -> str:
+    """A metric for the console: ``decimals`` places, "-" where metrics.json has null
+    (no contact, no t90 in the run), as in the comparison table."""
+    return "-" if value is None else f"{value:.{decimals}f}"
+
+
 def _print_result(result: RehearsalResult) -> None:
     m = result.metrics
     loop = m.get("loop_timing", {})
     print(f"wrote {result.out}/ ({result.frames_logged} frames in candump.log)")
     c = m["control"]
     print(
-        f"  time to contact {c['time_to_contact_s']} s, impact {c['impact_speed_rad_s']} rad/s, "
-        f"p-p torque {c['post_contact_pp_torque_nm']} Nm, t90 {c['t90_s']} s"
+        f"  time to contact {_figure(c['time_to_contact_s'], 3)} s, "
+        f"impact {_figure(c['impact_speed_rad_s'], 2)} rad/s, "
+        f"p-p torque {_figure(c['post_contact_pp_torque_nm'], 0)} Nm, "
+        f"t90 {_figure(c['t90_s'], 3)} s"
     )
     if loop.get("timing_mode") == "realtime":
         print(

@@ -5,9 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hil.rehearse import (
     ECU_CSV_COLUMNS,
+    RehearsalResult,
+    _print_result,
     comparison_table,
     decode_log,
     ecu_table,
@@ -46,3 +49,18 @@ def test_comparison_table_lists_every_controller_and_dashes_for_missing():
     assert "observer" in lines[0] and "baseline" in lines[0]
     t90 = next(line for line in lines if line.startswith("t90"))
     assert "0.3" in t90 and t90.rstrip().endswith("-")
+
+
+def test_a_run_prints_its_figures_rounded_and_dashes_for_missing(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    control = {
+        "time_to_contact_s": 0.058,
+        "impact_speed_rad_s": 2.878277,
+        "post_contact_pp_torque_nm": 2553.149077,
+        "t90_s": None,  # the run never reached 90 % of its acceleration
+    }
+    result = RehearsalResult(Path("out/x"), "virtual", {"control": control}, None, None, 4061)
+    _print_result(result)
+    line = capsys.readouterr().out.splitlines()[1]
+    assert line == "  time to contact 0.058 s, impact 2.88 rad/s, p-p torque 2553 Nm, t90 - s"
