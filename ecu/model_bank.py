@@ -86,11 +86,12 @@ _KEEP: Final = frozenset(
 
 
 def _state_of(src: Any) -> dict[str, Any]:
-    """``src``'s attributes but :data:`_KEEP`, arrays as fresh copies: never written into
-    the destination's arrays, which may be references to shared ones (a filter's F is
-    its model's cached matrix)."""
+    """``src``'s attributes but :data:`_KEEP`, arrays and lists as fresh copies: never
+    written into the destination's arrays, which may be references to shared ones (a
+    filter's F is its model's cached matrix), and never a list the two then share (the
+    observer's events: each step clears and refills its own)."""
     return {
-        k: (v.copy() if type(v) is np.ndarray else v)
+        k: (v.copy() if type(v) is np.ndarray or type(v) is list else v)
         for k, v in vars(src).items()
         if k not in _KEEP
     }

@@ -95,6 +95,26 @@ def test_a_state_copy_runs_exactly_as_a_clone(tip_out_inputs: list[EcuInputs]) -
     assert GAP in modes  # the copy was exercised through a crossing
 
 
+def test_a_state_copy_keeps_its_own_events(tip_out_inputs: list[EcuInputs]) -> None:
+    """What the switching logic did is each observer's own: a member stepped after the
+    observer it was copied from must not clear or rewrite that observer's events (the
+    trace tool's events column of the observer the ECU runs)."""
+    ecu, calls = _observer_after(tip_out_inputs, 90)
+    src = ecu.position
+    dst = clone(src)
+    _copy_into(dst, src)
+    # a member on shafts 10 % stiffer: its switching differs from the original's
+    dst.adopt_model(adapted_driveline(PARAMS.driveline, PARAMS.period_s, 1 / 1.1, 1.0), 1 / 1.1)
+    differed = False
+    for args in calls:
+        src.step(*args)
+        mine = src.events
+        dst.step(*args)
+        assert src.events == mine
+        differed |= dst.events != mine
+    assert differed  # the member did log other events in some cycle
+
+
 def test_a_state_copy_never_writes_into_the_models_matrices(
     tip_out_inputs: list[EcuInputs],
 ) -> None:
