@@ -34,6 +34,7 @@ from ecu.signals import (
     RequestMode,
 )
 from ecu.size_observer import BacklashSizeObserver
+from ecu.spike_guard import SpikeGuard
 from ecu.supervisor import Supervisor
 
 _SLIP_SIGNALS = ("engine_speed_rad_s", "output_shaft_speed_rad_s", "gear")
@@ -123,6 +124,9 @@ class Ecu:
         # members on other shaft stiffnesses and engine inertias while the shafts wind or
         # unwind in locked contact; self.position is the one it selects (ecu.model_bank)
         self.bank = ModelBank(params.position_observer, self._model_for)
+        # a speed sample the position observer would act on alone in a crossing: the cycle
+        # run both ways, the next sample decides (ecu.spike_guard)
+        self.spike_guard = SpikeGuard(params.position_observer.spike_guard)
         self.size = BacklashSizeObserver(params, self.model)
         self.inertia = EngineInertiaEstimator(
             params.engine_inertia,
@@ -500,6 +504,7 @@ class Ecu:
                 )
             self.inertia.interrupt()
             self.bank.close(self.position)
+            self.spike_guard.reset()
             self.position.initialise(
                 w1,
                 w2,
@@ -544,8 +549,15 @@ class Ecu:
             w1_fresh,
             w2_fresh,
         )
-        self.position.step(*args)
         bank = self.bank
+        guard = self.spike_guard
+        if bank.open:
+            guard.reset()  # (the bank's members run on this cycle's samples as they are)
+        else:
+            guard.before_step(self.position, args)
+        self.position.step(*args)
+        if not bank.open:
+            self.position = guard.after_step(self.position, args)
         if bank.open:
             bank.step_members(self.position, *args)
         selected = bank.step(self.position, self._inertia_scale)
@@ -584,7 +596,11 @@ class Ecu:
         # 3 rad/s sample in a coast hand-back left a step in θd that reset the size
         # observer (30 cycles on the baseline)
         self._odometry_rad += (
-            increment + pos.wheel_outlier_rad + pos.held_correction_rad + pos.shaft_outlier_rad
+            increment
+            + pos.wheel_outlier_rad
+            + pos.held_correction_rad
+            + pos.shaft_outlier_rad
+            + guard.odometry_correction_rad  # a held cycle's, when its samples were real
         )
         self.size.step(
             w1,

@@ -97,7 +97,7 @@ def _state_of(src: Any) -> dict[str, Any]:
     }
 
 
-def _copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> None:
+def copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> None:
     """Make ``dst`` (a clone of an observer like ``src``) hold ``src``'s state: its
     modes, flags and numbers, its arrays copied, its filter's (the guards' counters, x
     and P; filterpy's other members are references each predict and update sets), and
@@ -271,7 +271,7 @@ class ModelBank:
         members, inertias, points = [obs], [inertia_scale], [self._at]
         others = [i for i in range(len(self._grid)) if i != self._at]
         for m, i in zip(self._pool, others, strict=True):
-            _copy_into(m, obs)  # obs's state and compliance scale; m keeps its model
+            copy_into(m, obs)  # obs's state and compliance scale; m keeps its model
             scale, inertia = lam0 * self._grid[i][0], j0 * self._grid[i][1]
             m.adopt_model(self._model_for(scale, inertia), scale)
             members.append(m)

@@ -167,6 +167,11 @@ class PositionObserverParams:
     # robust (a lighter engine and softer shafts fit a short unloading alike; docs/ecu.md,
     # "Model bank")
     model_bank: bool = False
+    # a speed sample the position observer would act on alone in a gap or an unsettled
+    # contact (a one-sample clutch unlock, an output-shaft innovation beyond 25σ): the
+    # cycle is run again with it held, and the next sample decides which run goes on
+    # (ecu.spike_guard; docs/observer-model.md, "Speed spikes")
+    spike_guard: bool = True
     model_bank_stiffness_factors: tuple[float, ...] = (1.1, 0.9, 1.0, 1.0)
     model_bank_inertia_factors: tuple[float, ...] = (1.0, 1.0, 1.1, 0.9)
     model_bank_prior_nis: float = 0.5  # NIS units every member but the original pays

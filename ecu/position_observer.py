@@ -238,6 +238,12 @@ class BacklashPositionObserver:
         #: θd correction (rad, wheel frame) for this cycle's held speed samples: the model's
         #: cycle mean in place of a held output-shaft or wheel sample, 0 if none
         self.held_correction_rad = 0.0
+        #: this cycle's output-shaft speed innovation (wheel frame, rad/s) and its variance
+        #: ((rad/s)²), from the last speed update (ecu.spike_guard); (0, 1) with none
+        self.output_innovation = (0.0, 1.0)
+        #: the engine's speed against the locked model's input side after this cycle's
+        #: prediction (rad/s at the engine; 0 with the engine sample held)
+        self.run_away_rad_s = 0.0
         self._speeds_were_fresh = True
         self._gear_ratio_now = 1.0  # this cycle's gearbox ratio (step)
         #: the engine inertia's uncertainty (fraction) in the model the observer runs on,
@@ -358,6 +364,47 @@ class BacklashPositionObserver:
         return tuple(self._events)
 
     @property
+    def unconfirmed_one_sample_unlock(self) -> bool:
+        """The clutch model unlocked on one speed sample that no later sample has shown
+        yet (a speed spike reads the same as a real slip)."""
+        return self._one_sample is not None
+
+    @property
+    def fd_opened_from(self) -> int:
+        """The flank the final-drive gap last opened from (+1 drive, -1 coast)."""
+        return self._fd_opened_from
+
+    @property
+    def gb_opened_from(self) -> int:
+        """The flank the gearbox gap last opened from (+1 drive, -1 coast)."""
+        return self._gb_opened_from
+
+    @property
+    def output_speed_wheel_rad_s(self) -> float:
+        """The model's output-side speed (the gearbox output shaft), rad/s in the wheel
+        frame, as of the last step."""
+        value: float = self.ekf.kf.x.item(W1)
+        return value
+
+    @property
+    def output_speed_var(self) -> float:
+        """The variance of :attr:`output_speed_wheel_rad_s`, (rad/s)²."""
+        value: float = self.ekf.kf.P.item(W1, W1)
+        return value
+
+    @property
+    def upstream_speed_wheel_rad_s(self) -> float:
+        """The model's gearbox input-side speed, rad/s in the wheel frame (× the total
+        ratio: at the engine), as of the last step."""
+        value: float = self.ekf.kf.x.item(WU)
+        return value
+
+    def log_event(self, text: str) -> None:
+        """Add ``text`` to this cycle's :attr:`events` (what the ECU around the observer
+        did with it: ecu.spike_guard)."""
+        self._events.append(text)
+
+    @property
     def gb_position_rad(self) -> float:
         """Gearbox gap position at the output shaft, rad."""
         value: float = self.ekf.kf.x.item(GB_ANGLE) * self.n_fd
@@ -403,6 +450,8 @@ class BacklashPositionObserver:
         kf = ekf.kf
         self._w_e_last, self._w_e_now = self._w_e_now, engine_speed_rad_s
         self._events.clear()
+        self.output_innovation = (0.0, 1.0)
+        self.run_away_rad_s = 0.0
         self.contact_event = False
         self.contact_due = GAP
         self.wheel_outlier_rad = 0.0
@@ -494,6 +543,7 @@ class BacklashPositionObserver:
         alpha = half_gap_wheel_rad
         use_engine = self.locked and self.p.engine_speed_as_measurement
         run_away = engine_speed_rad_s - kf.x.item(WU) * n_tot if engine_fresh else 0.0
+        self.run_away_rad_s = run_away
         into_flank, self._unlock_after_predict = self._unlock_after_predict, 0
         if self.locked and (into_flank != 0 or abs(run_away) > _UNLOCK_SLIP_RAD_S):
             # the engine runs away from the locked model, or the measured slip pushes the
@@ -544,6 +594,7 @@ class BacklashPositionObserver:
         accepted = ekf.update(
             z, h, r, gated=not crossing, frozen=held, screen=(1, _ODO_OUTLIER_SIGMAS), slow=_SLOW
         )
+        self._note_output_innovation()
         if ekf.last_dropped != 0.0 and self._period_means:
             self.wheel_outlier_rad = ekf.last_dropped * self.params.period_s
             self._odo_rad += self.wheel_outlier_rad  # θd sums (w1 - w2)·T
@@ -625,6 +676,7 @@ class BacklashPositionObserver:
                     )
                     gb_gap = False
             ekf.update(z, h, r, gated=False, slow=_SLOW)
+            self._note_output_innovation()
             if fd_gap:
                 self._odometry_update(self._odo_last)
             # the redone cycle starts before the opening, so the twist relaxation can push
@@ -874,6 +926,7 @@ class BacklashPositionObserver:
             )
             self.ekf.predict(phi, gamma, u_after, q * (1.0 - frac))
         self.ekf.update(z, h, r, gated=False, slow=_SLOW)
+        self._note_output_innovation()
         if fd_gap:
             self._odometry_update(self._odo_last)
         self._pin(GB_ANGLE, target)
@@ -1284,6 +1337,11 @@ class BacklashPositionObserver:
         self._odo_float.clear()
         x[ANGLE] = self.mode * alpha if self.mode != GAP else 0.0
         x[GB_ANGLE] = self.gb_mode * self.gb_alpha_wheel if self.gb_mode != GAP else 0.0
+
+    def _note_output_innovation(self) -> None:
+        """Keep the speed update's output-shaft innovation and its variance."""
+        y, s = self.ekf.last_y, self.ekf.last_s
+        self.output_innovation = (y.item(0), s.item(0, 0))
 
     def _likelihood_contact(
         self,

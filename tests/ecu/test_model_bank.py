@@ -10,7 +10,7 @@ import pytest
 
 from ecu.core import Ecu
 from ecu.model import adapted_driveline
-from ecu.model_bank import _copy_into, clone
+from ecu.model_bank import clone, copy_into
 from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
 from ecu.position_observer import GAP
 from ecu.signals import EcuInputs
@@ -80,7 +80,7 @@ def test_a_state_copy_runs_exactly_as_a_clone(tip_out_inputs: list[EcuInputs]) -
     # b: a member that has run elsewhere before (another state, its buffers dirty)
     for args in calls[:30]:
         b.step(*args)
-    _copy_into(b, src)
+    copy_into(b, src)
     b.adopt_model(src.model, src.compliance_scale)
     assert b.mode == a.mode and b.locked == a.locked
     modes = set()
@@ -102,7 +102,7 @@ def test_a_state_copy_keeps_its_own_events(tip_out_inputs: list[EcuInputs]) -> N
     ecu, calls = _observer_after(tip_out_inputs, 90)
     src = ecu.position
     dst = clone(src)
-    _copy_into(dst, src)
+    copy_into(dst, src)
     # a member on shafts 10 % stiffer: its switching differs from the original's
     dst.adopt_model(adapted_driveline(PARAMS.driveline, PARAMS.period_s, 1 / 1.1, 1.0), 1 / 1.1)
     differed = False
@@ -129,7 +129,7 @@ def test_a_state_copy_never_writes_into_the_models_matrices(
         dst.step(*args)
     before = [m.copy() for m in (dst.ekf.kf.F, dst.ekf.kf.B)]
     f_ref, b_ref = dst.ekf.kf.F, dst.ekf.kf.B
-    _copy_into(dst, src)
+    copy_into(dst, src)
     assert np.array_equal(f_ref, before[0]) and np.array_equal(b_ref, before[1])
     assert not np.array_equal(f_ref, src.ekf.kf.F)  # (the two models' matrices differ)
 

@@ -1,0 +1,101 @@
+"""The spike guard (ecu.spike_guard): one speed sample the position observer would act on
+alone in a crossing is held for its cycle, and the next sample decides whether it was a
+sensor's glitch or the truck's."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from ecu.core import Ecu
+from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
+from ecu.signals import EcuInputs
+from hil.bench.sample_faults import RMS_MARGIN
+from hil.closed_loop import ClosedLoopRun, acceptance_case, run_closed_loop
+from hil.metrics import observer_errors
+
+PARAMS = load_params()
+GUARD_OFF = replace(PARAMS, position_observer=replace(PARAMS.position_observer, spike_guard=False))
+
+
+def _spike(field: str, rad_s: float, at: int) -> Callable[[int, EcuInputs], EcuInputs]:
+    def fault(cycle: int, inputs: EcuInputs) -> EcuInputs:
+        if cycle != at:
+            return inputs
+        return replace(inputs, **{field: getattr(inputs, field) + rad_s})
+
+    return fault
+
+
+def _run(
+    label: str, params: EcuParams, fault: Callable[[int, EcuInputs], EcuInputs] | None
+) -> tuple[ClosedLoopRun, Ecu]:
+    case = acceptance_case(label)
+    seen: list[Ecu] = []
+    run = run_closed_loop(
+        case.scenario,
+        "observer",
+        params=params,
+        truck=case.truck,
+        fault=fault,
+        after_step=lambda cycle, ecu, plant: seen.append(ecu) if not seen else None,
+    )
+    return run, seen[0]
+
+
+@pytest.mark.parametrize(
+    ("label", "field", "rad_s", "rms_off"),
+    [
+        # the sweep's worst: in the gap of both meshes, the output side a free inertia
+        ("tip_in g10 40t", "output_shaft_speed_rad_s", 3.0, 0.45),
+        # an engine sample that unlocks the model's clutch in a tip-out's unloading
+        ("tip_out g10 40t", "engine_speed_rad_s", 5.0, 0.10),
+        # an output-shaft sample that unlocks it in a gear 4 tip-in's unloading
+        ("tip_in g4 40t", "output_shaft_speed_rad_s", 3.0, 0.15),
+    ],
+)
+def test_a_one_cycle_spike_in_a_crossing_is_held_and_stays_out(
+    label: str, field: str, rad_s: float, rms_off: float
+) -> None:
+    """bench/spike_faults.py's spikes at cycle 104 or 106 (the demand steps at 100): with
+    the guard the crossing reads as the clean run does (within the sweep's 5-point
+    margin), the sample held once and not taken back; without it the same spike costs
+    ``rms_off`` of the gap or more."""
+    at = 106 if label == "tip_in g4 40t" else 104
+    clean, _ = _run(label, PARAMS, None)
+    rms_clean, _ = observer_errors(clean)
+    guarded, ecu = _run(label, PARAMS, _spike(field, rad_s, at))
+    rms, delay = observer_errors(guarded)
+    assert rms <= rms_clean + RMS_MARGIN and delay <= 1.0
+    assert ecu.spike_guard.holds == 1 and ecu.spike_guard.reinstated == 0
+    unguarded, ecu_off = _run(label, GUARD_OFF, _spike(field, rad_s, at))
+    assert observer_errors(unguarded)[0] >= rms_off
+    assert ecu_off.spike_guard.copies == 0
+
+
+def test_a_real_departure_is_taken_back_the_next_cycle() -> None:
+    """The clean gear 10 tip-out at 15 t: one output-shaft sample in its unloading is far
+    enough off the model to be held, and the next sample shows the departure again, so
+    the ECU goes back to the observer that took it. Its requests are those of the ECU
+    without the guard, bit for bit."""
+    guarded, ecu = _run("tip_out g10 15t", PARAMS, None)
+    assert ecu.spike_guard.holds == 1 and ecu.spike_guard.reinstated == 1
+    unguarded, _ = _run("tip_out g10 15t", GUARD_OFF, None)
+    for channel in ("ecu_request_nm", "ecu_position_rad", "ecu_half_gap_rad"):
+        assert np.array_equal(guarded.ecu[channel], unguarded.ecu[channel], equal_nan=True)
+
+
+def test_the_guard_is_deterministic() -> None:
+    fault = _spike("output_shaft_speed_rad_s", 3.0, 104)
+    a, _ = _run("tip_in g10 40t", PARAMS, fault)
+    b, _ = _run("tip_in g10 40t", PARAMS, fault)
+    assert np.array_equal(a.ecu["ecu_position_rad"], b.ecu["ecu_position_rad"], equal_nan=True)
+
+
+def test_the_guard_must_be_a_boolean() -> None:
+    table = {"position_observer": {"spike_guard": "yes"}}
+    with pytest.raises(ConfigError, match="spike_guard"):
+        params_from_dict(table)
