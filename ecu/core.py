@@ -551,14 +551,16 @@ class Ecu:
         )
         bank = self.bank
         guard = self.spike_guard
-        if bank.open:
-            guard.reset()  # (the bank's members run on this cycle's samples as they are)
-        else:
+        windowed = bank.open
+        guarded = guard.enabled and not windowed
+        if guarded:
             guard.before_step(self.position, args)
+        elif windowed:
+            guard.reset()  # (the bank's members run on this cycle's samples as they are)
         self.position.step(*args)
-        if not bank.open:
+        if guarded:
             self.position = guard.after_step(self.position, args)
-        if bank.open:
+        elif windowed:
             bank.step_members(self.position, *args)
         selected = bank.step(self.position, self._inertia_scale)
         if selected is not self.position:

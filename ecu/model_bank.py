@@ -51,6 +51,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from ecu.kalman import GuardedEkf
 from ecu.model import ReducedDriveline
 from ecu.params import PositionObserverParams
 from ecu.position_observer import GAP, BacklashPositionObserver
@@ -66,15 +67,23 @@ def _closed(m: BacklashPositionObserver) -> bool:
 def clone(obs: BacklashPositionObserver) -> BacklashPositionObserver:
     """A deep copy of ``obs`` that shares what never changes in place (parameters, the
     model and its matrix caches) and starts its own cache of the model's speed rows
-    empty. ~0.2 ms here (the bank makes its members once, one a settled cycle)."""
+    empty. ~0.2 ms here (the bank makes its members once, one a settled cycle).
+
+    Its filter is built new and filled by :func:`copy_into`, not deep-copied: a deep copy
+    reads the running filter's ``__dict__``, and in CPython 3.11 that leaves every later
+    attribute access of that filter slower (:attr:`GuardedEkf.ATTRIBUTES`; the ECU's
+    step +3-4 µs for the rest of the run after one clone, measured on load_reversals)."""
+    ekf = GuardedEkf(obs.ekf.dim_x, obs.ekf.guards)
     memo: dict[int, Any] = {
         id(obs.params): obs.params,
         id(obs.p): obs.p,
         id(obs.model): obs.model,
-        id(obs.ekf.guards): obs.ekf.guards,
+        id(obs.ekf): ekf,
         id(obs._mean_cache): {},
     }
-    return copy.deepcopy(obs, memo)
+    twin: BacklashPositionObserver = copy.deepcopy(obs, memo)
+    copy_into(twin, obs)
+    return twin
 
 
 # what a state copy leaves alone: shared configuration, the model (a member keeps its
@@ -85,16 +94,24 @@ _KEEP: Final = frozenset(
 )
 
 
-def _state_of(src: Any) -> dict[str, Any]:
-    """``src``'s attributes but :data:`_KEEP`, arrays and lists as fresh copies: never
-    written into the destination's arrays, which may be references to shared ones (a
-    filter's F is its model's cached matrix), and never a list the two then share (the
-    observer's events: each step clears and refills its own)."""
-    return {
-        k: (v.copy() if type(v) is np.ndarray or type(v) is list else v)
-        for k, v in vars(src).items()
-        if k not in _KEEP
-    }
+def _fresh(value: Any) -> Any:
+    """Arrays and lists as fresh copies: never written into the destination's arrays,
+    which may be references to shared ones (a filter's F is its model's cached matrix),
+    and never a list the two then share (the observer's events: each step clears and
+    refills its own)."""
+    return value.copy() if type(value) is np.ndarray or type(value) is list else value
+
+
+def _state_of(src: BacklashPositionObserver) -> dict[str, Any]:
+    """The observer's attributes but :data:`_KEEP` (:func:`_fresh`). ``vars()`` is safe
+    here: with its 60-odd attributes the observer's are a plain dict from the start
+    (CPython 3.11 keeps at most 30 in its compact form), unlike its filter's."""
+    return {k: _fresh(v) for k, v in vars(src).items() if k not in _KEEP}
+
+
+def _filter_state_of(src: GuardedEkf) -> dict[str, Any]:
+    """The filter's attributes but :data:`_KEEP` (:func:`_fresh`), read by name."""
+    return {k: _fresh(getattr(src, k)) for k in GuardedEkf.ATTRIBUTES if k not in _KEEP}
 
 
 def copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> None:
@@ -108,7 +125,8 @@ def copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> N
     vars(dst).update(_state_of(src))
     dst.ekf = ekf
     dst._odo_last, dst._odo_settled, dst._odo_float = refs
-    vars(ekf).update(_state_of(src.ekf))
+    for name, value in _filter_state_of(src.ekf).items():
+        setattr(ekf, name, value)
     kf, skf = ekf.kf, src.ekf.kf
     kf.x, kf.P = skf.x.copy(), skf.P.copy()
     kf.x_prior, kf.P_prior = ekf._x_prior, kf.P  # as the guarded predict leaves them

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ecu.core import Ecu
+from ecu.kalman import GuardedEkf
 from ecu.model import adapted_driveline
 from ecu.model_bank import clone, copy_into
 from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
@@ -93,6 +94,18 @@ def test_a_state_copy_runs_exactly_as_a_clone(tip_out_inputs: list[EcuInputs]) -
         assert (a.mode, a.gb_mode, a.locked) == (b.mode, b.gb_mode, b.locked)
         assert a.relative_angle_increment_rad == b.relative_angle_increment_rad
     assert GAP in modes  # the copy was exercised through a crossing
+
+
+def test_a_state_copy_knows_every_attribute_of_the_filter(
+    tip_out_inputs: list[EcuInputs],
+) -> None:
+    """The filter's state is copied by the names GuardedEkf lists (reading ``vars()`` of
+    the running filter would slow every later step): the list must hold every attribute
+    a filter has, fresh or after a run through a crossing."""
+    ecu, _ = _observer_after(tip_out_inputs, 120)
+    ran = ecu.position.ekf
+    assert set(vars(ran)) == set(GuardedEkf.ATTRIBUTES)
+    assert set(vars(GuardedEkf(ran.dim_x, ran.guards))) == set(GuardedEkf.ATTRIBUTES)
 
 
 def test_a_state_copy_keeps_its_own_events(tip_out_inputs: list[EcuInputs]) -> None:
