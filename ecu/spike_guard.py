@@ -29,7 +29,7 @@ innovation at least :data:`PERSIST_FRACTION` of the one set aside, which was bey
 the 4 rad/s unlock bound), it was real: the ECU goes back to the observer that took the
 sample. Otherwise the held copy runs on.
 
-Cost: the state before the cycle is copied (~20 µs) only in a cycle a cheap test on the
+Cost: the state before the cycle is copied (~15 µs) only in a cycle a cheap test on the
 raw samples says may trigger (:meth:`SpikeGuard.before_step`); a triggered cycle and the
 one after it step the observer twice. Off (``position_observer.spike_guard = false``) it
 does nothing. It stays out of the model bank's windows (the bank runs several observers
@@ -60,9 +60,10 @@ RUN_AWAY_RAD_S: Final = 4.0
 PRE_RUN_AWAY_RAD_S: Final = 2.0
 PRE_OUTPUT_SHAFT_SIGMAS: Final = 10.0
 
-# the position observer's step arguments this module reads and sets (ecu.core's order)
-_W1, _W1_VAR, _W_E, _ENGINE_FRESH, _W1_FRESH = 0, 2, 4, 11, 12
-_GEAR = 8
+# the position observer's step arguments this module reads and sets, by their place in
+# BacklashPositionObserver.step's positional order (ecu.core passes them so; a test checks
+# each place against the name it stands for)
+_W1, _W1_VAR, _W_E, _GEAR, _ENGINE_FRESH, _W1_FRESH = 0, 2, 4, 8, 11, 12
 
 
 def _odometry_terms(obs: BacklashPositionObserver) -> float:

@@ -4,14 +4,17 @@ sensor's glitch or the truck's."""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from ecu import spike_guard
 from ecu.core import Ecu
 from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
+from ecu.position_observer import BacklashPositionObserver
 from ecu.signals import EcuInputs
 from hil.bench.sample_faults import RMS_MARGIN
 from hil.closed_loop import ClosedLoopRun, acceptance_case, run_closed_loop
@@ -93,6 +96,21 @@ def test_the_guard_is_deterministic() -> None:
     a, _ = _run("tip_in g10 40t", PARAMS, fault)
     b, _ = _run("tip_in g10 40t", PARAMS, fault)
     assert np.array_equal(a.ecu["ecu_position_rad"], b.ecu["ecu_position_rad"], equal_nan=True)
+
+
+def test_the_guard_reads_the_observer_step_arguments_it_means() -> None:
+    """The guard reads and holds samples by their place in the observer's step
+    arguments: each place must still be the parameter it stands for."""
+    names = list(inspect.signature(BacklashPositionObserver.step).parameters)[1:]
+    places = {
+        "w1": spike_guard._W1,
+        "w1_var": spike_guard._W1_VAR,
+        "engine_speed_rad_s": spike_guard._W_E,
+        "gear_ratio": spike_guard._GEAR,
+        "engine_fresh": spike_guard._ENGINE_FRESH,
+        "w1_fresh": spike_guard._W1_FRESH,
+    }
+    assert {name: names[i] for name, i in places.items()} == {n: n for n in places}
 
 
 def test_the_guard_must_be_a_boolean() -> None:
