@@ -13,13 +13,16 @@ or a contact was flagged more than a cycle off.
     .venv/bin/python bench/spike_faults.py [--json]
     .venv/bin/python bench/spike_faults.py --drops [--json]
     .venv/bin/python bench/spike_faults.py --clean-holds [--tight] [--json]
+    .venv/bin/python bench/spike_faults.py --guard-counts [--json]
 
 About 50 s on 2 cores. ``--drops``: instead of spikes, the frame carrying each speed
 (EEC1: engine speed and torques; ETC1: output shaft; the wheel-speed frame: both wheels)
 is not received for one or two cycles from the same ten instants (240 runs, about 25 s);
 the ECU holds the last values. ``--clean-holds``: no faults at all, the engine-speed
 screen's false alarms on clean runs (hil.bench.sample_faults.clean_holds; ``--tight``
-with its margins at their tightest; about a minute). ``--json`` prints one JSON object
+with its margins at their tightest; about a minute). ``--guard-counts``: no faults
+either, what the spike guard (ecu.spike_guard) copies, holds and takes back over the
+gear scan's observer runs and ``load_reversals`` (about 30 s). ``--json`` prints one JSON object
 as the last line: ``runs``, ``hurt`` (count), ``invalid`` (count), ``by_signal`` {signal
 or frame: hurt}, ``by_phase`` {phase: hurt}, ``cases`` (every hurt run: manoeuvre,
 signal, rad_s (spikes) or cycles (drops), cycle, invalid cycles, rms, clean rms, delay).
@@ -31,7 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from hil.bench.sample_faults import FRAMES, SIGNALS, clean_holds, sweep
+from hil.bench.sample_faults import FRAMES, SIGNALS, clean_holds, guard_counts, sweep
 
 
 def main() -> None:
@@ -45,7 +48,24 @@ def main() -> None:
         help="no faults: count the engine samples the screen holds in clean runs (false alarms)",
     )
     ap.add_argument("--tight", action="store_true", help="with --clean-holds: tightest margins")
+    ap.add_argument(
+        "--guard-counts",
+        action="store_true",
+        help="no faults: what the spike guard copies and holds on clean runs",
+    )
     args = ap.parse_args()
+    if args.guard_counts:
+        counts = guard_counts(args.workers)
+        print(
+            f"spike guard on clean runs: {counts['runs']} gear scan runs, {counts['steps']} "
+            f"ECU steps, {counts['copies']} copied, {counts['held']} held, "
+            f"{counts['reinstated']} of them taken back; load_reversals: "
+            f"{counts['reversals_steps']} steps, {counts['reversals_copies']} copied, "
+            f"{counts['reversals_held']} held, {counts['reversals_reinstated']} taken back"
+        )
+        if args.json:
+            print(json.dumps(counts))
+        return
     if args.clean_holds:
         held = clean_holds(args.workers, args.tight)
         margins = "tightest margins" if args.tight else "calibrated margins"

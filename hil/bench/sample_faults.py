@@ -236,3 +236,58 @@ def clean_holds(workers: int = 2, tight: bool = False) -> dict[str, int]:
         "steps": sum(r[0] for r in results),
         "held": sum(r[1] for r in results),
     }
+
+
+def _guard_job(job: tuple[int, str, str, float]) -> tuple[int, int, int, int]:
+    from ecu.core import Ecu
+    from hil.bench.runner import simulate
+    from hil.bench.suite import scan_case
+    from plant_sim.plant import Plant
+
+    gear, truck, kind, level = job
+    seen: list[Ecu] = []
+
+    def probe(cycle: int, ecu: Ecu, plant: Plant) -> None:
+        if not seen:
+            seen.append(ecu)
+
+    run = simulate(scan_case(kind, gear, truck, level, "observer"), after_step=probe)
+    guard = seen[0].spike_guard
+    return len(run.ecu["ecu_t_s"]), guard.copies, guard.holds, guard.reinstated
+
+
+def guard_counts(workers: int = 2) -> dict[str, int]:
+    """The spike guard (ecu.spike_guard) on clean runs, sensor noise only: over the gear
+    scan's observer runs (bench/gear_scan.py: gears 1-14, 15/40/60 t, tip-in and tip-out
+    from 1000, 1500 and 2000 Nm), the ECU ``steps``, the cycles whose state was copied
+    before the step (``copies``), the cycles ``held`` and how many of those the next
+    sample showed real (``reinstated``); and the same three on ``load_reversals`` as
+    `ecu bench` replays it (``reversals_*``)."""
+    from ecu.commands.bench import record_inputs
+    from hil.closed_loop import build_ecu
+
+    jobs = [
+        (gear, truck, kind, level)
+        for truck in ("light_15t", "default_40t", "heavy_60t")
+        for gear in range(1, 15)
+        for kind in ("tip_in", "tip_out")
+        for level in (1000.0, 1500.0, 2000.0)
+    ]
+    with ProcessPoolExecutor(workers) as ex:
+        results = list(ex.map(_guard_job, jobs, chunksize=8))
+    ecu, _ = build_ecu("observer")
+    recorded = record_inputs("load_reversals")
+    for j, inputs in enumerate(recorded):
+        ecu.step(inputs, j)
+    g = ecu.spike_guard
+    return {
+        "runs": len(results),
+        "steps": sum(r[0] for r in results),
+        "copies": sum(r[1] for r in results),
+        "held": sum(r[2] for r in results),
+        "reinstated": sum(r[3] for r in results),
+        "reversals_steps": len(recorded),
+        "reversals_copies": g.copies,
+        "reversals_held": g.holds,
+        "reversals_reinstated": g.reinstated,
+    }

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from hil.bench.page import _sample_faults_section
-from hil.bench.sample_faults import FRAMES, SIGNALS, phase
+from hil.bench.sample_faults import FRAMES, SIGNALS, _guard_job, phase
 
 
 def _case(signal: str, cycle: int, rms: float, invalid: int = 0, **size: Any) -> dict[str, Any]:
@@ -76,3 +76,13 @@ def test_the_clean_run_count_tells_screen_holds_from_range_faults() -> None:
     assert np.count_nonzero(faults & int(Fault.RANGE_INPUT)) == 5
     steps, held = _clean_job(("acceptance", "nominal", 0, "tip_in g4 40t|observer", False))
     assert (steps, held) == (len(faults), 0)
+
+
+def test_the_guard_counts_of_a_clean_run_are_its_guards() -> None:
+    """bench/spike_faults.py --guard-counts, one of its runs: the clean gear 4 tip-out at
+    15 t from 2000 Nm, where the guard holds a sample of the unloading and the next one
+    does not show it again (docs/observer-model.md, "Speed spikes")."""
+    steps, copies, held, reinstated = _guard_job((4, "light_15t", "tip_out", 2000.0))
+    assert steps > 300
+    assert copies >= held >= 1
+    assert reinstated < held  # a sample the next one did not confirm stayed held
