@@ -599,9 +599,7 @@ class Ecu:
         # observer (30 cycles on the baseline)
         self._odometry_rad += (
             increment
-            + pos.wheel_outlier_rad
-            + pos.held_correction_rad
-            + pos.shaft_outlier_rad
+            + pos.odometry_terms_rad
             + guard.odometry_correction_rad  # a held cycle's, when its samples were real
         )
         self.size.step(

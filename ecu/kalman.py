@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, Final
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -265,39 +265,6 @@ def _finite_kernel(x: FloatArray, p: FloatArray) -> bool:
 
 class GuardedEkf:
     """One EKF with guards; ``x``/``P`` live in ``self.kf`` (filterpy)."""
-
-    #: every attribute an instance has (all set in ``__init__``), for a state copy that
-    #: must not read ``vars()`` of a running filter (ecu.model_bank.copy_into): in CPython
-    #: 3.11 an instance's attributes live in a compact array until its ``__dict__`` is
-    #: asked for, which turns them into a plain dict for good, every access after it
-    #: slower (one ``vars()`` of the ECU's filter: +3-4 µs an ECU step from then on,
-    #: measured on load_reversals; a deep copy reads ``__dict__`` too)
-    ATTRIBUTES: Final = (
-        "guards",
-        "kf",
-        "dim_x",
-        "_x0",
-        "_p0",
-        "valid",
-        "resets",
-        "last_nis",
-        "last_y",
-        "last_s",
-        "last_dropped",
-        "rejects",
-        "_consecutive_rejects",
-        "_divergent_cycles",
-        "_good_cycles",
-        "_u",
-        "_masks",
-        "_x_prior",
-        "_scratch",
-        "_work",
-        "_g",
-        "_since_check",
-        "repairs",
-        "_gates",
-    )
 
     def __init__(self, dim_x: int, guards: FilterGuards) -> None:
         self.guards = guards

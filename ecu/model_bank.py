@@ -53,7 +53,7 @@ import numpy as np
 
 from ecu.kalman import GuardedEkf
 from ecu.model import ReducedDriveline
-from ecu.params import PositionObserverParams
+from ecu.params import FilterGuards, PositionObserverParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 
 #: a member's NIS enters its score clipped here: one outlier cycle must not decide
@@ -71,7 +71,7 @@ def clone(obs: BacklashPositionObserver) -> BacklashPositionObserver:
 
     Its filter is built new and filled by :func:`copy_into`, not deep-copied: a deep copy
     reads the running filter's ``__dict__``, and in CPython 3.11 that leaves every later
-    attribute access of that filter slower (:attr:`GuardedEkf.ATTRIBUTES`; the ECU's
+    attribute access of that filter slower (:data:`FILTER_ATTRIBUTES`; the ECU's
     step +3-4 µs for the rest of the run after one clone, measured on load_reversals)."""
     ekf = GuardedEkf(obs.ekf.dim_x, obs.ekf.guards)
     memo: dict[int, Any] = {
@@ -85,6 +85,14 @@ def clone(obs: BacklashPositionObserver) -> BacklashPositionObserver:
     copy_into(twin, obs)
     return twin
 
+
+#: a filter's attribute names, read off a throwaway one (every one is set in its
+#: ``__init__``): a state copy reads a running filter by these names, never through
+#: ``vars()``. In CPython 3.11 an instance's attributes live in a compact array until its
+#: ``__dict__`` is asked for, which turns them into a plain dict for good, every access
+#: after it slower (one ``vars()`` of the ECU's filter: +3-4 µs an ECU step from then on,
+#: measured on load_reversals; a deep copy reads ``__dict__`` too)
+FILTER_ATTRIBUTES: Final = tuple(vars(GuardedEkf(1, FilterGuards())))
 
 # what a state copy leaves alone: shared configuration, the model (a member keeps its
 # own), and the caches and scratch buffers the destination keeps its own of (each is
@@ -111,7 +119,7 @@ def _state_of(src: BacklashPositionObserver) -> dict[str, Any]:
 
 def _filter_state_of(src: GuardedEkf) -> dict[str, Any]:
     """The filter's attributes but :data:`_KEEP` (:func:`_fresh`), read by name."""
-    return {k: _fresh(getattr(src, k)) for k in GuardedEkf.ATTRIBUTES if k not in _KEEP}
+    return {k: _fresh(getattr(src, k)) for k in FILTER_ATTRIBUTES if k not in _KEEP}
 
 
 def copy_into(dst: BacklashPositionObserver, src: BacklashPositionObserver) -> None:

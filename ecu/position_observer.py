@@ -81,7 +81,7 @@ _OVERTRAVEL_LIMIT: Final = 2.0  # x α̂: the furthest a position may travel whe
 #: `bench/output_shaft_bound.py --screen`); a 3 rad/s sensor spike is 0.97 rad/s at the
 #: wheel (docs/observer-model.md, "Speed spikes")
 _SIZE_OUTLIER_RAD_S: Final = 0.75
-_UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
+UNLOCK_SLIP_RAD_S: Final = 4.0  # engine speed this far from the locked prediction: slipping
 _SLIP_EVIDENCE_SIGMAS: Final = 6.0  # measured slip this many σ the other way: the side was wrong
 _SLIP_EVIDENCE_MIN_RAD_S: Final = 1.0
 _BREAKAWAY_MARGIN: Final = 1.05
@@ -399,6 +399,12 @@ class BacklashPositionObserver:
         value: float = self.ekf.kf.x.item(WU)
         return value
 
+    @property
+    def odometry_terms_rad(self) -> float:
+        """What the size observer's θd takes from this cycle besides the raw speeds (rad,
+        wheel frame): the wheel outlier, held-sample and output-shaft outlier corrections."""
+        return self.wheel_outlier_rad + self.held_correction_rad + self.shaft_outlier_rad
+
     def log_event(self, text: str) -> None:
         """Add ``text`` to this cycle's :attr:`events` (what the ECU around the observer
         did with it: ecu.spike_guard)."""
@@ -545,7 +551,7 @@ class BacklashPositionObserver:
         run_away = engine_speed_rad_s - kf.x.item(WU) * n_tot if engine_fresh else 0.0
         self.run_away_rad_s = run_away
         into_flank, self._unlock_after_predict = self._unlock_after_predict, 0
-        if self.locked and (into_flank != 0 or abs(run_away) > _UNLOCK_SLIP_RAD_S):
+        if self.locked and (into_flank != 0 or abs(run_away) > UNLOCK_SLIP_RAD_S):
             # the engine runs away from the locked model, or the measured slip pushes the
             # gearbox mesh into its flank: the clutch slips (impact, flare). One sample is
             # no confirmation (an engine-speed spike reads the same): unless the measured
@@ -1111,7 +1117,7 @@ class BacklashPositionObserver:
             # two cycles before the truck's, a gear 1 rebound at 15 t), the cycle its mesh
             # closed completed them, the model slipped 18 cycles under a truck locked in its
             # gap, and its shafts wound to 7 kN·m (49 % of the gap, 16 % not counted)
-            if abs(measured) <= max(evidence, _UNLOCK_SLIP_RAD_S) or self.gb_mode == GAP:
+            if abs(measured) <= max(evidence, UNLOCK_SLIP_RAD_S) or self.gb_mode == GAP:
                 self._slip_seen = 0  # the usual locked cycle: nothing more to test
                 return
             self._slip_seen += 1
@@ -1192,7 +1198,7 @@ class BacklashPositionObserver:
             # 24 and 4 hurt runs (spikes, drops) where it counts 18 and 1 now, and 19 and 1
             # before the slipping model looked at the measured slip here at all)
             change = abs(slip - prev) if prev is not None else 0.0
-            speeds_slip = meshed and abs(measured) > max(evidence, _UNLOCK_SLIP_RAD_S, change)
+            speeds_slip = meshed and abs(measured) > max(evidence, UNLOCK_SLIP_RAD_S, change)
             if speeds_slip and (crossed or abs(slip) < _LOCKED_SLIP_RAD_S):
                 # the model's slip is at zero or changed sign, but the speeds show a slip far
                 # beyond their noise (the locked branch's unlock bound): the clutch passed

@@ -42,7 +42,7 @@ import math
 from typing import Any, Final
 
 from ecu.model_bank import clone, copy_into
-from ecu.position_observer import GAP, BacklashPositionObserver
+from ecu.position_observer import GAP, UNLOCK_SLIP_RAD_S, BacklashPositionObserver
 
 #: output-shaft innovation (wheel frame, in σ of its innovation) that is held in a crossing
 INNOVATION_SIGMAS: Final = 25.0
@@ -50,9 +50,6 @@ INNOVATION_SIGMAS: Final = 25.0
 PERSIST_FRACTION: Final = 0.5
 #: the innovation set aside must have been this many σ for its persistence to count
 PERSIST_MIN_SIGMAS: Final = 3.0
-#: the locked model's unlock bound on the engine's run-away, rad/s at the engine
-#: (position_observer._UNLOCK_SLIP_RAD_S)
-RUN_AWAY_RAD_S: Final = 4.0
 #: before the step, the raw samples that may trigger: the measured slip beyond the unlock
 #: bound, the engine this far from the locked model's input side before its prediction
 #: (the prediction moves it by well under 2 rad/s a cycle at the engine), the output shaft
@@ -64,12 +61,6 @@ PRE_OUTPUT_SHAFT_SIGMAS: Final = 10.0
 # BacklashPositionObserver.step's positional order (ecu.core passes them so; a test checks
 # each place against the name it stands for)
 _W1, _W1_VAR, _W_E, _GEAR, _ENGINE_FRESH, _W1_FRESH = 0, 2, 4, 8, 11, 12
-
-
-def _odometry_terms(obs: BacklashPositionObserver) -> float:
-    """What the size observer's odometry takes from the position observer in a cycle
-    besides the raw speeds (rad, wheel frame)."""
-    return obs.held_correction_rad + obs.wheel_outlier_rad + obs.shaft_outlier_rad
 
 
 class SpikeGuard:
@@ -118,7 +109,7 @@ class SpikeGuard:
         if obs.locked:
             may = (
                 may
-                or abs(w_e - w1 * n_tot) > RUN_AWAY_RAD_S
+                or abs(w_e - w1 * n_tot) > UNLOCK_SLIP_RAD_S
                 or abs(w_e - obs.upstream_speed_wheel_rad_s * n_tot) > PRE_RUN_AWAY_RAD_S
             )
         if not may:
@@ -154,7 +145,7 @@ class SpikeGuard:
         self._kept, self._spare = obs, None
         self._innovation, self._innovation_var = obs.output_innovation
         self._run_away = obs.run_away_rad_s
-        self._odometry_switch = _odometry_terms(obs) - _odometry_terms(before)
+        self._odometry_switch = obs.odometry_terms_rad - before.odometry_terms_rad
         self.holds += 1
         before.log_event("spike guard: this cycle's engine and output-shaft samples held")
         return before
@@ -181,7 +172,7 @@ class SpikeGuard:
         shaft = abs(self._innovation) > PERSIST_MIN_SIGMAS * math.sqrt(self._innovation_var)
         real = shaft and y > PERSIST_FRACTION * abs(self._innovation)
         run_away = abs(self._run_away)
-        if run_away > RUN_AWAY_RAD_S and abs(held.run_away_rad_s) > PERSIST_FRACTION * run_away:
+        if run_away > UNLOCK_SLIP_RAD_S and abs(held.run_away_rad_s) > PERSIST_FRACTION * run_away:
             real = True
         if not (real and kept.valid):
             self._spare = kept

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from ecu.core import Ecu
-from ecu.kalman import GuardedEkf
 from ecu.model import adapted_driveline
-from ecu.model_bank import clone, copy_into
+from ecu.model_bank import FILTER_ATTRIBUTES, clone, copy_into
 from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
 from ecu.position_observer import GAP
 from ecu.signals import EcuInputs
@@ -99,13 +98,11 @@ def test_a_state_copy_runs_exactly_as_a_clone(tip_out_inputs: list[EcuInputs]) -
 def test_a_state_copy_knows_every_attribute_of_the_filter(
     tip_out_inputs: list[EcuInputs],
 ) -> None:
-    """The filter's state is copied by the names GuardedEkf lists (reading ``vars()`` of
-    the running filter would slow every later step): the list must hold every attribute
-    a filter has, fresh or after a run through a crossing."""
+    """The filter's state is copied by the names a fresh filter has (reading ``vars()`` of
+    the running filter would slow every later step): a run through a crossing must not
+    have added one."""
     ecu, _ = _observer_after(tip_out_inputs, 120)
-    ran = ecu.position.ekf
-    assert set(vars(ran)) == set(GuardedEkf.ATTRIBUTES)
-    assert set(vars(GuardedEkf(ran.dim_x, ran.guards))) == set(GuardedEkf.ATTRIBUTES)
+    assert set(vars(ecu.position.ekf)) == set(FILTER_ATTRIBUTES)
 
 
 def test_a_state_copy_keeps_its_own_events(tip_out_inputs: list[EcuInputs]) -> None:
