@@ -175,7 +175,25 @@ def open_bus(choice: BusChoice, **kwargs: Any) -> Iterator[can.BusABC]:
     try:
         yield bus
     finally:
-        bus.shutdown()
+        try:
+            bus.shutdown()
+        except Exception as exc:
+            if not isinstance(exc, (can.CanError, OSError)) and not connection_closed(exc):
+                raise
+            # a connection the broker already closed cannot be closed cleanly: the bus is
+            # gone either way, so mark it shut down (no "not properly shut down" warning)
+            can.BusABC.shutdown(bus)
+
+
+def connection_closed(exc: BaseException) -> bool:
+    """Whether ``exc`` is python-can-remote's closed connection (the broker went away).
+
+    Its ``WebsocketClosed`` is a plain Exception, not a can.CanError, and nothing sent or
+    received on that connection can recover. Looked up in ``sys.modules``: when
+    python-can-remote was never imported, no bus of it can have raised."""
+    module = sys.modules.get("can_remote.websocket")
+    closed = getattr(module, "WebsocketClosed", None)
+    return isinstance(closed, type) and isinstance(exc, closed)
 
 
 def open_bus_from_args(
@@ -335,21 +353,42 @@ def _errno_of(exc: BaseException) -> int | None:
 class SafeBus:
     """Wraps a bus so send/recv failures are counted and reported, never raised.
 
-    ``send`` returns False on failure (buffer full, bus-off, closed broker, any
-    can.CanError or OSError); ``recv`` returns None on failure and counts error frames
-    (they are still returned, so a decoder can count them too).
+    ``send`` returns False on failure (buffer full, bus-off, any can.CanError or OSError);
+    ``recv`` returns None on failure and counts error frames (they are still returned, so
+    a decoder can count them too).
+
+    A connection the broker closed (:func:`connection_closed`) is different: it never
+    comes back. ``lost`` then names it in one line, and from then on ``send`` returns
+    False and ``recv`` None at once, so a node's loop can stop on ``lost`` and still write
+    what it has.
     """
 
     def __init__(self, bus: can.BusABC, *, send_timeout_s: float | None = 0.0) -> None:
         self.bus = bus
         self.send_timeout_s = send_timeout_s
         self.counters = BusCounters()
+        #: why the bus is gone for good ("the broker closed the connection (...)"), or None
+        self.lost: str | None = None
+
+    def _lose(self, exc: Exception) -> None:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        self.lost = f"the broker closed the connection ({detail})"
+        self.counters.last_error = f"lost: {type(exc).__name__}: {detail[:160]}"
 
     def send(self, msg: can.Message) -> bool:
         counters = self.counters
+        if self.lost is not None:
+            counters.send_failed += 1
+            return False
         try:
             self.bus.send(msg, timeout=self.send_timeout_s)
-        except (can.CanError, OSError) as exc:
+        except Exception as exc:
+            if not isinstance(exc, (can.CanError, OSError)):
+                if not connection_closed(exc):
+                    raise
+                counters.send_failed += 1
+                self._lose(exc)
+                return False
             counters.send_failed += 1
             code = _errno_of(exc)
             text = str(exc).lower()
@@ -363,9 +402,17 @@ class SafeBus:
         return True
 
     def recv(self, timeout_s: float | None = 0.0) -> can.Message | None:
+        if self.lost is not None:
+            return None
         try:
             msg = self.bus.recv(timeout=timeout_s)
-        except (can.CanError, OSError) as exc:
+        except Exception as exc:
+            if not isinstance(exc, (can.CanError, OSError)):
+                if not connection_closed(exc):
+                    raise
+                self.counters.receive_failed += 1
+                self._lose(exc)
+                return None
             self.counters.receive_failed += 1
             self.counters.last_error = f"recv: {type(exc).__name__}: {str(exc).strip()[:160]}"
             return None
@@ -383,4 +430,5 @@ class SafeBus:
             f"bus_off={c.bus_off}) received={c.received} error_frames={c.error_frames} "
             f"receive_failed={c.receive_failed}"
         )
-        return f"{line} last_error={c.last_error!r}" if c.last_error else line
+        line = f"{line} last_error={c.last_error!r}" if c.last_error else line
+        return f"{line} lost={self.lost!r}" if self.lost is not None else line

@@ -252,8 +252,17 @@ class LoopConfig:
     freeze_gc: bool = True
 
 
+#: lockstep: after ticks came, this long without one (and no EndOfRun) is said once
+SILENT_PLANT_NOTE_S = 5.0
+
+
 def _log(stream: TextIO, text: str) -> None:
     print(f"ecu: {text}", file=stream, flush=True)
+
+
+def _bus_lost(bus: Any) -> bool:
+    """Whether the bus is gone for good (:attr:`dbc.SafeBus.lost`: the caller reports it)."""
+    return getattr(bus, "lost", None) is not None
 
 
 def _send_all(bus: Any, frames: list[can.Message]) -> None:
@@ -286,7 +295,7 @@ def run_realtime(
     start = clock()
     deadline = start
     next_log = start + config.log_every_s if config.log_every_s > 0 else float("inf")
-    while not stop.requested:
+    while not stop.requested and not _bus_lost(bus):
         # wait for the deadline, draining frames as they arrive (stamped with this cycle)
         while True:
             remaining = deadline - clock()
@@ -356,20 +365,33 @@ def run_lockstep(
         gc.collect()
         gc.freeze()
     last_tick = clock()
+    ticked = warned = False
     while not stop.requested:
         asked = clock()
         msg = bus.recv(0.2)
         if msg is None:
+            if _bus_lost(bus):
+                break
             if clock() - asked < 0.1:
                 time.sleep(0.01)  # recv gave up early (bus error): do not spin
-            if config.idle_exit_s is not None and clock() - last_tick > config.idle_exit_s:
+            silent = clock() - last_tick
+            if config.idle_exit_s is not None and silent > config.idle_exit_s:
                 _log(log, f"no SimTick for {config.idle_exit_s} s: stopping")
                 break
+            if ticked and not warned and silent > SILENT_PLANT_NOTE_S:
+                _log(
+                    log,
+                    f"no SimTick for {SILENT_PLANT_NOTE_S:g} s since cycle {shell.last_cycle} "
+                    "and no EndOfRun: is the plant still running? (waiting; --idle-exit-s "
+                    "stops)",
+                )
+                warned = True
             continue
         if not is_sim_tick(msg):
             shell.buffer(msg)
             continue
         last_tick = clock()
+        ticked, warned = True, False
         frames, end_of_run = shell.on_tick(msg)
         if frames:
             _send_all(bus, frames)

@@ -312,7 +312,7 @@ def _run(args: argparse.Namespace) -> int:
         summary: dict[str, Any] = {
             "node": "ecu",
             "bus": choice.describe(),
-            "stopped_by": stop.signal_name or "end",
+            "stopped_by": stop.signal_name or ("bus lost" if bus.lost is not None else "end"),
             "wall_s": round(time.monotonic() - started, 3),
             "last_cycle": shell.last_cycle,
             **timing.summary(),
@@ -327,4 +327,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    if bus.lost is not None:
+        print(f"ecu: error: lost the bus {choice.describe()}: {bus.lost}", file=log)
+        return 2
     return 0

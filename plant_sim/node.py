@@ -99,6 +99,9 @@ class NodeConfig:
     period_s: float = 0.01
     reply_timeout_s: float = 1.0  # lockstep: wall time to wait for the ECU each cycle
     start_timeout_s: float = 10.0  # lockstep: wall time to wait for the first answer
+    # lockstep: stop after this many cycles in a row without the ECU's answer once it has
+    # answered (a dead ECU would otherwise cost reply_timeout_s a cycle); 0: never stop
+    max_missed_replies: int = 10
     send_truth: bool = True
     reference_torque_nm: float | None = None  # default: the truck's engine reference
 
@@ -107,6 +110,8 @@ class NodeConfig:
             raise ValueError(f"timing must be lockstep or realtime, got {self.timing!r}")
         if not self.period_s > 0:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
+        if self.max_missed_replies < 0:
+            raise ValueError(f"max_missed_replies must be >= 0, got {self.max_missed_replies}")
 
 
 class ClutchActuator:
@@ -177,7 +182,10 @@ class PlantNode:
         faults: FrameFaults | None = None,
         record_trace: bool = True,
         clock: Callable[[], float] = time.monotonic,
+        note: Callable[[str], None] = lambda _text: None,
     ) -> None:
+        """``note`` gets one-line remarks for the operator's log while the run goes on
+        (e.g. that no ECU answered the first tick)."""
         self.scenario = scenario
         self.plant = plant
         self.bus = bus
@@ -197,6 +205,10 @@ class PlantNode:
         )
         self.wheel_counter = 0
         self.stats = NodeStats()
+        #: why the run ended early, one line (the ECU stopped answering, the bus was lost),
+        #: or None; the trace up to there is kept
+        self.failure: str | None = None
+        self.note = note
         self._meas = (0.0, 0.0, 0.0, 0.0)
         self._row = 0
         self.trace_data: np.ndarray | None = None
@@ -324,6 +336,8 @@ class PlantNode:
                 return got_request
             msg = self.bus.recv(remaining)
             if msg is None:
+                if self._bus_lost():
+                    return got_request
                 continue
             key = self._receive(msg, cycle)
             if key == _REQUEST_KEY:
@@ -351,10 +365,19 @@ class PlantNode:
         stats.decoder = asdict(self.decoder.counters)
         return stats
 
+    def _bus_lost(self) -> bool:
+        """Whether the bus is gone for good (:attr:`dbc.SafeBus.lost`); ends the run."""
+        lost = getattr(self.bus, "lost", None)
+        if lost is not None and self.failure is None:
+            self.failure = f"lost the bus: {lost}"
+        return lost is not None
+
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         cfg = self.config
+        missed = 0  # cycles in a row without an answer, since the ECU last answered
+        answered = False
         for cycle in range(self.cycles + 1):
-            if should_stop():
+            if should_stop() or self._bus_lost():
                 break
             frames = self.frames(cycle)
             self._send(frames)
@@ -362,16 +385,31 @@ class PlantNode:
                 replied = self._wait_reply(cycle, cfg.reply_timeout_s)
                 started = self.clock()
                 while not replied and self.clock() - started < cfg.start_timeout_s:
-                    if should_stop():
+                    if should_stop() or self._bus_lost():
                         return
                     self._send(frames[-1:])  # the tick again, for an ECU that came late
                     replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                if not replied:
+                    self.note(
+                        f"no ECU answered the first tick within {cfg.start_timeout_s:g} s: "
+                        f"running on without one, {cfg.reply_timeout_s:g} s a cycle (the "
+                        "actuator's fallback)"
+                    )
             else:
                 replied = self._wait_reply(cycle, cfg.reply_timeout_s)
             if replied:
                 self.stats.replies += 1
+                answered, missed = True, 0
             else:
                 self.stats.reply_timeouts += 1
+                missed += 1
+                if answered and cfg.max_missed_replies and missed >= cfg.max_missed_replies:
+                    self.failure = (
+                        f"the ECU stopped answering: no reply for {missed} cycles in a row "
+                        f"(cycles {cycle - missed + 1}-{cycle}, {cfg.reply_timeout_s:g} s "
+                        "each)"
+                    )
+                    break
             if cycle == self.cycles:
                 break
             self.integrate(cycle)
@@ -382,7 +420,7 @@ class PlantNode:
         period = self.config.period_s
         deadline = self.clock()
         for cycle in range(self.cycles + 1):
-            if should_stop():
+            if should_stop() or self._bus_lost():
                 break
             now = self.clock()
             lag = now - deadline
@@ -398,6 +436,8 @@ class PlantNode:
                 msg = self.bus.recv(remaining)
                 if msg is not None:
                     self._receive(msg, cycle)
+                elif self._bus_lost():
+                    break
             if self.clock() - deadline > period:
                 # far behind (machine stalled): keep the phase, do not burst to catch up
                 deadline = self.clock()

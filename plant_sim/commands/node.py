@@ -50,6 +50,13 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         help="lockstep: wall time to wait for the ECU's first answer",
     )
     p.add_argument(
+        "--max-missed-replies",
+        type=_non_negative_int,
+        default=10,
+        help="lockstep: stop with an error after this many cycles in a row without the "
+        "ECU's answer once it has answered (a dead ECU); 0: never (default 10)",
+    )
+    p.add_argument(
         "--start-on-stdin",
         action="store_true",
         help="after the ready line, wait for one line on stdin before the first cycle (an "
@@ -79,6 +86,16 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
 #: One BLAS thread: thread pools make the plant's small matrix products several times
 #: slower, with long tails, on a loaded 2-core machine (docs/runtime.md).
 SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
+    return value
 
 
 def _pin_blas_threads() -> None:
@@ -119,6 +136,7 @@ def _node(args: argparse.Namespace) -> int:
         timing=args.timing,
         reply_timeout_s=args.reply_timeout_s,
         start_timeout_s=args.start_timeout_s,
+        max_missed_replies=args.max_missed_replies,
         send_truth=not args.no_truth,
     )
     faults = None
@@ -150,7 +168,14 @@ def _node(args: argparse.Namespace) -> int:
     try:
         with open_bus(choice) as raw:
             bus = SafeBus(raw)
-            node = PlantNode(scenario, plant, bus, config, faults=faults)
+            node = PlantNode(
+                scenario,
+                plant,
+                bus,
+                config,
+                faults=faults,
+                note=lambda text: print(f"plant: {text}", file=sys.stderr, flush=True),
+            )
             print(
                 f"plant: ready on {choice.describe()} scenario={scenario.name} "
                 f"timing={args.timing} cycles={node.cycles}",
@@ -168,7 +193,7 @@ def _node(args: argparse.Namespace) -> int:
         "node": "plant",
         "scenario": scenario.name,
         "timing": args.timing,
-        "stopped_by": stop["signal"] or "end",
+        "stopped_by": stop["signal"] or ("failure" if node.failure else "end"),
         "wall_s": round(time.monotonic() - started, 3),
         **asdict(stats),
         "bus_counters": asdict(bus.counters),
@@ -181,4 +206,11 @@ def _node(args: argparse.Namespace) -> int:
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    if node.failure is not None:
+        kept = " (trace and summary written)" if args.trace or args.summary else ""
+        print(
+            f"plant: error: {node.failure}: stopped after {stats.cycles} cycles{kept}",
+            file=sys.stderr,
+        )
+        return 2
     return 0

@@ -185,3 +185,31 @@ def test_error_frames_are_counted_and_passed_on() -> None:
         got = safe.recv(1.0)
         assert got is not None and got.is_error_frame
         assert safe.counters.error_frames == 1
+
+
+def test_a_closed_broker_connection_is_lost_for_good_in_one_line() -> None:
+    """python-can-remote's WebsocketClosed is no CanError: SafeBus names the loss once and
+    from then on neither waits nor raises, so a node can stop and still write its files."""
+    from can_remote.websocket import WebsocketClosed
+
+    bus = _FailingBus(WebsocketClosed(1006, "Socket closed unexpectedly"))
+    safe = SafeBus(bus)
+    assert safe.lost is None
+    assert safe.recv(0.5) is None
+    assert safe.lost == (
+        "the broker closed the connection (Status: 1006, reason: Socket closed unexpectedly)"
+    )
+    msg = create_eec1(driver_demand_torque_pct=0, actual_engine_torque_pct=0, engine_speed_rpm=0)
+    assert safe.send(msg) is False and safe.recv(5.0) is None  # at once: no 5 s wait
+    assert safe.counters.send_failed == 1 and safe.counters.receive_failed == 1
+    assert "lost='the broker closed the connection" in safe.report()
+    bus.shutdown()
+
+
+def test_an_unknown_failure_of_the_bus_driver_is_not_swallowed() -> None:
+    bus = _FailingBus(TypeError("a bug, not a bus failure"))
+    safe = SafeBus(bus)
+    with pytest.raises(TypeError, match="a bug"):
+        safe.recv(0.0)
+    assert safe.lost is None
+    bus.shutdown()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import socket
 from pathlib import Path
@@ -207,3 +208,32 @@ def test_timing_summary_has_the_documented_keys():
     for key in ("cycles", "overruns", "late_cycles", "lag", "interval_jitter", "work"):
         assert key in s
     assert set(s["lag"]) == {"p50_ms", "p99_ms", "max_ms", "mean_ms"}
+
+
+def test_a_lockstep_ecu_whose_plant_went_quiet_says_so_once(shell_factory):
+    """Ticks, then silence with no EndOfRun (the plant died): one line after 5 s, then it
+    waits on until --idle-exit-s, which stops it."""
+    clock = FakeClock()
+    bus = FakeBus(clock)
+    bus.inbox = [create_sim_tick(cycle=0), create_sim_tick(cycle=1)]
+    log = io.StringIO()
+    config = LoopConfig(freeze_gc=False, idle_exit_s=30.0)
+    timing = run_lockstep(bus, shell_factory(), config, StopFlag(), clock=clock, log=log)
+    assert timing.cycles == 2
+    lines = log.getvalue().splitlines()
+    assert lines == [
+        "ecu: no SimTick for 5 s since cycle 1 and no EndOfRun: is the plant still running? "
+        "(waiting; --idle-exit-s stops)",
+        "ecu: no SimTick for 30.0 s: stopping",
+    ]
+
+
+def test_a_lost_bus_ends_either_loop(shell_factory):
+    class LostBus(FakeBus):
+        lost = "the broker closed the connection (Status: 1006)"
+
+    clock = FakeClock()
+    for run in (run_lockstep, run_realtime):
+        bus = LostBus(clock)
+        timing = run(bus, shell_factory(), LoopConfig(freeze_gc=False), StopFlag(), clock=clock)
+        assert timing.cycles == 0 and bus.sent == []

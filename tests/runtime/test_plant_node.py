@@ -256,3 +256,52 @@ def test_a_gated_node_runs_after_release():
     assert node.wait_ready(60.0) == "plant: ready"
     node.release()
     assert node.wait(60.0) == 0
+
+
+def test_a_plant_stops_with_an_error_when_its_ecu_stops_answering():
+    """A dead ECU in lockstep: the plant ends after ``max_missed_replies`` silent cycles with
+    a one-line reason, instead of waiting out its reply timeout every cycle, and keeps the
+    trace up to there."""
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=1.0)
+    choice = _virtual_choice()
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        shell = build_shell(None, "observer")
+        stop = StopFlag()
+        ecu = threading.Thread(
+            target=run_lockstep,
+            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
+            daemon=True,
+        )
+        ecu.start()
+
+        def stop_the_ecu_at_cycle_20() -> bool:
+            if node.stats.cycles >= 20:
+                stop.requested = True  # the ECU thread finishes its cycle and ends
+            return False
+
+        cfg = NodeConfig(reply_timeout_s=0.05, max_missed_replies=4)
+        node = PlantNode(scenario, scenario.build_plant(), SafeBus(plant_raw), cfg)
+        stats = node.run(stop_the_ecu_at_cycle_20)
+        ecu.join(timeout=10)
+    assert node.failure is not None
+    assert node.failure.startswith("the ECU stopped answering: no reply for 4 cycles in a row")
+    assert "\n" not in node.failure
+    assert stats.reply_timeouts == 4
+    assert 20 <= stats.replies <= 22 and stats.cycles == stats.replies + 3
+    assert node.trace().data.shape[0] == stats.cycles * 10 + 1  # the trace up to the stop
+
+
+def test_a_plant_that_never_heard_an_ecu_runs_on_and_says_so():
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.1)
+    notes: list[str] = []
+    with open_bus(_virtual_choice()) as raw:
+        cfg = NodeConfig(reply_timeout_s=0.002, start_timeout_s=0.01, max_missed_replies=2)
+        node = PlantNode(scenario, scenario.build_plant(), SafeBus(raw), cfg, note=notes.append)
+        stats = node.run()
+    assert node.failure is None and stats.cycles == 10  # never answered: no dead-ECU stop
+    assert len(notes) == 1 and notes[0].startswith("no ECU answered the first tick within")
+
+
+def test_max_missed_replies_must_not_be_negative():
+    with pytest.raises(ValueError, match="max_missed_replies must be >= 0, got -1"):
+        NodeConfig(max_missed_replies=-1)
