@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from types import FrameType
 
 from dbc.errors import CanInterfaceError
 from ecu.errors import EcuError
@@ -25,10 +28,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(Exception):
+    """SIGTERM arrived: unwind, so every child process, broker and recorder the command
+    started is stopped by its own ``finally``."""
+
+
+def _on_sigterm(signum: int, _frame: FrameType | None) -> None:
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second one must not cut the clean-up
+    raise Terminated(signal.Signals(signum).name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     try:
         return int(args.func(args))
+    except Terminated as stop:
+        print(f"hil: stopped by {stop}: its nodes and broker were stopped", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except (EcuError, PlantError, CanInterfaceError, RuntimeError) as err:
         if args.debug:
             raise
@@ -36,6 +54,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ import numpy as np
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
 from dbc.codec import J1939_ID_MASK, load_database
+from dbc.errors import BusConfigError
 from ecu.shell import is_sim_tick
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -92,6 +93,7 @@ class Node:
         (``plant-sim node --start-on-stdin``); :meth:`release` sends it."""
         self.name = name
         self.cmd = cmd
+        self.stderr_path = stderr_path
         self.lines: list[str] = []
         self._ready: queue.Queue[str] = queue.Queue()
         self._stderr: IO[bytes] | int = subprocess.DEVNULL
@@ -119,13 +121,40 @@ class Node:
                 self._ready.put(line)
 
     def wait_ready(self, timeout_s: float = 120.0) -> str:
-        try:
-            return self._ready.get(timeout=timeout_s)
-        except queue.Empty:
+        """Its ready line; a RuntimeError when it is not ready within ``timeout_s`` or exits
+        before (at once then, with the last line of its stderr: its own one-line error)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return self._ready.get(timeout=max(0.0, min(0.2, deadline - time.monotonic())))
+            except queue.Empty:
+                pass
             code = self.proc.poll()
-            raise RuntimeError(
-                f"{self.name} not ready within {timeout_s} s (exit code {code}): {self.cmd}"
-            ) from None
+            if code is not None:
+                self._reader.join(timeout=2.0)
+                if not self._ready.empty():
+                    return self._ready.get()
+                raise RuntimeError(
+                    f"{self.name} node ended before it was ready ({exit_text(code)}): "
+                    f"{self.last_error()}"
+                )
+            if time.monotonic() >= deadline:
+                raise RuntimeError(
+                    f"{self.name} not ready within {timeout_s} s (exit code {code}): {self.cmd}"
+                )
+
+    def last_error(self) -> str:
+        """The last line of the node's stderr log (its one-line error), or where to look."""
+        if self.stderr_path is None:
+            return "no stderr log kept"
+        if not isinstance(self._stderr, int):
+            self._stderr.flush()
+        try:
+            text = self.stderr_path.read_text(errors="replace")
+        except OSError:
+            return f"see {self.stderr_path}"
+        lines = [line for line in text.splitlines() if line.strip()]
+        return lines[-1].strip() if lines else f"nothing on stderr ({self.stderr_path})"
 
     def release(self) -> None:
         """Let a gated child start its run (one line on its stdin, then EOF)."""
@@ -180,6 +209,52 @@ class Node:
                     continue
                 return value if isinstance(value, dict) else None
         return None
+
+
+def exit_text(code: int | None) -> str:
+    """A child's exit status as a reader wants it: "exit 2", "killed by SIGKILL"."""
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit {code}"
+
+
+def _wait_for_plant(
+    plant: Node,
+    ecu: Node,
+    ecu_log: Path,
+    *,
+    lockstep: bool,
+    timeout_s: float = 3600.0,
+    grace_s: float = 5.0,
+) -> int | None:
+    """The plant's exit code once it finishes (None: not within ``timeout_s``).
+
+    The ECU is watched meanwhile: one that exits while the plant still runs is a
+    RuntimeError naming its exit. Only a lockstep ECU that ends cleanly (exit 0) gets
+    ``grace_s`` for the plant to finish: it stops on the last tick, a moment before the
+    plant does. Without this watch a lockstep plant waits out its reply timeout every
+    cycle with nobody answering, and a real-time rehearsal reports a run half of which
+    had no ECU."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        code = plant.wait(timeout_s=0.2)
+        if code is not None:
+            return code
+        ecu_code = ecu.proc.poll()
+        if ecu_code is not None:
+            if lockstep and ecu_code == 0:
+                code = plant.wait(timeout_s=grace_s)
+                if code is not None:
+                    return code
+            raise RuntimeError(
+                f"ECU node {exit_text(ecu_code)} while the plant was still running; see {ecu_log}"
+            )
+    return None
 
 
 def start_ecu(
@@ -244,7 +319,16 @@ def start_plant(
 def bus_for_rehearsal(
     interface: str | None = None, channel: str | None = None
 ) -> Iterator[BusChoice]:
-    """The bus to use: the given one, vcan0 if up, else a broker started here."""
+    """The bus to use: the given one, vcan0 if up, else a broker started here.
+
+    python-can's ``virtual`` bus is refused: it lives inside one process, and the plant and
+    the ECU run as two (they would never hear each other)."""
+    if interface == "virtual":
+        raise BusConfigError(
+            "-i virtual cannot carry a rehearsal: the virtual bus lives inside one process "
+            "and the plant and the ECU run as two; leave -i/-c out (vcan0 or a local broker) "
+            "or give -i remote -c ws://127.0.0.1:PORT/ or -i socketcan -c vcan0"
+        )
     if interface or channel:
         yield BusChoice(interface, channel, None, "command line")
         return
@@ -591,6 +675,33 @@ def _absolute(name: str | None) -> str | None:
     return str(Path(name).resolve())
 
 
+#: what a rehearsal writes into its folder (docs/runtime.md, "Outputs")
+OUTPUT_FILES = (
+    "candump.log",
+    "candump.json",
+    "plant_trace.npz",
+    "ecu_outputs.csv",
+    "metrics.json",
+    "plots.png",
+    "ecu_summary.json",
+    "plant_summary.json",
+    "ecu.log",
+    "plant.log",
+)
+
+
+def prepare_out(out: Path) -> None:
+    """Make the run folder and clear a previous run's files from it, so a run that fails
+    half-way never leaves its files mixed with another's; one-line RuntimeError when the
+    folder cannot be made or written."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for name in OUTPUT_FILES:
+            (out / name).unlink(missing_ok=True)
+    except OSError as exc:
+        raise RuntimeError(f"cannot write the run folder {out}: {exc.strerror or exc}") from exc
+
+
 def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
     cfg = replace(
         cfg,
@@ -600,7 +711,7 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         out=cfg.out.resolve(),
     )
     out = cfg.out
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_out(out)
     log_path = out / "candump.log"
     trace_path = out / "plant_trace.npz"
     with bus_for_rehearsal(cfg.interface, cfg.channel) as choice:
@@ -640,12 +751,18 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
             ecu.wait_ready(cfg.ready_timeout_s)
             plant.wait_ready(cfg.ready_timeout_s)
             plant.release()
-            code = plant.wait(timeout_s=3600.0)
+            code = _wait_for_plant(plant, ecu, out / "ecu.log", lockstep=cfg.timing == "lockstep")
             if code != 0:
-                raise RuntimeError(f"plant node failed (exit {code}); see {out / 'plant.log'}")
+                raise RuntimeError(
+                    f"plant node failed ({exit_text(code)}); see {out / 'plant.log'}"
+                )
             if cfg.timing == "lockstep" and ecu.wait(timeout_s=10.0) is not None:
                 pass
-            ecu.stop()
+            ecu_code = ecu.stop()
+            if ecu_code != 0:
+                raise RuntimeError(
+                    f"ECU node {exit_text(ecu_code)} at the end of the run; see {out / 'ecu.log'}"
+                )
         finally:
             for node in (plant, ecu):
                 if node is not None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.rehearse import Node
+from hil.rehearse import OUTPUT_FILES, Node, prepare_out
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -50,3 +50,51 @@ def test_the_ready_timeout_must_be_a_positive_number_of_seconds(value: str) -> N
         .startswith("hil rehearse: error: argument --ready-timeout-s:")
     )
     assert repr(value) in proc.stderr
+
+
+def test_a_node_that_dies_at_start_up_is_named_at_once_with_its_own_error(
+    tmp_path: Path,
+) -> None:
+    log = tmp_path / "plant.log"
+    code = "import sys; print('plant-sim: error: no bundled scenario named nope', file=sys.stderr)"
+    node = Node("plant", [sys.executable, "-c", code + "; sys.exit(2)"], log)
+    started = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError) as err:
+            node.wait_ready(120.0)
+        assert time.monotonic() - started < 30.0  # not the 120 s allowance
+    finally:
+        node.stop()
+    assert str(err.value) == (
+        "plant node ended before it was ready (exit 2): plant-sim: error: no bundled "
+        "scenario named nope"
+    )
+
+
+def test_a_rehearsal_refuses_the_in_process_virtual_bus() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "rehearse", "-i", "virtual", "-c", "x"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("hil: error: -i virtual cannot carry a rehearsal")
+    assert proc.stderr.count("\n") == 1
+
+
+def test_the_run_folder_is_cleared_of_a_previous_run_and_must_be_writable(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in OUTPUT_FILES:
+        (out / name).write_text("an earlier run")
+    (out / "notes.txt").write_text("the user's")
+    prepare_out(out)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # only the run's own files
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(RuntimeError, match=r"cannot write the run folder .*afile/run: Not a"):
+        prepare_out(tmp_path / "afile" / "run")

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import signal
+import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -285,3 +288,112 @@ def test_the_learned_compliance_is_kept_from_one_drive_to_the_next(tmp_path: Pat
     lam = float(text.split("initial_compliance_scale = ")[1].split()[0])
     assert abs(lam - 1.0) <= 0.03  # the nominal truck's shafts
     assert "stiffness_uncertainty_fraction = 0.01" in text
+
+
+def _processes_naming(*fragments: str) -> list[int]:
+    """PIDs of the live processes whose command line contains every one of ``fragments``."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmdline = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = (proc / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if all(f in cmdline for f in fragments) and state != "Z":
+            pids.append(int(proc.name))
+    return pids
+
+
+def _wait_for(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_a_lost_broker_ends_both_nodes_in_one_line_with_their_files(tmp_path: Path):
+    """The broker dies mid-run: ECU and plant each stop with one 'lost the bus' line and
+    exit 2, and the ECU's summary, the plant's summary and its trace are written."""
+    trace, ecu_sum, plant_sum = tmp_path / "t.npz", tmp_path / "e.json", tmp_path / "p.json"
+    with Broker(channel="runtime-test") as broker:
+        ecu = start_ecu(
+            broker.choice, extra=["--summary", str(ecu_sum)], stderr_path=tmp_path / "ecu.log"
+        )
+        plant = start_plant(
+            broker.choice,
+            scenario="load_reversals",
+            trace=trace,
+            extra=["--duration-s", "120", "--summary", str(plant_sum)],
+            stderr_path=tmp_path / "plant.log",
+        )
+        try:
+            ecu.wait_ready()
+            plant.wait_ready()
+            time.sleep(1.0)  # a few hundred lockstep cycles
+            assert broker._proc is not None
+            broker._proc.kill()
+            assert ecu.wait(30) == 2 and plant.wait(30) == 2
+        finally:
+            for node in (ecu, plant):
+                node.kill()
+    for name in ("ecu", "plant"):
+        lines = (tmp_path / f"{name}.log").read_text().strip().splitlines()
+        assert "Traceback" not in "\n".join(lines), lines
+        assert lines[-1].startswith(f"{name}: error: lost the bus"), lines[-1]
+        assert "the broker closed the connection" in lines[-1]
+    assert json.loads(ecu_sum.read_text())["stopped_by"] == "bus lost"
+    summary = json.loads(plant_sum.read_text())
+    assert summary["stopped_by"] == "failure" and summary["cycles"] > 50
+    assert np.load(trace)["t_s"].shape[0] == summary["cycles"] * 10 + 1
+
+
+def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
+    cmd += ["--duration-s", "120", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = out / "candump.log"
+        assert _wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 120)
+        (ecu_pid,) = _processes_naming("ecu.cli run", str(out))
+        os.kill(ecu_pid, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 2
+    assert stderr.strip().splitlines()[-1] == (
+        f"hil: error: ECU node killed by SIGKILL while the plant was still running; see "
+        f"{out / 'ecu.log'}"
+    )
+    assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a child outlived hil"
+    assert (out / "plant_trace.npz").exists() and log.exists()  # what the run had is kept
+
+
+def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
+    cmd += ["--duration-s", "60", "--timing", "realtime", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = out / "candump.log"
+        assert _wait_for(lambda: log.exists() and log.stat().st_size > 10_000, 120)
+        assert proc.stdout is not None
+        bus_line = proc.stdout.readline()
+        assert "broker started on port" in bus_line, bus_line
+        port = bus_line.rsplit("port ", 1)[1].split(")")[0]
+        assert _processes_naming("can_remote", f"-p {port}"), "no broker running"
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert stderr.strip().splitlines()[-1] == (
+        "hil: stopped by SIGTERM: its nodes and broker were stopped"
+    )
+    assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a node outlived hil"
+    assert not _processes_naming("can_remote", f"-p {port}"), "the broker outlived hil"
+    assert json.loads((out / "plant_summary.json").read_text())["stopped_by"] == "SIGTERM"
