@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -64,9 +65,26 @@ def _quick(args: argparse.Namespace) -> int:
     return int(quick.run(args))
 
 
+def check_outputs(page: Path, img_dir: Path) -> None:
+    """Before minutes of runs: the page's folder and the image folder can be made and
+    written, and the page is no folder; else one RuntimeError line naming the path."""
+    for folder, what in ((page.parent, "--page's folder"), (img_dir, "--img-dir")):
+        if folder.exists() and not folder.is_dir():
+            raise RuntimeError(f"{what} {folder} is a file, not a folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RuntimeError(f"cannot make {what} {folder}: {exc.strerror or exc}") from exc
+        if not os.access(folder, os.W_OK):
+            raise RuntimeError(f"cannot write to {what} {folder}: permission denied")
+    if page.is_dir():
+        raise RuntimeError(f"--page {page} is a folder: give the page's file name")
+
+
 def run(args: argparse.Namespace) -> int:
     if args.quick:
         return _quick(args)
+    check_outputs(args.page, args.img_dir)
     argv = ["hil", "bench", *sys.argv[2:]] if len(sys.argv) > 1 else ["hil", "bench"]
     cfg = BenchConfig(
         page=args.page,

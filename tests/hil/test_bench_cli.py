@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import re
+from pathlib import Path
 
 import pytest
 
 from hil import bench
+from hil import cli as hil_cli
 from hil.bench import command
 
 
@@ -38,3 +41,31 @@ def test_quick_is_delegated(monkeypatch: pytest.MonkeyPatch) -> None:
     args = argparse.Namespace(quick=True, json=False)
     assert command.run(args) == 0
     assert seen == [args]
+
+
+@pytest.mark.parametrize(
+    ("page", "img", "message"),
+    [
+        ("afile/results.md", "img", "--page's folder .*afile is a file, not a folder"),
+        ("folder", "img", "is a folder: give the page's file name"),
+        ("results.md", "afile", "--img-dir .*afile is a file, not a folder"),
+    ],
+)
+def test_an_unwritable_page_or_image_folder_fails_before_any_run(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    page: str,
+    img: str,
+    message: str,
+) -> None:
+    (tmp_path / "afile").write_text("not a folder")
+    (tmp_path / "folder").mkdir()
+    monkeypatch.setattr(
+        "hil.bench.command.run_full_bench", lambda cfg: pytest.fail("ran before the check")
+    )
+    argv = ["bench", "--small", "--page", str(tmp_path / page), "--img-dir", str(tmp_path / img)]
+    assert hil_cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hil: error: "), err
+    assert re.search(message, err), err
