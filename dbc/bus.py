@@ -8,7 +8,7 @@ Three ways to name a bus, in this order:
    ``CAN_CHANNEL`` / ``CAN_BITRATE``): we pass None through to :class:`can.Bus`;
 3. the default: SocketCAN ``vcan0`` when it exists and is up, else the local
    python-can-remote broker at ``ws://127.0.0.1:54701/`` (start it with
-   ``python -m dbc broker``).
+   ``truck-can broker``, or ``python -m dbc broker``).
 
 Whatever the source, traffic never leaves the host: a ``remote`` channel must point at a
 loopback address and ``udp_multicast`` (which leaves the host with its default TTL) is
@@ -83,8 +83,23 @@ def default_bus(remote_port: int = DEFAULT_REMOTE_PORT) -> BusChoice:
         remote_url(remote_port),
         None,
         "no SocketCAN vcan0 here: local python-can-remote broker "
-        "(start it with `python -m dbc broker`)",
+        "(start it with `truck-can broker`)",
     )
+
+
+def _bitrate(text: str) -> int:
+    """A CAN bit rate: a whole number of bit/s, 10 kbit/s to 8 Mbit/s (CAN FD's data
+    phase at most); argparse's one-line error otherwise."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number of bit/s, got {text!r}") from None
+    if not 10_000 <= value <= 8_000_000:
+        raise argparse.ArgumentTypeError(
+            f"must be within 10000-8000000 bit/s (the truck bus runs at {DEFAULT_BITRATE}), "
+            f"got {text!r}"
+        )
+    return value
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -112,7 +127,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--bitrate",
-        type=int,
+        type=_bitrate,
         default=None,
         help=f"bitrate in bit/s (the truck bus runs at {DEFAULT_BITRATE})",
     )
@@ -169,7 +184,7 @@ def open_bus(choice: BusChoice, **kwargs: Any) -> Iterator[can.BusABC]:
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         hint = ""
         if choice.interface == "remote":
-            hint = "; is a broker running? start one with `python -m dbc broker`"
+            hint = "; is a broker running? start one with `truck-can broker`"
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BusConfigError(f"cannot open {choice.describe()}: {first}{hint}") from exc
     try:

@@ -111,7 +111,7 @@ def test_open_bus_is_a_context_manager_and_shuts_down() -> None:
 def test_no_broker_is_one_clear_error() -> None:
     port = free_port()
     choice = BusChoice("remote", f"ws://127.0.0.1:{port}/", None, "test")
-    with pytest.raises(BusConfigError, match="python -m dbc broker"), open_bus(choice):
+    with pytest.raises(BusConfigError, match="start one with `truck-can broker`"), open_bus(choice):
         pass
 
 
@@ -213,3 +213,17 @@ def test_an_unknown_failure_of_the_bus_driver_is_not_swallowed() -> None:
         safe.recv(0.0)
     assert safe.lost is None
     bus.shutdown()
+
+
+@pytest.mark.parametrize("value", ["-5", "0", "9999999", "250k"])
+def test_a_nonsense_bitrate_is_an_argument_error(
+    value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    parser = argparse.ArgumentParser(prog="node")
+    add_bus_arguments(parser)
+    with pytest.raises(SystemExit) as stop:
+        parser.parse_args(["--bitrate", value])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("node: error: argument --bitrate: must be") and repr(value) in err
+    assert parser.parse_args(["--bitrate", "500000"]).bitrate == 500_000
