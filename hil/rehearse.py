@@ -43,7 +43,7 @@ import numpy as np
 
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
-from dbc.codec import J1939_ID_MASK, load_database
+from dbc.codec import InputDecoder, load_database
 from ecu.shell import is_sim_tick
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -51,8 +51,6 @@ DEFAULT_SCENARIO = "tip_in_coast"
 METRICS_SCHEMA_VERSION = 1
 
 _DB = load_database()
-_KEY = {name: m.frame_id & J1939_ID_MASK for name, m in _DB.messages.items()}
-_NAME_BY_KEY = {v: k for k, v in _KEY.items()}
 
 
 # ---------------------------------------------------------------------------------------
@@ -304,14 +302,30 @@ def read_log(path: Path) -> list[can.Message]:
 
 @dataclass
 class DecodedLog:
-    """The ECU's frames per cycle (by the last SimTick seen before them), and counts."""
+    """The ECU's frames per cycle (by the last SimTick seen before them), and counts.
+
+    ``counts``: accepted frames per message name ("other": not a DBC data frame);
+    ``rejected``: frames with a DBC ID refused by the decoder's checks, per reason
+    (:data:`REJECT_REASONS`), only the reasons that occurred.
+    """
 
     cycles: list[int] = field(default_factory=list)
     request: list[dict[str, float]] = field(default_factory=list)
     status: list[dict[str, float]] = field(default_factory=list)
     truth: list[dict[str, float]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
     final_request: dict[str, float] | None = None
+
+
+#: Why the decoder refuses a frame with a DBC ID (its counter names) -> the key the
+#: refusal is counted under in :attr:`DecodedLog.rejected` and metrics.json's "frames".
+REJECT_REASONS = {
+    "wrong_length": "rejected_wrong_length",
+    "checksum_errors": "rejected_checksum",
+    "counter_rejected": "rejected_counter",
+    "invalid_content": "rejected_invalid_content",
+}
 
 
 def _decode(name: str, data: bytes | bytearray) -> dict[str, float]:
@@ -326,15 +340,19 @@ def _decode(name: str, data: bytes | bytearray) -> dict[str, float]:
 
 
 def decode_log(messages: Sequence[can.Message]) -> DecodedLog:
+    """Read a log back the way the receivers read the bus: every frame goes through an
+    :class:`~dbc.codec.InputDecoder` (length, E2E checksum, alive counter, content) at
+    its log time stamp, and only accepted frames count. A garbled or foreign frame with
+    the ECU's ID is counted as refused, not taken for one of the ECU's requests."""
     out = DecodedLog()
+    decoder = InputDecoder(tuple(_DB.messages), allow_sim_truth=True, database=_DB)
     cycle = -1
     current: dict[str, Any] = {}
     truth: dict[str, float] = {}
     for msg in messages:
-        if not msg.is_extended_id:
-            out.counts["other"] = out.counts.get("other", 0) + 1
+        name = decoder.update_message(msg, msg.timestamp)
+        if name is None:
             continue
-        name = _NAME_BY_KEY.get(msg.arbitration_id & J1939_ID_MASK, "other")
         out.counts[name] = out.counts.get(name, 0) + 1
         if name == "SimTick":
             cycle = int(_decode(name, msg.data)["SimTickCycle"])
@@ -350,6 +368,13 @@ def decode_log(messages: Sequence[can.Message]) -> DecodedLog:
             out.request.append(current.pop("request"))
             out.status.append(_decode(name, msg.data))
             out.truth.append(dict(truth))
+    c = decoder.counters
+    other = c.unknown_id + c.not_subscribed + c.error_frames
+    if other:
+        out.counts["other"] = other
+    for reason, key in REJECT_REASONS.items():
+        if n := getattr(c, reason):
+            out.rejected[key] = n
     return out
 
 
@@ -542,7 +567,7 @@ def compute_metrics(
                     "max_lag_ms",
                 )
             },
-            "frames": dict(sorted(decoded.counts.items())),
+            "frames": dict(sorted({**decoded.counts, **decoded.rejected}.items())),
             "ecu_cycles_logged": len(decoded.cycles),
         }
     )

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
+from dbc.codec import E2E_DATA_IDS, e2e_checksum
 from hil.rehearse import (
     ECU_CSV_COLUMNS,
     RehearsalResult,
@@ -19,6 +21,8 @@ from hil.rehearse import (
 )
 
 GOLDEN = Path(__file__).with_name("golden") / "tip_in_coast_observer.log"
+REQUEST_ID = 0x0CEF035A  # ClutchTorqueRequest from the ECU (source address 0x5A)
+STATUS_ID = 0x18FF205A  # BacklashEcuStatus
 
 
 def test_golden_log_decodes_to_one_row_per_cycle(tmp_path: Path):
@@ -64,3 +68,51 @@ def test_a_run_prints_its_figures_rounded_and_dashes_for_missing(
     _print_result(result)
     line = capsys.readouterr().out.splitlines()[1]
     assert line == "  time to contact 0.058 s, impact 2.88 rad/s, p-p torque 2553 Nm, t90 - s"
+
+
+def _like(msg: can.Message, data: bytes, arbitration_id: int | None = None) -> can.Message:
+    """A frame on the bus next to ``msg`` (same time stamp), with other content."""
+    return can.Message(
+        timestamp=msg.timestamp,
+        arbitration_id=msg.arbitration_id if arbitration_id is None else arbitration_id,
+        is_extended_id=True,
+        data=data,
+    )
+
+
+def test_garbled_and_foreign_frames_with_the_ecus_ids_are_refused_not_tabled():
+    """Frames with the ECU's IDs that no receiver would take - a bad E2E checksum (raw
+    torque 0xFAFF, 16063.75 Nm), the wrong length, a replayed request (repeated alive
+    counter), the request ID from another source address - leave the table as the
+    clean log's and are counted as refused."""
+    clean = read_log(GOLDEN)
+    dirty: list[can.Message] = []
+    injected = 0
+    for msg in clean:
+        if msg.arbitration_id == STATUS_ID and injected < 40:
+            injected += 1
+            last_request = next(m for m in reversed(dirty) if m.arbitration_id == REQUEST_ID)
+            payload = bytes(last_request.data[1:2]) + b"\xff\xfa"  # counter, mode; 0xFAFF
+            wrong = e2e_checksum(E2E_DATA_IDS["ClutchTorqueRequest"], payload) ^ 0x01
+            bad_crc = bytes((wrong,)) + payload
+            dirty += [
+                _like(last_request, bad_crc),
+                _like(last_request, bytes(last_request.data) + b"\x00" * 4),  # 8 bytes, not 4
+                _like(msg, bytes(msg.data[:5])),  # a 5-byte status
+                _like(last_request, bytes(last_request.data)),  # replayed: same counter
+                _like(last_request, bytes(last_request.data), REQUEST_ID & ~0xFF),  # SA 0x00
+            ]
+        dirty.append(msg)
+    want, got = decode_log(clean), decode_log(dirty)
+    assert injected == 40
+    for name, column in ecu_table(want).items():
+        assert np.array_equal(ecu_table(got)[name], column, equal_nan=True), name
+    assert got.final_request is not None and want.final_request is not None
+    assert str(got.final_request) == str(want.final_request)  # NaN torque in both
+    assert want.rejected == {}
+    assert got.rejected == {
+        "rejected_checksum": 40,
+        "rejected_wrong_length": 80,
+        "rejected_counter": 40,
+    }
+    assert got.counts == {**want.counts, "other": want.counts.get("other", 0) + 40}
