@@ -16,6 +16,8 @@ outputs. Definitions (units in the key names):
   way from its value before the change to the requested steady acceleration
   (engine torque at the end of the window through the whole driveline,
   minus the load), acceleration from the wheel speed smoothed over 20 ms.
+  The window ends 2 s after the change, or just before the demand's next
+  sign change if that comes first (a run with several reversals).
 * ``max_jerk_m_s3``: largest |da/dt| after the change (a smoothed over 50 ms).
 * ``position_rms_fraction``: RMS position error during true crossings at ECU
   cycles, as a fraction of the whole gap (2α).
@@ -103,6 +105,17 @@ def demand_step_time_s(run: ClosedLoopRun) -> tuple[float, int]:
     s0 = np.sign(d[0])
     k = int(np.argmax(np.sign(d) != s0))
     return float(t[k]), int(np.sign(d[k]))
+
+
+def next_demand_change_s(run: ClosedLoopRun, t_step_s: float) -> float:
+    """Time (s) of the demand's next sign change after the one at ``t_step_s`` (found as
+    :func:`demand_step_time_s` finds that one); inf if the demand keeps its new sign to
+    the end of the run (a single tip-in or tip-out)."""
+    t = run.trace["t_s"]
+    d = run.trace["demand_nm"]
+    k_step = int(np.searchsorted(t, t_step_s))
+    later = np.flatnonzero(np.sign(d[k_step:]) != np.sign(d[k_step]))
+    return float(t[k_step + later[0]]) if len(later) else math.inf
 
 
 def contacts(
@@ -193,6 +206,11 @@ def manoeuvre_metrics(run: ClosedLoopRun, window_s: float = 1.5) -> ManoeuvreMet
     k0 = int(np.searchsorted(t, t_step))
     a0 = float(np.mean(acc[max(lag, k0 - 100) : k0]))
     k_end = min(len(t) - 1 - lag, int(np.searchsorted(t, t_step + window_s + 0.5)))
+    # the steady request is the one this step asked for: in a run that reverses again
+    # (load_reversals: every 1.5 s) the engine torque 2 s on belongs to the next step
+    t_next = next_demand_change_s(run, t_step)
+    if math.isfinite(t_next):
+        k_end = min(k_end, int(np.searchsorted(t, t_next)) - 1)
     truck = run.truck
     n_tot = truck.gearbox.ratio(gear) * truck.final_drive.ratio
     gb, fd = truck.gearbox, truck.final_drive
