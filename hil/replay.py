@@ -5,7 +5,8 @@ are fed to a fresh ECU shell + core exactly as ``ecu run --timing lockstep`` wou
 them - buffered until each SimTick, then stepped at cycle x period - and the two frames
 the ECU produces per tick are compared byte for byte with the ClutchTorqueRequest and
 BacklashEcuStatus the recorded ECU sent after that tick. Any difference is reported per
-cycle and signal; the exit status is 1 if there is one.
+cycle and signal; the exit status is 1 if there is one. A frame the replayed ECU sends
+that the log does not have (a truncated or incomplete recording) is a difference too.
 
 A golden log lives in ``tests/hil/golden/`` with a JSON sidecar (scenario, controller,
 seed, duration). After an intended behaviour change, regenerate it with::
@@ -61,7 +62,26 @@ class ReplayReport:
 
     @property
     def ok(self) -> bool:
+        """No difference: every frame the replayed ECU sent is in the log, byte for byte.
+        A frame missing from the log (a truncated or incomplete recording) is a
+        difference too: the log cannot show the ECU behaved the same."""
         return not self.mismatches and self.missing_in_log == 0 and self.cycles > 0
+
+    def verdict(self) -> str:
+        """One line: no differences, or which kinds there are (what exit status 1 means)."""
+        if self.ok:
+            return "no differences: every replayed frame matches the log byte for byte"
+        kinds = []
+        if self.cycles == 0:
+            kinds.append("no cycle replayed (no SimTick in the log)")
+        if self.mismatches:
+            kinds.append(f"{len(self.mismatches)} frames differ")
+        if self.missing_in_log:
+            kinds.append(
+                f"{self.missing_in_log} frames the replayed ECU sent are missing in the log "
+                "(truncated or incomplete recording?)"
+            )
+        return "differences: " + "; ".join(kinds)
 
     def summary(self, limit: int = 10) -> str:
         head = (
@@ -71,6 +91,7 @@ class ReplayReport:
         lines = [head] + [m.describe() for m in self.mismatches[:limit]]
         if len(self.mismatches) > limit:
             lines.append(f"... and {len(self.mismatches) - limit} more")
+        lines.append(self.verdict())
         return "\n".join(lines)
 
 

@@ -13,6 +13,7 @@ from ecu.params import load_params
 from hil.replay import replay_log, replay_messages, sidecar
 
 GOLDEN = Path(__file__).with_name("golden") / "tip_in_coast_observer.log"
+SIM_TICK_ID = 0x0CFFF2F0
 REGENERATE = "python -m hil.cli replay tests/hil/golden/tip_in_coast_observer.log --regenerate"
 
 
@@ -78,3 +79,37 @@ def test_fresh_rehearsal_replays_without_difference(tmp_path: Path):
     assert sidecar(tmp_path / "candump.log")["controller"] == "baseline"
     report = replay_log(tmp_path / "candump.log", controller="baseline")
     assert report.ok, report.summary()
+
+
+@pytest.mark.parametrize("keep_fraction", [0.5, 0.0])
+def test_a_truncated_log_is_a_difference_and_exits_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], keep_fraction: float
+) -> None:
+    """The golden log cut off right after a SimTick (0.5), and cut before the first one
+    (0.0): the replayed ECU's frames for that tick are not in the log, or nothing
+    replays at all. Neither shows the ECU behaved the same: exit 1, and the last line
+    says why."""
+    from hil.cli import main
+
+    lines = GOLDEN.read_text().splitlines(keepends=True)
+    ticks = [i for i, line in enumerate(lines) if f" {SIM_TICK_ID:08X}#" in line]
+    cut = ticks[int(keep_fraction * len(ticks))] + 1 if keep_fraction else ticks[0]
+    log = tmp_path / "candump.log"
+    log.write_text("".join(lines[:cut]))
+    log.with_suffix(".json").write_text(GOLDEN.with_suffix(".json").read_text())
+    assert main(["replay", str(log)]) == 1
+    verdict = capsys.readouterr().out.splitlines()[-1]
+    assert verdict.startswith("differences: ")
+    assert ("2 frames the replayed ECU sent are missing in the log" in verdict) == (
+        keep_fraction > 0
+    )
+    assert ("no cycle replayed" in verdict) == (keep_fraction == 0)
+
+
+def test_the_golden_log_says_no_differences_and_exits_0(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from hil.cli import main
+
+    assert main(["replay", str(GOLDEN)]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("no differences")
