@@ -14,7 +14,7 @@ observer's cut against the baseline under three definitions:
   clutch-side torque and road load (engine torque with the clutch stuck, clutch torque
   while it slips; inertias from the truck file): the elastic part alone.
 
-    .venv/bin/python bench/pp_definitions.py
+    .venv/bin/python bench/pp_definitions.py [--help]
 
 About 30 s on 2 cores. docs/ecu.md ("The cut under other oscillation definitions")
 quotes it.
@@ -22,6 +22,8 @@ quotes it.
 
 from __future__ import annotations
 
+import argparse
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import TYPE_CHECKING
 
@@ -80,7 +82,10 @@ def _pp(job: tuple[int, str]) -> tuple[str, float, float, float]:
     return case.label, centred, post_pp, rigid
 
 
-def main() -> int:
+def main(argv: Sequence[str] | None = None) -> int:
+    argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    ).parse_args(argv)  # no options: --help, and refuse anything else
     from hil.closed_loop import acceptance_cases
 
     n = len(acceptance_cases(quick=True))
