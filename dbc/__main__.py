@@ -1,4 +1,4 @@
-"""``python -m dbc``: busload, bench, broker.
+"""``truck-can`` (or ``python -m dbc``): busload, bench, broker.
 
 Errors end as one line (exit status 2) unless ``--debug`` is given.
 """
@@ -11,6 +11,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from dbc.bench import format_result, result_dict, run_bench
 from dbc.bus import DEFAULT_BROKER_CHANNEL, DEFAULT_REMOTE_PORT, Broker
@@ -56,8 +57,14 @@ def _broker(args: argparse.Namespace) -> int:
     return 0
 
 
+def prog_name() -> str:
+    """The name this was started by, for usage and error lines: ``python -m dbc`` when run
+    as a module, else the installed script's ``truck-can`` (the name the README uses)."""
+    return "python -m dbc" if Path(sys.argv[0]).name == "__main__.py" else "truck-can"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m dbc", description=__doc__)
+    parser = argparse.ArgumentParser(prog=prog_name(), description=__doc__)
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -88,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CanInterfaceError as exc:
         if args.debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"{prog_name()}: error: {exc}", file=sys.stderr)
         return 2
 
 

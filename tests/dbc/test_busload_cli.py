@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from dbc import bus_load, frame_bits
+from dbc.__main__ import main
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -68,4 +70,28 @@ def test_errors_end_as_one_line() -> None:
     result = _run("busload", "--dbc", "/nonexistent/truck.dbc")
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0
-    assert result.stderr.startswith("error: cannot load")
+    assert result.stderr.startswith("python -m dbc: error: cannot load")
+
+
+def test_the_installed_script_says_its_own_name(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`truck-can broker --help` (the README's name), not `python -m dbc broker`."""
+    monkeypatch.setattr(sys, "argv", ["/opt/venv/bin/truck-can"])
+    with pytest.raises(SystemExit) as done:
+        main(["broker", "--help"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out.startswith("usage: truck-can broker ")
+
+
+def test_a_port_in_use_is_one_prefixed_error_line(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(sys, "argv", ["/opt/venv/bin/truck-can"])
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))  # loopback only
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["broker", "-p", str(port)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"truck-can: error: port {port} on 127.0.0.1 is already in use\n"
