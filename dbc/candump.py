@@ -7,10 +7,21 @@ can be recorded; a frame without a timestamp gets the previous one (python-can r
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from types import TracebackType
 
 import can
+
+from dbc.errors import CandumpError
+
+#: ``(time) iface ID#DATA [R|T]``: ID 3 hex digits (11 bit) or 8 (29 bit, with the error
+#: flag 0x20000000 for an error frame), DATA up to 8 bytes; ``ID#R`` a remote frame
+_LINE = re.compile(
+    r"^\((?P<t>[0-9]+(?:\.[0-9]+)?)\) +(?P<iface>\S+) +(?P<id>[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
+    r"#(?P<data>R|[0-9A-Fa-f]*)(?: +[RT])?$"
+)
+_CAN_ERR_FLAG = 0x20000000
 
 
 class CandumpLog(can.Listener):
@@ -52,6 +63,62 @@ class CandumpLog(can.Listener):
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def read_log(path: str | Path) -> list[can.Message]:
+    """Every frame of a ``candump -L`` log, checked line by line (classic CAN only).
+
+    A CandumpError names the file and the first bad line (``LOG line 12: payload 'ZZ' is
+    not hex: ...``); a missing, unreadable or non-text file is one line too. Empty lines
+    are skipped. python-can's own reader fails on such lines with a bare unpack error,
+    and takes a 10-byte payload or an odd number of hex digits without complaint."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except IsADirectoryError:
+        raise CandumpError(f"{path} is a folder, not a candump log") from None
+    except FileNotFoundError:
+        raise CandumpError(f"{path}: no such candump log") from None
+    except UnicodeDecodeError:
+        raise CandumpError(f"{path} is not a text candump -L log") from None
+    except OSError as exc:
+        raise CandumpError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    out = []
+    for n, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line:
+            continue
+        out.append(_frame(line, f"{path} line {n}"))
+    return out
+
+
+def _frame(line: str, where: str) -> can.Message:
+    m = _LINE.match(line)
+    if m is None:
+        raise CandumpError(
+            f"{where}: not a candump -L frame line '(time) iface ID#DATA': {line[:60]!r}"
+        )
+    ident = int(m["id"], 16)
+    extended = len(m["id"]) == 8
+    error = extended and bool(ident & _CAN_ERR_FLAG)
+    if extended and not error and ident > 0x1FFFFFFF:
+        raise CandumpError(f"{where}: CAN ID {m['id']} is wider than 29 bits: {line[:60]!r}")
+    data = m["data"]
+    remote = data == "R"
+    if not remote and len(data) % 2:
+        raise CandumpError(f"{where}: payload {data!r} has an odd number of hex digits")
+    payload = b"" if remote else bytes.fromhex(data)
+    if len(payload) > 8:
+        raise CandumpError(f"{where}: payload of {len(payload)} bytes: classic CAN has 8")
+    return can.Message(
+        timestamp=float(m["t"]),
+        arbitration_id=ident & (0x1FFFFFFF if extended else 0x7FF),
+        is_extended_id=extended,
+        is_error_frame=error,
+        is_remote_frame=remote,
+        data=payload,
+        channel=m["iface"],
+    )
 
 
 def logged_frames(path: str | Path) -> list[str]:

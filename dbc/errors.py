@@ -29,3 +29,7 @@ class BusConfigError(CanInterfaceError):
 
 class BrokerError(CanInterfaceError):
     """The local python-can-remote broker did not start or did not accept connections."""
+
+
+class CandumpError(CanInterfaceError):
+    """A candump log that cannot be read: the file, the line and what is wrong with it."""

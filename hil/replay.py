@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 
+from dbc.candump import read_log
 from dbc.codec import J1939_ID_MASK, load_database
 from ecu.shell import is_sim_tick
 
@@ -156,14 +157,27 @@ def replay_messages(
 def replay_log(
     path: Path, *, ecu_config: Path | None = None, controller: str | None = None
 ) -> ReplayReport:
-    return replay_messages(
-        list(can.CanutilsLogReader(str(path))), ecu_config=ecu_config, controller=controller
-    )
+    """Replay the log at ``path`` (read line by line: dbc.candump.read_log's one-line
+    CandumpError on a malformed line)."""
+    return replay_messages(read_log(path), ecu_config=ecu_config, controller=controller)
 
 
 def sidecar(path: Path) -> dict[str, Any]:
+    """The log's JSON sidecar (``LOG.json``), {} when there is none; a RuntimeError line
+    when it is there but no JSON object."""
     meta = path.with_suffix(".json")
-    return json.loads(meta.read_text()) if meta.exists() else {}
+    if not meta.is_file():
+        return {}
+    try:
+        value = json.loads(meta.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RuntimeError(f"{meta}: the log's sidecar is not readable JSON: {exc}") from None
+    if not isinstance(value, dict):
+        raise RuntimeError(
+            f"{meta}: the log's sidecar must be a JSON object (scenario, controller, ...), "
+            f"got a {type(value).__name__}"
+        )
+    return value
 
 
 def regenerate(path: Path) -> Path:
@@ -215,11 +229,10 @@ def _replay_cmd(args: argparse.Namespace) -> int:
         print(f"regenerated {regenerate(args.log)}")
     meta = sidecar(args.log)
     if meta.get("timing", "lockstep") != "lockstep":
-        print(
-            f"hil replay: {args.log} was recorded in {meta['timing']} timing: only lockstep "
-            "logs tie every ECU frame to a SimTick (record with --timing lockstep)"
+        raise RuntimeError(
+            f"{args.log} was recorded in {meta['timing']} timing: only lockstep logs tie "
+            "every ECU frame to a SimTick (record with --timing lockstep)"
         )
-        return 2
     controller = args.controller or meta.get("controller")
     ecu_config = args.ecu_config or (Path(meta["ecu_config"]) if meta.get("ecu_config") else None)
     report = replay_log(args.log, ecu_config=ecu_config, controller=controller)

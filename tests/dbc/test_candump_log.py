@@ -20,6 +20,8 @@ from dbc import (
     create_sim_truth_backlash,
     create_wheel_speed_hi_res,
 )
+from dbc.candump import read_log
+from dbc.errors import CandumpError
 
 
 def _stamped(msg: can.Message, t: float) -> can.Message:
@@ -107,3 +109,60 @@ def _decoded_values(stdout: str) -> dict[str, str]:
     for match in re.finditer(r"^\s+(\w+): (\S+?)(?: [^,\n]*)?,?$", stdout, re.MULTILINE):
         values[match.group(1)] = match.group(2).rstrip(",")
     return values
+
+
+GOLDEN = Path(__file__).parents[1] / "hil" / "golden" / "tip_in_coast_observer.log"
+
+
+def test_the_strict_reader_reads_a_recorded_log_as_python_can_does() -> None:
+    ours = read_log(GOLDEN)
+    theirs = list(can.CanutilsLogReader(str(GOLDEN)))
+    assert len(ours) == len(theirs) > 1000
+    for a, b in zip(ours, theirs, strict=True):
+        assert (a.timestamp, a.arbitration_id, a.is_extended_id, bytes(a.data)) == (
+            b.timestamp,
+            b.arbitration_id,
+            b.is_extended_id,
+            bytes(b.data),
+        )
+        assert (a.is_error_frame, a.is_remote_frame, a.dlc) == (
+            b.is_error_frame,
+            b.is_remote_frame,
+            b.dlc,
+        )
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ("garbage in the middle", "not a candump -L frame line"),
+        ("(1.000000) vcan0 0CF004", "not a candump -L frame line"),
+        ("(abc) vcan0 0CF00400#00", "not a candump -L frame line"),
+        ("(1.000000) vcan0 0CF00400#ZZZZ", "not a candump -L frame line"),
+        ("1.000000 vcan0 0CF00400#00", "not a candump -L frame line"),
+        ("(1.000000) vcan0 0CF00400#6F7", "odd number of hex digits"),
+        ("(1.000000) vcan0 0CF00400#00112233445566778899", "payload of 10 bytes"),
+        ("(1.000000) vcan0 FFFFFFFFFF#00", "not a candump -L frame line"),
+        ("(1.000000) vcan0 C0000000#00", "wider than 29 bits"),
+    ],
+)
+def test_a_malformed_line_is_one_error_naming_file_and_line(
+    tmp_path: Path, line: str, message: str
+) -> None:
+    log = tmp_path / "bad.log"
+    good = GOLDEN.read_text().splitlines()[:3]
+    log.write_text("\n".join([*good, line, *good]) + "\n")
+    with pytest.raises(CandumpError, match=f"^{re.escape(str(log))} line 4: .*{message}") as err:
+        read_log(log)
+    assert "\n" not in str(err.value)
+
+
+def test_an_unreadable_log_is_one_error(tmp_path: Path) -> None:
+    (tmp_path / "bin.log").write_bytes(b"\xff\xfe\x00")
+    for path, message in [
+        (tmp_path / "none.log", "no such candump log"),
+        (tmp_path, "is a folder, not a candump log"),
+        (tmp_path / "bin.log", "is not a text candump -L log"),
+    ]:
+        with pytest.raises(CandumpError, match=message):
+            read_log(path)

@@ -65,7 +65,8 @@ def test_replay_refuses_a_real_time_log(tmp_path: Path, capsys):
     log.write_bytes(GOLDEN.read_bytes())
     log.with_suffix(".json").write_text('{"timing": "realtime", "controller": "observer"}')
     assert main(["replay", str(log)]) == 2
-    assert "only lockstep" in capsys.readouterr().out
+    err = capsys.readouterr().err
+    assert err.startswith("hil: error: ") and "only lockstep" in err and err.count("\n") == 1
 
 
 @pytest.mark.slow
@@ -113,3 +114,27 @@ def test_the_golden_log_says_no_differences_and_exits_0(
 
     assert main(["replay", str(GOLDEN)]) == 0
     assert capsys.readouterr().out.splitlines()[-1].startswith("no differences")
+
+
+@pytest.mark.parametrize(
+    ("log_text", "sidecar_text", "message"),
+    [
+        ("GOLDEN+garbage", None, r"bad\.log line \d+: not a candump -L frame line"),
+        ("GOLDEN", "{not json", r"bad\.json: the log's sidecar is not readable JSON"),
+        ("GOLDEN", "[1, 2]", r"bad\.json: the log's sidecar must be a JSON object"),
+    ],
+)
+def test_a_malformed_log_or_sidecar_is_one_error_line(
+    tmp_path: Path, capsys, log_text: str, sidecar_text: str | None, message: str
+):
+    from hil.cli import main
+
+    log = tmp_path / "bad.log"
+    text = GOLDEN.read_text()
+    log.write_text(text + "garbage\n" if log_text == "GOLDEN+garbage" else text)
+    if sidecar_text is not None:
+        (tmp_path / "bad.json").write_text(sidecar_text)
+    assert main(["replay", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hil: error: "), err
+    assert re.search(message, err), err
