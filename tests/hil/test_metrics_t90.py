@@ -37,3 +37,18 @@ def test_a_single_step_has_no_next_demand_change() -> None:
     run = run_closed_loop(load_scenario("tip_in_coast"), "observer")
     t_step, _ = demand_step_time_s(run)
     assert next_demand_change_s(run, t_step) == float("inf")
+
+
+def test_a_run_cut_before_its_step_has_no_manoeuvre_figures_and_no_warnings() -> None:
+    """`hil rehearse --duration-s 0.3` ends before tip_in_coast's step at 1 s: its figures
+    are NaN ("-" in the print-out), not numpy's empty-slice warnings and a t90 of 0."""
+    import math
+    import warnings
+
+    run = run_closed_loop(replace(load_scenario("tip_in_coast"), duration_s=0.3), "observer")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = manoeuvre_metrics(run)
+    assert all(
+        math.isnan(v) for v in (m.time_to_contact_s, m.impact_speed_rad_s, m.pp_torque_nm, m.t90_s)
+    )
