@@ -700,7 +700,7 @@ def _absolute(name: str | None) -> str | None:
     return str(Path(name).resolve())
 
 
-#: what a rehearsal writes into its folder (docs/runtime.md, "Outputs")
+#: what a rehearsal writes into its folder (docs/runtime.md, "Output folder")
 OUTPUT_FILES = (
     "candump.log",
     "candump.json",
