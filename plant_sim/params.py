@@ -27,19 +27,19 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
-from plant_sim.errors import ConfigError
+from plant_sim.errors import ConfigError, FieldError
 
 T = TypeVar("T")
 
 
 def _positive(owner: str, name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0.0):
-        raise ConfigError(f"{owner}.{name} must be a finite number > 0, got {value!r}")
+        raise FieldError(owner, name, f"must be a finite number > 0, got {value!r}")
 
 
 def _non_negative(owner: str, name: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0.0):
-        raise ConfigError(f"{owner}.{name} must be a finite number >= 0, got {value!r}")
+        raise FieldError(owner, name, f"must be a finite number >= 0, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -319,8 +319,9 @@ _SECTIONS: dict[str, type] = {
 }
 
 
-def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
-    """Override fields of the dataclass instance ``base`` from a TOML table."""
+def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: str) -> T:
+    """Override fields of the dataclass instance ``base`` from the TOML table ``[section]``."""
+    where = f"{source}: {section}"
     known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
     changes: dict[str, Any] = {}
     for key, value in table.items():
@@ -328,23 +329,31 @@ def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
             raise ConfigError(f"{where}: unknown key {key!r} (known: {', '.join(sorted(known))})")
         current = getattr(base, key)
         if isinstance(current, tuple):
-            if not isinstance(value, list):
-                raise ConfigError(f"{where}.{key} must be a list of numbers")
+            if not isinstance(value, list) or any(
+                isinstance(v, bool) or not isinstance(v, int | float) for v in value
+            ):
+                raise ConfigError(f"{where}.{key} must be a list of numbers, got {value!r}")
             value = tuple(float(v) for v in value)
         elif isinstance(current, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where}.{key} must be true or false, got {value!r}")
-        elif isinstance(current, int | float):
+        elif isinstance(current, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ConfigError(f"{where}.{key} must be a whole number, got {value!r}")
+        elif isinstance(current, float):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ConfigError(f"{where}.{key} must be a number, got {value!r}")
-            value = type(current)(value)
+            value = float(value)
         elif isinstance(current, str) and not isinstance(value, str):
             raise ConfigError(f"{where}.{key} must be a string, got {value!r}")
         changes[key] = value
     try:
         return replace(base, **changes)  # type: ignore[type-var]
+    except FieldError as err:
+        # the parameter class names itself ("shaft"); the file's section says which one
+        raise ConfigError(f"{where}.{err.key} {err.problem}") from None
     except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
+        raise ConfigError(f"{source}: {err}") from None
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{where}: {err}") from None
 
@@ -368,9 +377,13 @@ def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams
                     if not isinstance(sval, dict):
                         raise ConfigError(f"{source}: [sensors.{skey}] must be a table")
                     sub[skey] = _build(
-                        SpeedSensorParams, getattr(sensors, skey), sval, f"{source}: sensors.{skey}"
+                        SpeedSensorParams, getattr(sensors, skey), sval, source, f"sensors.{skey}"
                     )
                 elif skey == "sample_period_s":
+                    if isinstance(sval, bool) or not isinstance(sval, int | float):
+                        raise ConfigError(
+                            f"{source}: sensors.sample_period_s must be a number, got {sval!r}"
+                        )
                     sub[skey] = float(sval)
                 elif skey == "pulse_timing":
                     if not isinstance(sval, bool):
@@ -378,11 +391,14 @@ def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams
                     sub[skey] = sval
                 else:
                     raise ConfigError(f"{source}: sensors: unknown key {skey!r}")
-            changes["sensors"] = replace(sensors, **sub)
+            try:
+                changes["sensors"] = replace(sensors, **sub)
+            except ConfigError as err:
+                raise ConfigError(f"{source}: {err}") from None
         elif key in _SECTIONS:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [{key}] must be a table")
-            changes[key] = _build(_SECTIONS[key], getattr(base, key), value, f"{source}: {key}")
+            changes[key] = _build(_SECTIONS[key], getattr(base, key), value, source, key)
         else:
             raise ConfigError(
                 f"{source}: unknown section {key!r} "
@@ -411,12 +427,18 @@ def load_truck(name_or_path: str | Path) -> TruckParams:
 
 
 def read_named(kind: str, name_or_path: str | Path, bundled: Any) -> tuple[str, str]:
+    """The text of a bundled file (``kind`` = "trucks" / "scenarios") or a path, and its name."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         try:
             return path.read_text(encoding="utf-8"), str(path)
         except OSError as err:
             raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(
+                f"{path}: not a UTF-8 text file (byte {err.object[err.start]:#04x} at offset "
+                f"{err.start}); TOML files are UTF-8"
+            ) from None
     resource = resources.files("plant_sim") / "data" / kind / f"{name_or_path}.toml"
     if not resource.is_file():
         raise ConfigError(

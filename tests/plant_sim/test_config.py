@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -71,6 +73,13 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
             "strictly increasing",
         ),
         ("[vehicle\n", "not valid TOML"),
+        ("[propshaft]\nstiffness_nm_per_rad = -1.0\n", ": propshaft.stiffness_nm_per_rad must"),
+        ("[driveshafts]\ndamping_nms_per_rad = -1.0\n", ": driveshafts.damping_nms_per_rad"),
+        ("[sensors.wheel]\nnoise_std_rad_s = -1.0\n", ": sensors.wheel.noise_std_rad_s must"),
+        ("[sensors]\nsample_period_s = -1.0\n", ": sensors.sample_period_s must be a finite"),
+        ('[sensors]\nsample_period_s = "x"\n', "sensors.sample_period_s must be a number"),
+        ('[gearbox]\nratios = [1.0, "a"]\n', "gearbox.ratios must be a list of numbers"),
+        ("[simulation]\nmax_events_per_step = 2.5\n", "max_events_per_step must be a whole"),
     ],
 )
 def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
@@ -81,6 +90,20 @@ def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message:
     assert message in str(info.value)
     assert str(path) in str(info.value)
     assert "\n" not in str(info.value)
+    # the section is named once, as the file spells it: not "vehicle: vehicle.mass_kg",
+    # not "propshaft: shaft.stiffness_nm_per_rad"
+    assert not re.search(r"(\w+): (\1|shaft|sensor)\.", str(info.value))
+
+
+@pytest.mark.parametrize("loader", [load_truck, load_scenario])
+def test_a_file_that_is_not_utf8_is_named_in_one_line(tmp_path: Path, loader: Any) -> None:
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"\xff\xfe")
+    with pytest.raises(ConfigError) as info:
+        loader(path)
+    assert str(info.value) == (
+        f"{path}: not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"
+    )
 
 
 @pytest.mark.parametrize(
