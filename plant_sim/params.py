@@ -42,6 +42,29 @@ def _non_negative(owner: str, name: str, value: float) -> None:
         raise FieldError(owner, name, f"must be a finite number >= 0, got {value!r}")
 
 
+def _at_most(owner: str, name: str, value: float, bound: float, unit: str, why: str) -> None:
+    if value > bound:
+        raise FieldError(owner, name, f"must be <= {bound:g} {unit} ({why}), got {value!r}")
+
+
+#: Upper bound on a backlash half-gap, rad at the shaft it is given on. DESIGN.md 3
+#: puts the total gaps near 0.02 rad (gearbox) and 0.04 rad (final drive), +-50 % with
+#: wear; 0.5 rad (29 degrees) of free play is many times any worn mesh, so a larger
+#: value is a unit slip (degrees, mrad) rather than a truck.
+MAX_HALF_GAP_RAD = 0.5
+HALF_GAP_WHY = "29 degrees of free play; DESIGN.md gaps are 0.02-0.04 rad in total"
+
+
+def _half_gap(owner: str, value: float) -> None:
+    _non_negative(owner, "backlash_half_gap_rad", value)
+    _at_most(owner, "backlash_half_gap_rad", value, MAX_HALF_GAP_RAD, "rad", HALF_GAP_WHY)
+
+
+#: Upper bound on the dynamic wheel radius: the largest mining-truck tyres are about
+#: 4 m across; road trucks run 0.45-0.55 m. More is a unit slip (mm, cm).
+MAX_WHEEL_RADIUS_M = 2.0
+
+
 @dataclass(frozen=True)
 class EngineParams:
     """Engine and flywheel.
@@ -144,7 +167,7 @@ class GearboxParams:
         _positive("gearbox", "output_inertia_kgm2", self.output_inertia_kgm2)
         _positive("gearbox", "mesh_stiffness_nm_per_rad", self.mesh_stiffness_nm_per_rad)
         _non_negative("gearbox", "mesh_damping_nms_per_rad", self.mesh_damping_nms_per_rad)
-        _non_negative("gearbox", "backlash_half_gap_rad", self.backlash_half_gap_rad)
+        _half_gap("gearbox", self.backlash_half_gap_rad)
         _non_negative("gearbox", "viscous_loss_nms_per_rad", self.viscous_loss_nms_per_rad)
 
     def ratio(self, gear: int) -> float:
@@ -183,7 +206,7 @@ class FinalDriveParams:
     def __post_init__(self) -> None:
         _positive("final_drive", "ratio", self.ratio)
         _positive("final_drive", "pinion_inertia_kgm2", self.pinion_inertia_kgm2)
-        _non_negative("final_drive", "backlash_half_gap_rad", self.backlash_half_gap_rad)
+        _half_gap("final_drive", self.backlash_half_gap_rad)
 
 
 @dataclass(frozen=True)
@@ -202,6 +225,14 @@ class VehicleParams:
     def __post_init__(self) -> None:
         _positive("vehicle", "mass_kg", self.mass_kg)
         _positive("vehicle", "wheel_radius_m", self.wheel_radius_m)
+        _at_most(
+            "vehicle",
+            "wheel_radius_m",
+            self.wheel_radius_m,
+            MAX_WHEEL_RADIUS_M,
+            "m",
+            "mining-truck tyres are about 4 m across",
+        )
         _positive("vehicle", "wheel_inertia_kgm2", self.wheel_inertia_kgm2)
         _non_negative("vehicle", "rolling_resistance_coeff", self.rolling_resistance_coeff)
         _non_negative("vehicle", "drag_area_m2", self.drag_area_m2)

@@ -80,6 +80,18 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
         ('[sensors]\nsample_period_s = "x"\n', "sensors.sample_period_s must be a number"),
         ('[gearbox]\nratios = [1.0, "a"]\n', "gearbox.ratios must be a list of numbers"),
         ("[simulation]\nmax_events_per_step = 2.5\n", "max_events_per_step must be a whole"),
+        (
+            "[gearbox]\nbacklash_half_gap_rad = 100.0\n",
+            "gearbox.backlash_half_gap_rad must be <= 0.5 rad (29 degrees of free play",
+        ),
+        (
+            "[final_drive]\nbacklash_half_gap_rad = 0.6\n",
+            "final_drive.backlash_half_gap_rad must be <= 0.5 rad",
+        ),
+        (
+            "[vehicle]\nwheel_radius_m = 1e6\n",
+            "vehicle.wheel_radius_m must be <= 2 m (mining-truck tyres are about 4 m across)",
+        ),
     ],
 )
 def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
