@@ -4,19 +4,19 @@ Schema (every key optional unless marked; see docs/scenarios.md)::
 
     name = "tip_in_coast"
     description = "..."
-    duration_s = 5.0                 # required, > 0
+    duration_s = 5.0                 # required, > 0 and <= MAX_DURATION_S
     truck = "default_40t"            # bundled truck name or TOML path (relative to this file)
     gear = 10                        # initial gear, 1-based index into gearbox.ratios
     initial_speed_kmh = 30.0
-    grade_percent = 0.0              # positive uphill
+    grade_percent = 0.0              # positive uphill, |grade| <= MAX_GRADE_PERCENT
     brake_nm = 0.0
-    seed = 0                         # sensor-noise seed (a run may override it)
+    seed = 0                         # sensor-noise seed, >= 0 (a run may override it)
     demand_nm = [[0.0, -150.0], [1.0, -150.0], [1.0, 1500.0]]
         # required: driver demand torque at the engine, piecewise linear in
         # (t_s, Nm) points; a repeated time is a step; held after the last point
     clutch_request_nm = [[0.0, 3600.0]]
-        # open-loop clutch capacity request profile, same form; absent = fully closed
-    [[events]]                       # applied once when t >= t_s, in file order
+        # open-loop clutch capacity request profile, same form, Nm >= 0; absent = fully closed
+    [[events]]                       # applied once when t >= t_s, in file order, t_s < duration_s
     t_s = 3.0
     grade_percent = 2.0              # any of: gear, grade_percent, brake_nm,
     fd_half_gap_rad = 0.026          #   gb_half_gap_rad, fd_half_gap_rad, demand is not here
@@ -33,8 +33,20 @@ from pathlib import Path
 from typing import Any
 
 from plant_sim.errors import ConfigError
-from plant_sim.params import TruckParams, load_truck, read_named
+from plant_sim.params import HALF_GAP_WHY, MAX_HALF_GAP_RAD, TruckParams, load_truck, read_named
 from plant_sim.plant import Plant
+
+#: Longest run a trace is kept for. Every run records each plant step up front: the
+#: node's 31 channels x 8 B at 1 kHz are 248 kB per simulated second, 0.9 GB for this
+#: hour (the open-loop trace's 27 channels a little less). Bundled scenarios run 4-34 s.
+MAX_DURATION_S = 3600.0
+#: The same bound in plant steps (one hour at the default 1 ms), for trucks with a
+#: finer dt_s.
+MAX_TRACE_STEPS = 3_600_000
+#: Steepest grade a scenario may set, percent (26.6 degrees). Steeper than any road a
+#: loaded truck climbs (public roads top out near 35 %), and the plant has no tyre
+#: grip limit that would stop it; 500 % is a slip for degrees or a ratio.
+MAX_GRADE_PERCENT = 50.0
 
 _EVENT_KEYS = ("gear", "grade_percent", "brake_nm", "gb_half_gap_rad", "fd_half_gap_rad")
 _TOP_KEYS = (
@@ -106,7 +118,12 @@ class Scenario:
 
     def load_truck(self) -> TruckParams:
         """The scenario's truck: its ``truck`` key, else the default 40 t truck."""
-        return load_truck(self.truck) if self.truck else TruckParams()
+        if not self.truck:
+            return TruckParams()
+        try:
+            return load_truck(self.truck)
+        except ConfigError as err:
+            raise ConfigError(f"{self.source}: truck = {self.truck!r}: {err}") from None
 
     def build_plant(self, truck: TruckParams | None = None, seed: int | None = None) -> Plant:
         """A plant in the scenario's initial state (``truck`` overrides the scenario's)."""
@@ -119,6 +136,13 @@ class Scenario:
                     truck.gearbox.ratio(ev.gear)
         except ConfigError as err:
             raise ConfigError(f"{self.source}: {err}") from None
+        steps = round(self.duration_s / truck.simulation.dt_s)
+        if steps > MAX_TRACE_STEPS:
+            raise ConfigError(
+                f"{self.source}: duration_s = {self.duration_s:g} s at dt_s = "
+                f"{truck.simulation.dt_s:g} s is {steps} plant steps; the trace holds at most "
+                f"{MAX_TRACE_STEPS} (one hour at 1 ms, about 0.9 GB)"
+            )
         return Plant(
             truck,
             gear=self.gear,
@@ -177,7 +201,16 @@ def _integer(src: str, key: str, value: Any) -> int:
     return value
 
 
-def _timeline(src: str, key: str, value: Any) -> Timeline:
+def _grade(src: str, key: str, value: float) -> float:
+    if abs(value) > MAX_GRADE_PERCENT:
+        raise ConfigError(
+            f"{src}: {key} must be within +-{MAX_GRADE_PERCENT:g} % (26.6 degrees, steeper "
+            f"than any truck road), got {value:g}"
+        )
+    return value
+
+
+def _timeline(src: str, key: str, value: Any, *, minimum: float | None = None) -> Timeline:
     if not isinstance(value, list) or not value:
         raise ConfigError(f"{src}: {key} must be a non-empty list of [t_s, value] pairs")
     times: list[float] = []
@@ -191,7 +224,10 @@ def _timeline(src: str, key: str, value: Any) -> Timeline:
         if t < 0.0:
             raise ConfigError(f"{src}: {key}[{i}] time must be >= 0, got {t}")
         times.append(t)
-        vals.append(_number(src, f"{key}[{i}] value", point[1]))
+        v = _number(src, f"{key}[{i}] value", point[1])
+        if minimum is not None and v < minimum:
+            raise ConfigError(f"{src}: {key}[{i}] value must be >= {minimum:g}, got {v:g}")
+        vals.append(v)
     return Timeline(tuple(times), tuple(vals))
 
 
@@ -205,6 +241,12 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
         raise ConfigError(f"{src}: missing required key 'duration_s'")
     if "demand_nm" not in data:
         raise ConfigError(f"{src}: missing required key 'demand_nm'")
+    duration = _number(src, "duration_s", data["duration_s"], positive=True)
+    if duration > MAX_DURATION_S:
+        raise ConfigError(
+            f"{src}: duration_s must be <= {MAX_DURATION_S:g} s (the trace keeps every 1 ms "
+            f"step in memory, 0.25 MB per second), got {duration:g}"
+        )
     truck = data.get("truck")
     if truck is not None:
         if not isinstance(truck, str):
@@ -230,6 +272,11 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
         t = _number(src, f"{where}.t_s", ev["t_s"])
         if t < last_t:
             raise ConfigError(f"{src}: {where}.t_s {t} is before the previous event ({last_t})")
+        if t >= duration:
+            raise ConfigError(
+                f"{src}: {where}.t_s = {t:g} is not before duration_s = {duration:g}: "
+                "it would never fire"
+            )
         last_t = t
         kw: dict[str, Any] = {}
         for key in _EVENT_KEYS:
@@ -238,8 +285,15 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
                     kw[key] = _integer(src, f"{where}.gear", ev[key])
                 else:
                     v = _number(src, f"{where}.{key}", ev[key])
-                    if v < 0.0 and key != "grade_percent":
+                    if key == "grade_percent":
+                        _grade(src, f"{where}.{key}", v)
+                    elif v < 0.0:
                         raise ConfigError(f"{src}: {where}.{key} must be >= 0, got {v}")
+                    elif key.endswith("_half_gap_rad") and v > MAX_HALF_GAP_RAD:
+                        raise ConfigError(
+                            f"{src}: {where}.{key} must be <= {MAX_HALF_GAP_RAD:g} rad "
+                            f"({HALF_GAP_WHY}), got {v:g}"
+                        )
                     kw[key] = v
         events.append(ScenarioEvent(t_s=t, **kw))
     name = data.get("name", Path(source).stem)
@@ -257,19 +311,27 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
     gear = _integer(src, "gear", data.get("gear", 10))
     if gear < 1:
         raise ConfigError(f"{src}: gear must be >= 1, got {gear}")
+    seed = _integer(src, "seed", data.get("seed", 0))
+    if seed < 0:
+        raise ConfigError(f"{src}: seed must be >= 0 (numpy seeds are non-negative), got {seed}")
+    grade = _grade(
+        src, "grade_percent", _number(src, "grade_percent", data.get("grade_percent", 0.0))
+    )
     clutch = data.get("clutch_request_nm")
     return Scenario(
         name=name,
         description=description,
-        duration_s=_number(src, "duration_s", data["duration_s"], positive=True),
+        duration_s=duration,
         demand=_timeline(src, "demand_nm", data["demand_nm"]),
         truck=truck,
         gear=gear,
         initial_speed_kmh=speed,
-        grade_percent=_number(src, "grade_percent", data.get("grade_percent", 0.0)),
+        grade_percent=grade,
         brake_nm=brake,
-        seed=_integer(src, "seed", data.get("seed", 0)),
-        clutch_request=_timeline(src, "clutch_request_nm", clutch) if clutch is not None else None,
+        seed=seed,
+        clutch_request=(
+            _timeline(src, "clutch_request_nm", clutch, minimum=0.0) if clutch is not None else None
+        ),
         events=tuple(events),
         source=source,
     )

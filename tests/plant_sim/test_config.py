@@ -118,6 +118,9 @@ def test_a_file_that_is_not_utf8_is_named_in_one_line(tmp_path: Path, loader: An
     )
 
 
+GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -138,6 +141,26 @@ def test_a_file_that_is_not_utf8_is_named_in_one_line(tmp_path: Path, loader: An
             "fd_half_gap_rad = -0.1\n",
             "fd_half_gap_rad must be >= 0",
         ),
+        (GOOD + "seed = -1\n", "seed must be >= 0 (numpy seeds are non-negative), got -1"),
+        ("duration_s = 1e9\ndemand_nm = [[0.0, 1.0]]\n", "duration_s must be <= 3600 s (the"),
+        ("duration_s = inf\ndemand_nm = [[0.0, 1.0]]\n", "duration_s must be finite"),
+        (GOOD + "grade_percent = 500.0\n", "grade_percent must be within +-50 % (26.6 degrees"),
+        (
+            GOOD + "[[events]]\nt_s = 0.5\ngrade_percent = -60.0\n",
+            "events[0].grade_percent must be within +-50 %",
+        ),
+        (
+            GOOD + "[[events]]\nt_s = 200.0\ngear = 9\n",
+            "events[0].t_s = 200 is not before duration_s = 1: it would never fire",
+        ),
+        (
+            GOOD + "[[events]]\nt_s = 0.5\nfd_half_gap_rad = 100.0\n",
+            "events[0].fd_half_gap_rad must be <= 0.5 rad (29 degrees of free play",
+        ),
+        (
+            GOOD + "clutch_request_nm = [[0.0, 3600.0], [0.5, -3600.0]]\n",
+            "clutch_request_nm[1] value must be >= 0, got -3600",
+        ),
     ],
 )
 def test_bad_scenario_files_give_one_clear_line(tmp_path: Path, text: str, message: str) -> None:
@@ -146,7 +169,27 @@ def test_bad_scenario_files_give_one_clear_line(tmp_path: Path, text: str, messa
     with pytest.raises(ConfigError) as info:
         load_scenario(path)
     assert message in str(info.value)
+    assert str(info.value).startswith(f"{path}: ")
     assert "\n" not in str(info.value)
+
+
+def test_a_bad_truck_key_in_a_scenario_names_the_scenario_file(tmp_path: Path) -> None:
+    path = tmp_path / "scen.toml"
+    path.write_text(GOOD + 'truck = "nope"\n')
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path).build_plant()
+    assert str(info.value).startswith(f"{path}: truck = 'nope': no bundled truck named 'nope'")
+    assert "\n" not in str(info.value)
+
+
+def test_a_fine_time_step_cannot_outgrow_the_trace(tmp_path: Path) -> None:
+    (tmp_path / "fine.toml").write_text(
+        "[simulation]\ndt_s = 1e-6\n[clutch]\nactuator_dead_time_s = 0.0\n"
+    )
+    path = tmp_path / "scen.toml"
+    path.write_text('duration_s = 10.0\ntruck = "fine.toml"\ndemand_nm = [[0.0, 1.0]]\n')
+    with pytest.raises(ConfigError, match=r"is 10000000 plant steps; the trace holds at most"):
+        load_scenario(path).build_plant()
 
 
 def test_unknown_gear_is_reported_at_plant_build(tmp_path: Path) -> None:
