@@ -9,6 +9,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from plant_sim.errors import OutputError
+from plant_sim.outputs import make_parent
 from plant_sim.runner import Trace
 
 
@@ -48,7 +50,11 @@ def plot_trace(trace: Trace, path: Path, title: str | None = None) -> Path:
         a.grid(True, alpha=0.3)
     fig.suptitle(title or f"{trace.scenario} ({trace.truck}, seed {trace.seed})")
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        make_parent(path)
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        raise OutputError(f"{path}: cannot write: {err.strerror or err}") from None
+    finally:
+        plt.close(fig)
     return path

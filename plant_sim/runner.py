@@ -10,7 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from plant_sim.errors import OutputError
 from plant_sim.model import GAP, FloatArray
+from plant_sim.outputs import make_parent
 from plant_sim.params import TruckParams
 from plant_sim.plant import TRACE_CHANNELS
 from plant_sim.scenario import Scenario
@@ -22,6 +24,9 @@ SENSOR_CHANNELS: tuple[str, ...] = (
     "meas_wheel_speed_right_rad_s",
 )
 """Sensor readings, sampled every ``sensors.sample_period_s`` and held between samples."""
+
+TRACE_SUFFIXES = (".npz", ".csv")
+"""The trace file formats, chosen by the file's suffix."""
 
 
 @dataclass
@@ -38,18 +43,29 @@ class Trace:
         return self.data[:, self.channels.index(name)]
 
     def save(self, path: Path) -> Path:
-        """Write ``.npz`` (columns by name) or ``.csv`` (header row), by the suffix."""
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix == ".csv":
-            with path.open("w", newline="", encoding="utf-8") as fh:
-                w = csv.writer(fh)
-                w.writerow(self.channels)
-                for row in self.data:
-                    w.writerow([repr(float(v)) for v in row])
-        else:
-            arrays: dict[str, Any] = {c: self.data[:, i] for i, c in enumerate(self.channels)}
-            arrays["meta"] = np.array([self.scenario, self.truck, str(self.seed)])
-            np.savez_compressed(path, **arrays)
+        """Write ``.npz`` (columns by name) or ``.csv`` (header row), by the suffix.
+
+        Any other suffix is refused: numpy would add ``.npz`` behind it and the file
+        would not be where the caller said. Errors are one OutputError line.
+        """
+        if path.suffix not in TRACE_SUFFIXES:
+            raise OutputError(
+                f"{path}: a trace file ends in .npz or .csv (the suffix is the format)"
+            )
+        make_parent(path)
+        try:
+            if path.suffix == ".csv":
+                with path.open("w", newline="", encoding="utf-8") as fh:
+                    w = csv.writer(fh)
+                    w.writerow(self.channels)
+                    for row in self.data:
+                        w.writerow([repr(float(v)) for v in row])
+            else:
+                arrays: dict[str, Any] = {c: self.data[:, i] for i, c in enumerate(self.channels)}
+                arrays["meta"] = np.array([self.scenario, self.truck, str(self.seed)])
+                np.savez_compressed(path, **arrays)
+        except OSError as err:
+            raise OutputError(f"{path}: cannot write: {err.strerror or err}") from None
         return path
 
 

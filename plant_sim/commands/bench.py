@@ -17,6 +17,7 @@ import json
 import statistics
 import time
 
+from plant_sim.commands.arguments import positive_int
 from plant_sim.params import load_truck
 from plant_sim.runner import run_open_loop
 from plant_sim.scenario import load_scenario
@@ -28,7 +29,9 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p = subparsers.add_parser("bench", help="measure plant speed as a multiple of real time")
     p.add_argument("--scenario", default="tip_in_coast", help="bundled name or TOML file")
     p.add_argument("--truck", help="bundled truck name or TOML file")
-    p.add_argument("--runs", type=int, default=7, help="timed runs (median is reported)")
+    p.add_argument(
+        "--runs", type=positive_int, default=7, help="timed runs, >= 1 (median is reported)"
+    )
     p.add_argument("--json", action="store_true", help="end with one JSON object")
     p.set_defaults(func=_bench)
 
@@ -39,7 +42,9 @@ def measure(scenario_name: str, truck_name: str | None, runs: int) -> dict[str, 
     truck = load_truck(truck_name) if truck_name else scenario.load_truck()
     run_open_loop(scenario, truck)  # warm-up: builds and caches the per-mode matrices
     walls: list[float] = []
-    for _ in range(max(1, runs)):
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    for _ in range(runs):
         t0 = time.perf_counter()
         trace = run_open_loop(scenario, truck)
         walls.append(time.perf_counter() - t0)

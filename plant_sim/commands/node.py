@@ -16,10 +16,12 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from plant_sim.errors import PlantError
+from plant_sim.commands import arguments as arg
+from plant_sim.errors import OutputError, PlantError
 from plant_sim.node import NodeConfig, PlantNode
+from plant_sim.outputs import check_file, write_text
 from plant_sim.params import load_truck
-from plant_sim.scenario import load_scenario
+from plant_sim.scenario import MAX_DURATION_S, load_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -34,24 +36,28 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument("--scenario", default="tip_in_coast", help="bundled name or TOML file")
     p.add_argument("--truck", help="bundled truck name or TOML file (default: the scenario's)")
-    p.add_argument("--seed", type=int, help="sensor-noise seed (default: the scenario's)")
-    p.add_argument("--duration-s", type=float, help="override the scenario duration")
+    p.add_argument("--seed", type=arg.seed, help="sensor-noise seed (default: the scenario's)")
+    p.add_argument(
+        "--duration-s",
+        type=arg.duration_s,
+        help=f"override the scenario duration (> 0, <= {MAX_DURATION_S:g} s)",
+    )
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument(
         "--reply-timeout-s",
-        type=float,
+        type=arg.positive_seconds,
         default=1.0,
         help="lockstep: wall time to wait for the ECU's answer per cycle",
     )
     p.add_argument(
         "--start-timeout-s",
-        type=float,
+        type=arg.positive_seconds,
         default=10.0,
         help="lockstep: wall time to wait for the ECU's first answer",
     )
     p.add_argument(
         "--max-missed-replies",
-        type=_non_negative_int,
+        type=arg.non_negative_int,
         default=10,
         help="lockstep: stop with an error after this many cycles in a row without the "
         "ECU's answer once it has answered (a dead ECU); 0: never (default 10)",
@@ -69,15 +75,25 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         type=int,
         help="real time: try SCHED_FIFO at this priority (keep it below the ECU's)",
     )
-    p.add_argument("--trace", type=Path, help="write the 1 kHz trace here (.npz or .csv)")
+    p.add_argument("--trace", type=arg.trace_file, help="write the 1 kHz trace here (.npz or .csv)")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
     g = p.add_argument_group("fault injection (hil.faults)")
-    g.add_argument("--drop", type=float, default=0.0, help="probability a frame is dropped")
-    g.add_argument("--corrupt", type=float, default=0.0, help="probability of one flipped bit")
-    g.add_argument("--delay", type=float, default=0.0, help="probability a frame is delayed")
-    g.add_argument("--delay-cycles", type=int, default=3, help="delay in 10 ms cycles")
-    g.add_argument("--fault-start-s", type=float, default=0.0, help="faults from this time")
-    g.add_argument("--fault-end-s", type=float, default=float("inf"), help="... until this one")
+    g.add_argument(
+        "--drop", type=arg.probability, default=0.0, help="probability a frame is dropped"
+    )
+    g.add_argument(
+        "--corrupt", type=arg.probability, default=0.0, help="probability of one flipped bit"
+    )
+    g.add_argument(
+        "--delay", type=arg.probability, default=0.0, help="probability a frame is delayed"
+    )
+    g.add_argument(
+        "--delay-cycles", type=arg.positive_int, default=3, help="delay in 10 ms cycles, >= 1"
+    )
+    g.add_argument("--fault-start-s", type=arg.time_s, default=0.0, help="faults from this time")
+    g.add_argument(
+        "--fault-end-s", type=arg.time_s, default=float("inf"), help="... until this one"
+    )
     g.add_argument("--fault-seed", type=int, default=0)
     add_bus_arguments(p)
     p.set_defaults(func=_node)
@@ -86,16 +102,6 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
 #: One BLAS thread: thread pools make the plant's small matrix products several times
 #: slower, with long tails, on a loaded 2-core machine (docs/runtime.md).
 SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
-    return value
 
 
 def _pin_blas_threads() -> None:
@@ -127,6 +133,14 @@ def _node(args: argparse.Namespace) -> int:
     from dbc.bus import SafeBus, bus_choice_from_args, open_bus
     from dbc.errors import CanInterfaceError
 
+    if args.fault_end_s <= args.fault_start_s and (args.drop or args.corrupt or args.delay):
+        raise PlantError(
+            f"--fault-end-s {args.fault_end_s:g} must be after --fault-start-s "
+            f"{args.fault_start_s:g} (no fault would fire)"
+        )
+    for path, option in ((args.trace, "--trace"), (args.summary, "--summary")):
+        if path is not None:  # before the run: a bad path must not cost the run
+            check_file(path, option)
     scenario = load_scenario(args.scenario)
     if args.duration_s:
         scenario = replace(scenario, duration_s=args.duration_s)
@@ -200,17 +214,27 @@ def _node(args: argparse.Namespace) -> int:
     }
     if faults is not None:
         summary["faults"] = asdict(faults.counts)
+    failed: list[str] = []
+    written: list[str] = []
     if args.trace:
-        summary["trace"] = str(node.trace().save(args.trace))
-    print(json.dumps(summary, sort_keys=True), flush=True)
+        try:
+            summary["trace"] = str(node.trace().save(args.trace))
+            written.append("trace")
+        except OutputError as err:
+            failed.append(str(err))
+    print(json.dumps(summary, sort_keys=True), flush=True)  # on stdout whatever else fails
     if args.summary:
-        args.summary.parent.mkdir(parents=True, exist_ok=True)
-        args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        try:
+            write_text(args.summary, json.dumps(summary, indent=2, sort_keys=True) + "\n")
+            written.append("summary")
+        except OutputError as err:
+            failed.append(str(err))
     if node.failure is not None:
-        kept = " (trace and summary written)" if args.trace or args.summary else ""
+        kept = f" ({' and '.join(written)} written)" if written else ""
         print(
             f"plant: error: {node.failure}: stopped after {stats.cycles} cycles{kept}",
             file=sys.stderr,
         )
-        return 2
-    return 0
+    if failed:
+        raise OutputError("; ".join(failed))
+    return 2 if node.failure is not None else 0

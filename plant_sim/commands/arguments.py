@@ -1,0 +1,105 @@
+"""Argument types shared by the `plant-sim` subcommands: a bad value is one argparse line.
+
+Each type raises ``argparse.ArgumentTypeError`` with what the value must be, so
+argparse prints ``plant-sim <command>: error: argument --x: must be ...`` and exits 2
+before anything runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from plant_sim.runner import TRACE_SUFFIXES
+from plant_sim.scenario import MAX_DURATION_S
+
+
+def _int(text: str, what: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+
+
+def _float(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+    if math.isnan(value):
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    """A whole number >= 0 (counts that may be zero)."""
+    value = _int(text, "a whole number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
+    return value
+
+
+def seed(text: str) -> int:
+    """A random seed: a whole number >= 0 (numpy refuses negative seeds)."""
+    value = _int(text, "a whole number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(
+            f"must be a whole number >= 0 (numpy seeds are non-negative), got {text!r}"
+        )
+    return value
+
+
+def positive_int(text: str) -> int:
+    """A whole number >= 1 (run counts, cycle counts)."""
+    value = _int(text, "a whole number >= 1")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
+def probability(text: str) -> float:
+    """A probability in [0, 1]."""
+    value = _float(text, "a probability in [0, 1]")
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text!r}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    """A finite time > 0 s (timeouts)."""
+    value = _float(text, "a finite number of seconds > 0")
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    return value
+
+
+def time_s(text: str) -> float:
+    """A scenario time >= 0 s; ``inf`` allowed (an open end)."""
+    value = _float(text, "a time in seconds >= 0 (or inf)")
+    if value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a time in seconds >= 0 (or inf), got {text!r}")
+    return value
+
+
+def duration_s(text: str) -> float:
+    """A run duration: finite, > 0 and at most what the trace may hold."""
+    value = _float(text, "a finite number of seconds > 0")
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    if value > MAX_DURATION_S:
+        raise argparse.ArgumentTypeError(
+            f"must be <= {MAX_DURATION_S:g} s (the trace keeps every 1 ms step in memory, "
+            f"0.25 MB per second), got {text!r}"
+        )
+    return value
+
+
+def trace_file(text: str) -> Path:
+    """A trace file path ending in .npz or .csv (the suffix is the format)."""
+    path = Path(text)
+    if path.suffix not in TRACE_SUFFIXES:
+        raise argparse.ArgumentTypeError(
+            f"must end in .npz or .csv (the suffix is the format), got {text!r}"
+        )
+    return path

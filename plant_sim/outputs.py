@@ -1,0 +1,70 @@
+"""Output paths: checked before a run, written with one-line errors (never a traceback).
+
+A run can take minutes and its results exist only in memory until written, so the
+commands check every output path before they start (`check_folder`, `check_file`)
+and a write that still fails (disk full, a race) ends as one :class:`OutputError`
+line naming the path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from plant_sim.errors import OutputError
+
+
+def _creatable(folder: Path) -> str | None:
+    """Why ``folder`` cannot be used or created as a folder, or None if it can."""
+    if folder.exists():
+        if not folder.is_dir():
+            return f"{folder} is not a folder"
+        if not os.access(folder, os.W_OK | os.X_OK):
+            return f"{folder} is not writable"
+        return None
+    for parent in folder.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"cannot create it: {parent} is not a folder"
+            if not os.access(parent, os.W_OK | os.X_OK):
+                return f"cannot create it: {parent} is not writable"
+            return None
+    return None
+
+
+def check_folder(folder: Path, option: str) -> None:
+    """Raise OutputError if ``folder`` (given as ``option``) cannot hold new files."""
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{option} {folder}: is not a folder")
+    problem = _creatable(folder)
+    if problem is not None:
+        raise OutputError(f"{option} {folder}: {problem}")
+
+
+def check_file(path: Path, option: str) -> None:
+    """Raise OutputError if the file ``path`` (given as ``option``) cannot be written."""
+    if path.is_dir():
+        raise OutputError(f"{option} {path}: is a folder, not a file")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{option} {path}: is not writable")
+    problem = _creatable(path.parent)
+    if problem is not None:
+        raise OutputError(f"{option} {path}: {problem}")
+
+
+def make_parent(path: Path) -> None:
+    """Create the folder ``path`` goes into; OutputError naming ``path`` if that fails."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{path}: cannot create its folder: {err.strerror or err}") from None
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path``, creating its folder."""
+    make_parent(path)
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise OutputError(f"{path}: cannot write: {err.strerror or err}") from None
+    return path

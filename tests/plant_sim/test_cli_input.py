@@ -1,0 +1,184 @@
+"""Bad `plant-sim` input ends in one clear line and exit status 2, before any work is lost.
+
+Argument errors are argparse's (``plant-sim <command>: error: argument --x: ...``), file
+and path errors ours (``plant-sim: error: ...``); output paths are checked before the
+run, and a write that still fails keeps the printed summary.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from plant_sim.cli import main
+
+NODE = ["node", "-i", "virtual", "-c", "plant-sim-cli-input", "--timing", "realtime"]
+
+
+def _error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    """Run the CLI, expect exit status 2, return its one error line."""
+    try:
+        status = main(argv)
+    except SystemExit as exc:  # argparse
+        status = int(exc.code or 0)
+    assert status == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err, "no error line"
+    assert "Traceback" not in "\n".join(err)
+    return err[-1]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["run", "--seed", "-1"], "argument --seed: must be a whole number >= 0 (numpy seeds"),
+        (["bench", "--runs", "0"], "argument --runs: must be a whole number >= 1, got '0'"),
+        (["bench", "--runs", "-3"], "argument --runs: must be a whole number >= 1, got '-3'"),
+        ([*NODE, "--seed", "-1"], "argument --seed: must be a whole number >= 0"),
+        ([*NODE, "--duration-s", "-1"], "argument --duration-s: must be a finite number of"),
+        ([*NODE, "--duration-s", "nan"], "argument --duration-s: must be a finite number of"),
+        ([*NODE, "--duration-s", "inf"], "argument --duration-s: must be a finite number of"),
+        ([*NODE, "--duration-s", "1e9"], "argument --duration-s: must be <= 3600 s (the trace"),
+        ([*NODE, "--drop", "1.5"], "argument --drop: must be a probability in [0, 1], got '1.5'"),
+        ([*NODE, "--drop", "-0.5"], "argument --drop: must be a probability in [0, 1]"),
+        ([*NODE, "--corrupt", "nan"], "argument --corrupt: must be a probability in [0, 1]"),
+        (
+            [*NODE, "--delay", "0.5", "--delay-cycles", "-3"],
+            "argument --delay-cycles: must be a whole number >= 1, got '-3'",
+        ),
+        (
+            [*NODE, "--fault-start-s", "5", "--fault-end-s", "1", "--drop", "0.5"],
+            "plant-sim: error: --fault-end-s 1 must be after --fault-start-s 5",
+        ),
+        ([*NODE, "--fault-start-s", "-1"], "argument --fault-start-s: must be a time in seconds"),
+        ([*NODE, "--start-timeout-s", "-1"], "argument --start-timeout-s: must be a finite"),
+        ([*NODE, "--start-timeout-s", "nan"], "argument --start-timeout-s: must be a finite"),
+        ([*NODE, "--reply-timeout-s", "0"], "argument --reply-timeout-s: must be a finite"),
+        ([*NODE, "--trace", "tr.txt"], "argument --trace: must end in .npz or .csv (the suffix"),
+        ([*NODE, "--trace", "tr"], "argument --trace: must end in .npz or .csv"),
+    ],
+)
+def test_bad_arguments_are_one_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert message in _error(argv, capsys)
+
+
+@pytest.mark.parametrize("command", ["run", "bench"])
+@pytest.mark.parametrize("option", ["--truck", "--scenario"])
+def test_a_file_that_is_not_utf8_is_one_line(
+    command: str, option: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"\xff\xfe")
+    extra = ["--no-plot", "--out", str(tmp_path / "o")] if command == "run" else []
+    line = _error([command, option, str(path), *extra], capsys)
+    assert line == f"plant-sim: error: {path}: not a UTF-8 text file (byte 0xff at offset 0); " + (
+        "TOML files are UTF-8"
+    )
+
+
+def test_a_negative_seed_in_a_scenario_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text("duration_s = 0.1\nseed = -1\ndemand_nm = [[0.0, 100.0]]\n")
+    for argv in (["run", "--no-plot", "--out", str(tmp_path / "o")], ["bench", "--runs", "1"]):
+        line = _error([*argv, "--scenario", str(path)], capsys)
+        assert line.startswith(f"plant-sim: error: {path}: seed must be >= 0")
+
+
+@pytest.fixture
+def afile(tmp_path: Path) -> Path:
+    path = tmp_path / "AFILE"
+    path.write_text("not a folder\n")
+    return path
+
+
+@pytest.mark.parametrize(
+    ("out", "extra", "message"),
+    [
+        (
+            "AFILE/sub",
+            ["--no-plot"],
+            "--out {d}/AFILE/sub: cannot create it: {d}/AFILE is not a folder",
+        ),
+        ("AFILE", ["--no-plot"], "--out {d}/AFILE: is not a folder"),
+        ("D", [], "--out {d}/D/trace.png: is a folder, not a file"),
+    ],
+)
+def test_run_checks_its_outputs_before_the_run(
+    out: str,
+    extra: list[str],
+    message: str,
+    tmp_path: Path,
+    afile: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    (tmp_path / "D" / "trace.png").mkdir(parents=True)
+    line = _error(["run", "--scenario", "tip_out", "--out", str(tmp_path / out), *extra], capsys)
+    assert line == "plant-sim: error: " + message.format(d=tmp_path)
+    assert not (tmp_path / "D" / "trace.npz").exists()  # refused before anything ran
+
+
+def test_run_out_dev_full_is_not_a_folder(capsys: pytest.CaptureFixture[str]) -> None:
+    line = _error(["run", "--no-plot", "--out", "/dev/full"], capsys)
+    assert line == "plant-sim: error: --out /dev/full: is not a folder"
+
+
+def test_a_failing_write_keeps_the_summary_and_the_other_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "trace.png").symlink_to("/dev/full")  # passes the checks, fails the write
+    try:
+        status = main(["run", "--scenario", "tip_out", "--out", str(tmp_path)])
+    except SystemExit as exc:  # pragma: no cover - would be a regression
+        status = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    assert status == 2
+    assert "crossings" in out and str(tmp_path / "trace.npz") in out
+    assert (tmp_path / "trace.npz").stat().st_size > 0
+    assert err.strip() == (
+        f"plant-sim: error: {tmp_path / 'trace.png'}: cannot write: No space left on device"
+    )
+
+
+@pytest.mark.parametrize(
+    ("option", "name", "message"),
+    [
+        ("--trace", "AFILE/tr.npz", "--trace {d}/AFILE/tr.npz: {d}/AFILE is not a folder"),
+        ("--summary", "AFILE/s.json", "--summary {d}/AFILE/s.json: {d}/AFILE is not a folder"),
+        ("--summary", ".", "--summary {d}: is a folder, not a file"),
+    ],
+)
+def test_node_checks_its_outputs_before_the_run(
+    option: str,
+    name: str,
+    message: str,
+    tmp_path: Path,
+    afile: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    path = tmp_path / name if name != "." else tmp_path
+    line = _error([*NODE, "--duration-s", "0.1", option, str(path)], capsys)
+    assert line == "plant-sim: error: " + message.format(d=tmp_path)
+    assert "plant: ready" not in capsys.readouterr().out  # the bus was never opened
+
+
+def test_node_write_failure_keeps_the_summary_on_stdout(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    trace = tmp_path / "tr.npz"
+    trace.symlink_to("/dev/full")
+    summary = tmp_path / "s.json"
+    status = main([*NODE, "--duration-s", "0.05", "--trace", str(trace), "--summary", str(summary)])
+    out, err = capsys.readouterr()
+    assert status == 2
+    printed = json.loads(out.strip().splitlines()[-1])
+    assert printed["cycles"] == 5 and "trace" not in printed
+    assert json.loads(summary.read_text())["cycles"] == 5  # the summary file still written
+    assert err.strip().splitlines()[-1] == (
+        f"plant-sim: error: {trace}: cannot write: No space left on device"
+    )
