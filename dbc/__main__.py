@@ -12,6 +12,7 @@ import sys
 import time
 from collections.abc import Sequence
 
+from dbc.arguments import bitrate, positive_int
 from dbc.bench import format_result, result_dict, run_bench
 from dbc.bus import DEFAULT_BROKER_CHANNEL, DEFAULT_REMOTE_PORT, Broker
 from dbc.busload import DEFAULT_BITRATE, bus_load, format_report
@@ -63,14 +64,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("busload", help="bus load at nominal rates, computed from the DBC")
     p.add_argument("--dbc", default=str(DBC_PATH), help="DBC file (default: dbc/truck.dbc)")
-    p.add_argument("--bitrate", type=int, default=DEFAULT_BITRATE, help="bit/s")
+    p.add_argument("--bitrate", type=bitrate, default=DEFAULT_BITRATE, help="bit/s, <= 1000000")
     p.add_argument("--no-stuffing", action="store_true", help="leave out stuff bits")
     p.add_argument("--json", action="store_true", help="also print one JSON object last")
     p.set_defaults(func=_busload)
 
     p = sub.add_parser("bench", help="decoder cost per frame (median of several runs)")
-    p.add_argument("--cycles", type=int, default=1000, help="10 ms cycles of traffic per run")
-    p.add_argument("--runs", type=int, default=7, help="runs; the median is reported")
+    p.add_argument(
+        "--cycles", type=positive_int, default=1000, help="10 ms cycles of traffic per run, >= 1"
+    )
+    p.add_argument(
+        "--runs", type=positive_int, default=7, help="runs, >= 1; the median is reported"
+    )
     p.add_argument("--json", action="store_true", help="also print one JSON object last")
     p.set_defaults(func=_bench)
 

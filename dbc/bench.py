@@ -105,6 +105,8 @@ def _time_read(frames: list[_Frame], reads: int = 2000) -> float:
 
 def run_bench(*, cycles: int = 1000, runs: int = 7) -> BenchResult:
     """Median decoder cost per frame over ``runs`` passes of ``cycles`` x 10 ms of traffic."""
+    if cycles < 1 or runs < 1:
+        raise ValueError(f"cycles and runs must be >= 1, got {cycles} and {runs}")
     frames = frame_mix(cycles)
     _time_decoder(frames[: min(len(frames), 500)])  # warm up
     decoder = [_time_decoder(frames) for _ in range(runs)]

@@ -69,6 +69,8 @@ def bus_load(
     names: Iterable[str] | None = None,
 ) -> BusLoadReport:
     """Bus load of every (or the named) DBC message at its GenMsgCycleTime."""
+    if bitrate <= 0:
+        raise ValueError(f"bitrate must be > 0 bit/s, got {bitrate}")
     db = database or load_database()
     layouts = [db.message(n) for n in names] if names is not None else list(db.messages.values())
     rows = []

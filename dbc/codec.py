@@ -339,7 +339,8 @@ def load_database(path: str | Path = DBC_PATH) -> TruckDatabase:
     path = Path(path)
     try:
         db = cantools.database.load_file(str(path), frame_id_mask=J1939_ID_MASK)
-    except (OSError, cantools.database.errors.Error) as exc:
+    except (OSError, ValueError, cantools.database.errors.Error) as exc:
+        # ValueError: cantools refuses a file whose suffix is no database format it knows
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DbcError(f"cannot load {path}: {first}") from exc
     if not isinstance(db, cantools.database.can.Database):

@@ -69,3 +69,40 @@ def test_errors_end_as_one_line() -> None:
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0
     assert result.stderr.startswith("error: cannot load")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("busload", "--bitrate", "0"), "argument --bitrate: must be a bitrate in bit/s from 1"),
+        (("busload", "--bitrate", "-250000"), "argument --bitrate: must be a bitrate in bit/s"),
+        (("busload", "--bitrate", "2000000"), "to 1000000 (classic CAN's maximum)"),
+        (("bench", "--cycles", "0"), "argument --cycles: must be a whole number >= 1, got '0'"),
+        (("bench", "--cycles", "-5"), "argument --cycles: must be a whole number >= 1"),
+        (("bench", "--runs", "0"), "argument --runs: must be a whole number >= 1, got '0'"),
+        (("bench", "--runs", "-1"), "argument --runs: must be a whole number >= 1"),
+    ],
+)
+def test_bad_numbers_are_one_argparse_line(args: tuple[str, ...], message: str) -> None:
+    result = _run(*args)
+    assert result.returncode == 2
+    assert message in result.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in result.stderr
+
+
+def test_a_dbc_path_that_is_not_a_database_is_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "some.toml"
+    path.write_text("[x]\n")
+    result = _run("busload", "--dbc", str(path))
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0
+    assert result.stderr.startswith(f"error: cannot load {path}: expected database format")
+
+
+def test_the_library_refuses_a_zero_bitrate_and_empty_benches() -> None:
+    from dbc.bench import run_bench
+
+    with pytest.raises(ValueError, match="bitrate must be > 0"):
+        bus_load(bitrate=0)
+    with pytest.raises(ValueError, match="cycles and runs must be >= 1"):
+        run_bench(cycles=1, runs=0)
