@@ -33,6 +33,7 @@ from urllib.parse import urlparse
 
 import can
 
+from dbc.arguments import bitrate
 from dbc.errors import BrokerError, BusConfigError
 
 DEFAULT_REMOTE_PORT = 54701  # python-can-remote's default port
@@ -87,21 +88,6 @@ def default_bus(remote_port: int = DEFAULT_REMOTE_PORT) -> BusChoice:
     )
 
 
-def _bitrate(text: str) -> int:
-    """A CAN bit rate: a whole number of bit/s, 10 kbit/s to 8 Mbit/s (CAN FD's data
-    phase at most); argparse's one-line error otherwise."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number of bit/s, got {text!r}") from None
-    if not 10_000 <= value <= 8_000_000:
-        raise argparse.ArgumentTypeError(
-            f"must be within 10000-8000000 bit/s (the truck bus runs at {DEFAULT_BITRATE}), "
-            f"got {text!r}"
-        )
-    return value
-
-
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """Add python-can's standard bus arguments (-i, -c, --bitrate) to any CLI.
 
@@ -127,7 +113,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument(
         "--bitrate",
-        type=_bitrate,
+        type=bitrate,
         default=None,
         help=f"bitrate in bit/s (the truck bus runs at {DEFAULT_BITRATE})",
     )

@@ -215,7 +215,7 @@ def test_an_unknown_failure_of_the_bus_driver_is_not_swallowed() -> None:
     bus.shutdown()
 
 
-@pytest.mark.parametrize("value", ["-5", "0", "9999999", "250k"])
+@pytest.mark.parametrize("value", ["-5", "0", "2000000", "250k"])
 def test_a_nonsense_bitrate_is_an_argument_error(
     value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
