@@ -455,7 +455,9 @@ _SECTIONS: dict[str, type] = {
 }
 
 
-def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
+def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: str) -> T:
+    """``base`` with the values of the ``[section]`` table of ``source`` (a file name)."""
+    where = f"{source}: {section}"
     known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
     changes: dict[str, Any] = {}
     for key, value in table.items():
@@ -482,8 +484,8 @@ def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
         changes[key] = value
     try:
         return replace(base, **changes)  # type: ignore[type-var]
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
+    except ConfigError as err:  # the section's own check names section.key already
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
@@ -495,7 +497,7 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         if key in _SECTIONS:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [{key}] must be a table")
-            sections[key] = _build(_SECTIONS[key], getattr(base, key), value, f"{source}: {key}")
+            sections[key] = _build(_SECTIONS[key], getattr(base, key), value, source, key)
         elif key == "ecu":
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [ecu] must be a table")
@@ -572,7 +574,7 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
                 f"{path}: {name}: {unknown[0]!r} is not an adaptation value "
                 f"(known: {', '.join(keys)})"
             )
-        section = _build(_SECTIONS[name], getattr(out, name), table, f"{path}: {name}")
+        section = _build(_SECTIONS[name], getattr(out, name), table, str(path), name)
         out = replace(out, **{name: section})
     return out
 

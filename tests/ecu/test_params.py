@@ -136,3 +136,34 @@ def test_a_broken_hand_back_shape_is_a_one_line_error(
     with pytest.raises(ConfigError) as err:
         load_params(path)
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        (
+            {"driveline": {"vehicle_mass_kg": -40000.0}},
+            "F.toml: driveline.vehicle_mass_kg must be a finite number > 0, got -40000.0",
+        ),
+        (
+            {"position_observer": {"model_bank_forgetting": 1.5}},
+            "F.toml: position_observer.model_bank_forgetting must be in (0, 1), got 1.5",
+        ),
+    ],
+)
+def test_a_value_error_names_the_file_and_the_key_once(
+    doc: dict[str, object], message: str
+) -> None:
+    with pytest.raises(ConfigError) as err:
+        params_from_dict(doc, "F.toml")  # type: ignore[arg-type]
+    assert str(err.value) == message
+
+
+def test_an_adaptation_value_error_names_the_file_and_the_key_once(tmp_path: Path) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text("[engine_inertia]\ninitial_std_fraction = -0.1\n")
+    with pytest.raises(ConfigError) as err:
+        load_adaptation(load_params(), path)
+    assert str(err.value) == (
+        f"{path}: engine_inertia.initial_std_fraction must be a finite number > 0, got -0.1"
+    )
