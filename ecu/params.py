@@ -130,6 +130,10 @@ class FilterGuards:
 
     def __post_init__(self) -> None:
         _check_all(self, "guards")
+        if not self.gate_probability < 1.0:  # 1 - p is the chi-square quantile's level
+            raise ConfigError(
+                f"guards.gate_probability must be in (0, 1), got {self.gate_probability}"
+            )
 
 
 @dataclass(frozen=True)

@@ -63,3 +63,15 @@ def test_bench_with_a_broken_config_is_a_one_line_error(
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0
     assert len(err) == 1 and "model_bank must be true or false" in err[0]
+
+
+@pytest.mark.parametrize("value", ["1.0", "2.0"])
+def test_bench_with_a_gate_probability_outside_0_1_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str
+) -> None:
+    config = tmp_path / "gate.toml"
+    config.write_text(f"[guards]\ngate_probability = {value}\n")
+    code = main(["bench", "--repeat", "1", "--ecu-config", str(config)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err == [f"ecu: error: {config}: guards.gate_probability must be in (0, 1), got {value}"]

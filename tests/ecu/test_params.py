@@ -167,3 +167,27 @@ def test_an_adaptation_value_error_names_the_file_and_the_key_once(tmp_path: Pat
     assert str(err.value) == (
         f"{path}: engine_inertia.initial_std_fraction must be a finite number > 0, got -0.1"
     )
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("guards", "gate_probability", 1.0, "guards.gate_probability must be in (0, 1), got 1.0"),
+        ("guards", "gate_probability", 2.0, "guards.gate_probability must be in (0, 1), got 2.0"),
+        ("guards", "gate_probability", 0.0, "guards.gate_probability must be a finite number > 0"),
+        (
+            "position_observer",
+            "model_bank_forgetting",
+            1.0,
+            "position_observer.model_bank_forgetting must be in (0, 1), got 1.0",
+        ),
+    ],
+)
+def test_a_probability_outside_0_1_is_a_one_line_error(
+    tmp_path: Path, section: str, key: str, value: float, message: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(f"[{section}]\n{key} = {value}\n")
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value).startswith(f"{path}: {message}") and "\n" not in str(err.value)
