@@ -25,6 +25,11 @@ T = TypeVar("T")
 
 CONTROLLERS = ("observer", "baseline")  # "oracle" is deliberately not configurable
 
+#: x α̂: position_observer.contact_limit_fraction's bound, the observer's hard limit once
+#: the position is in overtravel (ecu.position_observer._OVERTRAVEL_LIMIT): the limit with
+#: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
+CONTACT_LIMIT_MAX_FRACTION: Final = 2.0
+
 
 def _check(owner: str, name: str, value: float, *, positive: bool = True) -> None:
     ok = math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
@@ -206,6 +211,12 @@ class PositionObserverParams:
             raise ConfigError(
                 "position_observer.model_bank members must differ from the observer (1, 1) "
                 "and from each other"
+            )
+        if not self.contact_limit_fraction <= CONTACT_LIMIT_MAX_FRACTION:
+            raise ConfigError(
+                "position_observer.contact_limit_fraction must be in (0, "
+                f"{CONTACT_LIMIT_MAX_FRACTION:g}] (x the estimated half-gap), got "
+                f"{self.contact_limit_fraction}"
             )
         if not self.model_bank_forgetting < 1.0:
             raise ConfigError(
@@ -435,6 +446,14 @@ class EcuParams:
 
     def __post_init__(self) -> None:
         _check("ecu", "period_s", self.period_s)
+        d, s = self.driveline, self.supervisor
+        if not s.max_torque_nm >= d.max_clutch_torque_nm:
+            # the plausibility bound of the engine and demand torques: a torque the clutch
+            # can carry (and the ECU may ask for) is not implausible
+            raise ConfigError(
+                f"supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm "
+                f"({d.max_clutch_torque_nm:g}), got {s.max_torque_nm:g}"
+            )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"ecu.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"

@@ -191,3 +191,52 @@ def test_a_probability_outside_0_1_is_a_one_line_error(
     with pytest.raises(ConfigError) as err:
         load_params(path)
     assert str(err.value).startswith(f"{path}: {message}") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[position_observer]\ncontact_limit_fraction = 50.0\n",
+            "position_observer.contact_limit_fraction must be in (0, 2] (x the estimated "
+            "half-gap), got 50.0",
+        ),
+        (
+            "[position_observer]\ncontact_limit_fraction = 0.0\n",
+            "position_observer.contact_limit_fraction must be a finite number > 0, got 0.0",
+        ),
+        (
+            "[supervisor]\nmax_torque_nm = 1.0\n",
+            "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (3600), "
+            "got 1",
+        ),
+        (
+            "[driveline]\nmax_clutch_torque_nm = 6000.0\n",
+            "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (6000), "
+            "got 5000",
+        ),
+    ],
+)
+def test_a_calibration_value_without_meaning_is_a_one_line_error(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value) == f"{path}: {message}"
+
+
+def test_the_contact_limit_bound_is_the_observers_overtravel_limit() -> None:
+    from ecu.params import CONTACT_LIMIT_MAX_FRACTION
+    from ecu.position_observer import _OVERTRAVEL_LIMIT
+
+    assert CONTACT_LIMIT_MAX_FRACTION == _OVERTRAVEL_LIMIT
+
+
+def test_a_plausibility_bound_above_the_clutch_is_accepted(tmp_path: Path) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(
+        "[driveline]\nmax_clutch_torque_nm = 6000.0\n[supervisor]\nmax_torque_nm = 6000.0\n"
+    )
+    assert load_params(path).supervisor.max_torque_nm == 6000.0
