@@ -543,16 +543,27 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         raise ConfigError(f"{source}: {err}") from None
 
 
+def _read_text(path: str | Path) -> str:
+    """The text of a TOML file; a file that cannot be read or is not UTF-8 (TOML is) is a
+    ConfigError naming it."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: not a TOML file: not UTF-8 text (byte {err.object[err.start]:#04x} at "
+            f"offset {err.start})"
+        ) from None
+
+
 def load_params(path: str | Path | None = None) -> EcuParams:
     """Load ECU parameters from a TOML file; ``None`` = the bundled ``ecu_default.toml``."""
     if path is None:
         text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
         source = "ecu/data/ecu_default.toml"
     else:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as err:
-            raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+        text = _read_text(path)
         source = str(path)
     try:
         data = tomllib.loads(text)
@@ -574,10 +585,7 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
     a ``[size_observer]`` and/or an ``[engine_inertia]`` table holding only
     :data:`ADAPTATION_KEYS` (what :func:`adaptation_toml` writes). Errors name the file and
     the key."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    text = _read_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:

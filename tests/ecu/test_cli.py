@@ -75,3 +75,14 @@ def test_bench_with_a_gate_probability_outside_0_1_is_a_one_line_error(
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert err == [f"ecu: error: {config}: guards.gate_probability must be in (0, 1), got {value}"]
+
+
+def test_bench_with_a_config_that_is_not_utf8_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "bin.toml"
+    config.write_bytes(b"\xff\xfe")
+    code = main(["bench", "--repeat", "1", "--ecu-config", str(config)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err == [f"ecu: error: {config}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"]

@@ -240,3 +240,12 @@ def test_a_plausibility_bound_above_the_clutch_is_accepted(tmp_path: Path) -> No
         "[driveline]\nmax_clutch_torque_nm = 6000.0\n[supervisor]\nmax_torque_nm = 6000.0\n"
     )
     assert load_params(path).supervisor.max_torque_nm == 6000.0
+
+
+@pytest.mark.parametrize("load", ["params", "adaptation"])
+def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path: Path, load: str) -> None:
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"\xff\xfe")
+    with pytest.raises(ConfigError) as err:
+        load_params(path) if load == "params" else load_adaptation(load_params(), path)
+    assert str(err.value) == f"{path}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"
