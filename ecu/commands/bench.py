@@ -108,10 +108,17 @@ def measure(
 
 
 def run(args: argparse.Namespace) -> int:
+    from ecu.errors import EcuError
     from ecu.params import load_params
+    from plant_sim.errors import PlantError
 
     params = load_params(args.ecu_config) if args.ecu_config is not None else None
-    result = measure(args.scenario, args.repeat, params)
+    try:
+        result = measure(args.scenario, args.repeat, params)
+    except PlantError as err:  # the scenario's: its message names the file or the name
+        raise EcuError(f"--scenario: {err}") from err
+    except UnicodeDecodeError as err:  # a scenario file that is not text (the plant's reader)
+        raise EcuError(f"--scenario: {args.scenario}: not a TOML file: not UTF-8 text") from err
     print(
         f"ecu step cost over {result['steps']} steps ({result['scenario']}): "
         f"median {result['median_us']:.1f} us (target <= {TARGET_MEDIAN_US:.0f}), "

@@ -86,3 +86,22 @@ def test_bench_with_a_config_that_is_not_utf8_is_a_one_line_error(
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert err == [f"ecu: error: {config}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "needle"),
+    [
+        ("nope", "--scenario: no bundled scenario named 'nope' and no such file"),
+        ("{tmp}", "--scenario: {tmp}: cannot read: Is a directory"),
+        ("{tmp}/bin.toml", "--scenario: {tmp}/bin.toml: not a TOML file: not UTF-8 text"),
+    ],
+)
+def test_bench_with_a_bad_scenario_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], scenario: str, needle: str
+) -> None:
+    """The scenario is the plant's: its errors (plant_sim.errors) end as one line too."""
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe")
+    code = main(["bench", "--repeat", "1", "--scenario", scenario.format(tmp=tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith(f"ecu: error: {needle.format(tmp=tmp_path)}")
