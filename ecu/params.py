@@ -25,6 +25,14 @@ T = TypeVar("T")
 
 CONTROLLERS = ("observer", "baseline")  # "oracle" is deliberately not configurable
 
+#: the shortest ECU period: one step costs up to about 0.2 ms (p99 95-165 us), and the
+#: actuator model holds dead time / period requests (at 1e-12 s: a MemoryError)
+MIN_PERIOD_S: Final = 0.001
+#: the longest: one period is then longer than a whole crossing (about 45 ms in gear 13)
+#: and the actuator's dead time and lag (40 ms) together, so no request could act on it
+#: (at 1e297 s the model's discretisation failed: SVD did not converge)
+MAX_PERIOD_S: Final = 0.1
+
 #: x α̂: position_observer.contact_limit_fraction's bound, the observer's hard limit once
 #: the position is in overtravel (ecu.position_observer._OVERTRAVEL_LIMIT): the limit with
 #: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
@@ -446,6 +454,11 @@ class EcuParams:
 
     def __post_init__(self) -> None:
         _check("ecu", "period_s", self.period_s)
+        if not MIN_PERIOD_S <= self.period_s <= MAX_PERIOD_S:
+            raise ConfigError(
+                f"ecu.period_s must be within [{MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] s, got "
+                f"{self.period_s!r}"
+            )
         d, s = self.driveline, self.supervisor
         if not s.max_torque_nm >= d.max_clutch_torque_nm:
             # the plausibility bound of the engine and demand torques: a torque the clutch

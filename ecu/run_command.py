@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from dbc.bus import SafeBus, add_bus_arguments, bus_choice_from_args, open_bus
+from ecu.commands.arg_types import number, whole_number
 from ecu.loop import (
     LoopConfig,
     SdNotify,
@@ -27,6 +29,7 @@ from ecu.loop import (
     run_realtime,
     set_realtime_priority,
 )
+from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S
 from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell, warm_up_core
 
 CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
@@ -58,23 +61,40 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
         default="realtime",
         help="realtime: wall-clock paced; lockstep: one step per SimTick from the plant",
     )
-    p.add_argument("--period-ms", type=float, help="control period (default: the config's)")
+    p.add_argument(
+        "--period-ms",
+        type=number(MIN_PERIOD_S * 1e3, MAX_PERIOD_S * 1e3, inclusive=True, unit="ms"),
+        help="control period (default: the config's)",
+    )
     p.add_argument(
         "--reference-torque-nm",
-        type=float,
+        type=number(unit="Nm"),
         default=DEFAULT_REFERENCE_TORQUE_NM,
         help="engine reference torque for EEC1 percent torques (EC1 SPN 544)",
     )
-    p.add_argument("--duration-s", type=float, help="real time: stop after this long")
-    p.add_argument("--idle-exit-s", type=float, help="lockstep: stop after this long without ticks")
+    p.add_argument("--duration-s", type=number(unit="s"), help="real time: stop after this long")
+    p.add_argument(
+        "--idle-exit-s",
+        type=number(unit="s"),
+        help="lockstep: stop after this long without ticks",
+    )
     p.add_argument(
         "--keep-running",
         action="store_true",
         help="lockstep: keep serving after EndOfRun (default: stop)",
     )
-    p.add_argument("--rt-priority", type=int, help="try SCHED_FIFO at this priority (1-99)")
+    p.add_argument(
+        "--rt-priority",
+        type=whole_number(0, 99),
+        help="try SCHED_FIFO at this priority (1-99; 0: off, as hil rehearse's)",
+    )
     p.add_argument("--mlock", action="store_true", help="lock all memory (mlockall) at start")
-    p.add_argument("--log-every-s", type=float, default=10.0, help="status line period, s")
+    p.add_argument(
+        "--log-every-s",
+        type=number(inclusive=True, unit="s"),
+        default=10.0,
+        help="status line period, s (0: never)",
+    )
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
     p.add_argument(
         "--adaptation",
@@ -244,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    period_s = args.period_ms / 1e3 if args.period_ms else None
+    period_s = args.period_ms / 1e3 if args.period_ms is not None else None
     shell = build_shell(
         args.ecu_config,
         args.controller,
@@ -262,10 +282,19 @@ def _run(args: argparse.Namespace) -> int:
             f"lockstep steps once per 10 ms SimTick: the ECU period must be 10 ms, not "
             f"{period * 1e3:g} ms (other periods are for --timing realtime)"
         )
+    cycles = args.duration_s / period if args.duration_s is not None else None
+    if cycles is not None and not math.isfinite(cycles):
+        from ecu.errors import ConfigError
+
+        raise ConfigError(
+            f"--duration-s {args.duration_s:g} is more cycles than can be counted at "
+            f"{period * 1e3:g} ms"
+        )
     config = LoopConfig(
         period_s=period,
         log_every_s=args.log_every_s,
-        max_cycles=round(args.duration_s / period) if args.duration_s else None,
+        # at least one cycle: a duration under half a period still runs the one it asked for
+        max_cycles=max(1, round(cycles)) if cycles is not None else None,
         exit_on_end_of_run=not args.keep_running,
         idle_exit_s=args.idle_exit_s,
     )

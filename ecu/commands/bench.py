@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ecu.commands.arg_types import whole_number
+
 TARGET_MEDIAN_US = 100.0
 TARGET_P99_US = 300.0
 
@@ -32,7 +34,9 @@ TARGET_P99_US = 300.0
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser("bench", help="measure the ECU step cost (median / p99)")
     p.add_argument("--scenario", default="load_reversals", help="scenario to record inputs from")
-    p.add_argument("--repeat", type=int, default=3, help="replays of the recorded inputs")
+    p.add_argument(
+        "--repeat", type=whole_number(1), default=3, help="replays of the recorded inputs"
+    )
     p.add_argument(
         "--ecu-config", type=Path, default=None, help="ECU TOML (default: the bundled one)"
     )

@@ -105,3 +105,87 @@ def test_bench_with_a_bad_scenario_is_a_one_line_error(
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
     assert len(err) == 1 and err[0].startswith(f"ecu: error: {needle.format(tmp=tmp_path)}")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--duration-s", "nan"],
+            "argument --duration-s: must be a finite number > 0 s, got 'nan'",
+        ),
+        (
+            ["--duration-s", "inf"],
+            "argument --duration-s: must be a finite number > 0 s, got 'inf'",
+        ),
+        (["--duration-s", "-1"], "argument --duration-s: must be a finite number > 0 s, got '-1'"),
+        (["--duration-s", "soon"], "argument --duration-s: not a number: 'soon'"),
+        (["--period-ms", "0"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (["--period-ms", "1e-9"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (["--period-ms", "1e300"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (
+            ["--reference-torque-nm", "0"],
+            "argument --reference-torque-nm: must be a finite number > 0 Nm",
+        ),
+        (["--reference-torque-nm", "-2400"], "argument --reference-torque-nm: must be a finite"),
+        (
+            ["--idle-exit-s", "-1"],
+            "argument --idle-exit-s: must be a finite number > 0 s, got '-1'",
+        ),
+        (["--idle-exit-s", "0"], "argument --idle-exit-s: must be a finite number > 0 s, got '0'"),
+        (
+            ["--log-every-s", "-1"],
+            "argument --log-every-s: must be a finite number >= 0 s, got '-1'",
+        ),
+        (
+            ["--rt-priority", "-1"],
+            "argument --rt-priority: must be a whole number within 0-99, got '-1'",
+        ),
+        (["--rt-priority", "100"], "argument --rt-priority: must be a whole number within 0-99"),
+    ],
+)
+def test_run_with_a_numeric_option_out_of_range_is_a_usage_error(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    """Rejected by argparse before anything starts: exit 2, the error on one line after the
+    usage (nan and inf were tracebacks, -1 s ran one cycle, --period-ms 0 meant 10 ms)."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "-i", "virtual", "-c", "x", *argv])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"ecu run: error: {message}")
+
+
+@pytest.mark.parametrize("repeat", ["0", "-1", "two"])
+def test_bench_with_a_repeat_below_1_is_a_usage_error(
+    capsys: pytest.CaptureFixture[str], repeat: str
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "--repeat", repeat])
+    assert exit_.value.code == 2
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith("ecu bench: error: argument --repeat: ")
+    )
+
+
+def test_run_with_more_cycles_than_can_be_counted_is_a_one_line_error(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code = main(["run", "-i", "virtual", "-c", "x", "--duration-s", "1e308", "--period-ms", "1"])
+    assert code == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "ecu: error: --duration-s 1e+308 is more cycles than can be counted at 1 ms"
+    ]
+
+
+def test_run_log_every_0_means_never_and_a_short_duration_runs_one_cycle(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    summary = tmp_path / "summary.json"
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.001", "--log-every-s", "0"]
+    assert main([*argv, "--summary", str(summary)]) == 0
+    assert "stopped (end) after 1 cycles" in capsys.readouterr().err
+    assert json.loads(summary.read_text())["cycles"] == 1
