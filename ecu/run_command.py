@@ -8,6 +8,7 @@ counters) as the last stdout line.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -19,6 +20,7 @@ from typing import Any
 
 from dbc.bus import SafeBus, add_bus_arguments, bus_choice_from_args, open_bus
 from ecu.commands.arg_types import number, whole_number
+from ecu.errors import EcuError
 from ecu.loop import (
     LoopConfig,
     SdNotify,
@@ -123,22 +125,12 @@ def build_shell(
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
-    from ecu.params import load_adaptation, load_params
+    from ecu.params import load_params
 
     params = load_params(ecu_config)
-    if adaptation is not None and adaptation.exists():
-        try:
-            params = load_adaptation(params, adaptation)
-        except ConfigError as err:
-            # runtime state, not calibration: a broken store must not keep the truck's ECU
-            # from starting; it is kept aside for inspection and the shafts are relearned
-            bad = adaptation.with_name(adaptation.name + ".bad")
-            os.replace(adaptation, bad)
-            print(
-                f"ecu: adaptation: {err}; moved to {bad.name}, starting from the nominal truck",
-                file=sys.stderr,
-                flush=True,
-            )
+    if adaptation is not None:
+        params, line = start_adaptation(params, adaptation)
+        print(f"ecu: adaptation: {line}", file=sys.stderr, flush=True)
     if period_s is not None:
         params = replace(params, period_s=period_s)
     feed: OracleFeed | None = None
@@ -162,10 +154,71 @@ def build_shell(
     )
 
 
+def start_adaptation(params: Any, path: Path) -> tuple[Any, str]:
+    """``params`` (EcuParams) starting from the adaptation values in ``path``, and the log
+    line saying what the ECU starts from. No file yet: the nominal truck. A broken file
+    (runtime state, not calibration: it must not keep the truck's ECU from starting) is
+    moved aside to the first free ``.bad``, ``.bad.1``, ... for inspection, and the ECU
+    starts from the nominal truck. A path that is not a file (a directory) or that cannot
+    be created is a :class:`ConfigError`, and nothing is moved."""
+    from ecu.errors import ConfigError
+    from ecu.params import load_adaptation
+
+    _check_adaptation_path(path)
+    if not path.exists():
+        return params, f"no {path} yet: starting from the nominal shafts and engine"
+    try:
+        params = load_adaptation(params, path)
+    except ConfigError as err:
+        bad = _free_bad_name(path)
+        try:
+            os.rename(path, bad)
+        except OSError as move:
+            return params, (
+                f"{err}; not moved aside ({move.strerror}), starting from the nominal shafts "
+                "and engine"
+            )
+        return params, f"{err}; moved to {bad.name}, starting from the nominal shafts and engine"
+    so, ei = params.size_observer, params.engine_inertia
+    return params, (
+        f"starting from stored compliance {so.initial_compliance_scale:.4f} (std "
+        f"{so.stiffness_uncertainty_fraction:.3f}) and engine inertia x "
+        f"{ei.initial_scale:.4f} (std {ei.initial_std_fraction:.3f}) from {path}"
+    )
+
+
+def _check_adaptation_path(path: Path) -> None:
+    """A ConfigError unless ``path`` is a regular file or can become one at the stop (its
+    nearest existing folder is a folder), so that what a drive learns has a place."""
+    from ecu.errors import ConfigError
+
+    if path.is_dir():
+        raise ConfigError(f"--adaptation {path}: is a directory, not an adaptation file")
+    if path.exists() and not path.is_file():
+        raise ConfigError(f"--adaptation {path}: not a regular file")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ConfigError(f"--adaptation {path}: cannot be created: {folder} is not a directory")
+
+
+def _free_bad_name(path: Path) -> Path:
+    """``path`` + ``.bad``, or ``.bad.1``, ``.bad.2``, ... : the first that does not exist,
+    so a second broken file never replaces the one kept before."""
+    bad = path.with_name(path.name + ".bad")
+    n = 0
+    while os.path.lexists(bad):
+        n += 1
+        bad = path.with_name(f"{path.name}.bad.{n}")
+    return bad
+
+
 def store_adaptation(core: Any, path: Path) -> str:
     """Write what ``core`` has learned (shaft compliance, engine inertia) to ``path``
     (atomically: a stop mid-write leaves the previous file); returns the log line. A value
-    not learned this drive keeps the one the file held; nothing learned: the file is kept."""
+    not learned this drive keeps the one the file held; nothing learned: the file is kept.
+    A file that cannot be written is an :class:`EcuError` whose line holds the values."""
     from ecu.core import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE
     from ecu.params import adaptation_toml
 
@@ -175,7 +228,8 @@ def store_adaptation(core: Any, path: Path) -> str:
         "engine inertia", core.learned_engine_inertia(), ENGINE_INERTIA_RANGE, notes
     )
     if compliance is None and inertia is None:
-        return f"{'; '.join(notes)}: {path} kept"
+        kept = f"{path} kept" if path.exists() else f"nothing written to {path}"
+        return f"{'; '.join(notes)}: {kept}"
     previous = _stored_tables(path)
     if compliance is None and "size_observer" in previous:
         t = previous["size_observer"]
@@ -183,11 +237,26 @@ def store_adaptation(core: Any, path: Path) -> str:
     if inertia is None and "engine_inertia" in previous:
         t = previous["engine_inertia"]
         inertia = (t["initial_scale"], t["initial_std_fraction"])
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     lam, std = compliance if compliance is not None else (None, None)
-    tmp.write_text(adaptation_toml(lam, std, inertia), encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(adaptation_toml(lam, std, inertia), encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            if tmp.is_file():
+                tmp.unlink()
+        # the values are in the line, so the journal keeps them for a hand-written file
+        values = []
+        if compliance is not None:
+            values.append(f"compliance {compliance[0]:.4f} (std {compliance[1]:.3f})")
+        if inertia is not None:
+            values.append(f"engine inertia x {inertia[0]:.4f} (std {inertia[1]:.3f})")
+        raise EcuError(
+            f"adaptation: cannot write {path}: {err.strerror or err}; not stored: "
+            f"{', '.join(values)}"
+        ) from None
     return f"{'; '.join(notes)} in {path}"
 
 
@@ -217,11 +286,19 @@ def _stored_tables(path: Path) -> dict[str, dict[str, float]]:
     aside if broken, at start): {} if there is none."""
     import tomllib
 
+    from ecu.params import ADAPTATION_KEYS
+
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, tomllib.TOMLDecodeError):
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return {}
-    return {k: v for k, v in data.items() if isinstance(v, dict)}
+    # only whole tables of numbers (the file may have been edited since the start)
+    return {
+        name: table
+        for name, keys in ADAPTATION_KEYS.items()
+        if isinstance(table := data.get(name), dict)
+        and all(isinstance(table.get(k), float | int) for k in keys)
+    }
 
 
 #: a stored compliance is trusted to 1 % at best (the next drive re-learns it)
@@ -299,17 +376,6 @@ def _run(args: argparse.Namespace) -> int:
         idle_exit_s=args.idle_exit_s,
     )
     log = sys.stderr
-    if args.adaptation is not None:
-        core: Any = shell.core  # the Ecu (EcuCore is only the step protocol)
-        so, ei = core.params.size_observer, core.params.engine_inertia
-        started_from = (
-            f"starting from stored compliance {so.initial_compliance_scale:.4f} (std "
-            f"{so.stiffness_uncertainty_fraction:.3f}) and engine inertia x "
-            f"{ei.initial_scale:.4f} (std {ei.initial_std_fraction:.3f}) from {args.adaptation}"
-            if args.adaptation.exists()
-            else f"no {args.adaptation} yet: starting from the nominal shafts and engine"
-        )
-        print(f"ecu: adaptation: {started_from}", file=log, flush=True)
     if args.mlock:
         print(f"ecu: {lock_memory()}", file=log, flush=True)
     if args.rt_priority:
@@ -350,8 +416,13 @@ def _run(args: argparse.Namespace) -> int:
         }
     notifier.close()
     print(f"ecu: stopped ({summary['stopped_by']}) after {timing.cycles} cycles", file=log)
+    stored = True
     if args.adaptation is not None:
-        print(f"ecu: adaptation: {store_adaptation(shell.core, args.adaptation)}", file=log)
+        try:
+            print(f"ecu: adaptation: {store_adaptation(shell.core, args.adaptation)}", file=log)
+        except EcuError as err:
+            stored = False
+            print(f"ecu: error: {err}", file=log)
     print_summary(summary)
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
@@ -359,4 +430,4 @@ def _run(args: argparse.Namespace) -> int:
     if bus.lost is not None:
         print(f"ecu: error: lost the bus {choice.describe()}: {bus.lost}", file=log)
         return 2
-    return 0
+    return 0 if stored else 2

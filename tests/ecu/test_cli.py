@@ -189,3 +189,91 @@ def test_run_log_every_0_means_never_and_a_short_duration_runs_one_cycle(
     assert main([*argv, "--summary", str(summary)]) == 0
     assert "stopped (end) after 1 cycles" in capsys.readouterr().err
     assert json.loads(summary.read_text())["cycles"] == 1
+
+
+def _run_with_adaptation(path: Path, *more: str) -> list[str]:
+    return [
+        "run",
+        "-i",
+        "virtual",
+        "-c",
+        "x",
+        "--duration-s",
+        "0.02",
+        "--adaptation",
+        str(path),
+        *more,
+    ]
+
+
+def _adaptation_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if "adaptation" in line]
+
+
+def test_run_with_a_directory_as_adaptation_file_is_an_error_and_moves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "adaptation"
+    (folder / "inside.toml").parent.mkdir()
+    (folder / "inside.toml").write_text("# kept\n")
+    assert main(_run_with_adaptation(folder)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --adaptation {folder}: is a directory, not an adaptation file"
+    ]
+    assert (folder / "inside.toml").read_text() == "# kept\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adaptation"]
+
+
+def test_run_with_an_adaptation_file_that_cannot_be_created_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "f").write_text("")
+    path = tmp_path / "f" / "sub" / "adaptation.toml"
+    assert main(_run_with_adaptation(path)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --adaptation {path}: cannot be created: {tmp_path / 'f'} is not a directory"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        (b"[size_observer]\ninitial_compliance_scale = 'x'\n", "must be a number, got 'x'"),
+        (b"\xff\xfe", "not a TOML file: not UTF-8 text (byte 0xff at offset 0)"),
+    ],
+)
+def test_run_moves_each_broken_adaptation_file_aside_without_overwriting_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, reason: str
+) -> None:
+    """Two drives on a broken file: .bad, then .bad.1 (the first is kept), and the lines
+    of a drive agree with each other: moved, started nominal, nothing written."""
+    path = tmp_path / "adaptation.toml"
+    for n, bad in enumerate(["adaptation.toml.bad", "adaptation.toml.bad.1"]):
+        path.write_bytes(content + b"#" * n)
+        assert main(_run_with_adaptation(path)) == 0
+        lines = _adaptation_lines(capsys.readouterr().err)
+        assert len(lines) == 2
+        assert lines[0].startswith(f"ecu: adaptation: {path}: ") and reason in lines[0]
+        assert lines[0].endswith(f"; moved to {bad}, starting from the nominal shafts and engine")
+        assert lines[1].endswith(f"not learned this drive: nothing written to {path}")
+        assert not path.exists()
+    assert (tmp_path / "adaptation.toml.bad").read_bytes() == content
+    assert (tmp_path / "adaptation.toml.bad.1").read_bytes() == content + b"#"
+
+
+def test_run_with_a_failed_adaptation_store_names_the_values_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ecu.core import Ecu
+
+    monkeypatch.setattr(Ecu, "learned_compliance", lambda self: (1.1093, 0.003))
+    monkeypatch.setattr(Ecu, "learned_engine_inertia", lambda self: (0.906, 0.004))
+    path = tmp_path / "adaptation.toml"
+    (tmp_path / "adaptation.toml.tmp").mkdir()  # the write goes there first
+    assert main(_run_with_adaptation(path)) == 2
+    lines = _adaptation_lines(capsys.readouterr().err)
+    assert lines[-1] == (
+        f"ecu: error: adaptation: cannot write {path}: Is a directory; not stored: "
+        "compliance 1.1093 (std 0.010), engine inertia x 0.9060 (std 0.010)"
+    )
+    assert not path.exists()
