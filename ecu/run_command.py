@@ -416,18 +416,22 @@ def _run(args: argparse.Namespace) -> int:
         }
     notifier.close()
     print(f"ecu: stopped ({summary['stopped_by']}) after {timing.cycles} cycles", file=log)
-    stored = True
+    written = True  # the adaptation and summary files, when asked for
     if args.adaptation is not None:
         try:
             print(f"ecu: adaptation: {store_adaptation(shell.core, args.adaptation)}", file=log)
         except EcuError as err:
-            stored = False
+            written = False
             print(f"ecu: error: {err}", file=log)
     print_summary(summary)
     if args.summary:
-        args.summary.parent.mkdir(parents=True, exist_ok=True)
-        args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        try:
+            args.summary.parent.mkdir(parents=True, exist_ok=True)
+            args.summary.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        except OSError as err:  # the summary is on stdout already: nothing lost
+            print(f"ecu: error: --summary {args.summary}: cannot write: {err.strerror}", file=log)
+            written = False
     if bus.lost is not None:
         print(f"ecu: error: lost the bus {choice.describe()}: {bus.lost}", file=log)
         return 2
-    return 0 if stored else 2
+    return 0 if written else 2

@@ -277,3 +277,12 @@ def test_run_with_a_failed_adaptation_store_names_the_values_in_one_line(
         "compliance 1.1093 (std 0.010), engine inertia x 0.9060 (std 0.010)"
     )
     assert not path.exists()
+
+
+def test_run_with_a_summary_path_that_cannot_be_written_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(tmp_path)]
+    assert main(argv) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert errors == [f"ecu: error: --summary {tmp_path}: cannot write: Is a directory"]
