@@ -25,6 +25,19 @@ T = TypeVar("T")
 
 CONTROLLERS = ("observer", "baseline")  # "oracle" is deliberately not configurable
 
+#: the shortest ECU period: one step costs up to about 0.2 ms (p99 95-165 us), and the
+#: actuator model holds dead time / period requests (at 1e-12 s: a MemoryError)
+MIN_PERIOD_S: Final = 0.001
+#: the longest: one period is then longer than a whole crossing (about 45 ms in gear 13)
+#: and the actuator's dead time and lag (40 ms) together, so no request could act on it
+#: (at 1e297 s the model's discretisation failed: SVD did not converge)
+MAX_PERIOD_S: Final = 0.1
+
+#: x α̂: position_observer.contact_limit_fraction's bound, the observer's hard limit once
+#: the position is in overtravel (ecu.position_observer._OVERTRAVEL_LIMIT): the limit with
+#: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
+CONTACT_LIMIT_MAX_FRACTION: Final = 2.0
+
 
 def _check(owner: str, name: str, value: float, *, positive: bool = True) -> None:
     ok = math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
@@ -130,6 +143,10 @@ class FilterGuards:
 
     def __post_init__(self) -> None:
         _check_all(self, "guards")
+        if not self.gate_probability < 1.0:  # 1 - p is the chi-square quantile's level
+            raise ConfigError(
+                f"guards.gate_probability must be in (0, 1), got {self.gate_probability}"
+            )
 
 
 @dataclass(frozen=True)
@@ -202,6 +219,12 @@ class PositionObserverParams:
             raise ConfigError(
                 "position_observer.model_bank members must differ from the observer (1, 1) "
                 "and from each other"
+            )
+        if not self.contact_limit_fraction <= CONTACT_LIMIT_MAX_FRACTION:
+            raise ConfigError(
+                "position_observer.contact_limit_fraction must be in (0, "
+                f"{CONTACT_LIMIT_MAX_FRACTION:g}] (x the estimated half-gap), got "
+                f"{self.contact_limit_fraction}"
             )
         if not self.model_bank_forgetting < 1.0:
             raise ConfigError(
@@ -431,6 +454,19 @@ class EcuParams:
 
     def __post_init__(self) -> None:
         _check("ecu", "period_s", self.period_s)
+        if not MIN_PERIOD_S <= self.period_s <= MAX_PERIOD_S:
+            raise ConfigError(
+                f"ecu.period_s must be within [{MIN_PERIOD_S:g}, {MAX_PERIOD_S:g}] s, got "
+                f"{self.period_s!r}"
+            )
+        d, s = self.driveline, self.supervisor
+        if not s.max_torque_nm >= d.max_clutch_torque_nm:
+            # the plausibility bound of the engine and demand torques: a torque the clutch
+            # can carry (and the ECU may ask for) is not implausible
+            raise ConfigError(
+                f"supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm "
+                f"({d.max_clutch_torque_nm:g}), got {s.max_torque_nm:g}"
+            )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"ecu.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
@@ -455,7 +491,9 @@ _SECTIONS: dict[str, type] = {
 }
 
 
-def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
+def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: str) -> T:
+    """``base`` with the values of the ``[section]`` table of ``source`` (a file name)."""
+    where = f"{source}: {section}"
     known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
     changes: dict[str, Any] = {}
     for key, value in table.items():
@@ -482,8 +520,8 @@ def _build(cls: type[T], base: T, table: dict[str, Any], where: str) -> T:
         changes[key] = value
     try:
         return replace(base, **changes)  # type: ignore[type-var]
-    except ConfigError as err:
-        raise ConfigError(f"{where}: {err}") from None
+    except ConfigError as err:  # the section's own check names section.key already
+        raise ConfigError(f"{source}: {err}") from None
 
 
 def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
@@ -495,7 +533,7 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         if key in _SECTIONS:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [{key}] must be a table")
-            sections[key] = _build(_SECTIONS[key], getattr(base, key), value, f"{source}: {key}")
+            sections[key] = _build(_SECTIONS[key], getattr(base, key), value, source, key)
         elif key == "ecu":
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [ecu] must be a table")
@@ -518,16 +556,27 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         raise ConfigError(f"{source}: {err}") from None
 
 
+def _read_text(path: str | Path) -> str:
+    """The text of a TOML file; a file that cannot be read or is not UTF-8 (TOML is) is a
+    ConfigError naming it."""
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"{path}: not a TOML file: not UTF-8 text (byte {err.object[err.start]:#04x} at "
+            f"offset {err.start})"
+        ) from None
+
+
 def load_params(path: str | Path | None = None) -> EcuParams:
     """Load ECU parameters from a TOML file; ``None`` = the bundled ``ecu_default.toml``."""
     if path is None:
         text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
         source = "ecu/data/ecu_default.toml"
     else:
-        try:
-            text = Path(path).read_text(encoding="utf-8")
-        except OSError as err:
-            raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+        text = _read_text(path)
         source = str(path)
     try:
         data = tomllib.loads(text)
@@ -549,10 +598,7 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
     a ``[size_observer]`` and/or an ``[engine_inertia]`` table holding only
     :data:`ADAPTATION_KEYS` (what :func:`adaptation_toml` writes). Errors name the file and
     the key."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    text = _read_text(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
@@ -572,7 +618,7 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
                 f"{path}: {name}: {unknown[0]!r} is not an adaptation value "
                 f"(known: {', '.join(keys)})"
             )
-        section = _build(_SECTIONS[name], getattr(out, name), table, f"{path}: {name}")
+        section = _build(_SECTIONS[name], getattr(out, name), table, str(path), name)
         out = replace(out, **{name: section})
     return out
 

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from ecu.commands.arg_types import whole_number
+
 TARGET_MEDIAN_US = 100.0
 TARGET_P99_US = 300.0
 
@@ -32,7 +34,9 @@ TARGET_P99_US = 300.0
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser("bench", help="measure the ECU step cost (median / p99)")
     p.add_argument("--scenario", default="load_reversals", help="scenario to record inputs from")
-    p.add_argument("--repeat", type=int, default=3, help="replays of the recorded inputs")
+    p.add_argument(
+        "--repeat", type=whole_number(1), default=3, help="replays of the recorded inputs"
+    )
     p.add_argument(
         "--ecu-config", type=Path, default=None, help="ECU TOML (default: the bundled one)"
     )
@@ -108,10 +112,17 @@ def measure(
 
 
 def run(args: argparse.Namespace) -> int:
+    from ecu.errors import EcuError
     from ecu.params import load_params
+    from plant_sim.errors import PlantError
 
     params = load_params(args.ecu_config) if args.ecu_config is not None else None
-    result = measure(args.scenario, args.repeat, params)
+    try:
+        result = measure(args.scenario, args.repeat, params)
+    except PlantError as err:  # the scenario's: its message names the file or the name
+        raise EcuError(f"--scenario: {err}") from err
+    except UnicodeDecodeError as err:  # a scenario file that is not text (the plant's reader)
+        raise EcuError(f"--scenario: {args.scenario}: not a TOML file: not UTF-8 text") from err
     print(
         f"ecu step cost over {result['steps']} steps ({result['scenario']}): "
         f"median {result['median_us']:.1f} us (target <= {TARGET_MEDIAN_US:.0f}), "

@@ -63,3 +63,226 @@ def test_bench_with_a_broken_config_is_a_one_line_error(
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0
     assert len(err) == 1 and "model_bank must be true or false" in err[0]
+
+
+@pytest.mark.parametrize("value", ["1.0", "2.0"])
+def test_bench_with_a_gate_probability_outside_0_1_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str
+) -> None:
+    config = tmp_path / "gate.toml"
+    config.write_text(f"[guards]\ngate_probability = {value}\n")
+    code = main(["bench", "--repeat", "1", "--ecu-config", str(config)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err == [f"ecu: error: {config}: guards.gate_probability must be in (0, 1), got {value}"]
+
+
+def test_bench_with_a_config_that_is_not_utf8_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = tmp_path / "bin.toml"
+    config.write_bytes(b"\xff\xfe")
+    code = main(["bench", "--repeat", "1", "--ecu-config", str(config)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert err == [f"ecu: error: {config}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"]
+
+
+@pytest.mark.parametrize(
+    ("scenario", "needle"),
+    [
+        ("nope", "--scenario: no bundled scenario named 'nope' and no such file"),
+        ("{tmp}", "--scenario: {tmp}: cannot read: Is a directory"),
+        ("{tmp}/bin.toml", "--scenario: {tmp}/bin.toml: not a TOML file: not UTF-8 text"),
+    ],
+)
+def test_bench_with_a_bad_scenario_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], scenario: str, needle: str
+) -> None:
+    """The scenario is the plant's: its errors (plant_sim.errors) end as one line too."""
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe")
+    code = main(["bench", "--repeat", "1", "--scenario", scenario.format(tmp=tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith(f"ecu: error: {needle.format(tmp=tmp_path)}")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--duration-s", "nan"],
+            "argument --duration-s: must be a finite number > 0 s, got 'nan'",
+        ),
+        (
+            ["--duration-s", "inf"],
+            "argument --duration-s: must be a finite number > 0 s, got 'inf'",
+        ),
+        (["--duration-s", "-1"], "argument --duration-s: must be a finite number > 0 s, got '-1'"),
+        (["--duration-s", "soon"], "argument --duration-s: not a number: 'soon'"),
+        (["--period-ms", "0"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (["--period-ms", "1e-9"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (["--period-ms", "1e300"], "argument --period-ms: must be a finite number within 1-100 ms"),
+        (
+            ["--reference-torque-nm", "0"],
+            "argument --reference-torque-nm: must be a finite number > 0 Nm",
+        ),
+        (["--reference-torque-nm", "-2400"], "argument --reference-torque-nm: must be a finite"),
+        (
+            ["--idle-exit-s", "-1"],
+            "argument --idle-exit-s: must be a finite number > 0 s, got '-1'",
+        ),
+        (["--idle-exit-s", "0"], "argument --idle-exit-s: must be a finite number > 0 s, got '0'"),
+        (
+            ["--log-every-s", "-1"],
+            "argument --log-every-s: must be a finite number >= 0 s, got '-1'",
+        ),
+        (
+            ["--rt-priority", "-1"],
+            "argument --rt-priority: must be a whole number within 0-99, got '-1'",
+        ),
+        (["--rt-priority", "100"], "argument --rt-priority: must be a whole number within 0-99"),
+    ],
+)
+def test_run_with_a_numeric_option_out_of_range_is_a_usage_error(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    """Rejected by argparse before anything starts: exit 2, the error on one line after the
+    usage (nan and inf were tracebacks, -1 s ran one cycle, --period-ms 0 meant 10 ms)."""
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "-i", "virtual", "-c", "x", *argv])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"ecu run: error: {message}")
+
+
+@pytest.mark.parametrize("repeat", ["0", "-1", "two"])
+def test_bench_with_a_repeat_below_1_is_a_usage_error(
+    capsys: pytest.CaptureFixture[str], repeat: str
+) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "--repeat", repeat])
+    assert exit_.value.code == 2
+    assert (
+        capsys.readouterr()
+        .err.strip()
+        .splitlines()[-1]
+        .startswith("ecu bench: error: argument --repeat: ")
+    )
+
+
+def test_run_with_more_cycles_than_can_be_counted_is_a_one_line_error(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code = main(["run", "-i", "virtual", "-c", "x", "--duration-s", "1e308", "--period-ms", "1"])
+    assert code == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "ecu: error: --duration-s 1e+308 is more cycles than can be counted at 1 ms"
+    ]
+
+
+def test_run_log_every_0_means_never_and_a_short_duration_runs_one_cycle(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    summary = tmp_path / "summary.json"
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.001", "--log-every-s", "0"]
+    assert main([*argv, "--summary", str(summary)]) == 0
+    assert "stopped (end) after 1 cycles" in capsys.readouterr().err
+    assert json.loads(summary.read_text())["cycles"] == 1
+
+
+def _run_with_adaptation(path: Path, *more: str) -> list[str]:
+    return [
+        "run",
+        "-i",
+        "virtual",
+        "-c",
+        "x",
+        "--duration-s",
+        "0.02",
+        "--adaptation",
+        str(path),
+        *more,
+    ]
+
+
+def _adaptation_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if "adaptation" in line]
+
+
+def test_run_with_a_directory_as_adaptation_file_is_an_error_and_moves_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = tmp_path / "adaptation"
+    (folder / "inside.toml").parent.mkdir()
+    (folder / "inside.toml").write_text("# kept\n")
+    assert main(_run_with_adaptation(folder)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --adaptation {folder}: is a directory, not an adaptation file"
+    ]
+    assert (folder / "inside.toml").read_text() == "# kept\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adaptation"]
+
+
+def test_run_with_an_adaptation_file_that_cannot_be_created_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "f").write_text("")
+    path = tmp_path / "f" / "sub" / "adaptation.toml"
+    assert main(_run_with_adaptation(path)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --adaptation {path}: cannot be created: {tmp_path / 'f'} is not a directory"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        (b"[size_observer]\ninitial_compliance_scale = 'x'\n", "must be a number, got 'x'"),
+        (b"\xff\xfe", "not a TOML file: not UTF-8 text (byte 0xff at offset 0)"),
+    ],
+)
+def test_run_moves_each_broken_adaptation_file_aside_without_overwriting_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, reason: str
+) -> None:
+    """Two drives on a broken file: .bad, then .bad.1 (the first is kept), and the lines
+    of a drive agree with each other: moved, started nominal, nothing written."""
+    path = tmp_path / "adaptation.toml"
+    for n, bad in enumerate(["adaptation.toml.bad", "adaptation.toml.bad.1"]):
+        path.write_bytes(content + b"#" * n)
+        assert main(_run_with_adaptation(path)) == 0
+        lines = _adaptation_lines(capsys.readouterr().err)
+        assert len(lines) == 2
+        assert lines[0].startswith(f"ecu: adaptation: {path}: ") and reason in lines[0]
+        assert lines[0].endswith(f"; moved to {bad}, starting from the nominal shafts and engine")
+        assert lines[1].endswith(f"not learned this drive: nothing written to {path}")
+        assert not path.exists()
+    assert (tmp_path / "adaptation.toml.bad").read_bytes() == content
+    assert (tmp_path / "adaptation.toml.bad.1").read_bytes() == content + b"#"
+
+
+def test_run_with_a_failed_adaptation_store_names_the_values_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from ecu.core import Ecu
+
+    monkeypatch.setattr(Ecu, "learned_compliance", lambda self: (1.1093, 0.003))
+    monkeypatch.setattr(Ecu, "learned_engine_inertia", lambda self: (0.906, 0.004))
+    path = tmp_path / "adaptation.toml"
+    (tmp_path / "adaptation.toml.tmp").mkdir()  # the write goes there first
+    assert main(_run_with_adaptation(path)) == 2
+    lines = _adaptation_lines(capsys.readouterr().err)
+    assert lines[-1] == (
+        f"ecu: error: adaptation: cannot write {path}: Is a directory; not stored: "
+        "compliance 1.1093 (std 0.010), engine inertia x 0.9060 (std 0.010)"
+    )
+    assert not path.exists()
+
+
+def test_run_with_a_summary_path_that_cannot_be_written_is_a_one_line_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(tmp_path)]
+    assert main(argv) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert errors == [f"ecu: error: --summary {tmp_path}: cannot write: Is a directory"]

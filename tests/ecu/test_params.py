@@ -136,3 +136,116 @@ def test_a_broken_hand_back_shape_is_a_one_line_error(
     with pytest.raises(ConfigError) as err:
         load_params(path)
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        (
+            {"driveline": {"vehicle_mass_kg": -40000.0}},
+            "F.toml: driveline.vehicle_mass_kg must be a finite number > 0, got -40000.0",
+        ),
+        (
+            {"position_observer": {"model_bank_forgetting": 1.5}},
+            "F.toml: position_observer.model_bank_forgetting must be in (0, 1), got 1.5",
+        ),
+    ],
+)
+def test_a_value_error_names_the_file_and_the_key_once(
+    doc: dict[str, object], message: str
+) -> None:
+    with pytest.raises(ConfigError) as err:
+        params_from_dict(doc, "F.toml")  # type: ignore[arg-type]
+    assert str(err.value) == message
+
+
+def test_an_adaptation_value_error_names_the_file_and_the_key_once(tmp_path: Path) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text("[engine_inertia]\ninitial_std_fraction = -0.1\n")
+    with pytest.raises(ConfigError) as err:
+        load_adaptation(load_params(), path)
+    assert str(err.value) == (
+        f"{path}: engine_inertia.initial_std_fraction must be a finite number > 0, got -0.1"
+    )
+
+
+@pytest.mark.parametrize(
+    ("section", "key", "value", "message"),
+    [
+        ("guards", "gate_probability", 1.0, "guards.gate_probability must be in (0, 1), got 1.0"),
+        ("guards", "gate_probability", 2.0, "guards.gate_probability must be in (0, 1), got 2.0"),
+        ("guards", "gate_probability", 0.0, "guards.gate_probability must be a finite number > 0"),
+        (
+            "position_observer",
+            "model_bank_forgetting",
+            1.0,
+            "position_observer.model_bank_forgetting must be in (0, 1), got 1.0",
+        ),
+    ],
+)
+def test_a_probability_outside_0_1_is_a_one_line_error(
+    tmp_path: Path, section: str, key: str, value: float, message: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(f"[{section}]\n{key} = {value}\n")
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value).startswith(f"{path}: {message}") and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[position_observer]\ncontact_limit_fraction = 50.0\n",
+            "position_observer.contact_limit_fraction must be in (0, 2] (x the estimated "
+            "half-gap), got 50.0",
+        ),
+        (
+            "[position_observer]\ncontact_limit_fraction = 0.0\n",
+            "position_observer.contact_limit_fraction must be a finite number > 0, got 0.0",
+        ),
+        (
+            "[supervisor]\nmax_torque_nm = 1.0\n",
+            "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (3600), "
+            "got 1",
+        ),
+        (
+            "[driveline]\nmax_clutch_torque_nm = 6000.0\n",
+            "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (6000), "
+            "got 5000",
+        ),
+    ],
+)
+def test_a_calibration_value_without_meaning_is_a_one_line_error(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value) == f"{path}: {message}"
+
+
+def test_the_contact_limit_bound_is_the_observers_overtravel_limit() -> None:
+    from ecu.params import CONTACT_LIMIT_MAX_FRACTION
+    from ecu.position_observer import _OVERTRAVEL_LIMIT
+
+    assert CONTACT_LIMIT_MAX_FRACTION == _OVERTRAVEL_LIMIT
+
+
+def test_a_plausibility_bound_above_the_clutch_is_accepted(tmp_path: Path) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(
+        "[driveline]\nmax_clutch_torque_nm = 6000.0\n[supervisor]\nmax_torque_nm = 6000.0\n"
+    )
+    assert load_params(path).supervisor.max_torque_nm == 6000.0
+
+
+@pytest.mark.parametrize("load", ["params", "adaptation"])
+def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path: Path, load: str) -> None:
+    path = tmp_path / "bin.toml"
+    path.write_bytes(b"\xff\xfe")
+    with pytest.raises(ConfigError) as err:
+        load_params(path) if load == "params" else load_adaptation(load_params(), path)
+    assert str(err.value) == f"{path}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"
