@@ -564,9 +564,9 @@ def _read_text(path: str | Path) -> str:
     except OSError as err:
         raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
     except UnicodeDecodeError as err:
-        raise ConfigError(
-            f"{path}: not a TOML file: not UTF-8 text (byte {err.object[err.start]:#04x} at "
-            f"offset {err.start})"
+        raise ConfigError(  # the plant's loaders word it the same (plant_sim/params.py)
+            f"{path}: not a UTF-8 text file (byte {err.object[err.start]:#04x} at offset "
+            f"{err.start}); TOML files are UTF-8"
         ) from None
 
 

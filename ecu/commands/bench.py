@@ -121,8 +121,6 @@ def run(args: argparse.Namespace) -> int:
         result = measure(args.scenario, args.repeat, params)
     except PlantError as err:  # the scenario's: its message names the file or the name
         raise EcuError(f"--scenario: {err}") from err
-    except UnicodeDecodeError as err:  # a scenario file that is not text (the plant's reader)
-        raise EcuError(f"--scenario: {args.scenario}: not a TOML file: not UTF-8 text") from err
     print(
         f"ecu step cost over {result['steps']} steps ({result['scenario']}): "
         f"median {result['median_us']:.1f} us (target <= {TARGET_MEDIAN_US:.0f}), "

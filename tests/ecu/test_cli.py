@@ -85,7 +85,9 @@ def test_bench_with_a_config_that_is_not_utf8_is_a_one_line_error(
     code = main(["bench", "--repeat", "1", "--ecu-config", str(config)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert err == [f"ecu: error: {config}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"]
+    assert err == [
+        f"ecu: error: {config}: not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"
+    ]
 
 
 @pytest.mark.parametrize(
@@ -93,7 +95,10 @@ def test_bench_with_a_config_that_is_not_utf8_is_a_one_line_error(
     [
         ("nope", "--scenario: no bundled scenario named 'nope' and no such file"),
         ("{tmp}", "--scenario: {tmp}: cannot read: Is a directory"),
-        ("{tmp}/bin.toml", "--scenario: {tmp}/bin.toml: not a TOML file: not UTF-8 text"),
+        (
+            "{tmp}/bin.toml",
+            "--scenario: {tmp}/bin.toml: not a UTF-8 text file (byte 0xff at offset 0)",
+        ),
     ],
 )
 def test_bench_with_a_bad_scenario_is_a_one_line_error(
@@ -239,7 +244,7 @@ def test_run_with_an_adaptation_file_that_cannot_be_created_is_an_error(
     ("content", "reason"),
     [
         (b"[size_observer]\ninitial_compliance_scale = 'x'\n", "must be a number, got 'x'"),
-        (b"\xff\xfe", "not a TOML file: not UTF-8 text (byte 0xff at offset 0)"),
+        (b"\xff\xfe", "not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"),
     ],
 )
 def test_run_moves_each_broken_adaptation_file_aside_without_overwriting_one(

@@ -248,4 +248,7 @@ def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path: Path, load: str) 
     path.write_bytes(b"\xff\xfe")
     with pytest.raises(ConfigError) as err:
         load_params(path) if load == "params" else load_adaptation(load_params(), path)
-    assert str(err.value) == f"{path}: not a TOML file: not UTF-8 text (byte 0xff at offset 0)"
+    assert (
+        str(err.value)
+        == f"{path}: not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"
+    )
