@@ -18,8 +18,8 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
+from dbc.arguments import number, whole_number
 from dbc.bus import SafeBus, add_bus_arguments, bus_choice_from_args, open_bus
-from ecu.commands.arg_types import number, whole_number
 from ecu.errors import EcuError
 from ecu.loop import (
     LoopConfig,

@@ -41,6 +41,7 @@ from typing import IO, Any
 import can
 import numpy as np
 
+from dbc.arguments import positive_seconds
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
 from dbc.codec import InputDecoder, load_database
@@ -859,19 +860,6 @@ def comparison_table(results: dict[str, dict[str, Any]]) -> str:
 # CLI: `hil rehearse` and `hil demo`
 
 
-def _positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0."""
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text!r}")
-    return value
-
-
 def _add_common(p: Any) -> None:
     from dbc.bus import add_bus_arguments
 
@@ -890,7 +878,7 @@ def _add_common(p: Any) -> None:
     )
     p.add_argument(
         "--ready-timeout-s",
-        type=_positive_seconds,
+        type=positive_seconds,
         default=120.0,
         help="wall time each node may take to start (default 120 s; more on an emulated CPU)",
     )

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ecu.commands.arg_types import whole_number
+from dbc.arguments import whole_number
 
 TARGET_MEDIAN_US = 100.0
 TARGET_P99_US = 300.0

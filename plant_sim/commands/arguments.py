@@ -2,7 +2,8 @@
 
 Each type raises ``argparse.ArgumentTypeError`` with what the value must be, so
 argparse prints ``plant-sim <command>: error: argument --x: must be ...`` and exits 2
-before anything runs.
+before anything runs. The generic ones (counts, timeouts) are dbc.arguments', shared by
+every command line; these are the plant's own.
 """
 
 from __future__ import annotations
@@ -11,8 +12,20 @@ import argparse
 import math
 from pathlib import Path
 
+from dbc.arguments import non_negative_int, positive_int, positive_seconds
 from plant_sim.runner import TRACE_SUFFIXES
 from plant_sim.scenario import MAX_DURATION_S
+
+__all__ = [
+    "duration_s",
+    "non_negative_int",
+    "positive_int",
+    "positive_seconds",
+    "probability",
+    "seed",
+    "time_s",
+    "trace_file",
+]
 
 
 def _int(text: str, what: str) -> int:
@@ -32,14 +45,6 @@ def _float(text: str, what: str) -> float:
     return value
 
 
-def non_negative_int(text: str) -> int:
-    """A whole number >= 0 (counts that may be zero)."""
-    value = _int(text, "a whole number >= 0")
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
-    return value
-
-
 def seed(text: str) -> int:
     """A random seed: a whole number >= 0 (numpy refuses negative seeds)."""
     value = _int(text, "a whole number >= 0")
@@ -50,27 +55,11 @@ def seed(text: str) -> int:
     return value
 
 
-def positive_int(text: str) -> int:
-    """A whole number >= 1 (run counts, cycle counts)."""
-    value = _int(text, "a whole number >= 1")
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
-    return value
-
-
 def probability(text: str) -> float:
     """A probability in [0, 1]."""
     value = _float(text, "a probability in [0, 1]")
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text!r}")
-    return value
-
-
-def positive_seconds(text: str) -> float:
-    """A finite time > 0 s (timeouts)."""
-    value = _float(text, "a finite number of seconds > 0")
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
     return value
 
 
