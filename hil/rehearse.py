@@ -718,14 +718,17 @@ OUTPUT_FILES = (
 
 def prepare_out(out: Path) -> None:
     """Make the run folder and clear a previous run's files from it, so a run that fails
-    half-way never leaves its files mixed with another's; one-line RuntimeError when the
-    folder cannot be made or written."""
+    half-way never leaves its files mixed with another's; a folder that cannot be made
+    or written is one OutputError line (plant_sim.outputs' check) before anything starts."""
+    from plant_sim.outputs import check_folder
+
+    check_folder(out, "--out")
     try:
         out.mkdir(parents=True, exist_ok=True)
         for name in OUTPUT_FILES:
             (out / name).unlink(missing_ok=True)
     except OSError as exc:
-        raise RuntimeError(f"cannot write the run folder {out}: {exc.strerror or exc}") from exc
+        raise RuntimeError(f"--out {out}: cannot prepare it: {exc.strerror or exc}") from exc
 
 
 def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shlex
 import sys
 from pathlib import Path
@@ -66,19 +65,12 @@ def _quick(args: argparse.Namespace) -> int:
 
 
 def check_outputs(page: Path, img_dir: Path) -> None:
-    """Before minutes of runs: the page's folder and the image folder can be made and
-    written, and the page is no folder; else one RuntimeError line naming the path."""
-    for folder, what in ((page.parent, "--page's folder"), (img_dir, "--img-dir")):
-        if folder.exists() and not folder.is_dir():
-            raise RuntimeError(f"{what} {folder} is a file, not a folder")
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RuntimeError(f"cannot make {what} {folder}: {exc.strerror or exc}") from exc
-        if not os.access(folder, os.W_OK):
-            raise RuntimeError(f"cannot write to {what} {folder}: permission denied")
-    if page.is_dir():
-        raise RuntimeError(f"--page {page} is a folder: give the page's file name")
+    """Before minutes of runs: the page can be written and the image folder made
+    (plant_sim.outputs' checks: one OutputError line naming the option and path)."""
+    from plant_sim.outputs import check_file, check_folder
+
+    check_file(page, "--page")
+    check_folder(img_dir, "--img-dir")
 
 
 def run(args: argparse.Namespace) -> int:

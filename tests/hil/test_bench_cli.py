@@ -46,9 +46,9 @@ def test_quick_is_delegated(monkeypatch: pytest.MonkeyPatch) -> None:
 @pytest.mark.parametrize(
     ("page", "img", "message"),
     [
-        ("afile/results.md", "img", "--page's folder .*afile is a file, not a folder"),
-        ("folder", "img", "is a folder: give the page's file name"),
-        ("results.md", "afile", "--img-dir .*afile is a file, not a folder"),
+        ("afile/results.md", "img", "--page .*afile/results.md: .*afile is not a folder"),
+        ("folder", "img", "--page .*folder: is a folder, not a file"),
+        ("results.md", "afile", "--img-dir .*afile: is not a folder"),
     ],
 )
 def test_an_unwritable_page_or_image_folder_fails_before_any_run(

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from hil.rehearse import OUTPUT_FILES, Node, prepare_out
+from plant_sim.errors import OutputError
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -96,5 +97,5 @@ def test_the_run_folder_is_cleared_of_a_previous_run_and_must_be_writable(
     prepare_out(out)
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # only the run's own files
     (tmp_path / "afile").write_text("")
-    with pytest.raises(RuntimeError, match=r"cannot write the run folder .*afile/run: Not a"):
+    with pytest.raises(OutputError, match=r"--out .*afile/run: cannot create it: .*afile is not a"):
         prepare_out(tmp_path / "afile" / "run")
