@@ -27,6 +27,7 @@ import json
 import math
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -210,6 +211,13 @@ class Node:
         return None
 
 
+def _raise_if_lost(recorder: Recorder) -> None:
+    """A node failed: when the bus itself went away, that is the one line to say."""
+    time.sleep(0.3)  # the recorder's Notifier sees a closed broker within its 50 ms poll
+    if recorder.lost is not None:
+        raise RuntimeError(f"lost the bus: {recorder.lost}; the nodes stopped with it")
+
+
 def exit_text(code: int | None) -> str:
     """A child's exit status as a reader wants it: "exit 2", "killed by SIGKILL"."""
     if code is None:
@@ -344,6 +352,23 @@ def bus_for_rehearsal(
         )
 
 
+class _RecorderListener(can.Listener):
+    """The Notifier's view of a :class:`Recorder` (frames in, receive errors in); not the
+    Recorder itself, whose ``stop`` the Notifier's would call back."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.recorder._on_frame(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.recorder._on_error(exc)
+
+    def stop(self) -> None:
+        pass
+
+
 class Recorder:
     """Records every frame on the bus to a candump -L log (a Notifier thread)."""
 
@@ -353,13 +378,24 @@ class Recorder:
         self.bus = self._cm.__enter__()
         self.log = CandumpLog(path, channel="vcan0")
         self.last_tick_cycle = -1  # the latest SimTick seen (tests time their faults by it)
-        # CandumpLog is not a can.Listener subclass (not callable): pass a plain callable
-        self.notifier = can.Notifier(self.bus, [self._on_frame], timeout=0.05)
+        #: why the recorder's bus went away for good (the broker closed it), or None
+        self.lost: str | None = None
+        self.notifier = can.Notifier(self.bus, [_RecorderListener(self)], timeout=0.05)
 
     def _on_frame(self, msg: can.Message) -> None:
         self.log.record(msg)
         if is_sim_tick(msg) and len(msg.data) >= 4:
             self.last_tick_cycle = int.from_bytes(msg.data[:4], "little")
+
+    def _on_error(self, exc: Exception) -> None:
+        """The Notifier's receive failed: a closed broker connection is the bus lost (the
+        nodes see it too and end; the rehearsal says so in one line); anything else is
+        counted out the same way rather than printed as a thread's traceback."""
+        from dbc.bus import connection_closed
+
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        what = "the broker closed the connection" if connection_closed(exc) else "receive failed"
+        self.lost = f"{what} ({detail})"
 
     def wait_for_cycle(self, cycle: int, timeout_s: float = 60.0) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -716,19 +752,43 @@ OUTPUT_FILES = (
 )
 
 
-def prepare_out(out: Path) -> None:
-    """Make the run folder and clear a previous run's files from it, so a run that fails
-    half-way never leaves its files mixed with another's; a folder that cannot be made
+#: where a rehearsal writes while it runs, inside its --out folder; moved over the
+#: folder's previous run only once the run has finished, left in place when it failed
+WORK_FOLDER = "incomplete"
+
+
+def prepare_out(out: Path) -> Path:
+    """Make the run folder and an empty work folder in it (:data:`WORK_FOLDER`, an earlier
+    failed run's removed); returns the work folder. The previous run's files in ``out``
+    stay untouched until :func:`publish` replaces them as a set, so a run that fails, at
+    start-up or half-way, loses nothing and mixes nothing. A folder that cannot be made
     or written is one OutputError line (plant_sim.outputs' check) before anything starts."""
     from plant_sim.outputs import check_folder
 
     check_folder(out, "--out")
+    work = out / WORK_FOLDER
     try:
         out.mkdir(parents=True, exist_ok=True)
-        for name in OUTPUT_FILES:
-            (out / name).unlink(missing_ok=True)
+        if work.exists():
+            shutil.rmtree(work)
+        work.mkdir()
     except OSError as exc:
         raise RuntimeError(f"--out {out}: cannot prepare it: {exc.strerror or exc}") from exc
+    return work
+
+
+def publish(work: Path, out: Path) -> None:
+    """Replace the previous run's files in ``out`` by the finished run's in ``work``."""
+    try:
+        for name in OUTPUT_FILES:
+            (out / name).unlink(missing_ok=True)
+        for path in work.iterdir():
+            os.replace(path, out / path.name)
+        work.rmdir()
+    except OSError as exc:
+        raise RuntimeError(
+            f"--out {out}: cannot move the finished run in from {work}: {exc.strerror or exc}"
+        ) from exc
 
 
 def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
@@ -739,8 +799,8 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         ecu_config=cfg.ecu_config.resolve() if cfg.ecu_config else None,
         out=cfg.out.resolve(),
     )
-    out = cfg.out
-    prepare_out(out)
+    final = cfg.out
+    out = prepare_out(final)  # the run writes here; published to final once it is done
     log_path = out / "candump.log"
     trace_path = out / "plant_trace.npz"
     with bus_for_rehearsal(cfg.interface, cfg.channel) as choice:
@@ -792,6 +852,9 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                 raise RuntimeError(
                     f"ECU node {exit_text(ecu_code)} at the end of the run; see {out / 'ecu.log'}"
                 )
+        except RuntimeError:
+            _raise_if_lost(recorder)  # a node that failed because the bus went away
+            raise
         finally:
             for node in (plant, ecu):
                 if node is not None:
@@ -832,7 +895,13 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         plot_rehearsal(
             trace_path, table, out / "plots.png", title=f"{cfg.scenario} / {cfg.controller}"
         )
-    return RehearsalResult(out, bus_text, metrics, ecu_summary, plant_summary, frames)
+    if plant_summary is not None and "trace" in plant_summary:
+        # the plant named the trace where it wrote it: name it where it will be
+        plant_summary["trace"] = str(final / trace_path.name)
+        summary_path = out / "plant_summary.json"
+        summary_path.write_text(json.dumps(plant_summary, indent=2, sort_keys=True) + "\n")
+    publish(out, final)
+    return RehearsalResult(final, bus_text, metrics, ecu_summary, plant_summary, frames)
 
 
 COMPARE_ROWS = (

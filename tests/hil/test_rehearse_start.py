@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.rehearse import OUTPUT_FILES, Node, prepare_out
+from hil.rehearse import OUTPUT_FILES, Node, prepare_out, publish
 from plant_sim.errors import OutputError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -86,16 +86,45 @@ def test_a_rehearsal_refuses_the_in_process_virtual_bus() -> None:
     assert proc.stderr.count("\n") == 1
 
 
-def test_the_run_folder_is_cleared_of_a_previous_run_and_must_be_writable(
-    tmp_path: Path,
-) -> None:
+def test_a_run_replaces_the_previous_one_only_once_it_has_finished(tmp_path: Path) -> None:
+    """The run writes into OUT/incomplete; its files replace the previous run's as a set
+    when it is done (publish), and until then the previous run is untouched."""
     out = tmp_path / "run"
     out.mkdir()
     for name in OUTPUT_FILES:
         (out / name).write_text("an earlier run")
     (out / "notes.txt").write_text("the user's")
-    prepare_out(out)
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # only the run's own files
+    (out / "incomplete").mkdir()
+    (out / "incomplete" / "ecu.log").write_text("a failed attempt")
+    work = prepare_out(out)
+    assert work == out / "incomplete" and list(work.iterdir()) == []  # the failed one gone
+    assert all((out / name).read_text() == "an earlier run" for name in OUTPUT_FILES)
+    (work / "candump.log").write_text("this run")
+    (work / "metrics.json").write_text("this run")
+    publish(work, out)
+    assert sorted(p.name for p in out.iterdir()) == ["candump.log", "metrics.json", "notes.txt"]
+    assert (out / "candump.log").read_text() == "this run"
+
+
+def test_the_run_folder_must_be_writable(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("")
     with pytest.raises(OutputError, match=r"--out .*afile/run: cannot create it: .*afile is not a"):
         prepare_out(tmp_path / "afile" / "run")
+
+
+def test_a_rehearsal_that_fails_at_start_up_keeps_the_previous_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text("the previous run")
+    proc = subprocess.run(
+        [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "nope", "--out", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "plant node ended before it was ready (exit 2)" in proc.stderr
+    assert (out / "metrics.json").read_text() == "the previous run"
+    assert (out / "incomplete" / "plant.log").exists()  # the failed attempt's logs, aside

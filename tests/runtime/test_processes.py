@@ -357,7 +357,7 @@ def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path)
     cmd += ["--duration-s", "120", "--no-plots", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = out / "candump.log"
+        log = out / "incomplete" / "candump.log"  # the run writes there until it is done
         assert _wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 120)
         (ecu_pid,) = _processes_naming("ecu.cli run", str(out))
         os.kill(ecu_pid, signal.SIGKILL)
@@ -367,10 +367,12 @@ def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path)
     assert proc.returncode == 2
     assert stderr.strip().splitlines()[-1] == (
         f"hil: error: ECU node killed by SIGKILL while the plant was still running; see "
-        f"{out / 'ecu.log'}"
+        f"{out / 'incomplete' / 'ecu.log'}"
     )
     assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a child outlived hil"
-    assert (out / "plant_trace.npz").exists() and log.exists()  # what the run had is kept
+    # what the run had is kept, aside from where a finished run goes
+    assert (out / "incomplete" / "plant_trace.npz").exists() and log.exists()
+    assert not (out / "metrics.json").exists()
 
 
 def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
@@ -379,7 +381,7 @@ def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
     cmd += ["--duration-s", "60", "--timing", "realtime", "--no-plots", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = out / "candump.log"
+        log = out / "incomplete" / "candump.log"
         assert _wait_for(lambda: log.exists() and log.stat().st_size > 10_000, 120)
         assert proc.stdout is not None
         bus_line = proc.stdout.readline()
@@ -396,4 +398,32 @@ def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
     )
     assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a node outlived hil"
     assert not _processes_naming("can_remote", f"-p {port}"), "the broker outlived hil"
-    assert json.loads((out / "plant_summary.json").read_text())["stopped_by"] == "SIGTERM"
+    summary = out / "incomplete" / "plant_summary.json"
+    assert json.loads(summary.read_text())["stopped_by"] == "SIGTERM"
+
+
+def test_hil_rehearse_says_the_bus_was_lost_when_its_broker_dies(tmp_path: Path):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
+    cmd += ["--duration-s", "120", "--no-plots", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        bus_line = proc.stdout.readline()
+        port = bus_line.rsplit("port ", 1)[1].split(")")[0]
+        log = out / "incomplete" / "candump.log"
+        assert _wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 120)
+        (broker_pid,) = _processes_naming("can_remote", f"-p {port}")
+        os.kill(broker_pid, signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 2
+    lines = stderr.strip().splitlines()
+    assert "Traceback" not in stderr, stderr
+    assert lines == [
+        "hil: error: lost the bus: the broker closed the connection (Status: 1006, reason: "
+        "Socket closed unexpectedly); the nodes stopped with it"
+    ]
+    assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a node outlived hil"
+    assert (out / "incomplete" / "plant_trace.npz").exists()
