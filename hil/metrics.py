@@ -132,6 +132,8 @@ def contacts(
     pos = tr["fd_gap_position_rad"]
     half = tr["fd_half_gap_rad"]
     t = tr["t_s"]
+    if len(t) < 2:
+        return []  # a single sample: nothing opens or closes
     dt = float(t[1] - t[0])
     opens = np.flatnonzero((mode[1:] == GAP) & (mode[:-1] != GAP)) + 1
     out = []
@@ -180,14 +182,15 @@ def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
 
 def manoeuvre_metrics(run: ClosedLoopRun, window_s: float = 1.5) -> ManoeuvreMetrics:
     """Figures of a single tip-in or tip-out run; NaN for the manoeuvre's figures when the
-    demand never changes sign in the run (e.g. a run cut short before its step)."""
+    demand never changes sign in the run (e.g. a run cut short before its step, or a
+    trace of a single sample)."""
     tr = run.trace
     t = tr["t_s"]
-    dt = float(t[1] - t[0])
-    if not np.any(np.sign(tr["demand_nm"]) != np.sign(tr["demand_nm"][0])):
+    if len(t) < 2 or not np.any(np.sign(tr["demand_nm"]) != np.sign(tr["demand_nm"][0])):
         rms, delay = observer_errors(run)
         nan = math.nan
         return ManoeuvreMetrics(nan, nan, nan, nan, nan, nan, rms, delay)
+    dt = float(t[1] - t[0])
     t_step, sign = demand_step_time_s(run)
     cs = [c for c in contacts(run) if c[0] > t_step and c[1] == sign]
     gear = int(tr["gear"][0])

@@ -42,7 +42,7 @@ from typing import IO, Any
 import can
 import numpy as np
 
-from dbc.arguments import positive_seconds
+from dbc.arguments import non_negative_int, positive_seconds, whole_number
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
 from dbc.codec import InputDecoder, load_database
@@ -824,7 +824,7 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
             plant_extra = list(cfg.plant_extra)
             if cfg.timing == "realtime" and cfg.rt_priority > 1:
                 plant_extra += ["--rt-priority", str(cfg.rt_priority - 1)]  # below the ECU
-            if cfg.duration_s:
+            if cfg.duration_s is not None:
                 plant_extra += ["--duration-s", str(cfg.duration_s)]
             plant = start_plant(
                 choice,
@@ -939,12 +939,18 @@ def _add_common(p: Any) -> None:
     p.add_argument("--truck", help="bundled truck name or TOML file (default: the scenario's)")
     p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: bundled calibration)")
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--seed", type=int, help="sensor-noise seed (default: the scenario's)")
-    p.add_argument("--duration-s", type=float, help="override the scenario duration")
+    p.add_argument(
+        "--seed", type=non_negative_int, help="sensor-noise seed (default: the scenario's)"
+    )
+    p.add_argument(
+        "--duration-s",
+        type=positive_seconds,
+        help="override the scenario duration (the plant node checks its range)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument(
         "--rt-priority",
-        type=int,
+        type=whole_number(0, 99),
         default=10,
         help="real time: run the ECU SCHED_FIFO at this priority when permitted (0: off)",
     )
@@ -965,7 +971,11 @@ def add_subparser(subparsers: Any) -> None:
         formatter_class=__import__("argparse").RawDescriptionHelpFormatter,
     )
     _add_common(p)
-    p.add_argument("--controller", choices=("observer", "baseline", "oracle"), default="observer")
+    p.add_argument(
+        "--controller",
+        choices=("observer", "baseline", "oracle"),
+        help="the ECU's controller (default observer; not with --compare)",
+    )
     p.add_argument(
         "--compare",
         action="store_true",
@@ -1026,9 +1036,14 @@ def _print_result(result: RehearsalResult) -> None:
 
 def _rehearse_cmd(args: Any) -> int:
     if not args.compare:
-        result = rehearse(_config(args, args.controller, args.out))
+        result = rehearse(_config(args, args.controller or "observer", args.out))
         _print_result(result)
         return 0
+    if args.controller is not None:
+        raise RuntimeError(
+            f"--compare runs the observer and the baseline controllers: --controller "
+            f"{args.controller} does not go with it"
+        )
     return _compare(args)
 
 

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from dbc.arguments import non_negative_int, whole_number
 from hil.bench.full import DEFAULT_IMG, DEFAULT_PAGE, BenchConfig, default_workers, run_full_bench
 
 
@@ -34,9 +35,15 @@ def add_subparser(subparsers: Any) -> None:
     options: list[tuple[str, dict[str, Any]]] = [
         ("--quick", {"action": "store_true", "help": "only the quick controller comparison"}),
         ("--json", {"action": "store_true", "help": "end with one JSON object on stdout"}),
-        ("--workers", {"type": int, "default": default_workers(), "help": "worker processes"}),
-        ("--monte-carlo", {"type": int, "default": 60, "help": "random trucks (x 3 controllers)"}),
-        ("--seed", {"type": int, "default": 2017, "help": "Monte Carlo seed"}),
+        (
+            "--workers",
+            {"type": whole_number(1, 64), "default": default_workers(), "help": "worker processes"},
+        ),
+        (
+            "--monte-carlo",
+            {"type": non_negative_int, "default": 60, "help": "random trucks (x 3 controllers)"},
+        ),
+        ("--seed", {"type": non_negative_int, "default": 2017, "help": "Monte Carlo seed"}),
         ("--no-bus", {"action": "store_true", "help": "skip the lockstep rehearsal timing"}),
         ("--small", {"action": "store_true", "help": "a tiny suite (development only)"}),
         ("--page", {"type": Path, "default": DEFAULT_PAGE, "help": "results page to write"}),
@@ -45,7 +52,11 @@ def add_subparser(subparsers: Any) -> None:
     for flag, kw in options:
         if flag not in p._option_string_actions:
             p.add_argument(flag, **kw)
-    p.set_defaults(func=run)
+    # what each full-bench option defaults to, so run() can tell one given with --quick
+    p.set_defaults(
+        func=run,
+        **{f"_default_{name}": p.get_default(name) for name in FULL_ONLY},
+    )
 
 
 def _jsonable(value: Any) -> Any:
@@ -73,15 +84,28 @@ def check_outputs(page: Path, img_dir: Path) -> None:
     check_folder(img_dir, "--img-dir")
 
 
+#: the full bench's own options: --quick runs a fixed comparison and takes none of them
+FULL_ONLY = ("workers", "monte_carlo", "seed", "no_bus", "small", "page", "img_dir")
+
+
 def run(args: argparse.Namespace) -> int:
     if args.quick:
+        given = [  # (an option given at its default value cannot be told apart)
+            name
+            for name in FULL_ONLY
+            if hasattr(args, f"_default_{name}")
+            and getattr(args, name) != getattr(args, f"_default_{name}")
+        ]
+        if given:
+            flags = ", ".join("--" + name.replace("_", "-") for name in given)
+            raise RuntimeError(f"--quick runs a fixed comparison: {flags} belong to the full bench")
         return _quick(args)
     check_outputs(args.page, args.img_dir)
     argv = ["hil", "bench", *sys.argv[2:]] if len(sys.argv) > 1 else ["hil", "bench"]
     cfg = BenchConfig(
         page=args.page,
         img_dir=args.img_dir,
-        workers=max(1, args.workers),
+        workers=args.workers,
         monte_carlo=args.monte_carlo,
         monte_carlo_seed=args.seed,
         include_bus=not args.no_bus,

@@ -69,3 +69,24 @@ def test_an_unwritable_page_or_image_folder_fails_before_any_run(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("hil: error: "), err
     assert re.search(message, err), err
+
+
+def test_quick_refuses_the_full_benchs_options(capsys: pytest.CaptureFixture[str]) -> None:
+    assert hil_cli.main(["bench", "--quick", "--page", "/etc/passwd/x.md", "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        "hil: error: --quick runs a fixed comparison: --workers, --page belong to the full bench\n"
+    )
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--workers", "0"), ("--monte-carlo", "-3"), ("--seed", "-1")]
+)
+def test_bench_counts_and_seed_are_range_checked(
+    flag: str, value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as stop:
+        hil_cli.main(["bench", flag, value])
+    assert stop.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith(f"hil bench: error: argument {flag}: must be a whole number")

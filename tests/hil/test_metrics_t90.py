@@ -52,3 +52,16 @@ def test_a_run_cut_before_its_step_has_no_manoeuvre_figures_and_no_warnings() ->
     assert all(
         math.isnan(v) for v in (m.time_to_contact_s, m.impact_speed_rad_s, m.pp_torque_nm, m.t90_s)
     )
+
+
+def test_a_run_of_one_sample_has_no_figures_rather_than_an_index_error() -> None:
+    """`hil rehearse --duration-s 0.001` recorded a trace of one sample: the metrics are
+    NaN ("-"), the contacts none."""
+    import math
+
+    from hil.metrics import contacts
+
+    run = run_closed_loop(replace(load_scenario("tip_in_coast"), duration_s=0.001), "observer")
+    run.trace.data = run.trace.data[:1]
+    assert contacts(run) == []
+    assert math.isnan(manoeuvre_metrics(run).t90_s)

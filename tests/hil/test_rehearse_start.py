@@ -128,3 +128,25 @@ def test_a_rehearsal_that_fails_at_start_up_keeps_the_previous_run(tmp_path: Pat
     assert "plant node ended before it was ready (exit 2)" in proc.stderr
     assert (out / "metrics.json").read_text() == "the previous run"
     assert (out / "incomplete" / "plant.log").exists()  # the failed attempt's logs, aside
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--duration-s", "0"], "hil rehearse: error: argument --duration-s: must be a finite"),
+        (["--seed", "-5"], "hil rehearse: error: argument --seed: must be a whole number >= 0"),
+        (["--rt-priority", "500"], "hil rehearse: error: argument --rt-priority: must be a"),
+        (["--compare", "--controller", "oracle"], "hil: error: --compare runs the observer"),
+    ],
+)
+def test_rehearse_options_are_checked_before_anything_starts(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hil.cli import main
+
+    try:
+        code = main(["rehearse", *argv])
+    except SystemExit as stop:  # argparse's own usage error
+        code = int(stop.code or 0)
+    assert code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith(message)
