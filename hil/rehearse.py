@@ -869,6 +869,7 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         "duration_s": cfg.duration_s,
         "timing": cfg.timing,
         "ecu_config": str(cfg.ecu_config.resolve()) if cfg.ecu_config else None,
+        "truck": cfg.truck,
     }
     (out / "candump.json").write_text(json.dumps(sidecar, indent=2) + "\n")
     ecu_summary = ecu.summary() if ecu else None

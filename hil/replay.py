@@ -177,19 +177,62 @@ def sidecar(path: Path) -> dict[str, Any]:
             f"{meta}: the log's sidecar must be a JSON object (scenario, controller, ...), "
             f"got a {type(value).__name__}"
         )
+    for key, (ok, what) in _SIDECAR_KEYS.items():
+        if key in value and not ok(value[key]):
+            raise RuntimeError(f"{meta}: {key} must be {what}, got {value[key]!r}")
     return value
 
 
+def _text_or_none(v: Any) -> bool:
+    return v is None or (isinstance(v, str) and v != "")
+
+
+#: what each sidecar key may hold (hil rehearse writes them; a hand-edited one is checked)
+_SIDECAR_KEYS: dict[str, tuple[Any, str]] = {
+    "scenario": (lambda v: isinstance(v, str) and v != "", "a scenario name or TOML path"),
+    "controller": (
+        lambda v: v is None or v in ("observer", "baseline", "oracle"),
+        "observer, baseline, oracle or null",
+    ),
+    "seed": (
+        lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+        "a whole number >= 0 or null",
+    ),
+    "duration_s": (
+        lambda v: (
+            v is None
+            or (isinstance(v, int | float) and not isinstance(v, bool) and 0 < v < math.inf)
+        ),
+        "a number of seconds > 0 or null",
+    ),
+    "timing": (lambda v: v in ("lockstep", "realtime"), "lockstep or realtime"),
+    "ecu_config": (_text_or_none, "an ECU TOML path or null"),
+    "truck": (_text_or_none, "a truck name or TOML path or null"),
+}
+
+
 def regenerate(path: Path) -> Path:
-    """Re-run the rehearsal the log's sidecar describes and overwrite the log."""
+    """Re-run the rehearsal the log's sidecar describes (scenario, truck, controller, ECU
+    configuration, seed, duration) and overwrite the log; a sidecar that describes no
+    lockstep run is refused before anything is touched."""
     from hil.rehearse import RehearsalConfig, rehearse
 
     meta = sidecar(path)
+    if not meta:
+        raise RuntimeError(f"{path}: no sidecar {path.with_suffix('.json')} to regenerate from")
+    if meta.get("timing", "lockstep") != "lockstep":
+        raise RuntimeError(
+            f"{path.with_suffix('.json')}: timing {meta['timing']}: only a lockstep log can be "
+            "regenerated (and replayed)"
+        )
+    ecu_config = meta.get("ecu_config")
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RehearsalConfig(
             out=Path(tmp),
             scenario=meta.get("scenario", "tip_in_coast"),
-            controller=meta.get("controller", "observer"),
+            truck=meta.get("truck"),
+            ecu_config=Path(ecu_config) if ecu_config else None,
+            controller=meta.get("controller") or "observer",
             seed=meta.get("seed"),
             duration_s=meta.get("duration_s"),
             timing="lockstep",
@@ -226,6 +269,11 @@ def add_subparser(subparsers: Any) -> None:
 
 def _replay_cmd(args: argparse.Namespace) -> int:
     if args.regenerate:
+        if args.ecu_config is not None or args.controller is not None:
+            raise RuntimeError(
+                "--regenerate re-records the run the log's sidecar describes: edit the sidecar "
+                "rather than give --ecu-config or --controller"
+            )
         print(f"regenerated {regenerate(args.log)}")
     meta = sidecar(args.log)
     if meta.get("timing", "lockstep") != "lockstep":

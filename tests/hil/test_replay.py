@@ -138,3 +138,53 @@ def test_a_malformed_log_or_sidecar_is_one_error_line(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("hil: error: "), err
     assert re.search(message, err), err
+
+
+@pytest.mark.slow
+def test_regenerate_records_the_run_its_sidecar_describes(tmp_path: Path):
+    """A rehearsal with its own ECU calibration and truck: regenerated from its sidecar,
+    the log is the same run again (byte for byte here: lockstep), and it replays clean."""
+    from hil.cli import main
+    from hil.rehearse import RehearsalConfig, rehearse
+
+    toml = tmp_path / "ecu_3000.toml"
+    default = resources.files("ecu") / "data" / "ecu_default.toml"
+    text = default.read_text()
+    assert "max_clutch_torque_nm = 3600.0" in text
+    toml.write_text(text.replace("max_clutch_torque_nm = 3600.0", "max_clutch_torque_nm = 3000.0"))
+    out = tmp_path / "run"
+    rehearse(
+        RehearsalConfig(out=out, ecu_config=toml, truck="light_15t", duration_s=1.5, plots=False),
+        say=lambda _s: None,
+    )
+    log = out / "candump.log"
+    meta = sidecar(log)
+    assert meta["truck"] == "light_15t" and meta["ecu_config"] == str(toml)
+    recorded = [(m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(log))]
+    assert main(["replay", str(log), "--regenerate"]) == 0
+    again = [(m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(log))]
+    assert again == recorded
+
+
+@pytest.mark.parametrize(
+    ("sidecar_text", "argv", "message"),
+    [
+        ('{"timing": "realtime"}', [], "timing realtime: only a lockstep log can be regenerated"),
+        ('{"scenario": 5}', [], "scenario must be a scenario name or TOML path, got 5"),
+        ('{"seed": -1}', [], "seed must be a whole number >= 0 or null, got -1"),
+        ('{"ecu_config": 5}', [], "ecu_config must be an ECU TOML path or null, got 5"),
+        ("{}", ["--controller", "baseline"], "--regenerate re-records the run the log's"),
+    ],
+)
+def test_regenerate_refuses_before_it_touches_the_log(
+    tmp_path: Path, capsys, sidecar_text: str, argv: list[str], message: str
+):
+    from hil.cli import main
+
+    log = tmp_path / "a.log"
+    log.write_bytes(GOLDEN.read_bytes())
+    (tmp_path / "a.json").write_text(sidecar_text)
+    assert main(["replay", str(log), "--regenerate", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert log.read_bytes() == GOLDEN.read_bytes()
