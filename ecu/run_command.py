@@ -164,7 +164,7 @@ def start_adaptation(params: Any, path: Path) -> tuple[Any, str]:
     from ecu.errors import ConfigError
     from ecu.params import load_adaptation
 
-    _check_adaptation_path(path)
+    check_output_file("--adaptation", path, "an adaptation file", replaced=True)
     if not path.exists():
         return params, f"no {path} yet: starting from the nominal shafts and engine"
     try:
@@ -187,20 +187,49 @@ def start_adaptation(params: Any, path: Path) -> tuple[Any, str]:
     )
 
 
-def _check_adaptation_path(path: Path) -> None:
-    """A ConfigError unless ``path`` is a regular file or can become one at the stop (its
-    nearest existing folder is a folder), so that what a drive learns has a place."""
+def check_output_file(option: str, path: Path, what: str, *, replaced: bool = False) -> None:
+    """A ConfigError naming ``option`` unless ``path`` is a regular file that can be
+    written, or can become one (its nearest existing folder is a folder we may write in),
+    so that what a run is to write there has a place: checked at start, not found out
+    after the drive. ``replaced``: the file is rewritten by a rename in its folder (as the
+    adaptation file is), so the folder must be writable even when the file exists."""
     from ecu.errors import ConfigError
 
     if path.is_dir():
-        raise ConfigError(f"--adaptation {path}: is a directory, not an adaptation file")
+        raise ConfigError(f"{option} {path}: is a directory, not {what}")
     if path.exists() and not path.is_file():
-        raise ConfigError(f"--adaptation {path}: not a regular file")
+        raise ConfigError(f"{option} {path}: not a regular file")
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
-        raise ConfigError(f"--adaptation {path}: cannot be created: {folder} is not a directory")
+        raise ConfigError(f"{option} {path}: cannot be created: {folder} is not a directory")
+    if path.is_file() and not replaced:
+        if not os.access(path, os.W_OK):
+            raise ConfigError(f"{option} {path}: cannot be written: permission denied")
+    elif not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: cannot be written: {folder} is not writable")
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """The option checks that need no parameters, before anything is loaded or moved: a
+    ConfigError naming the option."""
+    from ecu.errors import ConfigError
+
+    if args.summary is not None:
+        check_output_file("--summary", args.summary, "a summary file")
+        if args.adaptation is not None and _same_file(args.summary, args.adaptation):
+            raise ConfigError(
+                f"--summary {args.summary}: is the --adaptation file; the summary would "
+                "replace what the drive learned"
+            )
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (the same absolute path, or one existing file)."""
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
 
 
 def _free_bad_name(path: Path) -> Path:
@@ -341,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    _check_options(args)
     period_s = args.period_ms / 1e3 if args.period_ms is not None else None
     shell = build_shell(
         args.ecu_config,

@@ -284,10 +284,65 @@ def test_run_with_a_failed_adaptation_store_names_the_values_in_one_line(
     assert not path.exists()
 
 
-def test_run_with_a_summary_path_that_cannot_be_written_is_a_one_line_error(
+@pytest.mark.parametrize(
+    ("where", "message"),
+    [
+        ("dir", "{p}: is a directory, not a summary file"),
+        ("under_a_file", "{p}: cannot be created: {f} is not a directory"),
+        ("empty", ".: is a directory, not a summary file"),  # Path("") is "."
+    ],
+)
+def test_run_with_a_summary_path_that_cannot_be_written_is_refused_at_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str, message: str
+) -> None:
+    """Before the bus is opened (it was found only after the whole drive, and a parent
+    that is a file said 'cannot write: File exists')."""
+    f = tmp_path / "f"
+    f.write_text("")
+    path = {"dir": str(tmp_path), "under_a_file": str(f / "x.json"), "empty": ""}[where]
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", path]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""  # no ready line: nothing ran
+    assert err.strip().splitlines() == ["ecu: error: --summary " + message.format(p=path, f=f)]
+
+
+def test_run_with_a_summary_folder_that_is_not_writable_is_refused_at_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+
+    monkeypatch.setattr(os, "access", lambda path, mode: False)  # as root, all is writable
+    path = tmp_path / "out" / "summary.json"
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(path)]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --summary {path}: cannot be written: {tmp_path} is not writable"
+    ]
+
+
+def test_run_with_the_summary_on_the_adaptation_file_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(tmp_path)]
+    path = tmp_path / "adaptation.toml"
+    assert main(_run_with_adaptation(path, "--summary", str(path))) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --summary {path}: is the --adaptation file; the summary would replace "
+        "what the drive learned"
+    ]
+
+
+def test_a_summary_that_fails_at_the_end_is_still_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The end-of-run fallback (the path checked out at start, then failed)."""
+    path = tmp_path / "summary.json"
+
+    def refuse(self: Path, *args: object, **kwargs: object) -> int:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(Path, "write_text", refuse)
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(path)]
     assert main(argv) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
-    assert errors == [f"ecu: error: --summary {tmp_path}: cannot write: Is a directory"]
+    assert errors == [f"ecu: error: --summary {path}: cannot write: Permission denied"]
