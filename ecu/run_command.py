@@ -216,6 +216,21 @@ def _check_options(args: argparse.Namespace) -> None:
     ConfigError naming the option."""
     from ecu.errors import ConfigError
 
+    if args.timing == "lockstep" and args.duration_s is not None:
+        raise ConfigError(
+            "--duration-s is for --timing realtime: lockstep ends on the plant's EndOfRun "
+            "(its scenario's duration; --idle-exit-s S stops it after S s without a SimTick)"
+        )
+    if args.timing == "realtime":
+        for option, given in (
+            ("--idle-exit-s", args.idle_exit_s is not None),
+            ("--keep-running", args.keep_running),
+        ):
+            if given:
+                raise ConfigError(
+                    f"{option} is for --timing lockstep (a real-time ECU has no SimTick to "
+                    "wait for; --duration-s stops it)"
+                )
     if args.summary is not None:
         check_output_file("--summary", args.summary, "a summary file")
         if args.adaptation is not None and _same_file(args.summary, args.adaptation):

@@ -346,3 +346,33 @@ def test_a_summary_that_fails_at_the_end_is_still_one_line(
     assert main(argv) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
     assert errors == [f"ecu: error: --summary {path}: cannot write: Permission denied"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--timing", "lockstep", "--duration-s", "0.5"],
+            "--duration-s is for --timing realtime: lockstep ends on the plant's EndOfRun "
+            "(its scenario's duration; --idle-exit-s S stops it after S s without a SimTick)",
+        ),
+        (
+            ["--idle-exit-s", "5"],
+            "--idle-exit-s is for --timing lockstep (a real-time ECU has no SimTick to wait "
+            "for; --duration-s stops it)",
+        ),
+        (
+            ["--timing", "realtime", "--keep-running", "--duration-s", "0.02"],
+            "--keep-running is for --timing lockstep (a real-time ECU has no SimTick to wait "
+            "for; --duration-s stops it)",
+        ),
+    ],
+)
+def test_run_with_an_option_of_the_other_timing_is_refused(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    """Each was ignored without a word (lockstep with --duration-s 0.5 ran on to EndOfRun)."""
+    assert main(["run", "-i", "virtual", "-c", "x", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.strip().splitlines() == [f"ecu: error: {message}"]
