@@ -32,10 +32,33 @@ from ecu.loop import (
     set_realtime_priority,
 )
 from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S
-from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell, warm_up_core
+from ecu.shell import (
+    DEFAULT_REFERENCE_TORQUE_NM,
+    MAX_REFERENCE_TORQUE_NM,
+    MIN_REFERENCE_TORQUE_NM,
+    REFERENCE_TORQUE_REASON,
+    EcuShell,
+    warm_up_core,
+)
 
 CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
 LOCKSTEP_TICK_S = 0.01  # SimTick: one per 10 ms of plant time (dbc/truck.dbc)
+
+
+_reference_torque_number = number(
+    MIN_REFERENCE_TORQUE_NM, MAX_REFERENCE_TORQUE_NM, inclusive=True, unit="Nm"
+)
+
+
+def reference_torque(text: str) -> float:
+    """--reference-torque-nm: a number within SPN 544's range and a truck engine's, the
+    reason in the error."""
+    try:
+        return _reference_torque_number(text)
+    except argparse.ArgumentTypeError as err:
+        if not str(err).startswith("must be"):
+            raise  # not a number at all: no range to explain
+        raise argparse.ArgumentTypeError(f"{err} ({REFERENCE_TORQUE_REASON})") from None
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -70,7 +93,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument(
         "--reference-torque-nm",
-        type=number(unit="Nm"),
+        type=reference_torque,
         default=DEFAULT_REFERENCE_TORQUE_NM,
         help="engine reference torque for EEC1 percent torques (EC1 SPN 544)",
     )

@@ -37,6 +37,7 @@ from dbc.codec import (
     next_counter,
 )
 from dbc.codec import ControllerMode as BusControllerMode
+from ecu.errors import ConfigError
 from ecu.signals import EcuInputs, EcuOutputs, Fault, RequestMode
 
 _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
@@ -44,6 +45,16 @@ _RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 #: Engine reference torque (J1939 EC1 SPN 544): percent torque basis, Nm. EC1 is
 #: multi-packet; a configured value is used (DESIGN.md section 4).
 DEFAULT_REFERENCE_TORQUE_NM = 2400.0
+#: SPN 544's range (1 Nm/bit, 0-64255 Nm) caps it; below the floor no truck engine's:
+#: the EEC1 percent torques (at most 125 %) would scale to a small car engine's, and a
+#: mistyped value (1e-6, 1e12) left the inputs implausible and the actuator in fallback
+#: for the whole run with nothing saying why
+MIN_REFERENCE_TORQUE_NM = 100.0
+MAX_REFERENCE_TORQUE_NM = 64255.0
+REFERENCE_TORQUE_REASON = (
+    "J1939 SPN 544, the engine reference torque, spans 0-64255 Nm at 1 Nm/bit, and under "
+    f"{MIN_REFERENCE_TORQUE_NM:g} Nm is no truck engine's"
+)
 
 _INPUT_FAULTS = Fault.MISSING_INPUT | Fault.STALE_INPUT | Fault.NAN_INPUT | Fault.RANGE_INPUT
 _OBSERVER_FAULTS = (
@@ -264,6 +275,12 @@ class EcuShell:
         reference_torque_nm: float = DEFAULT_REFERENCE_TORQUE_NM,
         oracle_feed: Any | None = None,
     ) -> None:
+        if not MIN_REFERENCE_TORQUE_NM <= reference_torque_nm <= MAX_REFERENCE_TORQUE_NM:
+            raise ConfigError(
+                f"reference torque must be within {MIN_REFERENCE_TORQUE_NM:g}-"
+                f"{MAX_REFERENCE_TORQUE_NM:g} Nm ({REFERENCE_TORQUE_REASON}), got "
+                f"{reference_torque_nm!r}"
+            )
         self.core_factory = core_factory
         self.period_s = period_s
         self.final_drive_ratio = final_drive_ratio

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -130,7 +131,7 @@ def test_bench_with_a_bad_scenario_is_a_one_line_error(
         (["--period-ms", "1e300"], "argument --period-ms: must be a finite number within 1-100 ms"),
         (
             ["--reference-torque-nm", "0"],
-            "argument --reference-torque-nm: must be a finite number > 0 Nm",
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm",
         ),
         (["--reference-torque-nm", "-2400"], "argument --reference-torque-nm: must be a finite"),
         (
@@ -147,6 +148,19 @@ def test_bench_with_a_bad_scenario_is_a_one_line_error(
             "argument --rt-priority: must be a whole number within 0-99, got '-1'",
         ),
         (["--rt-priority", "100"], "argument --rt-priority: must be a whole number within 0-99"),
+        (
+            ["--reference-torque-nm", "1e12"],
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm, got "
+            "'1e12' (J1939 SPN 544, the engine reference torque, spans 0-64255 Nm at 1 Nm/bit, "
+            "and under 100 Nm is no truck engine's)",
+        ),
+        (
+            ["--reference-torque-nm", "1e-6"],
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm, got "
+            "'1e-6' (J1939 SPN 544",
+        ),
+        (["--reference-torque-nm", "64256"], "argument --reference-torque-nm: must be a finite"),
+        (["--reference-torque-nm", "Nm"], "argument --reference-torque-nm: not a number: 'Nm'"),
     ],
 )
 def test_run_with_a_numeric_option_out_of_range_is_a_usage_error(
@@ -376,3 +390,23 @@ def test_run_with_an_option_of_the_other_timing_is_refused(
     out, err = capsys.readouterr()
     assert out == ""
     assert err.strip().splitlines() == [f"ecu: error: {message}"]
+
+
+@pytest.mark.parametrize("torque_nm", [100.0, 2400.0, 64255.0])
+def test_run_takes_a_reference_torque_within_spn_544(
+    torque_nm: float, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--reference-torque-nm", f"{torque_nm:g}"]) == 0
+
+
+@pytest.mark.parametrize("torque_nm", [1e-6, 99.0, 1e12, math.nan])
+def test_a_shell_with_a_reference_torque_outside_spn_544_is_a_config_error(
+    torque_nm: float,
+) -> None:
+    """Not only the command line: a programmatic shell is refused the same way."""
+    from ecu.errors import ConfigError
+    from ecu.run_command import build_shell
+
+    with pytest.raises(ConfigError, match=r"^reference torque must be within 100-64255 Nm "):
+        build_shell(None, "observer", reference_torque_nm=torque_nm)
