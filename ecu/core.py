@@ -23,7 +23,7 @@ from ecu.kalman import DROPPED_VAR
 from ecu.limits import clip, rate_limit
 from ecu.model import ReducedDriveline, adapted_driveline, shared_driveline
 from ecu.model_bank import ModelBank
-from ecu.params import EcuParams
+from ecu.params import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE, EcuParams
 from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import (
     ControllerMode,
@@ -65,8 +65,6 @@ _F_REQUEST_LIMITED = Fault.REQUEST_LIMITED.value
 # enum machinery; a run sees a handful of distinct words, and there are at most 2^flags)
 _FAULTS: dict[int, Fault] = {}
 _SIZE_SANITY = (0.5, 2.0)  # size estimates outside this x nominal are not used
-COMPLIANCE_RANGE = (0.7, 1.4)  # a learned shaft compliance is adopted within this x nominal
-ENGINE_INERTIA_RANGE = (0.7, 1.4)  # a learned engine inertia is adopted within this x nominal
 
 
 def _adoption_target(

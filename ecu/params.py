@@ -38,6 +38,17 @@ MAX_PERIOD_S: Final = 0.1
 #: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
 CONTACT_LIMIT_MAX_FRACTION: Final = 2.0
 
+#: x nominal: a learned shaft compliance / engine inertia is adopted within this range,
+#: and only a value within it is stored as an adaptation value (ecu.run_command)
+COMPLIANCE_RANGE: Final = (0.7, 1.4)
+ENGINE_INERTIA_RANGE: Final = (0.7, 1.4)
+#: an adaptation value's std is stored as at least this (a stored value is trusted to 1 %
+#: at best: the next drive re-learns it), and read back only from this ...
+STORED_MIN_STD_FRACTION: Final = 0.01
+#: ... to this: a std above the value it describes (a fraction above 1) is no knowledge,
+#: and a start value's std fraction has no meaning beyond it either
+MAX_STD_FRACTION: Final = 1.0
+
 
 def _check(owner: str, name: str, value: float, *, positive: bool = True) -> None:
     ok = math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
@@ -52,6 +63,17 @@ def _check_all(obj: object, owner: str, non_negative: tuple[str, ...] = ()) -> N
         if isinstance(value, bool) or not isinstance(value, float | int):
             continue
         _check(owner, f.name, float(value), positive=f.name not in non_negative)
+
+
+def _check_std_fraction(owner: str, name: str, obj: object) -> None:
+    """A start value's std, as a fraction of it: at most MAX_STD_FRACTION (1e30 was taken
+    and logged as a std of 1e30)."""
+    value = getattr(obj, name)
+    if not value <= MAX_STD_FRACTION:
+        raise ConfigError(
+            f"{owner}.{name} must be within (0, {MAX_STD_FRACTION:g}] (a std as a fraction of "
+            f"the value; above 1 it says nothing), got {value!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -277,6 +299,7 @@ class SizeObserverParams:
                 "size_observer.initial_compliance_scale must be within [0.5, 2.0], got "
                 f"{self.initial_compliance_scale}"
             )
+        _check_std_fraction("size_observer", "stiffness_uncertainty_fraction", self)
 
 
 @dataclass(frozen=True)
@@ -305,6 +328,7 @@ class EngineInertiaParams:
             raise ConfigError(
                 f"engine_inertia.initial_scale must be within [0.5, 2.0], got {self.initial_scale}"
             )
+        _check_std_fraction("engine_inertia", "initial_std_fraction", self)
 
 
 @dataclass(frozen=True)
@@ -619,8 +643,45 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
                 f"(known: {', '.join(keys)})"
             )
         section = _build(_SECTIONS[name], getattr(out, name), table, str(path), name)
+        _check_stored(path, name, section, table)
         out = replace(out, **{name: section})
     return out
+
+
+#: per adaptation table: (scale key, std key, the range a value is stored within, what)
+_STORED: Final = {
+    "size_observer": (
+        "initial_compliance_scale",
+        "stiffness_uncertainty_fraction",
+        COMPLIANCE_RANGE,
+        "compliance",
+    ),
+    "engine_inertia": ("initial_scale", "initial_std_fraction", ENGINE_INERTIA_RANGE, "inertia"),
+}
+
+
+def _check_stored(path: str | Path, name: str, section: object, table: dict[str, Any]) -> None:
+    """A ConfigError unless the values ``table`` gives are ones ``ecu run --adaptation``
+    stores: the scale within its adoptable range, the std within [STORED_MIN_STD_FRACTION,
+    MAX_STD_FRACTION]. The sections' own checks are wider (a calibration may start
+    anywhere in 0.5-2.0 x nominal); a stored value outside is a broken file."""
+    scale_key, std_key, (low, high), what = _STORED[name]
+    if scale_key in table:
+        scale = getattr(section, scale_key)
+        if not low <= scale <= high:
+            raise ConfigError(
+                f"{path}: {name}.{scale_key} must be within {low:g}-{high:g} x nominal (a "
+                f"learned {what} outside is never stored: the ECU would not adopt it), "
+                f"got {scale!r}"
+            )
+    if std_key in table:
+        std = getattr(section, std_key)
+        if not STORED_MIN_STD_FRACTION <= std <= MAX_STD_FRACTION:
+            raise ConfigError(
+                f"{path}: {name}.{std_key} must be within {STORED_MIN_STD_FRACTION:g}-"
+                f"{MAX_STD_FRACTION:g} (a stored value is trusted to 1 % at best, and a std "
+                f"above the value says nothing), got {std!r}"
+            )
 
 
 def adaptation_toml(

@@ -31,7 +31,7 @@ from ecu.loop import (
     run_realtime,
     set_realtime_priority,
 )
-from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S
+from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S, STORED_MIN_STD_FRACTION
 from ecu.shell import (
     DEFAULT_REFERENCE_TORQUE_NM,
     MAX_REFERENCE_TORQUE_NM,
@@ -286,8 +286,7 @@ def store_adaptation(core: Any, path: Path) -> str:
     (atomically: a stop mid-write leaves the previous file); returns the log line. A value
     not learned this drive keeps the one the file held; nothing learned: the file is kept.
     A file that cannot be written is an :class:`EcuError` whose line holds the values."""
-    from ecu.core import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE
-    from ecu.params import adaptation_toml
+    from ecu.params import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE, adaptation_toml
 
     notes: list[str] = []
     compliance = _storable("compliance", core.learned_compliance(), COMPLIANCE_RANGE, notes)
@@ -368,8 +367,8 @@ def _stored_tables(path: Path) -> dict[str, dict[str, float]]:
     }
 
 
-#: a stored compliance is trusted to 1 % at best (the next drive re-learns it)
-STORED_COMPLIANCE_STD = 0.01
+#: a stored value is trusted to 1 % at best (the next drive re-learns it)
+STORED_COMPLIANCE_STD = STORED_MIN_STD_FRACTION
 
 
 #: BLAS thread pools turn the core's small matrix operations into thread hand-offs: on a

@@ -259,6 +259,15 @@ def test_run_with_an_adaptation_file_that_cannot_be_created_is_an_error(
     [
         (b"[size_observer]\ninitial_compliance_scale = 'x'\n", "must be a number, got 'x'"),
         (b"\xff\xfe", "not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"),
+        (
+            b"[size_observer]\ninitial_compliance_scale = 1.1\n"
+            b"stiffness_uncertainty_fraction = 1e30\n",
+            "size_observer.stiffness_uncertainty_fraction must be within (0, 1]",
+        ),
+        (
+            b"[engine_inertia]\ninitial_scale = 1.9\n",
+            "engine_inertia.initial_scale must be within 0.7-1.4 x nominal",
+        ),
     ],
 )
 def test_run_moves_each_broken_adaptation_file_aside_without_overwriting_one(

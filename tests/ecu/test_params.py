@@ -104,6 +104,26 @@ def test_adaptation_file_with_the_engine_inertia_round_trips(tmp_path: Path) -> 
         ("size_observer = 1\n", "[size_observer] must be a table"),
         ("[size_observer\n", "not valid TOML"),
         ("[size_observer]\ninitial_compliance_scale = 'soft'\n", "initial_compliance_scale"),
+        # values the ECU never stores (was: accepted up to 0.5-2.0 x, a std of 1e30 logged)
+        (
+            "[size_observer]\ninitial_compliance_scale = 1.6\n",
+            "size_observer.initial_compliance_scale must be within 0.7-1.4 x nominal (a learned "
+            "compliance outside is never stored: the ECU would not adopt it), got 1.6",
+        ),
+        (
+            "[engine_inertia]\ninitial_scale = 0.6\n",
+            "engine_inertia.initial_scale must be within 0.7-1.4 x nominal",
+        ),
+        (
+            "[size_observer]\nstiffness_uncertainty_fraction = 1e30\n",
+            "size_observer.stiffness_uncertainty_fraction must be within (0, 1] (a std as a "
+            "fraction of the value; above 1 it says nothing), got 1e+30",
+        ),
+        (
+            "[engine_inertia]\ninitial_std_fraction = 1e-9\n",
+            "engine_inertia.initial_std_fraction must be within 0.01-1 (a stored value is "
+            "trusted to 1 % at best, and a std above the value says nothing), got 1e-09",
+        ),
     ],
 )
 def test_a_broken_adaptation_file_is_a_one_line_error(
@@ -251,4 +271,51 @@ def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path: Path, load: str) 
     assert (
         str(err.value)
         == f"{path}: not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"
+    )
+
+
+@pytest.mark.parametrize(
+    ("compliance", "inertia"),
+    [
+        ((1.103, 0.01), (0.907, 0.01)),  # hil quick's _adapted rows
+        ((0.889, 0.01), (1.108, 0.01)),
+        ((0.7, 1.0), (1.4, 0.01)),  # the storable range's ends
+        ((1.4, 0.01), (0.7, 1.0)),
+    ],
+)
+def test_every_value_the_ecu_stores_loads(
+    tmp_path: Path, compliance: tuple[float, float], inertia: tuple[float, float]
+) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text(adaptation_toml(*compliance, inertia))
+    p = load_adaptation(load_params(), path)
+    so, ei = p.size_observer, p.engine_inertia
+    assert (so.initial_compliance_scale, so.stiffness_uncertainty_fraction) == compliance
+    assert (ei.initial_scale, ei.initial_std_fraction) == inertia
+
+
+def test_the_storable_ranges_are_the_cores_adoption_ranges() -> None:
+    from ecu import core, params
+
+    assert core.COMPLIANCE_RANGE == params.COMPLIANCE_RANGE == (0.7, 1.4)
+    assert core.ENGINE_INERTIA_RANGE == params.ENGINE_INERTIA_RANGE == (0.7, 1.4)
+
+
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ("size_observer", "stiffness_uncertainty_fraction"),
+        ("engine_inertia", "initial_std_fraction"),
+    ],
+)
+def test_a_start_std_above_1_in_the_calibration_is_a_one_line_error(
+    tmp_path: Path, section: str, key: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(f"[{section}]\n{key} = 1.5\n")
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value) == (
+        f"{path}: {section}.{key} must be within (0, 1] (a std as a fraction of the value; "
+        "above 1 it says nothing), got 1.5"
     )
