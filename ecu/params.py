@@ -38,6 +38,11 @@ MAX_PERIOD_S: Final = 0.1
 #: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
 CONTACT_LIMIT_MAX_FRACTION: Final = 2.0
 
+#: the clutch actuator's dead time and lag are each at most this: real ones are tens of ms
+#: (10 + 30 ms here), and a second is many whole crossings (about 45 ms in gear 13) and
+#: tip-ins long, so the ECU's actuator model would only hold every request back
+MAX_ACTUATOR_TIME_S: Final = 1.0
+
 #: x nominal: a learned shaft compliance / engine inertia is adopted within this range,
 #: and only a value within it is stored as an adaptation value (ecu.run_command)
 COMPLIANCE_RANGE: Final = (0.7, 1.4)
@@ -118,6 +123,13 @@ class DrivelineNominal:
         )
         if not self.gear_ratios or any(not (r > 0 and math.isfinite(r)) for r in self.gear_ratios):
             raise ConfigError("driveline.gear_ratios must be a non-empty list of numbers > 0")
+        for name in ("clutch_dead_time_s", "clutch_actuator_lag_s"):
+            if not getattr(self, name) <= MAX_ACTUATOR_TIME_S:
+                raise ConfigError(
+                    f"driveline.{name} must be within 0-{MAX_ACTUATOR_TIME_S:g} s (a clutch "
+                    "actuator answers in tens of ms; a second is many whole crossings), got "
+                    f"{getattr(self, name)!r}"
+                )
 
     @property
     def lumped_stiffness_nm_per_rad(self) -> float:
@@ -294,6 +306,12 @@ class SizeObserverParams:
             "size_observer",
             ("offset_forgetting_fraction", "slip_torque_error_fraction", "slip_torque_error_nm"),
         )
+        if self.wait_time_s > self.max_wait_time_s:
+            raise ConfigError(
+                "size_observer.wait_time_s (the least time in the waiting mode) must not exceed "
+                f"max_wait_time_s (where waiting ends regardless), got {self.wait_time_s} > "
+                f"{self.max_wait_time_s}"
+            )
         if not 0.5 <= self.initial_compliance_scale <= 2.0:
             raise ConfigError(
                 "size_observer.initial_compliance_scale must be within [0.5, 2.0], got "
@@ -491,6 +509,18 @@ class EcuParams:
                 f"supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm "
                 f"({d.max_clutch_torque_nm:g}), got {s.max_torque_nm:g}"
             )
+        # torques the controllers request: above the fully engaged clutch they have no
+        # meaning (the baseline's slow ramp would start beyond where its fast ramp ends)
+        for section, name in (
+            ("baseline", "slow_start_nm"),
+            ("observer_controller", "max_crossing_torque_nm"),
+        ):
+            value = getattr(getattr(self, section), name)
+            if not value <= d.max_clutch_torque_nm:
+                raise ConfigError(
+                    f"{section}.{name} must not exceed driveline.max_clutch_torque_nm "
+                    f"({d.max_clutch_torque_nm:g}, the fully engaged clutch), got {value:g}"
+                )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"ecu.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"

@@ -419,3 +419,30 @@ def test_a_shell_with_a_reference_torque_outside_spn_544_is_a_config_error(
 
     with pytest.raises(ConfigError, match=r"^reference torque must be within 100-64255 Nm "):
         build_shell(None, "observer", reference_torque_nm=torque_nm)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[baseline]\nslow_start_nm = 1e6\n",
+            "baseline.slow_start_nm must not exceed driveline.max_clutch_torque_nm (3600, the "
+            "fully engaged clutch), got 1e+06",
+        ),
+        (
+            "[driveline]\nclutch_dead_time_s = 100.0\n",
+            "driveline.clutch_dead_time_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 100.0",
+        ),
+    ],
+)
+def test_run_with_a_calibration_value_without_meaning_is_one_line_before_the_bus(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    config = tmp_path / "ecu.toml"
+    config.write_text(text)
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02"]
+    assert main([*argv, "--ecu-config", str(config)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.strip().splitlines() == [f"ecu: error: {config}: {message}"]

@@ -235,6 +235,32 @@ def test_a_probability_outside_0_1_is_a_one_line_error(
             "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (6000), "
             "got 5000",
         ),
+        # each was accepted (a baseline ramp from 1 MNm, a 100 s actuator dead time)
+        (
+            "[baseline]\nslow_start_nm = 1e6\n",
+            "baseline.slow_start_nm must not exceed driveline.max_clutch_torque_nm (3600, the "
+            "fully engaged clutch), got 1e+06",
+        ),
+        (
+            "[observer_controller]\nmax_crossing_torque_nm = 5000.0\n",
+            "observer_controller.max_crossing_torque_nm must not exceed "
+            "driveline.max_clutch_torque_nm (3600, the fully engaged clutch), got 5000",
+        ),
+        (
+            "[driveline]\nclutch_dead_time_s = 100.0\n",
+            "driveline.clutch_dead_time_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 100.0",
+        ),
+        (
+            "[driveline]\nclutch_actuator_lag_s = 1.5\n",
+            "driveline.clutch_actuator_lag_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 1.5",
+        ),
+        (
+            "[size_observer]\nwait_time_s = 1.0\n",
+            "size_observer.wait_time_s (the least time in the waiting mode) must not exceed "
+            "max_wait_time_s (where waiting ends regardless), got 1.0 > 0.8",
+        ),
     ],
 )
 def test_a_calibration_value_without_meaning_is_a_one_line_error(
@@ -319,3 +345,16 @@ def test_a_start_std_above_1_in_the_calibration_is_a_one_line_error(
         f"{path}: {section}.{key} must be within (0, 1] (a std as a fraction of the value; "
         "above 1 it says nothing), got 1.5"
     )
+
+
+def test_the_bounds_keep_what_has_a_meaning(tmp_path: Path) -> None:
+    """The ends of each new bound load: a slow ramp from the full clutch, an instant or a
+    one-second actuator, a wait as long as its maximum."""
+    path = tmp_path / "ecu.toml"
+    path.write_text(
+        "[baseline]\nslow_start_nm = 3600.0\n"
+        "[driveline]\nclutch_dead_time_s = 0.0\nclutch_actuator_lag_s = 1.0\n"
+        "[size_observer]\nwait_time_s = 0.8\n"
+    )
+    p = load_params(path)
+    assert p.baseline.slow_start_nm == 3600.0 and p.driveline.clutch_actuator_lag_s == 1.0
