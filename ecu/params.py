@@ -38,6 +38,22 @@ MAX_PERIOD_S: Final = 0.1
 #: α̂ taken as right cannot lie beyond the one used when α̂ is known to be too small
 CONTACT_LIMIT_MAX_FRACTION: Final = 2.0
 
+#: the clutch actuator's dead time and lag are each at most this: real ones are tens of ms
+#: (10 + 30 ms here), and a second is many whole crossings (about 45 ms in gear 13) and
+#: tip-ins long, so the ECU's actuator model would only hold every request back
+MAX_ACTUATOR_TIME_S: Final = 1.0
+
+#: x nominal: a learned shaft compliance / engine inertia is adopted within this range,
+#: and only a value within it is stored as an adaptation value (ecu.run_command)
+COMPLIANCE_RANGE: Final = (0.7, 1.4)
+ENGINE_INERTIA_RANGE: Final = (0.7, 1.4)
+#: an adaptation value's std is stored as at least this (a stored value is trusted to 1 %
+#: at best: the next drive re-learns it), and read back only from this ...
+STORED_MIN_STD_FRACTION: Final = 0.01
+#: ... to this: a std above the value it describes (a fraction above 1) is no knowledge,
+#: and a start value's std fraction has no meaning beyond it either
+MAX_STD_FRACTION: Final = 1.0
+
 
 def _check(owner: str, name: str, value: float, *, positive: bool = True) -> None:
     ok = math.isfinite(value) and (value > 0.0 if positive else value >= 0.0)
@@ -52,6 +68,17 @@ def _check_all(obj: object, owner: str, non_negative: tuple[str, ...] = ()) -> N
         if isinstance(value, bool) or not isinstance(value, float | int):
             continue
         _check(owner, f.name, float(value), positive=f.name not in non_negative)
+
+
+def _check_std_fraction(owner: str, name: str, obj: object) -> None:
+    """A start value's std, as a fraction of it: at most MAX_STD_FRACTION (1e30 was taken
+    and logged as a std of 1e30)."""
+    value = getattr(obj, name)
+    if not value <= MAX_STD_FRACTION:
+        raise ConfigError(
+            f"{owner}.{name} must be within (0, {MAX_STD_FRACTION:g}] (a std as a fraction of "
+            f"the value; above 1 it says nothing), got {value!r}"
+        )
 
 
 @dataclass(frozen=True)
@@ -96,6 +123,13 @@ class DrivelineNominal:
         )
         if not self.gear_ratios or any(not (r > 0 and math.isfinite(r)) for r in self.gear_ratios):
             raise ConfigError("driveline.gear_ratios must be a non-empty list of numbers > 0")
+        for name in ("clutch_dead_time_s", "clutch_actuator_lag_s"):
+            if not getattr(self, name) <= MAX_ACTUATOR_TIME_S:
+                raise ConfigError(
+                    f"driveline.{name} must be within 0-{MAX_ACTUATOR_TIME_S:g} s (a clutch "
+                    "actuator answers in tens of ms; a second is many whole crossings), got "
+                    f"{getattr(self, name)!r}"
+                )
 
     @property
     def lumped_stiffness_nm_per_rad(self) -> float:
@@ -272,11 +306,18 @@ class SizeObserverParams:
             "size_observer",
             ("offset_forgetting_fraction", "slip_torque_error_fraction", "slip_torque_error_nm"),
         )
+        if self.wait_time_s > self.max_wait_time_s:
+            raise ConfigError(
+                "size_observer.wait_time_s (the least time in the waiting mode) must not exceed "
+                f"max_wait_time_s (where waiting ends regardless), got {self.wait_time_s} > "
+                f"{self.max_wait_time_s}"
+            )
         if not 0.5 <= self.initial_compliance_scale <= 2.0:
             raise ConfigError(
                 "size_observer.initial_compliance_scale must be within [0.5, 2.0], got "
                 f"{self.initial_compliance_scale}"
             )
+        _check_std_fraction("size_observer", "stiffness_uncertainty_fraction", self)
 
 
 @dataclass(frozen=True)
@@ -305,6 +346,7 @@ class EngineInertiaParams:
             raise ConfigError(
                 f"engine_inertia.initial_scale must be within [0.5, 2.0], got {self.initial_scale}"
             )
+        _check_std_fraction("engine_inertia", "initial_std_fraction", self)
 
 
 @dataclass(frozen=True)
@@ -467,6 +509,18 @@ class EcuParams:
                 f"supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm "
                 f"({d.max_clutch_torque_nm:g}), got {s.max_torque_nm:g}"
             )
+        # torques the controllers request: above the fully engaged clutch they have no
+        # meaning (the baseline's slow ramp would start beyond where its fast ramp ends)
+        for section, name in (
+            ("baseline", "slow_start_nm"),
+            ("observer_controller", "max_crossing_torque_nm"),
+        ):
+            value = getattr(getattr(self, section), name)
+            if not value <= d.max_clutch_torque_nm:
+                raise ConfigError(
+                    f"{section}.{name} must not exceed driveline.max_clutch_torque_nm "
+                    f"({d.max_clutch_torque_nm:g}, the fully engaged clutch), got {value:g}"
+                )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"ecu.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
@@ -619,8 +673,45 @@ def load_adaptation(params: EcuParams, path: str | Path) -> EcuParams:
                 f"(known: {', '.join(keys)})"
             )
         section = _build(_SECTIONS[name], getattr(out, name), table, str(path), name)
+        _check_stored(path, name, section, table)
         out = replace(out, **{name: section})
     return out
+
+
+#: per adaptation table: (scale key, std key, the range a value is stored within, what)
+_STORED: Final = {
+    "size_observer": (
+        "initial_compliance_scale",
+        "stiffness_uncertainty_fraction",
+        COMPLIANCE_RANGE,
+        "compliance",
+    ),
+    "engine_inertia": ("initial_scale", "initial_std_fraction", ENGINE_INERTIA_RANGE, "inertia"),
+}
+
+
+def _check_stored(path: str | Path, name: str, section: object, table: dict[str, Any]) -> None:
+    """A ConfigError unless the values ``table`` gives are ones ``ecu run --adaptation``
+    stores: the scale within its adoptable range, the std within [STORED_MIN_STD_FRACTION,
+    MAX_STD_FRACTION]. The sections' own checks are wider (a calibration may start
+    anywhere in 0.5-2.0 x nominal); a stored value outside is a broken file."""
+    scale_key, std_key, (low, high), what = _STORED[name]
+    if scale_key in table:
+        scale = getattr(section, scale_key)
+        if not low <= scale <= high:
+            raise ConfigError(
+                f"{path}: {name}.{scale_key} must be within {low:g}-{high:g} x nominal (a "
+                f"learned {what} outside is never stored: the ECU would not adopt it), "
+                f"got {scale!r}"
+            )
+    if std_key in table:
+        std = getattr(section, std_key)
+        if not STORED_MIN_STD_FRACTION <= std <= MAX_STD_FRACTION:
+            raise ConfigError(
+                f"{path}: {name}.{std_key} must be within {STORED_MIN_STD_FRACTION:g}-"
+                f"{MAX_STD_FRACTION:g} (a stored value is trusted to 1 % at best, and a std "
+                f"above the value says nothing), got {std!r}"
+            )
 
 
 def adaptation_toml(

@@ -31,11 +31,34 @@ from ecu.loop import (
     run_realtime,
     set_realtime_priority,
 )
-from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S
-from ecu.shell import DEFAULT_REFERENCE_TORQUE_NM, EcuShell, warm_up_core
+from ecu.params import MAX_PERIOD_S, MIN_PERIOD_S, STORED_MIN_STD_FRACTION
+from ecu.shell import (
+    DEFAULT_REFERENCE_TORQUE_NM,
+    MAX_REFERENCE_TORQUE_NM,
+    MIN_REFERENCE_TORQUE_NM,
+    REFERENCE_TORQUE_REASON,
+    EcuShell,
+    warm_up_core,
+)
 
 CONTROLLER_CHOICES = ("observer", "baseline", "oracle")
 LOCKSTEP_TICK_S = 0.01  # SimTick: one per 10 ms of plant time (dbc/truck.dbc)
+
+
+_reference_torque_number = number(
+    MIN_REFERENCE_TORQUE_NM, MAX_REFERENCE_TORQUE_NM, inclusive=True, unit="Nm"
+)
+
+
+def reference_torque(text: str) -> float:
+    """--reference-torque-nm: a number within SPN 544's range and a truck engine's, the
+    reason in the error."""
+    try:
+        return _reference_torque_number(text)
+    except argparse.ArgumentTypeError as err:
+        if not str(err).startswith("must be"):
+            raise  # not a number at all: no range to explain
+        raise argparse.ArgumentTypeError(f"{err} ({REFERENCE_TORQUE_REASON})") from None
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -70,7 +93,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument(
         "--reference-torque-nm",
-        type=number(unit="Nm"),
+        type=reference_torque,
         default=DEFAULT_REFERENCE_TORQUE_NM,
         help="engine reference torque for EEC1 percent torques (EC1 SPN 544)",
     )
@@ -164,7 +187,7 @@ def start_adaptation(params: Any, path: Path) -> tuple[Any, str]:
     from ecu.errors import ConfigError
     from ecu.params import load_adaptation
 
-    _check_adaptation_path(path)
+    check_output_file("--adaptation", path, "an adaptation file", replaced=True)
     if not path.exists():
         return params, f"no {path} yet: starting from the nominal shafts and engine"
     try:
@@ -187,20 +210,64 @@ def start_adaptation(params: Any, path: Path) -> tuple[Any, str]:
     )
 
 
-def _check_adaptation_path(path: Path) -> None:
-    """A ConfigError unless ``path`` is a regular file or can become one at the stop (its
-    nearest existing folder is a folder), so that what a drive learns has a place."""
+def check_output_file(option: str, path: Path, what: str, *, replaced: bool = False) -> None:
+    """A ConfigError naming ``option`` unless ``path`` is a regular file that can be
+    written, or can become one (its nearest existing folder is a folder we may write in),
+    so that what a run is to write there has a place: checked at start, not found out
+    after the drive. ``replaced``: the file is rewritten by a rename in its folder (as the
+    adaptation file is), so the folder must be writable even when the file exists."""
     from ecu.errors import ConfigError
 
     if path.is_dir():
-        raise ConfigError(f"--adaptation {path}: is a directory, not an adaptation file")
+        raise ConfigError(f"{option} {path}: is a directory, not {what}")
     if path.exists() and not path.is_file():
-        raise ConfigError(f"--adaptation {path}: not a regular file")
+        raise ConfigError(f"{option} {path}: not a regular file")
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
-        raise ConfigError(f"--adaptation {path}: cannot be created: {folder} is not a directory")
+        raise ConfigError(f"{option} {path}: cannot be created: {folder} is not a directory")
+    if path.is_file() and not replaced:
+        if not os.access(path, os.W_OK):
+            raise ConfigError(f"{option} {path}: cannot be written: permission denied")
+    elif not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError(f"{option} {path}: cannot be written: {folder} is not writable")
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    """The option checks that need no parameters, before anything is loaded or moved: a
+    ConfigError naming the option."""
+    from ecu.errors import ConfigError
+
+    if args.timing == "lockstep" and args.duration_s is not None:
+        raise ConfigError(
+            "--duration-s is for --timing realtime: lockstep ends on the plant's EndOfRun "
+            "(its scenario's duration; --idle-exit-s S stops it after S s without a SimTick)"
+        )
+    if args.timing == "realtime":
+        for option, given in (
+            ("--idle-exit-s", args.idle_exit_s is not None),
+            ("--keep-running", args.keep_running),
+        ):
+            if given:
+                raise ConfigError(
+                    f"{option} is for --timing lockstep (a real-time ECU has no SimTick to "
+                    "wait for; --duration-s stops it)"
+                )
+    if args.summary is not None:
+        check_output_file("--summary", args.summary, "a summary file")
+        if args.adaptation is not None and _same_file(args.summary, args.adaptation):
+            raise ConfigError(
+                f"--summary {args.summary}: is the --adaptation file; the summary would "
+                "replace what the drive learned"
+            )
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (the same absolute path, or one existing file)."""
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
 
 
 def _free_bad_name(path: Path) -> Path:
@@ -219,8 +286,7 @@ def store_adaptation(core: Any, path: Path) -> str:
     (atomically: a stop mid-write leaves the previous file); returns the log line. A value
     not learned this drive keeps the one the file held; nothing learned: the file is kept.
     A file that cannot be written is an :class:`EcuError` whose line holds the values."""
-    from ecu.core import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE
-    from ecu.params import adaptation_toml
+    from ecu.params import COMPLIANCE_RANGE, ENGINE_INERTIA_RANGE, adaptation_toml
 
     notes: list[str] = []
     compliance = _storable("compliance", core.learned_compliance(), COMPLIANCE_RANGE, notes)
@@ -301,8 +367,8 @@ def _stored_tables(path: Path) -> dict[str, dict[str, float]]:
     }
 
 
-#: a stored compliance is trusted to 1 % at best (the next drive re-learns it)
-STORED_COMPLIANCE_STD = 0.01
+#: a stored value is trusted to 1 % at best (the next drive re-learns it)
+STORED_COMPLIANCE_STD = STORED_MIN_STD_FRACTION
 
 
 #: BLAS thread pools turn the core's small matrix operations into thread hand-offs: on a
@@ -341,6 +407,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    _check_options(args)
     period_s = args.period_ms / 1e3 if args.period_ms is not None else None
     shell = build_shell(
         args.ecu_config,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -130,7 +131,7 @@ def test_bench_with_a_bad_scenario_is_a_one_line_error(
         (["--period-ms", "1e300"], "argument --period-ms: must be a finite number within 1-100 ms"),
         (
             ["--reference-torque-nm", "0"],
-            "argument --reference-torque-nm: must be a finite number > 0 Nm",
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm",
         ),
         (["--reference-torque-nm", "-2400"], "argument --reference-torque-nm: must be a finite"),
         (
@@ -147,6 +148,19 @@ def test_bench_with_a_bad_scenario_is_a_one_line_error(
             "argument --rt-priority: must be a whole number within 0-99, got '-1'",
         ),
         (["--rt-priority", "100"], "argument --rt-priority: must be a whole number within 0-99"),
+        (
+            ["--reference-torque-nm", "1e12"],
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm, got "
+            "'1e12' (J1939 SPN 544, the engine reference torque, spans 0-64255 Nm at 1 Nm/bit, "
+            "and under 100 Nm is no truck engine's)",
+        ),
+        (
+            ["--reference-torque-nm", "1e-6"],
+            "argument --reference-torque-nm: must be a finite number within 100-64255 Nm, got "
+            "'1e-6' (J1939 SPN 544",
+        ),
+        (["--reference-torque-nm", "64256"], "argument --reference-torque-nm: must be a finite"),
+        (["--reference-torque-nm", "Nm"], "argument --reference-torque-nm: not a number: 'Nm'"),
     ],
 )
 def test_run_with_a_numeric_option_out_of_range_is_a_usage_error(
@@ -245,6 +259,15 @@ def test_run_with_an_adaptation_file_that_cannot_be_created_is_an_error(
     [
         (b"[size_observer]\ninitial_compliance_scale = 'x'\n", "must be a number, got 'x'"),
         (b"\xff\xfe", "not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"),
+        (
+            b"[size_observer]\ninitial_compliance_scale = 1.1\n"
+            b"stiffness_uncertainty_fraction = 1e30\n",
+            "size_observer.stiffness_uncertainty_fraction must be within (0, 1]",
+        ),
+        (
+            b"[engine_inertia]\ninitial_scale = 1.9\n",
+            "engine_inertia.initial_scale must be within 0.7-1.4 x nominal",
+        ),
     ],
 )
 def test_run_moves_each_broken_adaptation_file_aside_without_overwriting_one(
@@ -284,10 +307,142 @@ def test_run_with_a_failed_adaptation_store_names_the_values_in_one_line(
     assert not path.exists()
 
 
-def test_run_with_a_summary_path_that_cannot_be_written_is_a_one_line_error(
+@pytest.mark.parametrize(
+    ("where", "message"),
+    [
+        ("dir", "{p}: is a directory, not a summary file"),
+        ("under_a_file", "{p}: cannot be created: {f} is not a directory"),
+        ("empty", ".: is a directory, not a summary file"),  # Path("") is "."
+    ],
+)
+def test_run_with_a_summary_path_that_cannot_be_written_is_refused_at_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], where: str, message: str
+) -> None:
+    """Before the bus is opened (it was found only after the whole drive, and a parent
+    that is a file said 'cannot write: File exists')."""
+    f = tmp_path / "f"
+    f.write_text("")
+    path = {"dir": str(tmp_path), "under_a_file": str(f / "x.json"), "empty": ""}[where]
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", path]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""  # no ready line: nothing ran
+    assert err.strip().splitlines() == ["ecu: error: --summary " + message.format(p=path, f=f)]
+
+
+def test_run_with_a_summary_folder_that_is_not_writable_is_refused_at_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+
+    monkeypatch.setattr(os, "access", lambda path, mode: False)  # as root, all is writable
+    path = tmp_path / "out" / "summary.json"
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(path)]
+    assert main(argv) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --summary {path}: cannot be written: {tmp_path} is not writable"
+    ]
+
+
+def test_run_with_the_summary_on_the_adaptation_file_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(tmp_path)]
+    path = tmp_path / "adaptation.toml"
+    assert main(_run_with_adaptation(path, "--summary", str(path))) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: --summary {path}: is the --adaptation file; the summary would replace "
+        "what the drive learned"
+    ]
+
+
+def test_a_summary_that_fails_at_the_end_is_still_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The end-of-run fallback (the path checked out at start, then failed)."""
+    path = tmp_path / "summary.json"
+
+    def refuse(self: Path, *args: object, **kwargs: object) -> int:
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(Path, "write_text", refuse)
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(path)]
     assert main(argv) == 2
     errors = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
-    assert errors == [f"ecu: error: --summary {tmp_path}: cannot write: Is a directory"]
+    assert errors == [f"ecu: error: --summary {path}: cannot write: Permission denied"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--timing", "lockstep", "--duration-s", "0.5"],
+            "--duration-s is for --timing realtime: lockstep ends on the plant's EndOfRun "
+            "(its scenario's duration; --idle-exit-s S stops it after S s without a SimTick)",
+        ),
+        (
+            ["--idle-exit-s", "5"],
+            "--idle-exit-s is for --timing lockstep (a real-time ECU has no SimTick to wait "
+            "for; --duration-s stops it)",
+        ),
+        (
+            ["--timing", "realtime", "--keep-running", "--duration-s", "0.02"],
+            "--keep-running is for --timing lockstep (a real-time ECU has no SimTick to wait "
+            "for; --duration-s stops it)",
+        ),
+    ],
+)
+def test_run_with_an_option_of_the_other_timing_is_refused(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    """Each was ignored without a word (lockstep with --duration-s 0.5 ran on to EndOfRun)."""
+    assert main(["run", "-i", "virtual", "-c", "x", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.strip().splitlines() == [f"ecu: error: {message}"]
+
+
+@pytest.mark.parametrize("torque_nm", [100.0, 2400.0, 64255.0])
+def test_run_takes_a_reference_torque_within_spn_544(
+    torque_nm: float, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--reference-torque-nm", f"{torque_nm:g}"]) == 0
+
+
+@pytest.mark.parametrize("torque_nm", [1e-6, 99.0, 1e12, math.nan])
+def test_a_shell_with_a_reference_torque_outside_spn_544_is_a_config_error(
+    torque_nm: float,
+) -> None:
+    """Not only the command line: a programmatic shell is refused the same way."""
+    from ecu.errors import ConfigError
+    from ecu.run_command import build_shell
+
+    with pytest.raises(ConfigError, match=r"^reference torque must be within 100-64255 Nm "):
+        build_shell(None, "observer", reference_torque_nm=torque_nm)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[baseline]\nslow_start_nm = 1e6\n",
+            "baseline.slow_start_nm must not exceed driveline.max_clutch_torque_nm (3600, the "
+            "fully engaged clutch), got 1e+06",
+        ),
+        (
+            "[driveline]\nclutch_dead_time_s = 100.0\n",
+            "driveline.clutch_dead_time_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 100.0",
+        ),
+    ],
+)
+def test_run_with_a_calibration_value_without_meaning_is_one_line_before_the_bus(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    config = tmp_path / "ecu.toml"
+    config.write_text(text)
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02"]
+    assert main([*argv, "--ecu-config", str(config)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.strip().splitlines() == [f"ecu: error: {config}: {message}"]

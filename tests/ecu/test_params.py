@@ -104,6 +104,26 @@ def test_adaptation_file_with_the_engine_inertia_round_trips(tmp_path: Path) -> 
         ("size_observer = 1\n", "[size_observer] must be a table"),
         ("[size_observer\n", "not valid TOML"),
         ("[size_observer]\ninitial_compliance_scale = 'soft'\n", "initial_compliance_scale"),
+        # values the ECU never stores (was: accepted up to 0.5-2.0 x, a std of 1e30 logged)
+        (
+            "[size_observer]\ninitial_compliance_scale = 1.6\n",
+            "size_observer.initial_compliance_scale must be within 0.7-1.4 x nominal (a learned "
+            "compliance outside is never stored: the ECU would not adopt it), got 1.6",
+        ),
+        (
+            "[engine_inertia]\ninitial_scale = 0.6\n",
+            "engine_inertia.initial_scale must be within 0.7-1.4 x nominal",
+        ),
+        (
+            "[size_observer]\nstiffness_uncertainty_fraction = 1e30\n",
+            "size_observer.stiffness_uncertainty_fraction must be within (0, 1] (a std as a "
+            "fraction of the value; above 1 it says nothing), got 1e+30",
+        ),
+        (
+            "[engine_inertia]\ninitial_std_fraction = 1e-9\n",
+            "engine_inertia.initial_std_fraction must be within 0.01-1 (a stored value is "
+            "trusted to 1 % at best, and a std above the value says nothing), got 1e-09",
+        ),
     ],
 )
 def test_a_broken_adaptation_file_is_a_one_line_error(
@@ -215,6 +235,32 @@ def test_a_probability_outside_0_1_is_a_one_line_error(
             "supervisor.max_torque_nm must be at least driveline.max_clutch_torque_nm (6000), "
             "got 5000",
         ),
+        # each was accepted (a baseline ramp from 1 MNm, a 100 s actuator dead time)
+        (
+            "[baseline]\nslow_start_nm = 1e6\n",
+            "baseline.slow_start_nm must not exceed driveline.max_clutch_torque_nm (3600, the "
+            "fully engaged clutch), got 1e+06",
+        ),
+        (
+            "[observer_controller]\nmax_crossing_torque_nm = 5000.0\n",
+            "observer_controller.max_crossing_torque_nm must not exceed "
+            "driveline.max_clutch_torque_nm (3600, the fully engaged clutch), got 5000",
+        ),
+        (
+            "[driveline]\nclutch_dead_time_s = 100.0\n",
+            "driveline.clutch_dead_time_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 100.0",
+        ),
+        (
+            "[driveline]\nclutch_actuator_lag_s = 1.5\n",
+            "driveline.clutch_actuator_lag_s must be within 0-1 s (a clutch actuator answers in "
+            "tens of ms; a second is many whole crossings), got 1.5",
+        ),
+        (
+            "[size_observer]\nwait_time_s = 1.0\n",
+            "size_observer.wait_time_s (the least time in the waiting mode) must not exceed "
+            "max_wait_time_s (where waiting ends regardless), got 1.0 > 0.8",
+        ),
     ],
 )
 def test_a_calibration_value_without_meaning_is_a_one_line_error(
@@ -252,3 +298,63 @@ def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path: Path, load: str) 
         str(err.value)
         == f"{path}: not a UTF-8 text file (byte 0xff at offset 0); TOML files are UTF-8"
     )
+
+
+@pytest.mark.parametrize(
+    ("compliance", "inertia"),
+    [
+        ((1.103, 0.01), (0.907, 0.01)),  # hil quick's _adapted rows
+        ((0.889, 0.01), (1.108, 0.01)),
+        ((0.7, 1.0), (1.4, 0.01)),  # the storable range's ends
+        ((1.4, 0.01), (0.7, 1.0)),
+    ],
+)
+def test_every_value_the_ecu_stores_loads(
+    tmp_path: Path, compliance: tuple[float, float], inertia: tuple[float, float]
+) -> None:
+    path = tmp_path / "adaptation.toml"
+    path.write_text(adaptation_toml(*compliance, inertia))
+    p = load_adaptation(load_params(), path)
+    so, ei = p.size_observer, p.engine_inertia
+    assert (so.initial_compliance_scale, so.stiffness_uncertainty_fraction) == compliance
+    assert (ei.initial_scale, ei.initial_std_fraction) == inertia
+
+
+def test_the_storable_ranges_are_the_cores_adoption_ranges() -> None:
+    from ecu import core, params
+
+    assert core.COMPLIANCE_RANGE == params.COMPLIANCE_RANGE == (0.7, 1.4)
+    assert core.ENGINE_INERTIA_RANGE == params.ENGINE_INERTIA_RANGE == (0.7, 1.4)
+
+
+@pytest.mark.parametrize(
+    ("section", "key"),
+    [
+        ("size_observer", "stiffness_uncertainty_fraction"),
+        ("engine_inertia", "initial_std_fraction"),
+    ],
+)
+def test_a_start_std_above_1_in_the_calibration_is_a_one_line_error(
+    tmp_path: Path, section: str, key: str
+) -> None:
+    path = tmp_path / "ecu.toml"
+    path.write_text(f"[{section}]\n{key} = 1.5\n")
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value) == (
+        f"{path}: {section}.{key} must be within (0, 1] (a std as a fraction of the value; "
+        "above 1 it says nothing), got 1.5"
+    )
+
+
+def test_the_bounds_keep_what_has_a_meaning(tmp_path: Path) -> None:
+    """The ends of each new bound load: a slow ramp from the full clutch, an instant or a
+    one-second actuator, a wait as long as its maximum."""
+    path = tmp_path / "ecu.toml"
+    path.write_text(
+        "[baseline]\nslow_start_nm = 3600.0\n"
+        "[driveline]\nclutch_dead_time_s = 0.0\nclutch_actuator_lag_s = 1.0\n"
+        "[size_observer]\nwait_time_s = 0.8\n"
+    )
+    p = load_params(path)
+    assert p.baseline.slow_start_nm == 3600.0 and p.driveline.clutch_actuator_lag_s == 1.0
