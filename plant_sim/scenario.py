@@ -4,7 +4,7 @@ Schema (every key optional unless marked; see docs/scenarios.md)::
 
     name = "tip_in_coast"
     description = "..."
-    duration_s = 5.0                 # required, > 0 and <= MAX_DURATION_S
+    duration_s = 5.0                 # required, MIN_DURATION_S .. MAX_DURATION_S
     truck = "default_40t"            # bundled truck name or TOML path (relative to this file)
     gear = 10                        # initial gear, 1-based index into gearbox.ratios
     initial_speed_kmh = 30.0
@@ -40,6 +40,12 @@ from plant_sim.plant import Plant
 #: node's 31 channels x 8 B at 1 kHz are 248 kB per simulated second, 0.9 GB for this
 #: hour (the open-loop trace's 27 channels a little less). Bundled scenarios run 4-34 s.
 MAX_DURATION_S = 3600.0
+#: Shortest run a scenario file (or ``plant-sim node --duration-s``) may ask for: one 10 ms
+#: ECU cycle. A shorter run has no cycle for the ECU to answer and a trace of a sample or
+#: two, nothing to measure. Scenarios built in code are not held to it.
+MIN_DURATION_S = 0.01
+#: Why MIN_DURATION_S, in the words the errors use.
+MIN_DURATION_WHY = "one 10 ms ECU cycle; a shorter run has nothing to control or measure"
 #: The same bound in plant steps (one hour at the default 1 ms), for trucks with a
 #: finer dt_s.
 MAX_TRACE_STEPS = 3_600_000
@@ -137,6 +143,11 @@ class Scenario:
         except ConfigError as err:
             raise ConfigError(f"{self.source}: {err}") from None
         steps = round(self.duration_s / truck.simulation.dt_s)
+        if steps < 1:  # a coarse truck dt_s can still round a valid duration to nothing
+            raise ConfigError(
+                f"{self.source}: duration_s = {self.duration_s:g} s at dt_s = "
+                f"{truck.simulation.dt_s:g} s is no plant step: a run needs at least one"
+            )
         if steps > MAX_TRACE_STEPS:
             raise ConfigError(
                 f"{self.source}: duration_s = {self.duration_s:g} s at dt_s = "
@@ -242,6 +253,11 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
     if "demand_nm" not in data:
         raise ConfigError(f"{src}: missing required key 'demand_nm'")
     duration = _number(src, "duration_s", data["duration_s"], positive=True)
+    if duration < MIN_DURATION_S:
+        raise ConfigError(
+            f"{src}: duration_s must be >= {MIN_DURATION_S:g} s ({MIN_DURATION_WHY}), "
+            f"got {duration:g}"
+        )
     if duration > MAX_DURATION_S:
         raise ConfigError(
             f"{src}: duration_s must be <= {MAX_DURATION_S:g} s (the trace keeps every 1 ms "

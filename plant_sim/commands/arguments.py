@@ -14,7 +14,7 @@ from pathlib import Path
 
 from dbc.arguments import non_negative_int, positive_int, positive_seconds
 from plant_sim.runner import TRACE_SUFFIXES
-from plant_sim.scenario import MAX_DURATION_S
+from plant_sim.scenario import MAX_DURATION_S, MIN_DURATION_S, MIN_DURATION_WHY
 
 __all__ = [
     "duration_s",
@@ -72,10 +72,14 @@ def time_s(text: str) -> float:
 
 
 def duration_s(text: str) -> float:
-    """A run duration: finite, > 0 and at most what the trace may hold."""
+    """A run duration: finite, at least one ECU cycle and at most what the trace may hold."""
     value = _float(text, "a finite number of seconds > 0")
     if not (math.isfinite(value) and value > 0.0):
         raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
+    if value < MIN_DURATION_S:
+        raise argparse.ArgumentTypeError(
+            f"must be >= {MIN_DURATION_S:g} s ({MIN_DURATION_WHY}), got {text!r}"
+        )
     if value > MAX_DURATION_S:
         raise argparse.ArgumentTypeError(
             f"must be <= {MAX_DURATION_S:g} s (the trace keeps every 1 ms step in memory, "

@@ -21,7 +21,7 @@ from plant_sim.errors import OutputError, PlantError
 from plant_sim.node import NodeConfig, PlantNode
 from plant_sim.outputs import check_file, write_text
 from plant_sim.params import load_truck
-from plant_sim.scenario import MAX_DURATION_S, load_scenario
+from plant_sim.scenario import MAX_DURATION_S, MIN_DURATION_S, load_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -40,7 +40,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument(
         "--duration-s",
         type=arg.duration_s,
-        help=f"override the scenario duration (> 0, <= {MAX_DURATION_S:g} s)",
+        help=f"override the scenario duration ({MIN_DURATION_S:g} .. {MAX_DURATION_S:g} s)",
     )
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument(

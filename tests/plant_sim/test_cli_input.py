@@ -41,6 +41,10 @@ def _error(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
         ([*NODE, "--duration-s", "nan"], "argument --duration-s: must be a finite number of"),
         ([*NODE, "--duration-s", "inf"], "argument --duration-s: must be a finite number of"),
         ([*NODE, "--duration-s", "1e9"], "argument --duration-s: must be <= 3600 s (the trace"),
+        (
+            [*NODE, "--duration-s", "0.001"],
+            "argument --duration-s: must be >= 0.01 s (one 10 ms ECU cycle; a shorter run",
+        ),
         ([*NODE, "--drop", "1.5"], "argument --drop: must be a probability in [0, 1], got '1.5'"),
         ([*NODE, "--drop", "-0.5"], "argument --drop: must be a probability in [0, 1]"),
         ([*NODE, "--corrupt", "nan"], "argument --corrupt: must be a probability in [0, 1]"),
@@ -88,6 +92,25 @@ def test_a_negative_seed_in_a_scenario_is_one_line(
     for argv in (["run", "--no-plot", "--out", str(tmp_path / "o")], ["bench", "--runs", "1"]):
         line = _error([*argv, "--scenario", str(path)], capsys)
         assert line.startswith(f"plant-sim: error: {path}: seed must be >= 0")
+
+
+@pytest.mark.parametrize(
+    "argv", [["run", "--no-plot", "--out", "OUT"], ["bench", "--runs", "1"], [*NODE]]
+)
+def test_a_scenario_shorter_than_one_ecu_cycle_is_one_line(
+    argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "F.toml"
+    path.write_text(
+        "duration_s = 1e-9\ngear = 10\ninitial_speed_kmh = 30.0\ndemand_nm = [[0.0, -150.0]]\n"
+    )
+    argv = [str(tmp_path / "o") if a == "OUT" else a for a in argv]
+    line = _error([*argv, "--scenario", str(path)], capsys)
+    assert line == (
+        f"plant-sim: error: {path}: duration_s must be >= 0.01 s (one 10 ms ECU cycle; a "
+        "shorter run has nothing to control or measure), got 1e-09"
+    )
+    assert not (tmp_path / "o" / "trace.npz").exists()
 
 
 @pytest.fixture

@@ -10,6 +10,7 @@ import pytest
 
 from plant_sim.errors import ConfigError
 from plant_sim.params import TruckParams, bundled_trucks, load_truck
+from plant_sim.runner import run_open_loop
 from plant_sim.scenario import bundled_scenarios, load_scenario
 
 
@@ -127,6 +128,10 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
         ("demand_nm = [[0.0, 1.0]]\n", "missing required key 'duration_s'"),
         ("duration_s = 1.0\n", "missing required key 'demand_nm'"),
         ("duration_s = 0.0\ndemand_nm = [[0.0, 1.0]]\n", "duration_s must be > 0"),
+        (
+            "duration_s = 1e-9\ndemand_nm = [[0.0, 1.0]]\n",
+            "duration_s must be >= 0.01 s (one 10 ms ECU cycle; a shorter run has nothing",
+        ),
         ("duration_s = 1.0\ndemand_nm = [[1.0, 1.0], [0.5, 2.0]]\n", "goes back before"),
         ("duration_s = 1.0\ndemand_nm = [[0.0]]\n", "must be a [t_s, value] pair"),
         ("duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\nspeed = 3\n", "unknown key 'speed'"),
@@ -190,6 +195,26 @@ def test_a_fine_time_step_cannot_outgrow_the_trace(tmp_path: Path) -> None:
     path.write_text('duration_s = 10.0\ntruck = "fine.toml"\ndemand_nm = [[0.0, 1.0]]\n')
     with pytest.raises(ConfigError, match=r"is 10000000 plant steps; the trace holds at most"):
         load_scenario(path).build_plant()
+
+
+def test_a_coarse_time_step_cannot_round_a_run_to_nothing(tmp_path: Path) -> None:
+    (tmp_path / "coarse.toml").write_text(
+        "[simulation]\ndt_s = 0.05\n[clutch]\nactuator_dead_time_s = 0.0\n"
+        "[sensors]\nsample_period_s = 0.1\n"
+    )
+    path = tmp_path / "scen.toml"
+    path.write_text('duration_s = 0.01\ntruck = "coarse.toml"\ndemand_nm = [[0.0, 1.0]]\n')
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path).build_plant()
+    assert str(info.value) == (
+        f"{path}: duration_s = 0.01 s at dt_s = 0.05 s is no plant step: a run needs at least one"
+    )
+
+
+def test_the_shortest_scenario_runs_one_ecu_cycle(tmp_path: Path) -> None:
+    path = tmp_path / "short.toml"
+    path.write_text("duration_s = 0.01\ndemand_nm = [[0.0, -150.0]]\n")
+    assert len(run_open_loop(load_scenario(path)).data) == 11  # 10 steps of 1 ms, and t = 0
 
 
 def test_unknown_gear_is_reported_at_plant_build(tmp_path: Path) -> None:
