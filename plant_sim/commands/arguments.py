@@ -12,7 +12,7 @@ import argparse
 import math
 from pathlib import Path
 
-from dbc.arguments import non_negative_int, positive_int, positive_seconds
+from dbc.arguments import non_negative_int, positive_int, positive_seconds, whole_number
 from plant_sim.runner import TRACE_SUFFIXES
 from plant_sim.scenario import MAX_DURATION_S, MIN_DURATION_S, MIN_DURATION_WHY
 
@@ -22,10 +22,15 @@ __all__ = [
     "positive_int",
     "positive_seconds",
     "probability",
+    "rt_priority",
     "seed",
     "time_s",
     "trace_file",
 ]
+
+
+#: A SCHED_FIFO priority: Linux's 1-99, and 0 for off (as ``ecu run --rt-priority``).
+rt_priority = whole_number(0, 99)
 
 
 def _int(text: str, what: str) -> int:

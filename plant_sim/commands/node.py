@@ -72,8 +72,8 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--no-truth", action="store_true", help="do not send SimTruth* frames")
     p.add_argument(
         "--rt-priority",
-        type=int,
-        help="real time: try SCHED_FIFO at this priority (keep it below the ECU's)",
+        type=arg.rt_priority,
+        help="real time: try SCHED_FIFO at this priority (1-99, below the ECU's; 0: off)",
     )
     p.add_argument("--trace", type=arg.trace_file, help="write the 1 kHz trace here (.npz or .csv)")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
@@ -94,7 +94,9 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     g.add_argument(
         "--fault-end-s", type=arg.time_s, default=float("inf"), help="... until this one"
     )
-    g.add_argument("--fault-seed", type=int, default=0)
+    g.add_argument(
+        "--fault-seed", type=arg.non_negative_int, default=0, help="fault generator seed, >= 0"
+    )
     add_bus_arguments(p)
     p.set_defaults(func=_node)
 
