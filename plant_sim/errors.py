@@ -25,5 +25,20 @@ class FieldError(ConfigError):
         self.problem = problem
 
 
+class InitialSlipError(ConfigError):
+    """The clutch cannot hold the steady motion a plant is asked to start in.
+
+    Carries the numbers so a scenario can say which of its keys to change.
+    """
+
+    def __init__(self, capacity_nm: float, torque_nm: float) -> None:
+        super().__init__(
+            f"initial clutch capacity {capacity_nm:.0f} Nm cannot hold the initial "
+            f"steady torque {torque_nm:.0f} Nm: start with a larger clutch request"
+        )
+        self.capacity_nm = capacity_nm
+        self.torque_nm = torque_nm
+
+
 class OutputError(PlantError):
     """An output file or folder cannot be written; the message names the path."""

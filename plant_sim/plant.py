@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from plant_sim.errors import ConfigError
+from plant_sim.errors import ConfigError, InitialSlipError
 from plant_sim.model import (
     B_FD,
     B_GB,
@@ -289,10 +289,7 @@ class Plant:
         fd_mode = self._joint_init(S_D, B_FD, t_d, m.k_d, self.alpha_fd_wheel_rad)
         clutch = STICK if abs(t_c) <= capacity_nm else (SLIP_POS if t_c > 0 else SLIP_NEG)
         if clutch != STICK:
-            raise ConfigError(
-                f"initial clutch capacity {capacity_nm:.0f} Nm cannot hold the initial "
-                f"steady torque {t_c:.0f} Nm: start with a larger clutch request"
-            )
+            raise InitialSlipError(capacity_nm, t_c)
         self.mode = Mode(clutch, gb_mode, fd_mode)
 
     def _joint_init(self, s_idx: int, b_idx: int, torque: float, k: float, alpha: float) -> int:

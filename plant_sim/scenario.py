@@ -7,9 +7,9 @@ Schema (every key optional unless marked; see docs/scenarios.md)::
     duration_s = 5.0                 # required, MIN_DURATION_S .. MAX_DURATION_S
     truck = "default_40t"            # bundled truck name or TOML path (relative to this file)
     gear = 10                        # initial gear, 1-based index into gearbox.ratios
-    initial_speed_kmh = 30.0
+    initial_speed_kmh = 30.0         # 0 .. MAX_INITIAL_SPEED_KMH
     grade_percent = 0.0              # positive uphill, |grade| <= MAX_GRADE_PERCENT
-    brake_nm = 0.0
+    brake_nm = 0.0                   # >= 0, <= max_brake_nm(truck) (checked at build_plant)
     seed = 0                         # sensor-noise seed, >= 0 (a run may override it)
     demand_nm = [[0.0, -150.0], [1.0, -150.0], [1.0, 1500.0]]
         # required: driver demand torque at the engine, piecewise linear in
@@ -32,7 +32,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from plant_sim.errors import ConfigError
+from plant_sim.errors import ConfigError, InitialSlipError
 from plant_sim.params import HALF_GAP_WHY, MAX_HALF_GAP_RAD, TruckParams, load_truck, read_named
 from plant_sim.plant import Plant
 
@@ -53,6 +53,27 @@ MAX_TRACE_STEPS = 3_600_000
 #: loaded truck climbs (public roads top out near 35 %), and the plant has no tyre
 #: grip limit that would stop it; 500 % is a slip for degrees or a ratio.
 MAX_GRADE_PERCENT = 50.0
+#: Fastest start a scenario may set, km/h. Heavy trucks are governed to 90 km/h (EU
+#: speed limiters, Directive 92/6/EEC) and no truck gearbox reaches much past 130;
+#: 1e6 is a slip (rpm, m/h), and the plant would answer it with an absurd torque.
+MAX_INITIAL_SPEED_KMH = 200.0
+#: Tyre-road friction for the brake bound: dry asphalt's peak. The plant has no tyre
+#: slip, so a brake beyond what the tyres pass to the road would stop the truck faster
+#: than any road lets it.
+TYRE_FRICTION = 1.0
+#: Standard gravity for the brake bound (a truck file's gravity_m_per_s2 may be 0).
+STANDARD_GRAVITY_M_PER_S2 = 9.81
+
+
+def max_brake_nm(truck: TruckParams) -> float:
+    """The most service-brake torque the tyres can pass to the road, Nm at the wheels.
+
+    The whole weight on braked wheels at friction ``TYRE_FRICTION``: mass_kg x g x
+    wheel_radius_m (192 kNm for the 40 t truck). An upper bound: real axles share it.
+    """
+    veh = truck.vehicle
+    return veh.mass_kg * STANDARD_GRAVITY_M_PER_S2 * veh.wheel_radius_m * TYRE_FRICTION
+
 
 _EVENT_KEYS = ("gear", "grade_percent", "brake_nm", "gb_half_gap_rad", "fd_half_gap_rad")
 _TOP_KEYS = (
@@ -135,13 +156,7 @@ class Scenario:
         """A plant in the scenario's initial state (``truck`` overrides the scenario's)."""
         truck = truck if truck is not None else self.load_truck()
         clutch0 = self.clutch_request.at(0.0) if self.clutch_request else None
-        try:
-            truck.gearbox.ratio(self.gear)
-            for ev in self.events:
-                if ev.gear is not None:
-                    truck.gearbox.ratio(ev.gear)
-        except ConfigError as err:
-            raise ConfigError(f"{self.source}: {err}") from None
+        self._check_against(truck)
         steps = round(self.duration_s / truck.simulation.dt_s)
         if steps < 1:  # a coarse truck dt_s can still round a valid duration to nothing
             raise ConfigError(
@@ -154,16 +169,53 @@ class Scenario:
                 f"{truck.simulation.dt_s:g} s is {steps} plant steps; the trace holds at most "
                 f"{MAX_TRACE_STEPS} (one hour at 1 ms, about 0.9 GB)"
             )
-        return Plant(
-            truck,
-            gear=self.gear,
-            speed_m_s=self.initial_speed_kmh / 3.6,
-            demand_nm=self.demand.at(0.0),
-            grade_percent=self.grade_percent,
-            brake_nm=self.brake_nm,
-            clutch_request_nm=clutch0,
-            seed=self.seed if seed is None else seed,
-        )
+        try:
+            return Plant(
+                truck,
+                gear=self.gear,
+                speed_m_s=self.initial_speed_kmh / 3.6,
+                demand_nm=self.demand.at(0.0),
+                grade_percent=self.grade_percent,
+                brake_nm=self.brake_nm,
+                clutch_request_nm=clutch0,
+                seed=self.seed if seed is None else seed,
+            )
+        except InitialSlipError as err:
+            closed = f"{truck.name}'s clutch.max_torque_nm (no clutch_request_nm: closed)"
+            request = "clutch_request_nm at 0 s" if self.clutch_request else closed
+            raise ConfigError(
+                f"{self.source}: the clutch cannot hold the start: initial_speed_kmh = "
+                f"{self.initial_speed_kmh:g}, grade_percent = {self.grade_percent:g}, "
+                f"brake_nm = {self.brake_nm:g} and demand_nm = {self.demand.at(0.0):g} at "
+                f"0 s need {err.torque_nm:.0f} Nm through it in steady motion, more than "
+                f"the {err.capacity_nm:.0f} Nm of {request}"
+            ) from None
+
+    def _check_against(self, truck: TruckParams) -> None:
+        """The keys only the truck can judge: gears that exist, a brake the tyres hold."""
+        top = len(truck.gearbox.ratios)
+        brake_max = max_brake_nm(truck)
+        gears = [("gear", self.gear)]
+        brakes = [("brake_nm", self.brake_nm)]
+        for i, ev in enumerate(self.events):
+            if ev.gear is not None:
+                gears.append((f"events[{i}].gear", ev.gear))
+            if ev.brake_nm is not None:
+                brakes.append((f"events[{i}].brake_nm", ev.brake_nm))
+        for key, gear in gears:
+            if not 1 <= gear <= top:
+                raise ConfigError(
+                    f"{self.source}: {key} = {gear}: gear {gear} does not exist: "
+                    f"{truck.name}'s gearbox has 1..{top}"
+                )
+        for key, brake in brakes:
+            if brake > brake_max:
+                raise ConfigError(
+                    f"{self.source}: {key} = {brake:g} must be <= {brake_max:.0f} Nm, what "
+                    f"{truck.name}'s tyres pass to the road (vehicle.mass_kg x "
+                    f"{STANDARD_GRAVITY_M_PER_S2:g} m/s2 x vehicle.wheel_radius_m x friction "
+                    f"{TYRE_FRICTION:g}); the plant has no tyre slip to stop a larger one"
+                )
 
     def apply(self, plant: Plant) -> None:
         """Set the driver inputs and due events for the plant's current time.
@@ -321,6 +373,11 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
     speed = _number(src, "initial_speed_kmh", data.get("initial_speed_kmh", 30.0))
     if speed < 0.0:
         raise ConfigError(f"{src}: initial_speed_kmh must be >= 0, got {speed}")
+    if speed > MAX_INITIAL_SPEED_KMH:
+        raise ConfigError(
+            f"{src}: initial_speed_kmh must be <= {MAX_INITIAL_SPEED_KMH:g} (heavy trucks are "
+            f"governed to 90 km/h), got {speed:g}"
+        )
     brake = _number(src, "brake_nm", data.get("brake_nm", 0.0))
     if brake < 0.0:
         raise ConfigError(f"{src}: brake_nm must be >= 0, got {brake}")

@@ -117,6 +117,18 @@ def test_a_scenario_shorter_than_one_ecu_cycle_is_one_line(
     assert not (tmp_path / "o" / "trace.npz").exists()
 
 
+def test_a_huge_initial_speed_names_the_file_and_key_not_the_clutch(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "fast.toml"
+    path.write_text("duration_s = 1.0\ninitial_speed_kmh = 1e6\ndemand_nm = [[0.0, -150.0]]\n")
+    line = _error(["run", "--no-plot", "--no-trace", "--scenario", str(path)], capsys)
+    assert line == (
+        f"plant-sim: error: {path}: initial_speed_kmh must be <= 200 (heavy trucks are "
+        "governed to 90 km/h), got 1e+06"
+    )
+
+
 @pytest.fixture
 def afile(tmp_path: Path) -> Path:
     path = tmp_path / "AFILE"

@@ -11,7 +11,7 @@ import pytest
 from plant_sim.errors import ConfigError
 from plant_sim.params import TruckParams, bundled_trucks, load_truck
 from plant_sim.runner import run_open_loop
-from plant_sim.scenario import bundled_scenarios, load_scenario
+from plant_sim.scenario import bundled_scenarios, load_scenario, max_brake_nm
 
 
 def test_default_truck_file_equals_the_built_in_defaults() -> None:
@@ -163,6 +163,10 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
             "events[0].fd_half_gap_rad must be <= 0.5 rad (29 degrees of free play",
         ),
         (
+            GOOD + "initial_speed_kmh = 1e6\n",
+            "initial_speed_kmh must be <= 200 (heavy trucks are governed to 90 km/h), got 1e+06",
+        ),
+        (
             GOOD + "clutch_request_nm = [[0.0, 3600.0], [0.5, -3600.0]]\n",
             "clutch_request_nm[1] value must be >= 0, got -3600",
         ),
@@ -217,11 +221,54 @@ def test_the_shortest_scenario_runs_one_ecu_cycle(tmp_path: Path) -> None:
     assert len(run_open_loop(load_scenario(path)).data) == 11  # 10 steps of 1 ms, and t = 0
 
 
-def test_unknown_gear_is_reported_at_plant_build(tmp_path: Path) -> None:
-    path = tmp_path / "g.toml"
-    path.write_text("duration_s = 1.0\ngear = 40\ndemand_nm = [[0.0, 1.0]]\n")
-    with pytest.raises(ConfigError, match="gear 40 does not exist"):
-        load_scenario(path).build_plant()
+BRAKE_WHY = (
+    "must be <= 192276 Nm, what default_40t's tyres pass to the road (vehicle.mass_kg x "
+    "9.81 m/s2 x vehicle.wheel_radius_m x friction 1); the plant has no tyre slip to stop "
+    "a larger one"
+)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("gear = 40\n", "gear = 40: gear 40 does not exist: default_40t's gearbox has 1..14"),
+        (
+            "[[events]]\nt_s = 0.5\ngear = 99\n",
+            "events[0].gear = 99: gear 99 does not exist: default_40t's gearbox has 1..14",
+        ),
+        ("brake_nm = 1e9\n", f"brake_nm = 1e+09 {BRAKE_WHY}"),
+        ("[[events]]\nt_s = 0.5\nbrake_nm = 1e6\n", f"events[0].brake_nm = 1e+06 {BRAKE_WHY}"),
+        (
+            "clutch_request_nm = [[0.0, 100.0]]\ndemand_nm = [[0.0, 1500.0]]\n",
+            "the clutch cannot hold the start: initial_speed_kmh = 30, grade_percent = 0, "
+            "brake_nm = 0 and demand_nm = 1500 at 0 s need 1479 Nm through it in steady "
+            "motion, more than the 100 Nm of clutch_request_nm at 0 s",
+        ),
+        (
+            'truck = "tiny.toml"\ndemand_nm = [[0.0, 1500.0]]\n',
+            "the clutch cannot hold the start: initial_speed_kmh = 30, grade_percent = 0, "
+            "brake_nm = 0 and demand_nm = 1500 at 0 s need 1479 Nm through it in steady "
+            "motion, more than the 100 Nm of tiny's clutch.max_torque_nm (no "
+            "clutch_request_nm: closed)",
+        ),
+    ],
+)
+def test_keys_the_truck_judges_are_named_at_plant_build(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    (tmp_path / "tiny.toml").write_text('name = "tiny"\n[clutch]\nmax_torque_nm = 100.0\n')
+    path = tmp_path / "s.toml"
+    demand = "" if "demand_nm" in text else "demand_nm = [[0.0, -150.0]]\n"
+    path.write_text("duration_s = 1.0\n" + demand + text)
+    scenario = load_scenario(path)  # the file alone is fine: only the truck can tell
+    with pytest.raises(ConfigError) as info:
+        scenario.build_plant()
+    assert str(info.value) == f"{path}: {message}"
+
+
+def test_the_brake_bound_is_the_trucks_tyre_grip() -> None:
+    assert max_brake_nm(load_truck("default_40t")) == pytest.approx(40000 * 9.81 * 0.49)
+    assert max_brake_nm(load_truck("heavy_60t")) > max_brake_nm(load_truck("default_40t"))
 
 
 def test_unknown_bundled_name_lists_what_exists() -> None:
