@@ -15,16 +15,22 @@ from collections.abc import Callable
 
 #: Classic CAN (ISO 11898-1) tops out at 1 Mbit/s; J1939 trucks run 250 or 500 kbit/s.
 MAX_CLASSIC_CAN_BITRATE = 1_000_000
+#: The lowest of the common CAN bit rates (ISO 11898, CiA 301's table: 10 kbit/s). Below
+#: it no controller is set up, and a bus load of thousands of percent is a typo.
+MIN_CLASSIC_CAN_BITRATE = 10_000
 
 
 def bitrate(text: str) -> int:
-    """A classic CAN bitrate in bit/s: 1 .. 1 000 000."""
-    what = f"a bitrate in bit/s from 1 to {MAX_CLASSIC_CAN_BITRATE} (classic CAN's maximum)"
+    """A classic CAN bitrate in bit/s: 10 000 .. 1 000 000."""
+    what = (
+        f"a bitrate in bit/s from {MIN_CLASSIC_CAN_BITRATE} (ISO 11898's lowest common rate) "
+        f"to {MAX_CLASSIC_CAN_BITRATE} (classic CAN's maximum)"
+    )
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
-    if not 1 <= value <= MAX_CLASSIC_CAN_BITRATE:
+    if not MIN_CLASSIC_CAN_BITRATE <= value <= MAX_CLASSIC_CAN_BITRATE:
         raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
     return value
 

@@ -215,7 +215,7 @@ def test_an_unknown_failure_of_the_bus_driver_is_not_swallowed() -> None:
     bus.shutdown()
 
 
-@pytest.mark.parametrize("value", ["-5", "0", "2000000", "250k"])
+@pytest.mark.parametrize("value", ["-5", "0", "1", "9999", "2000000", "250k"])
 def test_a_nonsense_bitrate_is_an_argument_error(
     value: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -227,3 +227,4 @@ def test_a_nonsense_bitrate_is_an_argument_error(
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("node: error: argument --bitrate: must be") and repr(value) in err
     assert parser.parse_args(["--bitrate", "500000"]).bitrate == 500_000
+    assert parser.parse_args(["--bitrate", "10000"]).bitrate == 10_000  # the lowest

@@ -100,7 +100,13 @@ def test_a_port_in_use_is_one_prefixed_error_line(
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (("busload", "--bitrate", "0"), "argument --bitrate: must be a bitrate in bit/s from 1"),
+        (
+            ("busload", "--bitrate", "0"),
+            "argument --bitrate: must be a bitrate in bit/s from 10000 (ISO 11898's lowest "
+            "common rate) to 1000000 (classic CAN's maximum), got '0'",
+        ),
+        (("busload", "--bitrate", "1"), "from 10000 (ISO 11898's lowest common rate)"),
+        (("busload", "--bitrate", "9999"), "from 10000 (ISO 11898's lowest common rate)"),
         (("busload", "--bitrate", "-250000"), "argument --bitrate: must be a bitrate in bit/s"),
         (("busload", "--bitrate", "2000000"), "to 1000000 (classic CAN's maximum)"),
         (("bench", "--cycles", "0"), "argument --cycles: must be a whole number >= 1, got '0'"),
@@ -114,6 +120,17 @@ def test_bad_numbers_are_one_argparse_line(args: tuple[str, ...], message: str) 
     assert result.returncode == 2
     assert message in result.stderr.strip().splitlines()[-1]
     assert "Traceback" not in result.stderr
+
+
+def test_the_lowest_bitrate_keeps_the_table_in_columns() -> None:
+    result = _run("busload", "--bitrate", "10000")
+    assert result.returncode == 1  # the vehicle bus exceeds the 30 % target, as it should
+    header, *rows = result.stdout.splitlines()[1:11]
+    assert header.split() == ["message", "DLC", "cycle", "ms", "bits", "kbit/s", "load", "%"]
+    end = header.index("load %") + len("load %")
+    for row in rows:  # every load right-aligned under its header, none run together
+        assert row[end - 1] != " " and (len(row) == end or row[end] == " "), row
+        assert len(row[:end].split()) == 6, row
 
 
 def test_a_dbc_path_that_is_not_a_database_is_one_line(tmp_path: Path) -> None:
