@@ -21,7 +21,7 @@ from plant_sim.errors import OutputError, PlantError
 from plant_sim.node import NodeConfig, PlantNode
 from plant_sim.outputs import check_file, write_text
 from plant_sim.params import load_truck
-from plant_sim.scenario import MAX_DURATION_S, load_scenario
+from plant_sim.scenario import MAX_DURATION_S, MIN_DURATION_S, load_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -40,7 +40,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument(
         "--duration-s",
         type=arg.duration_s,
-        help=f"override the scenario duration (> 0, <= {MAX_DURATION_S:g} s)",
+        help=f"override the scenario duration ({MIN_DURATION_S:g} .. {MAX_DURATION_S:g} s)",
     )
     p.add_argument("--timing", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument(
@@ -72,8 +72,8 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p.add_argument("--no-truth", action="store_true", help="do not send SimTruth* frames")
     p.add_argument(
         "--rt-priority",
-        type=int,
-        help="real time: try SCHED_FIFO at this priority (keep it below the ECU's)",
+        type=arg.rt_priority,
+        help="real time: try SCHED_FIFO at this priority (1-99, below the ECU's; 0: off)",
     )
     p.add_argument("--trace", type=arg.trace_file, help="write the 1 kHz trace here (.npz or .csv)")
     p.add_argument("--summary", type=Path, help="also write the final JSON summary here")
@@ -94,7 +94,9 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     g.add_argument(
         "--fault-end-s", type=arg.time_s, default=float("inf"), help="... until this one"
     )
-    g.add_argument("--fault-seed", type=int, default=0)
+    g.add_argument(
+        "--fault-seed", type=arg.non_negative_int, default=0, help="fault generator seed, >= 0"
+    )
     add_bus_arguments(p)
     p.set_defaults(func=_node)
 
