@@ -139,8 +139,10 @@ class Node:
                     f"{self.last_error()}"
                 )
             if time.monotonic() >= deadline:
+                log = f"; its log: {self.stderr_path}" if self.stderr_path else ""
                 raise RuntimeError(
-                    f"{self.name} not ready within {timeout_s} s (exit code {code}): {self.cmd}"
+                    f"{self.name} not ready within {timeout_s:g} s (still starting: an emulated "
+                    f"CPU takes minutes, give more --ready-timeout-s){log}"
                 )
 
     def last_error(self) -> str:
@@ -215,7 +217,10 @@ def _raise_if_lost(recorder: Recorder) -> None:
     """A node failed: when the bus itself went away, that is the one line to say."""
     time.sleep(0.3)  # the recorder's Notifier sees a closed broker within its 50 ms poll
     if recorder.lost is not None:
-        raise RuntimeError(f"lost the bus: {recorder.lost}; the nodes stopped with it")
+        raise RuntimeError(
+            f"lost the bus: {recorder.lost}; the nodes stopped with it (the run so far is in "
+            f"{recorder.path.parent})"
+        )
 
 
 def exit_text(code: int | None) -> str:
@@ -752,6 +757,8 @@ OUTPUT_FILES = (
 )
 
 
+#: the advisory lock a rehearsal holds on its --out folder (:func:`folder_lock`)
+LOCK_FILE = ".hil.lock"
 #: where a rehearsal writes while it runs, inside its --out folder; moved over the
 #: folder's previous run only once the run has finished, left in place when it failed
 WORK_FOLDER = "incomplete"
@@ -791,7 +798,33 @@ def publish(work: Path, out: Path) -> None:
         ) from exc
 
 
-def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
+@contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold ``folder`` for one rehearsal (an advisory lock on ``folder/.hil.lock``): a second
+    rehearsal into it meanwhile is one RuntimeError line, not two runs' files mixed."""
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / LOCK_FILE).open("a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(
+                f"--out {folder}: another rehearsal is writing into it; wait for it or give "
+                "another --out"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def rehearse(
+    cfg: RehearsalConfig, *, say: Any = print, publish_run: bool = True
+) -> RehearsalResult:
+    """Run the rehearsal ``cfg`` describes into ``cfg.out`` (through ``cfg.out/incomplete``:
+    see :func:`prepare_out`). ``publish_run`` False leaves the finished run there, for a
+    caller that publishes several together (:func:`publish`; ``hil demo``)."""
     cfg = replace(
         cfg,
         scenario=_absolute(cfg.scenario) or cfg.scenario,
@@ -799,8 +832,28 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         ecu_config=cfg.ecu_config.resolve() if cfg.ecu_config else None,
         out=cfg.out.resolve(),
     )
+    from plant_sim.outputs import check_folder
+
+    check_folder(cfg.out, "--out")
+    with folder_lock(cfg.out):
+        return _rehearse_in(cfg, say, publish_run)
+
+
+def _rehearse_in(cfg: RehearsalConfig, say: Any, publish_run: bool) -> RehearsalResult:
     final = cfg.out
     out = prepare_out(final)  # the run writes here; published to final once it is done
+    # sidecar for `hil replay` (same form as the golden log's): what the ECU runs with, in
+    # the work folder from the start, so a failed run's log replays with it too
+    sidecar = {
+        "scenario": cfg.scenario,
+        "controller": cfg.controller,
+        "seed": cfg.seed,
+        "duration_s": cfg.duration_s,
+        "timing": cfg.timing,
+        "ecu_config": str(cfg.ecu_config) if cfg.ecu_config else None,
+        "truck": cfg.truck,
+    }
+    (out / "candump.json").write_text(json.dumps(sidecar, indent=2) + "\n")
     log_path = out / "candump.log"
     trace_path = out / "plant_trace.npz"
     with bus_for_rehearsal(cfg.interface, cfg.channel) as choice:
@@ -861,17 +914,6 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
                     node.stop()
             frames = recorder.stop()
         bus_text = choice.describe()
-    # sidecar for `hil replay` (same form as the golden log's): what the ECU ran with
-    sidecar = {
-        "scenario": cfg.scenario,
-        "controller": cfg.controller,
-        "seed": cfg.seed,
-        "duration_s": cfg.duration_s,
-        "timing": cfg.timing,
-        "ecu_config": str(cfg.ecu_config.resolve()) if cfg.ecu_config else None,
-        "truck": cfg.truck,
-    }
-    (out / "candump.json").write_text(json.dumps(sidecar, indent=2) + "\n")
     ecu_summary = ecu.summary() if ecu else None
     plant_summary = plant.summary() if plant else None
     decoded = decode_log(read_log(log_path))
@@ -901,6 +943,8 @@ def rehearse(cfg: RehearsalConfig, *, say: Any = print) -> RehearsalResult:
         plant_summary["trace"] = str(final / trace_path.name)
         summary_path = out / "plant_summary.json"
         summary_path.write_text(json.dumps(plant_summary, indent=2, sort_keys=True) + "\n")
+    if not publish_run:
+        return RehearsalResult(out, bus_text, metrics, ecu_summary, plant_summary, frames)
     publish(out, final)
     return RehearsalResult(final, bus_text, metrics, ecu_summary, plant_summary, frames)
 
@@ -1049,16 +1093,29 @@ def _rehearse_cmd(args: Any) -> int:
 
 
 def _compare(args: Any) -> int:
+    """Observer, then baseline, each into its own folder under ``--out``; the pair and
+    comparison.json replace the previous ones together, once both runs have finished (a
+    failure in the second leaves the previous pair as it was)."""
+    from plant_sim.outputs import check_folder
+
+    out = args.out.resolve()
+    check_folder(out, "--out")
     results: dict[str, dict[str, Any]] = {}
-    for controller in ("observer", "baseline"):
-        print(f"--- {controller}")
-        result = rehearse(_config(args, controller, args.out / controller))
-        _print_result(result)
-        results[controller] = result.metrics
+    finished: list[tuple[Path, Path]] = []  # (work folder, where it goes)
+    with folder_lock(out):
+        for controller in ("observer", "baseline"):
+            print(f"--- {controller}")
+            result = rehearse(_config(args, controller, out / controller), publish_run=False)
+            _print_result(result)  # (its work folder: the pair is moved in below)
+            results[controller] = result.metrics
+            finished.append((result.out, out / controller))
+        for work, final in finished:
+            publish(work, final)
+        (out / "comparison.json").write_text(json.dumps(results, indent=2, sort_keys=True))
+    print(f"both finished: moved into {out / 'observer'}/ and {out / 'baseline'}/")
     print()
     print(f"{args.scenario}, {args.timing}: observer-based vs production two-ramp baseline")
     print(comparison_table(results))
-    (args.out / "comparison.json").write_text(json.dumps(results, indent=2, sort_keys=True))
     return 0
 
 

@@ -177,6 +177,12 @@ def sidecar(path: Path) -> dict[str, Any]:
             f"{meta}: the log's sidecar must be a JSON object (scenario, controller, ...), "
             f"got a {type(value).__name__}"
         )
+    unknown = sorted(set(value) - set(_SIDECAR_KEYS) - {"regenerate"})
+    if unknown:
+        raise RuntimeError(
+            f"{meta}: unknown key {', '.join(map(repr, unknown))} (a sidecar has "
+            f"{', '.join(_SIDECAR_KEYS)}, and a 'regenerate' note)"
+        )
     for key, (ok, what) in _SIDECAR_KEYS.items():
         if key in value and not ok(value[key]):
             raise RuntimeError(f"{meta}: {key} must be {what}, got {value[key]!r}")
@@ -219,16 +225,24 @@ def regenerate(path: Path) -> Path:
 
     meta = sidecar(path)
     if not meta:
-        raise RuntimeError(f"{path}: no sidecar {path.with_suffix('.json')} to regenerate from")
+        side = path.with_suffix(".json")
+        raise RuntimeError(
+            f"{side}: empty, it describes no run to regenerate"
+            if side.is_file()
+            else f"{path}: no sidecar {side} to regenerate from"
+        )
     if meta.get("timing", "lockstep") != "lockstep":
         raise RuntimeError(
             f"{path.with_suffix('.json')}: timing {meta['timing']}: only a lockstep log can be "
             "regenerated (and replayed)"
         )
     ecu_config = meta.get("ecu_config")
+    # a rehearsal's own log (OUT/candump.log beside its metrics, trace, ...): re-run the
+    # rehearsal into OUT, so every file of it is replaced as a set, not the log alone
+    in_place = path.name == "candump.log"
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RehearsalConfig(
-            out=Path(tmp),
+            out=path.parent if in_place else Path(tmp),
             scenario=meta.get("scenario", "tip_in_coast"),
             truck=meta.get("truck"),
             ecu_config=Path(ecu_config) if ecu_config else None,
@@ -239,7 +253,8 @@ def regenerate(path: Path) -> Path:
             plots=False,
         )
         rehearse(cfg)
-        shutil.copyfile(Path(tmp) / "candump.log", path)
+        if not in_place:
+            shutil.copyfile(Path(tmp) / "candump.log", path)
     return path
 
 

@@ -19,7 +19,9 @@ def test_a_node_that_never_gets_ready_fails_with_the_allowance_named() -> None:
     node = Node("ecu", [sys.executable, "-c", "import time; time.sleep(60)"])
     started = time.monotonic()
     try:
-        with pytest.raises(RuntimeError, match=r"ecu not ready within 0\.5 s \(exit code None\)"):
+        with pytest.raises(
+            RuntimeError, match=r"ecu not ready within 0\.5 s \(still starting: .* --ready-timeout"
+        ):
             node.wait_ready(0.5)
         assert time.monotonic() - started < 30.0  # it waited its allowance, not the child
     finally:
@@ -150,3 +152,56 @@ def test_rehearse_options_are_checked_before_anything_starts(
         code = int(stop.code or 0)
     assert code == 2
     assert capsys.readouterr().err.strip().splitlines()[-1].startswith(message)
+
+
+def test_a_second_rehearsal_into_a_held_folder_is_refused(tmp_path: Path) -> None:
+    """Two runs into one --out at once used to mix their files; the second is refused."""
+    from hil.rehearse import RehearsalConfig, folder_lock, rehearse
+
+    out = tmp_path / "run"
+    (out).mkdir()
+    (out / "metrics.json").write_text("the previous run")
+    with folder_lock(out), pytest.raises(RuntimeError) as err:
+        rehearse(RehearsalConfig(out=out, scenario="nope", plots=False), say=lambda _s: None)
+    assert str(err.value) == (
+        f"--out {out}: another rehearsal is writing into it; wait for it or give another --out"
+    )
+    assert (out / "metrics.json").read_text() == "the previous run"
+    assert not (out / "incomplete").exists()  # refused before it touched anything
+
+
+def test_a_comparison_replaces_its_pair_together_or_not_at_all(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The baseline's run fails after the observer's finished: the previous pair and its
+    comparison.json stay as they were (the finished observer run waits in its work
+    folder)."""
+    import argparse
+
+    import hil.rehearse as rh
+
+    out = tmp_path / "demo"
+    for controller in ("observer", "baseline"):
+        (out / controller).mkdir(parents=True)
+        (out / controller / "metrics.json").write_text(f"previous {controller}")
+    (out / "comparison.json").write_text("previous comparison")
+
+    def fake_rehearse(cfg, *, say=print, publish_run=True):
+        if cfg.controller == "baseline":
+            raise RuntimeError("plant node failed (exit 2)")
+        work = rh.prepare_out(cfg.out.resolve())
+        (work / "metrics.json").write_text("new observer")
+        metrics = {"control": dict.fromkeys(("time_to_contact_s", "t90_s")), "loop_timing": {}}
+        return rh.RehearsalResult(work, "bus", metrics, None, None, 0)
+
+    monkeypatch.setattr(rh, "rehearse", fake_rehearse)
+    monkeypatch.setattr(rh, "_print_result", lambda result: None)
+    parser = argparse.ArgumentParser()
+    rh.add_subparser(parser.add_subparsers())
+    args = parser.parse_args(["demo", "--out", str(out), "--no-plots"])
+    with pytest.raises(RuntimeError, match="plant node failed"):
+        rh._compare(args)
+    assert (out / "observer" / "metrics.json").read_text() == "previous observer"
+    assert (out / "baseline" / "metrics.json").read_text() == "previous baseline"
+    assert (out / "comparison.json").read_text() == "previous comparison"
+    assert (out / "observer" / "incomplete" / "metrics.json").read_text() == "new observer"

@@ -188,3 +188,36 @@ def test_regenerate_refuses_before_it_touches_the_log(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
     assert log.read_bytes() == GOLDEN.read_bytes()
+
+
+def test_a_sidecar_with_an_unknown_key_or_empty_is_refused(tmp_path: Path, capsys):
+    from hil.cli import main
+
+    log = tmp_path / "a.log"
+    log.write_bytes(GOLDEN.read_bytes())
+    (tmp_path / "a.json").write_text('{"scenario": "tip_in_coast", "controler": "baseline"}')
+    assert main(["replay", str(log), "--regenerate"]) == 2
+    assert "unknown key 'controler'" in capsys.readouterr().err
+    (tmp_path / "a.json").write_text("{}")
+    assert main(["replay", str(log), "--regenerate"]) == 2
+    assert "a.json: empty, it describes no run to regenerate" in capsys.readouterr().err
+    assert log.read_bytes() == GOLDEN.read_bytes()
+
+
+@pytest.mark.slow
+def test_regenerating_a_rehearsals_own_log_replaces_the_whole_run(tmp_path: Path):
+    """OUT/candump.log beside its metrics and trace: regenerate re-runs the rehearsal into
+    OUT, so metrics.json and the trace are the new run's too, not the old one's."""
+    import json as json_
+
+    from hil.cli import main
+    from hil.rehearse import RehearsalConfig, rehearse
+
+    out = tmp_path / "run"
+    rehearse(RehearsalConfig(out=out, duration_s=1.0, plots=False), say=lambda _s: None)
+    side = json_.loads((out / "candump.json").read_text())
+    (out / "candump.json").write_text(json_.dumps({**side, "duration_s": 0.5}))
+    assert main(["replay", str(out / "candump.log"), "--regenerate"]) == 0
+    metrics = json_.loads((out / "metrics.json").read_text())
+    assert metrics["ecu_cycles_logged"] == 51  # 0.5 s: cycles 0-50, not the 1 s run's 101
+    assert not (out / "incomplete").exists()

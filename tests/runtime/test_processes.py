@@ -423,7 +423,8 @@ def test_hil_rehearse_says_the_bus_was_lost_when_its_broker_dies(tmp_path: Path)
     assert "Traceback" not in stderr, stderr
     assert lines == [
         "hil: error: lost the bus: the broker closed the connection (Status: 1006, reason: "
-        "Socket closed unexpectedly); the nodes stopped with it"
+        f"Socket closed unexpectedly); the nodes stopped with it (the run so far is in "
+        f"{out / 'incomplete'})"
     ]
     assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a node outlived hil"
     assert (out / "incomplete" / "plant_trace.npz").exists()
