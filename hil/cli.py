@@ -45,7 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except Terminated as stop:
-        print(f"hil: stopped by {stop}: its nodes and broker were stopped", file=sys.stderr)
+        where = "".join(f"; {note}" for note in getattr(stop, "__notes__", ()))
+        print(f"hil: stopped by {stop}: its nodes and broker were stopped{where}", file=sys.stderr)
         return 128 + signal.SIGTERM
     except (EcuError, PlantError, CanInterfaceError, RuntimeError) as err:
         if args.debug:

@@ -836,7 +836,12 @@ def rehearse(
 
     check_folder(cfg.out, "--out")
     with folder_lock(cfg.out):
-        return _rehearse_in(cfg, say, publish_run)
+        try:
+            return _rehearse_in(cfg, say, publish_run)
+        except BaseException as exc:  # a SIGTERM too (hil.cli.Terminated): say where it is
+            if (cfg.out / WORK_FOLDER).is_dir():
+                exc.add_note(f"the run so far is in {cfg.out / WORK_FOLDER}")
+            raise
 
 
 def _rehearse_in(cfg: RehearsalConfig, say: Any, publish_run: bool) -> RehearsalResult:

@@ -394,7 +394,8 @@ def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
         proc.kill()
     assert proc.returncode == 128 + signal.SIGTERM
     assert stderr.strip().splitlines()[-1] == (
-        "hil: stopped by SIGTERM: its nodes and broker were stopped"
+        "hil: stopped by SIGTERM: its nodes and broker were stopped; the run so far is in "
+        f"{out / 'incomplete'}"
     )
     assert _wait_for(lambda: not _processes_naming(str(out)), 10), "a node outlived hil"
     assert not _processes_naming("can_remote", f"-p {port}"), "the broker outlived hil"
