@@ -765,17 +765,13 @@ WORK_FOLDER = "incomplete"
 
 
 def prepare_out(out: Path) -> Path:
-    """Make the run folder and an empty work folder in it (:data:`WORK_FOLDER`, an earlier
+    """Make an empty work folder in the run folder ``out`` (:data:`WORK_FOLDER`, an earlier
     failed run's removed); returns the work folder. The previous run's files in ``out``
     stay untouched until :func:`publish` replaces them as a set, so a run that fails, at
-    start-up or half-way, loses nothing and mixes nothing. A folder that cannot be made
-    or written is one OutputError line (plant_sim.outputs' check) before anything starts."""
-    from plant_sim.outputs import check_folder
-
-    check_folder(out, "--out")
+    start-up or half-way, loses nothing and mixes nothing. Called under
+    :func:`folder_lock`, which has checked and made ``out``."""
     work = out / WORK_FOLDER
     try:
-        out.mkdir(parents=True, exist_ok=True)
         if work.exists():
             shutil.rmtree(work)
         work.mkdir()
@@ -800,11 +796,19 @@ def publish(work: Path, out: Path) -> None:
 
 @contextmanager
 def folder_lock(folder: Path) -> Iterator[None]:
-    """Hold ``folder`` for one rehearsal (an advisory lock on ``folder/.hil.lock``): a second
-    rehearsal into it meanwhile is one RuntimeError line, not two runs' files mixed."""
+    """Hold the run folder ``folder`` (``--out``) for one rehearsal: checked and made first
+    (a folder that cannot be made or written is one OutputError line, plant_sim.outputs'
+    check, before anything starts), then an advisory lock on ``folder/.hil.lock``, so a
+    second rehearsal into it meanwhile is one RuntimeError line, not two runs' files mixed."""
     import fcntl
 
-    folder.mkdir(parents=True, exist_ok=True)
+    from plant_sim.outputs import check_folder
+
+    check_folder(folder, "--out")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RuntimeError(f"--out {folder}: cannot make it: {exc.strerror or exc}") from exc
     with (folder / LOCK_FILE).open("a") as fh:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -832,9 +836,6 @@ def rehearse(
         ecu_config=cfg.ecu_config.resolve() if cfg.ecu_config else None,
         out=cfg.out.resolve(),
     )
-    from plant_sim.outputs import check_folder
-
-    check_folder(cfg.out, "--out")
     with folder_lock(cfg.out):
         try:
             return _rehearse_in(cfg, say, publish_run)
@@ -1101,10 +1102,7 @@ def _compare(args: Any) -> int:
     """Observer, then baseline, each into its own folder under ``--out``; the pair and
     comparison.json replace the previous ones together, once both runs have finished (a
     failure in the second leaves the previous pair as it was)."""
-    from plant_sim.outputs import check_folder
-
     out = args.out.resolve()
-    check_folder(out, "--out")
     results: dict[str, dict[str, Any]] = {}
     finished: list[tuple[Path, Path]] = []  # (work folder, where it goes)
     with folder_lock(out):

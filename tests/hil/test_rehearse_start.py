@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from hil.rehearse import OUTPUT_FILES, Node, prepare_out, publish
+from hil.rehearse import OUTPUT_FILES, Node, folder_lock, prepare_out, publish
 from plant_sim.errors import OutputError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -110,8 +110,11 @@ def test_a_run_replaces_the_previous_one_only_once_it_has_finished(tmp_path: Pat
 
 def test_the_run_folder_must_be_writable(tmp_path: Path) -> None:
     (tmp_path / "afile").write_text("")
-    with pytest.raises(OutputError, match=r"--out .*afile/run: cannot create it: .*afile is not a"):
-        prepare_out(tmp_path / "afile" / "run")
+    with (
+        pytest.raises(OutputError, match=r"--out .*afile/run: cannot create it: .*afile is not a"),
+        folder_lock(tmp_path / "afile" / "run"),
+    ):
+        pass
 
 
 def test_a_rehearsal_that_fails_at_start_up_keeps_the_previous_run(tmp_path: Path) -> None:
@@ -156,7 +159,7 @@ def test_rehearse_options_are_checked_before_anything_starts(
 
 def test_a_second_rehearsal_into_a_held_folder_is_refused(tmp_path: Path) -> None:
     """Two runs into one --out at once used to mix their files; the second is refused."""
-    from hil.rehearse import RehearsalConfig, folder_lock, rehearse
+    from hil.rehearse import RehearsalConfig, rehearse
 
     out = tmp_path / "run"
     (out).mkdir()

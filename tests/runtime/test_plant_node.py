@@ -114,19 +114,26 @@ def _virtual_choice() -> BusChoice:
     return BusChoice("virtual", f"node-test-{uuid.uuid4().hex[:8]}", None, "test")
 
 
+def _ecu_thread(ecu_raw) -> tuple[threading.Thread, object, StopFlag]:
+    """A lockstep ECU (the observer controller) on ``ecu_raw`` in a started daemon thread:
+    (the thread, its shell, the stop flag that ends it)."""
+    shell = build_shell(None, "observer")
+    stop = StopFlag()
+    ecu = threading.Thread(
+        target=run_lockstep,
+        args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
+        daemon=True,
+    )
+    ecu.start()
+    return ecu, shell, stop
+
+
 def _lockstep(scenario, plant, record_trace=True):
     """The ECU shell in a thread and the plant node on one virtual bus, in lockstep: (the
     ECU's shell, the node, its stats), once the run has ended and the ECU thread with it."""
     choice = _virtual_choice()
     with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
-        shell = build_shell(None, "observer")
-        stop = StopFlag()
-        ecu = threading.Thread(
-            target=run_lockstep,
-            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
-            daemon=True,
-        )
-        ecu.start()
+        ecu, shell, _ = _ecu_thread(ecu_raw)
         node = PlantNode(
             scenario, plant, SafeBus(plant_raw), NodeConfig(), record_trace=record_trace
         )
@@ -265,14 +272,7 @@ def test_a_plant_stops_with_an_error_when_its_ecu_stops_answering():
     scenario = replace(load_scenario("tip_in_coast"), duration_s=1.0)
     choice = _virtual_choice()
     with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
-        shell = build_shell(None, "observer")
-        stop = StopFlag()
-        ecu = threading.Thread(
-            target=run_lockstep,
-            args=(SafeBus(ecu_raw), shell, LoopConfig(freeze_gc=False), stop),
-            daemon=True,
-        )
-        ecu.start()
+        ecu, _, stop = _ecu_thread(ecu_raw)
 
         def stop_the_ecu_at_cycle_20() -> bool:
             if node.stats.cycles >= 20:

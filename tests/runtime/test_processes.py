@@ -351,14 +351,31 @@ def test_a_lost_broker_ends_both_nodes_in_one_line_with_their_files(tmp_path: Pa
     assert np.load(trace)["t_s"].shape[0] == summary["cycles"] * 10 + 1
 
 
-def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path):
-    out = tmp_path / "out"
+def _hil_rehearse(out: Path, *extra: str, logged_bytes: int = 100_000):
+    """`hil rehearse` of load_reversals into ``out`` as a child process, once its log (in the
+    work folder, where the run writes until it is done) holds ``logged_bytes``: (the
+    process, the port of the broker it started, the log)."""
     cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
-    cmd += ["--duration-s", "120", "--no-plots", "--out", str(out)]
+    cmd += ["--no-plots", "--out", str(out), *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = out / "incomplete" / "candump.log"  # the run writes there until it is done
-        assert _wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 120)
+        assert proc.stdout is not None
+        bus_line = proc.stdout.readline()
+        assert "broker started on port" in bus_line, bus_line
+        port = bus_line.rsplit("port ", 1)[1].split(")")[0]
+        log = out / "incomplete" / "candump.log"
+        assert _wait_for(lambda: log.exists() and log.stat().st_size > logged_bytes, 120)
+    except BaseException:
+        proc.terminate()  # SIGTERM: hil unwinds and stops its nodes and broker
+        proc.wait(timeout=60)
+        raise
+    return proc, port, log
+
+
+def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path):
+    out = tmp_path / "out"
+    proc, _, log = _hil_rehearse(out, "--duration-s", "120")
+    try:
         (ecu_pid,) = _processes_naming("ecu.cli run", str(out))
         os.kill(ecu_pid, signal.SIGKILL)
         _, stderr = proc.communicate(timeout=30)
@@ -377,16 +394,10 @@ def test_hil_rehearse_names_an_ecu_that_died_and_stops_its_plant(tmp_path: Path)
 
 def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
-    cmd += ["--duration-s", "60", "--timing", "realtime", "--no-plots", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, port, _ = _hil_rehearse(
+        out, "--duration-s", "60", "--timing", "realtime", logged_bytes=10_000
+    )
     try:
-        log = out / "incomplete" / "candump.log"
-        assert _wait_for(lambda: log.exists() and log.stat().st_size > 10_000, 120)
-        assert proc.stdout is not None
-        bus_line = proc.stdout.readline()
-        assert "broker started on port" in bus_line, bus_line
-        port = bus_line.rsplit("port ", 1)[1].split(")")[0]
         assert _processes_naming("can_remote", f"-p {port}"), "no broker running"
         proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=60)
@@ -405,15 +416,8 @@ def test_sigterm_to_hil_rehearse_stops_its_nodes_and_broker(tmp_path: Path):
 
 def test_hil_rehearse_says_the_bus_was_lost_when_its_broker_dies(tmp_path: Path):
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "hil.cli", "rehearse", "--scenario", "load_reversals"]
-    cmd += ["--duration-s", "120", "--no-plots", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, port, _ = _hil_rehearse(out, "--duration-s", "120")
     try:
-        assert proc.stdout is not None
-        bus_line = proc.stdout.readline()
-        port = bus_line.rsplit("port ", 1)[1].split(")")[0]
-        log = out / "incomplete" / "candump.log"
-        assert _wait_for(lambda: log.exists() and log.stat().st_size > 100_000, 120)
         (broker_pid,) = _processes_naming("can_remote", f"-p {port}")
         os.kill(broker_pid, signal.SIGKILL)
         _, stderr = proc.communicate(timeout=60)
