@@ -965,27 +965,31 @@ def _rehearse_in(cfg: RehearsalConfig, say: Any, publish_run: bool) -> Rehearsal
     return RehearsalResult(final, bus_text, metrics, ecu_summary, plant_summary, frames)
 
 
+#: (metrics section, key, label, unit, scale): the rows ``hil demo`` prints, each value
+#: times its scale (the position error as a percentage of the gap, as every page quotes it)
 COMPARE_ROWS = (
-    ("control", "time_to_contact_s", "time to contact", "s"),
-    ("control", "impact_speed_rad_s", "impact speed", "rad/s"),
-    ("control", "post_contact_pp_torque_nm", "post-contact p-p torque", "Nm"),
-    ("control", "post_contact_pp_wheel_speed_rad_s", "post-contact p-p wheel speed", "rad/s"),
-    ("control", "t90_s", "t90", "s"),
-    ("observer", "position_rms_fraction_of_gap", "position RMS error / gap", ""),
+    ("control", "time_to_contact_s", "time to contact", "s", 1.0),
+    ("control", "impact_speed_rad_s", "impact speed", "rad/s", 1.0),
+    ("control", "post_contact_pp_torque_nm", "post-contact p-p torque", "Nm", 1.0),
+    ("control", "post_contact_pp_wheel_speed_rad_s", "post-contact p-p wheel speed", "rad/s", 1.0),
+    ("control", "t90_s", "t90", "s", 1.0),
+    ("control", "max_jerk_m_s3", "max jerk", "m/s³", 1.0),
+    ("observer", "position_rms_fraction_of_gap", "position RMS error / gap", "%", 100.0),
+    ("observer", "contact_delay_cycles", "contact delay", "cycles", 1.0),
 )
 
 
 def comparison_table(results: dict[str, dict[str, Any]]) -> str:
     names = list(results)
-    head = f"{'metric':<34}" + "".join(f"{n:>12}" for n in names)
+    head = f"{'metric':<38}" + "".join(f"{n:>12}" for n in names)
     lines = [head, "-" * len(head)]
-    for section, key, label, unit in COMPARE_ROWS:
+    for section, key, label, unit, scale in COMPARE_ROWS:
         cells = []
         for n in names:
             v = results[n].get(section, {}).get(key)
-            cells.append(f"{v:>12.4g}" if isinstance(v, int | float) else f"{'-':>12}")
-        text = f"{label} [{unit}]" if unit else label
-        lines.append(f"{text:<34}" + "".join(cells))
+            number = isinstance(v, int | float) and not isinstance(v, bool)
+            cells.append(f"{v * scale:>12.4g}" if number else f"{'-':>12}")
+        lines.append(f"{label + ' [' + unit + ']':<38}" + "".join(cells))
     return "\n".join(lines)
 
 

@@ -55,6 +55,14 @@ def test_comparison_table_lists_every_controller_and_dashes_for_missing():
     assert "0.3" in t90 and t90.rstrip().endswith("-")
 
 
+def test_comparison_table_gives_the_position_error_in_percent_of_the_gap():
+    table = comparison_table(
+        {"observer": {"observer": {"position_rms_fraction_of_gap": 0.0088}}, "baseline": {}}
+    )
+    row = next(line for line in table.splitlines() if line.startswith("position RMS"))
+    assert row.split() == ["position", "RMS", "error", "/", "gap", "[%]", "0.88", "-"]
+
+
 def test_a_run_prints_its_figures_rounded_and_dashes_for_missing(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
