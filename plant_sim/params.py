@@ -107,6 +107,10 @@ class EngineParams:
                     f"engine.{what}_speed_rpm and engine.{what}_torque_nm must have the "
                     f"same non-zero length, got {len(speeds)} and {len(torques)}"
                 )
+            for key, values in ((f"{what}_speed_rpm", speeds), (f"{what}_torque_nm", torques)):
+                # NaN passes every comparison below and inf breaks interp's weights
+                if not all(math.isfinite(v) for v in values):
+                    raise ConfigError(f"engine.{key} must be finite numbers, got {list(values)}")
             if any(b <= a for a, b in itertools.pairwise(speeds)):
                 raise ConfigError(f"engine.{what}_speed_rpm must be strictly increasing")
         if any(t <= 0.0 for t in self.full_load_torque_nm):

@@ -73,6 +73,14 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
             "[engine]\nfull_load_speed_rpm = [1000.0, 900.0]\nfull_load_torque_nm = [1.0, 2.0]\n",
             "strictly increasing",
         ),
+        (
+            "[engine]\nfull_load_torque_nm = [1200.0, nan, 2400.0, 1900.0, 1300.0]\n",
+            "engine.full_load_torque_nm must be finite numbers, got [1200.0, nan,",
+        ),
+        (
+            "[engine]\nmotoring_speed_rpm = [500.0, inf]\n",
+            "engine.motoring_speed_rpm must be finite numbers, got [500.0, inf]",
+        ),
         ("[vehicle\n", "not valid TOML"),
         ("[propshaft]\nstiffness_nm_per_rad = -1.0\n", ": propshaft.stiffness_nm_per_rad must"),
         ("[driveshafts]\ndamping_nms_per_rad = -1.0\n", ": driveshafts.damping_nms_per_rad"),
