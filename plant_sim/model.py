@@ -44,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import expm
 
+from plant_sim.errors import ConfigError
 from plant_sim.params import TruckParams
 
 FloatArray = npt.NDArray[np.float64]
@@ -246,6 +247,13 @@ class DrivelineModel:
         for _ in range(EVENT_LEVELS):
             e = e @ e
             levels.append(e)
+        if not np.isfinite(e).all():
+            # the state would turn NaN in the first step and fail far from the cause
+            raise ConfigError(
+                f"truck {self.truck.name!r} in gear {self.gear}: the driveline's flow over "
+                f"dt_s = {self.dt_s:g} s overflows (not finite): a stiffness, damping or "
+                "inertia many orders of magnitude outside a truck's range"
+            )
         levels.reverse()
         out = [np.ascontiguousarray(m[:N_STATES, :]) for m in levels]
         self._discrete[mode] = out

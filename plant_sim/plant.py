@@ -242,6 +242,7 @@ class Plant:
         self.x = np.zeros(N_STATES)
         self.mode = Mode(STICK, CONTACT_POS, CONTACT_POS)
         self._init_steady(speed_m_s, demand_nm, req)
+        self._model.flow_matrices(self.mode)  # cached for step 1; refuses absurd trucks now
         # angle history for window-mean speed sensors (steady motion before the start)
         sn = truck.sensors
         self._window = round(sn.sample_period_s / self.dt_s) if sn.pulse_timing else 0

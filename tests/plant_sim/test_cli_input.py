@@ -129,6 +129,26 @@ def test_a_huge_initial_speed_names_the_file_and_key_not_the_clutch(
     )
 
 
+@pytest.mark.parametrize(
+    "text",
+    ["[propshaft]\nstiffness_nm_per_rad = 3e150\n", "[gearbox]\noutput_inertia_kgm2 = 6e-100\n"],
+)
+@pytest.mark.parametrize("argv", [["run", "--no-plot", "--no-trace"], [*NODE]])
+def test_a_truck_whose_flow_overflows_is_one_line_before_the_run(
+    text: str, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "absurd.toml"
+    path.write_text(text)
+    assert main([*argv, "--truck", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert err == (
+        "plant-sim: error: truck 'default_40t' in gear 10: the driveline's flow over dt_s = "
+        "0.001 s overflows (not finite): a stiffness, damping or inertia many orders of "
+        "magnitude outside a truck's range\n"
+    )
+    assert out == ""  # refused when the plant is built: no run, no "plant: ready"
+
+
 @pytest.fixture
 def afile(tmp_path: Path) -> Path:
     path = tmp_path / "AFILE"
