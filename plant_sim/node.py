@@ -56,7 +56,9 @@ from dbc.codec import (
     next_counter,
     plant_decoder,
 )
+from plant_sim.errors import ConfigError
 from plant_sim.model import STICK
+from plant_sim.params import TruckParams
 from plant_sim.plant import TRACE_CHANNELS, Plant
 from plant_sim.runner import SENSOR_CHANNELS, Trace
 from plant_sim.scenario import Scenario
@@ -113,6 +115,30 @@ class NodeConfig:
             raise ValueError(f"period_s must be > 0, got {self.period_s}")
         if self.max_missed_replies < 0:
             raise ValueError(f"max_missed_replies must be >= 0, got {self.max_missed_replies}")
+
+
+def check_truck(truck: TruckParams, period_s: float) -> int:
+    """The plant steps in one node cycle of ``period_s``; ConfigError if ``truck`` cannot
+    run as a node at that period (a truck file's simulation.dt_s or sensors.sample_period_s
+    chosen for other hardware).
+
+    The node integrates whole plant steps per cycle, and samples its sensors once a cycle:
+    pulse-timing sensors average over ``sensors.sample_period_s``, so a different period
+    would report overlapping (or gapped) windows whose edge noise no longer adds up.
+    """
+    steps = round(period_s / truck.simulation.dt_s)
+    if steps < 1 or abs(steps * truck.simulation.dt_s - period_s) > 1e-12:
+        raise ConfigError(
+            f"truck {truck.name!r}: simulation.dt_s = {truck.simulation.dt_s:g} s must divide "
+            f"the node's {period_s:g} s cycle into whole plant steps"
+        )
+    sample = truck.sensors.sample_period_s
+    if truck.sensors.pulse_timing and abs(sample - period_s) > 1e-12:
+        raise ConfigError(
+            f"truck {truck.name!r}: sensors.sample_period_s = {sample:g} s must be the node's "
+            f"{period_s:g} s cycle: the node samples its pulse-timing sensors once a cycle"
+        )
+    return steps
 
 
 class ClutchActuator:
@@ -194,9 +220,7 @@ class PlantNode:
         self.faults = faults
         self.clock = clock
         truck = plant.truck
-        self.steps_per_cycle = round(config.period_s / plant.dt_s)
-        if abs(self.steps_per_cycle * plant.dt_s - config.period_s) > 1e-12:
-            raise ValueError("the node period must be a whole number of plant steps")
+        self.steps_per_cycle = check_truck(truck, config.period_s)
         self.cycles = round(scenario.duration_s / config.period_s)
         self.reference_torque_nm = config.reference_torque_nm or truck.engine.reference_torque_nm
         self.n_fd = truck.final_drive.ratio

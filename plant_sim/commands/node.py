@@ -19,7 +19,7 @@ from typing import Any
 from plant_sim.commands import arguments as arg
 from plant_sim.durations import MAX_DURATION_S, MIN_DURATION_S
 from plant_sim.errors import OutputError, PlantError
-from plant_sim.node import NodeConfig, PlantNode
+from plant_sim.node import NodeConfig, PlantNode, check_truck
 from plant_sim.outputs import check_file, write_text
 from plant_sim.params import load_truck
 from plant_sim.scenario import load_scenario
@@ -156,6 +156,7 @@ def _node(args: argparse.Namespace) -> int:
         max_missed_replies=args.max_missed_replies,
         send_truth=not args.no_truth,
     )
+    check_truck(plant.truck, config.period_s)  # before the bus: PlantNode would refuse it
     faults = None
     if args.drop or args.corrupt or args.delay:
         from hil.faults import FaultSpec, FrameFaultInjector

@@ -149,6 +149,41 @@ def test_a_truck_whose_flow_overflows_is_one_line_before_the_run(
     assert out == ""  # refused when the plant is built: no run, no "plant: ready"
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[simulation]\ndt_s = 0.004\n[clutch]\nactuator_dead_time_s = 0.008\n"
+            "[sensors]\nsample_period_s = 0.008\n",
+            "simulation.dt_s = 0.004 s must divide the node's 0.01 s cycle into whole plant steps",
+        ),
+        (
+            "[sensors]\nsample_period_s = 0.02\n",
+            "sensors.sample_period_s = 0.02 s must be the node's 0.01 s cycle: the node samples "
+            "its pulse-timing sensors once a cycle",
+        ),
+    ],
+)
+def test_a_truck_the_node_cannot_clock_is_one_line_before_the_bus(
+    text: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "other_hw.toml"
+    path.write_text(text)
+    assert main([*NODE, "--truck", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert err == f"plant-sim: error: truck 'default_40t': {message}\n"
+    assert out == ""
+
+
+def test_a_truck_with_instantaneous_sensors_may_sample_at_another_period(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "inst.toml"
+    path.write_text("[sensors]\npulse_timing = false\nsample_period_s = 0.02\n")
+    assert main([*NODE, "--truck", str(path), "--duration-s", "0.02"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["cycles"] == 2
+
+
 @pytest.fixture
 def afile(tmp_path: Path) -> Path:
     path = tmp_path / "AFILE"
