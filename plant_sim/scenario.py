@@ -334,6 +334,8 @@ def scenario_from_dict(data: dict[str, Any], source: str, base_dir: Path | None)
                     f"{src}: {where}: unknown key {key!r} (known: t_s, {', '.join(_EVENT_KEYS)})"
                 )
         t = _number(src, f"{where}.t_s", ev["t_s"])
+        if t < 0.0:  # not "before the previous event (0.0)": the first has none
+            raise ConfigError(f"{src}: {where}.t_s must be >= 0, got {t:g}")
         if t < last_t:
             raise ConfigError(f"{src}: {where}.t_s {t} is before the previous event ({last_t})")
         if t >= duration:

@@ -162,6 +162,11 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
             GOOD + "[[events]]\nt_s = 0.5\ngrade_percent = -60.0\n",
             "events[0].grade_percent must be within +-50 %",
         ),
+        (GOOD + "[[events]]\nt_s = -1.0\ngear = 9\n", "events[0].t_s must be >= 0, got -1"),
+        (
+            GOOD + "[[events]]\nt_s = 0.5\ngear = 9\n[[events]]\nt_s = 0.2\ngear = 8\n",
+            "events[1].t_s 0.2 is before the previous event (0.5)",
+        ),
         (
             GOOD + "[[events]]\nt_s = 200.0\ngear = 9\n",
             "events[0].t_s = 200 is not before duration_s = 1: it would never fire",
