@@ -9,7 +9,8 @@ Each 10 ms cycle k (cycle boundary = plant time k x 10 ms):
    in real time);
 2. get the ECU's answer: in **lockstep** wait for its ClutchTorqueRequest and
    BacklashEcuStatus (up to ``reply_timeout_s`` of wall time; on timeout go on without
-   it); in **real time** keep receiving until the next absolute deadline;
+   it, and pass over its late answer in a later wait); in **real time** keep receiving
+   until the next absolute deadline;
 3. integrate 10 x 1 ms (``scenario.apply`` before each step) with the clutch request the
    actuator model below makes of the received stream.
 
@@ -187,6 +188,9 @@ class NodeStats:
     cycles: int = 0
     reply_timeouts: int = 0
     replies: int = 0
+    # lockstep: answers that came after their cycle's wait timed out, and were decoded but
+    # not taken as a later cycle's answer
+    late_replies: int = 0
     frames_sent: int = 0
     send_failed: int = 0
     late_cycles: int = 0  # real time: started > 5 ms behind the deadline
@@ -357,24 +361,38 @@ class PlantNode:
         row[n + 7] = self.actuator.request_age_s
         self._row += 1
 
-    def _wait_reply(self, cycle: int, timeout_s: float) -> bool:
-        """Lockstep: receive until the ECU's status frame (it follows the request)."""
+    def _wait_reply(self, cycle: int, timeout_s: float, owed: int = 0) -> tuple[bool, int]:
+        """Lockstep: receive until the ECU's status frame (it follows the request).
+
+        The ECU answers every tick once, in order, and its answers carry no cycle number:
+        ``owed`` answers to earlier ticks whose waits timed out come first, and are only
+        decoded (their requests are the freshest the actuator has until this cycle's), not
+        taken as this cycle's. Returns (answered, late answers passed over). A wait that
+        got late answers and then none takes the last of them as this cycle's: the ECU
+        skipped ticks (it restarted), it did not fall behind.
+        """
         deadline = self.clock() + timeout_s
         got_request = False
+        late = 0
         while True:
             remaining = deadline - self.clock()
             if remaining <= 0.0:
-                return got_request
+                if late and not got_request:
+                    return True, late - 1
+                return got_request, late
             msg = self.bus.recv(remaining)
             if msg is None:
                 if self._bus_lost():
-                    return got_request
+                    return got_request, late
                 continue
             key = self._receive(msg, cycle)
             if key == _REQUEST_KEY:
                 got_request = True
             elif key == _STATUS_KEY and got_request:
-                return True
+                if late >= owed:
+                    return True, late
+                late += 1
+                got_request = False
 
     # --------------------------------------------------------------- run
     def discard_pending(self) -> int:
@@ -406,6 +424,7 @@ class PlantNode:
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         cfg = self.config
         missed = 0  # cycles in a row without an answer, since the ECU last answered
+        owed = 0  # answers to ticks whose waits timed out, still to come (in tick order)
         answered = False
         for cycle in range(self.cycles + 1):
             if should_stop() or self._bus_lost():
@@ -413,13 +432,13 @@ class PlantNode:
             frames = self.frames(cycle)
             self._send(frames)
             if cycle == 0:
-                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                replied, _ = self._wait_reply(cycle, cfg.reply_timeout_s)
                 started = self.clock()
                 while not replied and self.clock() - started < cfg.start_timeout_s:
                     if should_stop() or self._bus_lost():
                         return
                     self._send(frames[-1:])  # the tick again, for an ECU that came late
-                    replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                    replied, _ = self._wait_reply(cycle, cfg.reply_timeout_s)
                 if not replied:
                     self.note(
                         f"no ECU answered the first tick within {cfg.start_timeout_s:g} s: "
@@ -427,13 +446,17 @@ class PlantNode:
                         "actuator's fallback)"
                     )
             else:
-                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                replied, late = self._wait_reply(cycle, cfg.reply_timeout_s, owed)
+                owed = 0 if replied else owed - late
+                self.stats.late_replies += late
             if replied:
                 self.stats.replies += 1
                 answered, missed = True, 0
             else:
                 self.stats.reply_timeouts += 1
                 missed += 1
+                if answered:
+                    owed += 1  # the ECU that answered before answers this tick late
                 if answered and cfg.max_missed_replies and missed >= cfg.max_missed_replies:
                     self.failure = (
                         f"the ECU stopped answering: no reply for {missed} cycles in a row "

@@ -6,6 +6,7 @@ import math
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from dataclasses import replace
 from pathlib import Path
@@ -18,11 +19,14 @@ from dbc.bus import BusChoice, SafeBus, open_bus
 from dbc.codec import (
     ClutchRequestMode,
     ClutchTorqueRequestRecord,
+    ControllerMode,
+    create_backlash_ecu_status,
     create_clutch_torque_request,
     plant_decoder,
 )
 from ecu.loop import LoopConfig, StopFlag, run_lockstep
 from ecu.run_command import build_shell
+from ecu.shell import parse_sim_tick
 from hil.rehearse import Node
 from plant_sim.node import TRACE_COLUMNS, ClutchActuator, NodeConfig, PlantNode
 from plant_sim.params import load_truck
@@ -318,3 +322,58 @@ def test_a_plant_that_never_heard_an_ecu_runs_on_and_says_so():
 def test_max_missed_replies_must_not_be_negative():
     with pytest.raises(ValueError, match="max_missed_replies must be >= 0, got -1"):
         NodeConfig(max_missed_replies=-1)
+
+
+_STATUS = create_backlash_ecu_status(
+    controller_mode=ControllerMode.PASS_THROUGH,
+    backlash_position_rad=None,
+    backlash_half_gap_rad=None,
+    position_estimate_valid=False,
+    size_estimate_valid=False,
+    input_fault=False,
+    observer_fault=False,
+    overrun_count=0,
+    lag_ms=0.0,
+)
+
+
+def _numbering_ecu(raw, stop: threading.Event, odd_cycle: int, skip: bool) -> None:
+    """A lockstep ECU that answers each tick once, in order, with 1000 + cycle Nm: late
+    (0.2 s: in the middle of the third 0.08 s wait) at ``odd_cycle``, or, with ``skip``,
+    not at all (as a restarted one)."""
+    counter, last = 0, -1
+    while not stop.is_set():
+        tick = parse_sim_tick(msg) if (msg := raw.recv(0.05)) is not None else None
+        if tick is None or tick.cycle <= last:
+            continue
+        last = tick.cycle
+        if tick.cycle == odd_cycle:
+            if skip:
+                continue
+            time.sleep(0.2)
+        raw.send(_req(1000.0 + tick.cycle, counter=counter))
+        raw.send(_STATUS)
+        counter = (counter + 1) % 15
+
+
+@pytest.mark.parametrize("skip", [False, True], ids=["late", "skipped"])
+def test_a_late_answer_is_not_taken_for_the_next_cycles(skip: bool) -> None:
+    """Lockstep, the ECU answers cycle 5 after two reply timeouts (or never): each cycle
+    after that steps with its own answer, not a cycle behind for the rest of the run."""
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    choice = _virtual_choice()
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        stop = threading.Event()
+        ecu = threading.Thread(target=_numbering_ecu, args=(ecu_raw, stop, 5, skip), daemon=True)
+        ecu.start()
+        node = PlantNode(
+            scenario, scenario.build_plant(), SafeBus(plant_raw), NodeConfig(reply_timeout_s=0.08)
+        )
+        stats = node.run()
+        stop.set()
+        ecu.join(timeout=5)
+    applied = node.trace()["applied_request_nm"][:-1:10]  # each cycle's first step
+    answered = [k for k in range(30) if applied[k] != 1000.0 + k]
+    assert answered == ([5] if skip else [5, 6])  # they held the last answer: 1004 Nm
+    assert stats.reply_timeouts == len(answered)
+    assert stats.late_replies == (0 if skip else 2)
