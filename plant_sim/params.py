@@ -452,12 +452,16 @@ def bundled_trucks() -> list[str]:
 
 
 def load_truck(name_or_path: str | Path) -> TruckParams:
-    """Load a truck by bundled name (e.g. ``default_40t``) or by TOML file path."""
+    """Load a truck by bundled name (e.g. ``default_40t``) or by TOML file path; a file
+    without a ``name`` key is named by its file name (``trucks/my_truck.toml``: my_truck)."""
     text, source = read_named("trucks", name_or_path, bundled_trucks)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    # a file without a name is named by its file, as a scenario is: not "default_40t",
+    # which would label a user's truck in every trace, summary and error as the default
+    data.setdefault("name", Path(source).stem)
     return truck_from_dict(data, source)
 
 

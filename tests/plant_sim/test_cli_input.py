@@ -142,7 +142,7 @@ def test_a_truck_whose_flow_overflows_is_one_line_before_the_run(
     assert main([*argv, "--truck", str(path)]) == 2
     out, err = capsys.readouterr()
     assert err == (
-        "plant-sim: error: truck 'default_40t' in gear 10: the driveline's flow over dt_s = "
+        "plant-sim: error: truck 'absurd' in gear 10: the driveline's flow over dt_s = "
         "0.001 s overflows (not finite): a stiffness, damping or inertia many orders of "
         "magnitude outside a truck's range\n"
     )
@@ -171,7 +171,7 @@ def test_a_truck_the_node_cannot_clock_is_one_line_before_the_bus(
     path.write_text(text)
     assert main([*NODE, "--truck", str(path)]) == 2
     out, err = capsys.readouterr()
-    assert err == f"plant-sim: error: truck 'default_40t': {message}\n"
+    assert err == f"plant-sim: error: truck 'other_hw': {message}\n"
     assert out == ""
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,15 @@ def test_user_files_work_like_bundled_ones(tmp_path: Path) -> None:
         plant.step(3600.0)
     assert plant.fd_half_gap_rad == 0.03
     assert plant.demand_nm == -100.0
+
+
+def test_a_truck_file_without_a_name_is_named_by_its_file(tmp_path: Path) -> None:
+    path = tmp_path / "heavier.toml"
+    path.write_text("[vehicle]\nmass_kg = 44000.0\n")
+    truck = load_truck(path)
+    assert truck.name == "heavier"
+    scenario = load_scenario("tip_in_coast")
+    assert run_open_loop(replace(scenario, duration_s=0.01), truck).truck == "heavier"
 
 
 def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
