@@ -235,6 +235,7 @@ class Plant:
         req = cl.max_torque_nm if clutch_request_nm is None else clutch_request_nm
         self._delay_len = 0 if cl.ideal_actuator else round(cl.actuator_dead_time_s / self.dt_s)
         self._delay = [req] * self._delay_len
+        self._last_request_nm = req  # the command a NaN request keeps (step)
         self._delay_idx = 0
         self._u = np.zeros(N_INPUTS)
         self.sensors = SensorModel(truck.sensors, seed)
@@ -411,12 +412,16 @@ class Plant:
         """Advance one fixed step with the given clutch capacity request (Nm).
 
         The request is clipped to [0, max clutch torque] (the actuator's own
-        envelope), then delayed by the actuator dead time.
+        envelope), then delayed by the actuator dead time; a NaN request keeps the
+        last command.
         """
-        cl = self.truck.clutch
-        req = min(cl.max_torque_nm, max(0.0, clutch_request_nm))
-        if req != req:  # NaN: a real actuator ignores it and keeps the last command
-            req = self._delay[self._delay_idx - 1] if self._delay_len else float(self.x[CAP])
+        if clutch_request_nm != clutch_request_nm:
+            # NaN: a real actuator ignores it and keeps the last command (tested before the
+            # clip: max(0.0, nan) is 0.0, which would open the clutch)
+            req = self._last_request_nm
+        else:
+            req = min(self.truck.clutch.max_torque_nm, max(0.0, clutch_request_nm))
+        self._last_request_nm = req
         if self._delay_len:
             delayed = self._delay[self._delay_idx]
             self._delay[self._delay_idx] = req

@@ -213,3 +213,18 @@ def test_engine_torque_request_must_be_finite(bad: float) -> None:
     with pytest.raises(ConfigError, match="engine torque request must be finite"):
         plant.set_engine_torque_request(bad)
     assert plant.engine_request_nm is None
+
+
+@pytest.mark.parametrize("ideal", [False, True], ids=["dead_time", "ideal_actuator"])
+def test_a_nan_clutch_request_keeps_the_last_command(ideal: bool) -> None:
+    """NaN requests from step 20 to 40 hold the 3000 Nm before them: the run is bit for
+    bit the one that asked 3000 Nm, not the one that asked 0 Nm (an open clutch)."""
+    truck = with_overrides(TruckParams(), clutch={"ideal_actuator": ideal})
+    runs = {}
+    for name, window in (("nan", math.nan), ("held", 3000.0), ("open", 0.0)):
+        plant = Plant(truck, gear=10, speed_m_s=8.0, demand_nm=300.0)
+        for k in range(60):
+            plant.step(3000.0 if k < 20 else window if k < 40 else 2500.0)
+        runs[name] = plant.x.tobytes()
+    assert runs["nan"] == runs["held"]
+    assert runs["open"] != runs["held"]  # the comparison can fail
