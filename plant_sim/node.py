@@ -9,7 +9,8 @@ Each 10 ms cycle k (cycle boundary = plant time k x 10 ms):
    in real time);
 2. get the ECU's answer: in **lockstep** wait for its ClutchTorqueRequest and
    BacklashEcuStatus (up to ``reply_timeout_s`` of wall time; on timeout go on without
-   it); in **real time** keep receiving until the next absolute deadline;
+   it, and pass over its late answer in a later wait); in **real time** keep receiving
+   until the next absolute deadline;
 3. integrate 10 x 1 ms (``scenario.apply`` before each step) with the clutch request the
    actuator model below makes of the received stream.
 
@@ -56,7 +57,9 @@ from dbc.codec import (
     next_counter,
     plant_decoder,
 )
+from plant_sim.errors import ConfigError
 from plant_sim.model import STICK
+from plant_sim.params import TruckParams
 from plant_sim.plant import TRACE_CHANNELS, Plant
 from plant_sim.runner import SENSOR_CHANNELS, Trace
 from plant_sim.scenario import Scenario
@@ -115,6 +118,30 @@ class NodeConfig:
             raise ValueError(f"max_missed_replies must be >= 0, got {self.max_missed_replies}")
 
 
+def check_truck(truck: TruckParams, period_s: float) -> int:
+    """The plant steps in one node cycle of ``period_s``; ConfigError if ``truck`` cannot
+    run as a node at that period (a truck file's simulation.dt_s or sensors.sample_period_s
+    chosen for other hardware).
+
+    The node integrates whole plant steps per cycle, and samples its sensors once a cycle:
+    pulse-timing sensors average over ``sensors.sample_period_s``, so a different period
+    would report overlapping (or gapped) windows whose edge noise no longer adds up.
+    """
+    steps = round(period_s / truck.simulation.dt_s)
+    if steps < 1 or abs(steps * truck.simulation.dt_s - period_s) > 1e-12:
+        raise ConfigError(
+            f"truck {truck.name!r}: simulation.dt_s = {truck.simulation.dt_s:g} s must divide "
+            f"the node's {period_s:g} s cycle into whole plant steps"
+        )
+    sample = truck.sensors.sample_period_s
+    if truck.sensors.pulse_timing and abs(sample - period_s) > 1e-12:
+        raise ConfigError(
+            f"truck {truck.name!r}: sensors.sample_period_s = {sample:g} s must be the node's "
+            f"{period_s:g} s cycle: the node samples its pulse-timing sensors once a cycle"
+        )
+    return steps
+
+
 class ClutchActuator:
     """The actuator's own logic between the request stream and the plant (docstring above)."""
 
@@ -161,6 +188,9 @@ class NodeStats:
     cycles: int = 0
     reply_timeouts: int = 0
     replies: int = 0
+    # lockstep: answers that came after their cycle's wait timed out, and were decoded but
+    # not taken as a later cycle's answer
+    late_replies: int = 0
     frames_sent: int = 0
     send_failed: int = 0
     late_cycles: int = 0  # real time: started > 5 ms behind the deadline
@@ -194,9 +224,7 @@ class PlantNode:
         self.faults = faults
         self.clock = clock
         truck = plant.truck
-        self.steps_per_cycle = round(config.period_s / plant.dt_s)
-        if abs(self.steps_per_cycle * plant.dt_s - config.period_s) > 1e-12:
-            raise ValueError("the node period must be a whole number of plant steps")
+        self.steps_per_cycle = check_truck(truck, config.period_s)
         self.cycles = round(scenario.duration_s / config.period_s)
         self.reference_torque_nm = config.reference_torque_nm or truck.engine.reference_torque_nm
         self.n_fd = truck.final_drive.ratio
@@ -333,24 +361,38 @@ class PlantNode:
         row[n + 7] = self.actuator.request_age_s
         self._row += 1
 
-    def _wait_reply(self, cycle: int, timeout_s: float) -> bool:
-        """Lockstep: receive until the ECU's status frame (it follows the request)."""
+    def _wait_reply(self, cycle: int, timeout_s: float, owed: int = 0) -> tuple[bool, int]:
+        """Lockstep: receive until the ECU's status frame (it follows the request).
+
+        The ECU answers every tick once, in order, and its answers carry no cycle number:
+        ``owed`` answers to earlier ticks whose waits timed out come first, and are only
+        decoded (their requests are the freshest the actuator has until this cycle's), not
+        taken as this cycle's. Returns (answered, late answers passed over). A wait that
+        got late answers and then none takes the last of them as this cycle's: the ECU
+        skipped ticks (it restarted), it did not fall behind.
+        """
         deadline = self.clock() + timeout_s
         got_request = False
+        late = 0
         while True:
             remaining = deadline - self.clock()
             if remaining <= 0.0:
-                return got_request
+                if late and not got_request:
+                    return True, late - 1
+                return got_request, late
             msg = self.bus.recv(remaining)
             if msg is None:
                 if self._bus_lost():
-                    return got_request
+                    return got_request, late
                 continue
             key = self._receive(msg, cycle)
             if key == _REQUEST_KEY:
                 got_request = True
             elif key == _STATUS_KEY and got_request:
-                return True
+                if late >= owed:
+                    return True, late
+                late += 1
+                got_request = False
 
     # --------------------------------------------------------------- run
     def discard_pending(self) -> int:
@@ -382,6 +424,7 @@ class PlantNode:
     def _run_lockstep(self, should_stop: Callable[[], bool]) -> None:
         cfg = self.config
         missed = 0  # cycles in a row without an answer, since the ECU last answered
+        owed = 0  # answers to ticks whose waits timed out, still to come (in tick order)
         answered = False
         for cycle in range(self.cycles + 1):
             if should_stop() or self._bus_lost():
@@ -389,13 +432,13 @@ class PlantNode:
             frames = self.frames(cycle)
             self._send(frames)
             if cycle == 0:
-                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                replied, _ = self._wait_reply(cycle, cfg.reply_timeout_s)
                 started = self.clock()
                 while not replied and self.clock() - started < cfg.start_timeout_s:
                     if should_stop() or self._bus_lost():
                         return
                     self._send(frames[-1:])  # the tick again, for an ECU that came late
-                    replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                    replied, _ = self._wait_reply(cycle, cfg.reply_timeout_s)
                 if not replied:
                     self.note(
                         f"no ECU answered the first tick within {cfg.start_timeout_s:g} s: "
@@ -403,13 +446,17 @@ class PlantNode:
                         "actuator's fallback)"
                     )
             else:
-                replied = self._wait_reply(cycle, cfg.reply_timeout_s)
+                replied, late = self._wait_reply(cycle, cfg.reply_timeout_s, owed)
+                owed = 0 if replied else owed - late
+                self.stats.late_replies += late
             if replied:
                 self.stats.replies += 1
                 answered, missed = True, 0
             else:
                 self.stats.reply_timeouts += 1
                 missed += 1
+                if answered:
+                    owed += 1  # the ECU that answered before answers this tick late
                 if answered and cfg.max_missed_replies and missed >= cfg.max_missed_replies:
                     self.failure = (
                         f"the ECU stopped answering: no reply for {missed} cycles in a row "

@@ -107,6 +107,10 @@ class EngineParams:
                     f"engine.{what}_speed_rpm and engine.{what}_torque_nm must have the "
                     f"same non-zero length, got {len(speeds)} and {len(torques)}"
                 )
+            for key, values in ((f"{what}_speed_rpm", speeds), (f"{what}_torque_nm", torques)):
+                # NaN passes every comparison below and inf breaks interp's weights
+                if not all(math.isfinite(v) for v in values):
+                    raise ConfigError(f"engine.{key} must be finite numbers, got {list(values)}")
             if any(b <= a for a, b in itertools.pairwise(speeds)):
                 raise ConfigError(f"engine.{what}_speed_rpm must be strictly increasing")
         if any(t <= 0.0 for t in self.full_load_torque_nm):
@@ -448,12 +452,16 @@ def bundled_trucks() -> list[str]:
 
 
 def load_truck(name_or_path: str | Path) -> TruckParams:
-    """Load a truck by bundled name (e.g. ``default_40t``) or by TOML file path."""
+    """Load a truck by bundled name (e.g. ``default_40t``) or by TOML file path; a file
+    without a ``name`` key is named by its file name (``trucks/my_truck.toml``: my_truck)."""
     text, source = read_named("trucks", name_or_path, bundled_trucks)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
+    # a file without a name is named by its file, as a scenario is: not "default_40t",
+    # which would label a user's truck in every trace, summary and error as the default
+    data.setdefault("name", Path(source).stem)
     return truck_from_dict(data, source)
 
 

@@ -129,6 +129,61 @@ def test_a_huge_initial_speed_names_the_file_and_key_not_the_clutch(
     )
 
 
+@pytest.mark.parametrize(
+    "text",
+    ["[propshaft]\nstiffness_nm_per_rad = 3e150\n", "[gearbox]\noutput_inertia_kgm2 = 6e-100\n"],
+)
+@pytest.mark.parametrize("argv", [["run", "--no-plot", "--no-trace"], [*NODE]])
+def test_a_truck_whose_flow_overflows_is_one_line_before_the_run(
+    text: str, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "absurd.toml"
+    path.write_text(text)
+    assert main([*argv, "--truck", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert err == (
+        "plant-sim: error: truck 'absurd' in gear 10: the driveline's flow over dt_s = "
+        "0.001 s overflows (not finite): a stiffness, damping or inertia many orders of "
+        "magnitude outside a truck's range\n"
+    )
+    assert out == ""  # refused when the plant is built: no run, no "plant: ready"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[simulation]\ndt_s = 0.004\n[clutch]\nactuator_dead_time_s = 0.008\n"
+            "[sensors]\nsample_period_s = 0.008\n",
+            "simulation.dt_s = 0.004 s must divide the node's 0.01 s cycle into whole plant steps",
+        ),
+        (
+            "[sensors]\nsample_period_s = 0.02\n",
+            "sensors.sample_period_s = 0.02 s must be the node's 0.01 s cycle: the node samples "
+            "its pulse-timing sensors once a cycle",
+        ),
+    ],
+)
+def test_a_truck_the_node_cannot_clock_is_one_line_before_the_bus(
+    text: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "other_hw.toml"
+    path.write_text(text)
+    assert main([*NODE, "--truck", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert err == f"plant-sim: error: truck 'other_hw': {message}\n"
+    assert out == ""
+
+
+def test_a_truck_with_instantaneous_sensors_may_sample_at_another_period(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "inst.toml"
+    path.write_text("[sensors]\npulse_timing = false\nsample_period_s = 0.02\n")
+    assert main([*NODE, "--truck", str(path), "--duration-s", "0.02"]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["cycles"] == 2
+
+
 @pytest.fixture
 def afile(tmp_path: Path) -> Path:
     path = tmp_path / "AFILE"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +52,15 @@ def test_user_files_work_like_bundled_ones(tmp_path: Path) -> None:
     assert plant.demand_nm == -100.0
 
 
+def test_a_truck_file_without_a_name_is_named_by_its_file(tmp_path: Path) -> None:
+    path = tmp_path / "heavier.toml"
+    path.write_text("[vehicle]\nmass_kg = 44000.0\n")
+    truck = load_truck(path)
+    assert truck.name == "heavier"
+    scenario = load_scenario("tip_in_coast")
+    assert run_open_loop(replace(scenario, duration_s=0.01), truck).truck == "heavier"
+
+
 def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
     path = tmp_path / "inst.toml"
     path.write_text("[sensors]\npulse_timing = false\n")
@@ -72,6 +82,14 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
         (
             "[engine]\nfull_load_speed_rpm = [1000.0, 900.0]\nfull_load_torque_nm = [1.0, 2.0]\n",
             "strictly increasing",
+        ),
+        (
+            "[engine]\nfull_load_torque_nm = [1200.0, nan, 2400.0, 1900.0, 1300.0]\n",
+            "engine.full_load_torque_nm must be finite numbers, got [1200.0, nan,",
+        ),
+        (
+            "[engine]\nmotoring_speed_rpm = [500.0, inf]\n",
+            "engine.motoring_speed_rpm must be finite numbers, got [500.0, inf]",
         ),
         ("[vehicle\n", "not valid TOML"),
         ("[propshaft]\nstiffness_nm_per_rad = -1.0\n", ": propshaft.stiffness_nm_per_rad must"),
@@ -153,6 +171,11 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
         (
             GOOD + "[[events]]\nt_s = 0.5\ngrade_percent = -60.0\n",
             "events[0].grade_percent must be within +-50 %",
+        ),
+        (GOOD + "[[events]]\nt_s = -1.0\ngear = 9\n", "events[0].t_s must be >= 0, got -1"),
+        (
+            GOOD + "[[events]]\nt_s = 0.5\ngear = 9\n[[events]]\nt_s = 0.2\ngear = 8\n",
+            "events[1].t_s 0.2 is before the previous event (0.5)",
         ),
         (
             GOOD + "[[events]]\nt_s = 200.0\ngear = 9\n",
