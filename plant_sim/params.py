@@ -250,6 +250,13 @@ class VehicleParams:
         return self.wheel_inertia_kgm2 + self.mass_kg * self.wheel_radius_m**2
 
 
+#: Upper bound on a speed sensor's noise standard deviation and on its resolution, rad/s.
+#: 100 rad/s (955 rpm) is a sensor that says nothing about the driveline; the bound
+#: turns a unit slip or a typo (1e305 overflowed the noise draw mid-run) into one line.
+MAX_SENSOR_ERROR_RAD_S = 100.0
+_SENSOR_WHY = "a sensor that says nothing about the driveline beyond it"
+
+
 @dataclass(frozen=True)
 class SpeedSensorParams:
     """One speed sensor: additive white Gaussian noise, then quantisation.
@@ -262,8 +269,10 @@ class SpeedSensorParams:
     quantum_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
-        _non_negative("sensor", "noise_std_rad_s", self.noise_std_rad_s)
-        _non_negative("sensor", "quantum_rad_s", self.quantum_rad_s)
+        for name in ("noise_std_rad_s", "quantum_rad_s"):
+            value = getattr(self, name)
+            _non_negative("sensor", name, value)
+            _at_most("sensor", name, value, MAX_SENSOR_ERROR_RAD_S, "rad/s", _SENSOR_WHY)
 
 
 _RPM = 2.0 * math.pi / 60.0

@@ -95,6 +95,11 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
         ("[propshaft]\nstiffness_nm_per_rad = -1.0\n", ": propshaft.stiffness_nm_per_rad must"),
         ("[driveshafts]\ndamping_nms_per_rad = -1.0\n", ": driveshafts.damping_nms_per_rad"),
         ("[sensors.wheel]\nnoise_std_rad_s = -1.0\n", ": sensors.wheel.noise_std_rad_s must"),
+        (
+            "[sensors.engine]\nnoise_std_rad_s = 1e305\n",
+            "sensors.engine.noise_std_rad_s must be <= 100 rad/s (a sensor that says nothing",
+        ),
+        ("[sensors.output_shaft]\nquantum_rad_s = 1e3\n", "quantum_rad_s must be <= 100 rad/s"),
         ("[sensors]\nsample_period_s = -1.0\n", ": sensors.sample_period_s must be a finite"),
         ('[sensors]\nsample_period_s = "x"\n', "sensors.sample_period_s must be a number"),
         ('[gearbox]\nratios = [1.0, "a"]\n', "gearbox.ratios must be a list of numbers"),
