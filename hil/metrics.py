@@ -11,6 +11,9 @@ outputs. Definitions (units in the key names):
   its centred moving average over one period of the first driveline mode
   (locked-clutch two-mass estimate from the truck's own parameters). A moving
   average over exactly one period removes that oscillation and keeps ramps.
+  Only samples whose average has its whole period count: at the trace's end the
+  average's window is cut short, and there a ramp reads as an oscillation (a run
+  that ends inside the window is judged on the part of it that can be judged).
 * ``pp_wheel_speed_rad_s``: the same on the wheel speed.
 * ``t90_s``: demand change -> vehicle acceleration first covering 90 % of the
   way from its value before the change to the requested steady acceleration
@@ -18,7 +21,9 @@ outputs. Definitions (units in the key names):
   minus the load), acceleration from the wheel speed smoothed over 20 ms.
   The window ends 2 s after the change, or just before the demand's next
   sign change if that comes first (a run with several reversals).
-* ``max_jerk_m_s3``: largest |da/dt| after the change (a smoothed over 50 ms).
+* ``max_jerk_m_s3``: largest |da/dt| over ``window_s`` after the change (a
+  smoothed over 50 ms), where the smoothing sees only computed accelerations (not
+  the trace's first and last 20 ms, for which the wheel speed has no neighbours).
 * ``position_rms_fraction``: RMS position error during true crossings at ECU
   cycles, as a fraction of the whole gap (2α).
 * ``contact_delay_cycles``: per true contact after a gap of at least one ECU
@@ -81,6 +86,16 @@ def centred_moving_average(x: FloatArray, n: int) -> FloatArray:
     hi = np.clip(idx - half + n, 0, len(x))
     out: FloatArray = (c[hi] - c[lo]) / (hi - lo)
     return out
+
+
+def whole_window(n_samples: int, n: int, margin: int = 0) -> np.ndarray:
+    """Which of ``n_samples`` samples have the whole ``n``-sample window of
+    :func:`centred_moving_average` inside ``[margin, n_samples - margin)``: the rest are
+    averaged over a window the trace's ends cut short (or over ``margin`` samples at
+    either end that hold no value)."""
+    n = max(1, n)
+    lo = np.arange(n_samples) - n // 2
+    return (lo >= margin) & (lo + n <= n_samples - margin)
 
 
 @dataclass(frozen=True)
@@ -199,11 +214,14 @@ def manoeuvre_metrics(run: ClosedLoopRun, window_s: float = 1.5) -> ManoeuvreMet
     radius = run.truck.vehicle.wheel_radius_m
     if cs:
         t_c, _, impact = cs[0]
-        win = (t >= t_c) & (t <= t_c + window_s)
+        win = (t >= t_c) & (t <= t_c + window_s) & whole_window(len(t), n_ma)
         tds = tr["driveshaft_torque_nm"]
         w = tr["wheel_speed_rad_s"]
-        pp_t = float(np.ptp((tds - centred_moving_average(tds, n_ma))[win]))
-        pp_w = float(np.ptp((w - centred_moving_average(w, n_ma))[win]))
+        if win.any():
+            pp_t = float(np.ptp((tds - centred_moving_average(tds, n_ma))[win]))
+            pp_w = float(np.ptp((w - centred_moving_average(w, n_ma))[win]))
+        else:  # the run ends within half a mode period of the contact
+            pp_t = pp_w = math.nan
     else:
         t_c, impact, pp_t, pp_w = math.nan, math.nan, math.nan, math.nan
     # acceleration and t90
@@ -241,7 +259,9 @@ def manoeuvre_metrics(run: ClosedLoopRun, window_s: float = 1.5) -> ManoeuvreMet
     n_j = max(1, round(0.05 / dt))
     a_s = centred_moving_average(acc, n_j)
     jerk = np.abs(np.diff(a_s)) / dt
-    jwin = (t[1:] > t_step) & (t[1:] <= t_step + window_s)
+    # acc is 0 in the first and last ``lag`` samples: no jerk from those
+    smoothed = whole_window(len(t), n_j, margin=lag)
+    jwin = (t[1:] > t_step) & (t[1:] <= t_step + window_s) & smoothed[1:] & smoothed[:-1]
     max_jerk = float(np.max(jerk[jwin])) if jwin.any() else math.nan
     rms, delay = observer_errors(run)
     return ManoeuvreMetrics(
