@@ -38,26 +38,44 @@ def _on_sigterm(signum: int, _frame: FrameType | None) -> None:
     raise Terminated(signal.Signals(signum).name)
 
 
+def _on_sigint(_signum: int, _frame: FrameType | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not cut it either
+    raise KeyboardInterrupt
+
+
+def _where(stop: BaseException) -> str:
+    """The notes the rehearsal added on the way out (where the run so far is)."""
+    return "".join(f"; {note}" for note in getattr(stop, "__notes__", ()))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    previous_int = signal.signal(signal.SIGINT, _on_sigint) if main_thread else None
     try:
         return int(args.func(args))
     except Terminated as stop:
-        where = "".join(f"; {note}" for note in getattr(stop, "__notes__", ()))
-        print(f"hil: stopped by {stop}: its nodes and broker were stopped{where}", file=sys.stderr)
+        print(
+            f"hil: stopped by {stop}: its nodes and broker were stopped{_where(stop)}",
+            file=sys.stderr,
+        )
         return 128 + signal.SIGTERM
     except (EcuError, PlantError, CanInterfaceError, RuntimeError) as err:
         if args.debug:
             raise
         print(f"hil: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as stop:
+        print(
+            f"hil: stopped by SIGINT: its nodes and broker were stopped{_where(stop)}",
+            file=sys.stderr,
+        )
+        return 128 + signal.SIGINT
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
+            signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":
