@@ -408,6 +408,10 @@ def run_lockstep(
         if end_of_run and config.exit_on_end_of_run:
             _log(log, f"end of run at cycle {shell.last_cycle}")
             break
+        if end_of_run and frames:
+            # --keep-running: the plant finished; its silence now is no plant that died
+            _log(log, f"end of run at cycle {shell.last_cycle}; serving the next run")
+            ticked = False
     return timing
 
 

@@ -348,6 +348,8 @@ class EcuShell:
         self.last_cycle: int | None = None
         self.last_outputs: EcuOutputs | None = None
         self._pending: list[can.Message] = []
+        # an EndOfRun tick was run: the next tick is a new run's (lockstep --keep-running)
+        self.run_ended = False
         # the loop's health for the watchdog: False only if a step failed (it raised)
         self.healthy = True
 
@@ -371,11 +373,15 @@ class EcuShell:
         self.parser = InputParser(self.decoder, self.reference_torque_nm, self.period_s)
         self.core = self.core_factory()
         self.last_cycle = None
+        self.run_ended = False
 
     def on_tick(self, msg: can.Message) -> tuple[list[can.Message], bool]:
         """Lockstep: run the cycle a SimTick names. Returns (frames to send, end of run).
 
-        A tick for a cycle already run (a repeated start-up tick) is ignored.
+        A tick for a cycle already run (a repeated start-up tick) is ignored. The first
+        tick after an EndOfRun starts a new run (the next plant's, to an ECU kept running):
+        a fresh core and decoder, as a SimTick Reset gives and a new ECU process would
+        have, with the frames that came before it kept as that tick's.
         """
         tick = parse_sim_tick(msg)
         if tick is None:
@@ -383,6 +389,8 @@ class EcuShell:
         if tick.reset:
             self.reset()
             self._pending.clear()
+        elif self.run_ended and not (tick.end_of_run and tick.cycle == self.last_cycle):
+            self.reset()  # (the EndOfRun tick itself once more starts nothing)
         if self.last_cycle is not None and tick.cycle <= self.last_cycle:
             self._pending.clear()
             return [], tick.end_of_run
@@ -390,7 +398,9 @@ class EcuShell:
         for pending in self._pending:
             self.decoder.update_message(pending, now)
         self._pending.clear()
-        return self.step(tick.cycle, lag_s=0.0, overruns=0), tick.end_of_run
+        frames = self.step(tick.cycle, lag_s=0.0, overruns=0)
+        self.run_ended = tick.end_of_run
+        return frames, tick.end_of_run
 
     # -------------------------------------------------------------- step
     def step(self, cycle: int, *, lag_s: float, overruns: int) -> list[can.Message]:

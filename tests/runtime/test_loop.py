@@ -253,3 +253,26 @@ def test_a_lost_bus_ends_either_loop(shell_factory):
         bus = LostBus(clock)
         timing = run(bus, shell_factory(), LoopConfig(freeze_gc=False), StopFlag(), clock=clock)
         assert timing.cycles == 0 and bus.sent == []
+
+
+def test_a_lockstep_ecu_kept_running_serves_a_second_run_without_a_dead_plant_note(
+    shell_factory,
+):
+    """--keep-running: the first run ends on EndOfRun, the plant is quiet until the next
+    one starts at cycle 0. The quiet is no plant that died, and the next run is answered."""
+    clock = FakeClock()
+    bus = FakeBus(clock)
+    run = [create_sim_tick(cycle=k, end_of_run=k == 2) for k in range(3)]
+    bus.inbox = list(run)
+    log = io.StringIO()
+    config = LoopConfig(freeze_gc=False, exit_on_end_of_run=False, idle_exit_s=30.0)
+    shell = shell_factory()
+    timing = run_lockstep(bus, shell, config, StopFlag(), clock=clock, log=log)
+    bus.inbox = list(run)
+    timing2 = run_lockstep(bus, shell, config, StopFlag(), clock=clock, log=log)
+    assert (timing.cycles, timing2.cycles) == (3, 3)
+    each = [
+        "ecu: end of run at cycle 2; serving the next run",
+        "ecu: no SimTick for 30.0 s: stopping",
+    ]
+    assert log.getvalue().splitlines() == each * 2

@@ -401,3 +401,29 @@ def test_a_value_not_learned_this_drive_keeps_the_stored_one(tmp_path) -> None:
     line = store_adaptation(_Learned(None, (1.6, 0.005)), path)
     assert "outside" in line and "kept" in line
     assert "initial_scale = 0.95" in path.read_text()
+
+
+def _run_of(shell, cycles: int) -> list[tuple[bytes, bytes]]:
+    """One lockstep run of ``cycles`` ticks, the last EndOfRun: per tick the request's
+    torque and mode bytes (its counter runs on across runs) and the status frame."""
+    out = []
+    for cycle in range(cycles):
+        for f in _sensor_frames(cycle, wheel=16.0 + 0.002 * cycle, counter=cycle % 15):
+            shell.buffer(f)
+        frames, _ = shell.on_tick(create_sim_tick(cycle=cycle, end_of_run=cycle == cycles - 1))
+        assert len(frames) == 2, f"cycle {cycle} not answered"
+        request, status = frames
+        out.append((bytes([request.data[1] >> 4]) + bytes(request.data[2:]), bytes(status.data)))
+    return out
+
+
+def test_an_ecu_kept_running_answers_the_next_plant_run_as_a_fresh_ecu() -> None:
+    """`ecu run --timing lockstep --keep-running`: a second plant run starts at cycle 0
+    again. Its ticks read as repeated start-up ticks of the first run and went unanswered
+    (the plant: "no ECU answered the first tick within 10 s", 101 reply timeouts); now the
+    run after an EndOfRun gets what a new ECU process gives it, and the EndOfRun tick
+    sent once more starts nothing."""
+    kept = build_shell(None, "observer")
+    _run_of(kept, 40)
+    assert kept.on_tick(create_sim_tick(cycle=39, end_of_run=True)) == ([], True)
+    assert _run_of(kept, 30) == _run_of(build_shell(None, "observer"), 30)
