@@ -254,6 +254,8 @@ def regenerate(path: Path) -> Path:
     # a rehearsal's own log (OUT/candump.log beside its metrics, trace, ...): re-run the
     # rehearsal into OUT, so every file of it is replaced as a set, not the log alone
     in_place = path.name == "candump.log"
+    # ... with its plots too when it had them (publish removes the old run's plots.png)
+    plots = in_place and (path.parent / "plots.png").is_file()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = RehearsalConfig(
             out=path.parent if in_place else Path(tmp),
@@ -264,7 +266,7 @@ def regenerate(path: Path) -> Path:
             seed=meta.get("seed"),
             duration_s=meta.get("duration_s"),
             timing="lockstep",
-            plots=False,
+            plots=plots,
         )
         rehearse(cfg)
         if not in_place:

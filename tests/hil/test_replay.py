@@ -252,3 +252,16 @@ def test_regenerating_a_rehearsals_own_log_replaces_the_whole_run(tmp_path: Path
     metrics = json_.loads((out / "metrics.json").read_text())
     assert metrics["ecu_cycles_logged"] == 51  # 0.5 s: cycles 0-50, not the 1 s run's 101
     assert not (out / "incomplete").exists()
+
+
+def test_regenerating_a_rehearsals_own_log_keeps_its_plots(tmp_path: Path):
+    """A rehearsal with plots.png, regenerated in place: the new run's plots replace the
+    old ones (the old run's were removed with its other files, and none were drawn)."""
+    from hil.cli import main
+    from hil.rehearse import RehearsalConfig, rehearse
+
+    out = tmp_path / "run"
+    rehearse(RehearsalConfig(out=out, duration_s=0.5), say=lambda _s: None)
+    (out / "plots.png").write_bytes(b"the old run's")
+    assert main(["replay", str(out / "candump.log"), "--regenerate"]) == 0
+    assert (out / "plots.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
