@@ -223,5 +223,17 @@ def run(args: argparse.Namespace) -> int:
     result = compare()
     print_table(result)
     if getattr(args, "json", False):
-        print(json.dumps(result, default=lambda v: None))
+        # a contact never flagged is inf, a figure not computable NaN: neither is JSON
+        print(json.dumps(_jsonable(result), allow_nan=False, default=lambda v: None))
     return 0
+
+
+def _jsonable(value: Any) -> Any:
+    """``value`` with every float that is not finite as None (null in the JSON line)."""
+    if isinstance(value, float):
+        return finite_or_none(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value

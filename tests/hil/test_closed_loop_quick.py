@@ -56,3 +56,35 @@ def test_run_prints_table_then_one_json_line(
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[0].startswith("case")
     assert json.loads(lines[-1])["summary"]["pp_reduction_min"] == pytest.approx(0.7)
+
+
+def test_the_json_line_holds_no_infinity_or_nan(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The baseline's tip_out g10 15t never flags one rebound (contact delay inf): the
+    line read `"contact_delay_cycles": Infinity`, which is no JSON (jq and every strict
+    parser refuse it). Figures that are not finite are null, as on the results page."""
+    rows = [_row("tip_out g10 15t", {"baseline": 100.0, "observer": 30.0, "oracle": 29.0})]
+    rows[0]["baseline"]["contact_delay_cycles"] = float("inf")  # type: ignore[index]
+    rows[0]["observer"]["t90_s"] = float("nan")  # type: ignore[index]
+    fake = {
+        "cases": rows,
+        "summary": quick.summarise(rows),  # type: ignore[arg-type]
+        "position_observer": {},
+        "size_observer": {
+            "error_after_5_reversals": None,
+            "errors_per_contact": [],
+            "contacts_to_reconverge_after_wear_step": None,
+        },
+        "wall_s": 1.0,
+    }
+    monkeypatch.setattr(quick, "compare", lambda: fake)
+    assert quick.run(argparse.Namespace(json=True)) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"{name} is not JSON")
+
+    case = json.loads(line, parse_constant=refuse)["cases"][0]
+    assert case["baseline"]["contact_delay_cycles"] is None
+    assert case["observer"]["t90_s"] is None
