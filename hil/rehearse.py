@@ -48,7 +48,7 @@ from dbc.candump import CandumpLog
 from dbc.codec import InputDecoder, load_database
 from dbc.errors import BusConfigError
 from dbc.j1939 import is_network_management
-from ecu.shell import is_sim_tick
+from ecu.shell import is_sim_tick, parse_sim_tick
 from plant_sim.durations import MAX_DURATION_S, MIN_DURATION_S, duration_s
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -237,12 +237,30 @@ def exit_text(code: int | None) -> str:
     return f"exit {code}"
 
 
+#: Wall time (s) a running plant may go without a SimTick on the bus before the rehearsal
+#: calls it hung (at least; half the nodes' --ready-timeout-s when that is longer). Its
+#: ticks come every 10 ms, or every reply timeout (1 s) while its ECU does not answer; a
+#: cycle of the software-emulated SocketCAN guest takes about 2 s.
+PLANT_STALL_S = 60.0
+
+
+class TickWatch:
+    """What :func:`_wait_for_plant` needs to know of the bus: when the last SimTick came
+    (monotonic s, None: none yet), its cycle, and whether one said EndOfRun."""
+
+    last_tick_s: float | None = None
+    last_tick_cycle: int = -1
+    ended: bool = False
+
+
 def _wait_for_plant(
     plant: Node,
     ecu: Node,
     ecu_log: Path,
     *,
     lockstep: bool,
+    ticks: TickWatch | None = None,
+    stall_s: float = PLANT_STALL_S,
     timeout_s: float = 3600.0,
     grace_s: float = 5.0,
 ) -> int | None:
@@ -253,12 +271,25 @@ def _wait_for_plant(
     ``grace_s`` for the plant to finish: it stops on the last tick, a moment before the
     plant does. Without this watch a lockstep plant waits out its reply timeout every
     cycle with nobody answering, and a real-time rehearsal reports a run half of which
-    had no ECU."""
-    deadline = time.monotonic() + timeout_s
+    had no ECU. With ``ticks``, so is the plant: one that is still running but has sent
+    no SimTick for ``stall_s`` before its EndOfRun (stopped, stuck) is a RuntimeError too,
+    rather than a rehearsal that waits ``timeout_s`` in silence."""
+    start = time.monotonic()
+    deadline = start + timeout_s
     while time.monotonic() < deadline:
         code = plant.wait(timeout_s=0.2)
         if code is not None:
             return code
+        if ticks is not None and not ticks.ended:
+            silent = time.monotonic() - max(start, ticks.last_tick_s or start)
+            if silent > stall_s:
+                since = (
+                    f"since cycle {ticks.last_tick_cycle}" if ticks.last_tick_cycle >= 0 else "yet"
+                )
+                raise RuntimeError(
+                    f"plant node still running but no SimTick on the bus for {stall_s:g} s "
+                    f"({since}): hung? see {plant.stderr_path}"
+                )
         ecu_code = ecu.proc.poll()
         if ecu_code is not None:
             if lockstep and ecu_code == 0:
@@ -376,7 +407,7 @@ class _RecorderListener(can.Listener):
         pass
 
 
-class Recorder:
+class Recorder(TickWatch):
     """Records every frame on the bus to a candump -L log (a Notifier thread)."""
 
     def __init__(self, choice: BusChoice, path: Path) -> None:
@@ -385,6 +416,8 @@ class Recorder:
         self.bus = self._cm.__enter__()
         self.log = CandumpLog(path, channel="vcan0")
         self.last_tick_cycle = -1  # the latest SimTick seen (tests time their faults by it)
+        self.last_tick_s: float | None = None  # when it came (monotonic)
+        self.ended = False  # a SimTick said EndOfRun
         #: why the recorder's bus went away for good (the broker closed it), or None
         self.lost: str | None = None
         self.notifier = can.Notifier(self.bus, [_RecorderListener(self)], timeout=0.05)
@@ -393,6 +426,9 @@ class Recorder:
         self.log.record(msg)
         if is_sim_tick(msg) and len(msg.data) >= 4:
             self.last_tick_cycle = int.from_bytes(msg.data[:4], "little")
+            self.last_tick_s = time.monotonic()
+            tick = parse_sim_tick(msg)
+            self.ended = self.ended or (tick is not None and tick.end_of_run)
 
     def _on_error(self, exc: Exception) -> None:
         """The Notifier's receive failed: a closed broker connection is the bus lost (the
@@ -909,7 +945,14 @@ def _rehearse_in(cfg: RehearsalConfig, say: Any, publish_run: bool) -> Rehearsal
             ecu.wait_ready(cfg.ready_timeout_s)
             plant.wait_ready(cfg.ready_timeout_s)
             plant.release()
-            code = _wait_for_plant(plant, ecu, out / "ecu.log", lockstep=cfg.timing == "lockstep")
+            code = _wait_for_plant(
+                plant,
+                ecu,
+                out / "ecu.log",
+                lockstep=cfg.timing == "lockstep",
+                ticks=recorder,
+                stall_s=max(PLANT_STALL_S, cfg.ready_timeout_s / 2),
+            )
             if code != 0:
                 raise RuntimeError(
                     f"plant node failed ({exit_text(code)}); see {out / 'plant.log'}"

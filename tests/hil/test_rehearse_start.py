@@ -210,3 +210,43 @@ def test_a_comparison_replaces_its_pair_together_or_not_at_all(
     assert (out / "baseline" / "metrics.json").read_text() == "previous baseline"
     assert (out / "comparison.json").read_text() == "previous comparison"
     assert (out / "observer" / "incomplete" / "metrics.json").read_text() == "new observer"
+
+
+def test_a_plant_that_hangs_mid_run_is_named_not_waited_for(tmp_path: Path) -> None:
+    """A plant stopped mid-run (SIGSTOP, a stuck process) sends no more SimTicks. The ECU
+    waits for them, and `hil rehearse` waited in silence for the plant to exit, an hour;
+    now it names the plant once its ticks have stopped for the allowance."""
+    from hil.rehearse import TickWatch, _wait_for_plant
+
+    sleeper = [sys.executable, "-c", "import time; time.sleep(60)"]
+    plant = Node("plant", sleeper, tmp_path / "plant.log")
+    ecu = Node("ecu", sleeper)
+    ticks = TickWatch()
+    ticks.last_tick_s, ticks.last_tick_cycle = time.monotonic(), 1617
+    started = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError) as err:
+            _wait_for_plant(
+                plant, ecu, tmp_path / "ecu.log", lockstep=True, ticks=ticks, stall_s=0.5
+            )
+        assert time.monotonic() - started < 30.0
+        assert str(err.value) == (
+            "plant node still running but no SimTick on the bus for 0.5 s (since cycle 1617): "
+            f"hung? see {tmp_path / 'plant.log'}"
+        )
+        ticks.ended = True  # after its EndOfRun a plant writes its trace: no ticks, no hang
+        assert (
+            _wait_for_plant(
+                plant,
+                ecu,
+                tmp_path / "ecu.log",
+                lockstep=True,
+                ticks=ticks,
+                stall_s=0.5,
+                timeout_s=1.5,
+            )
+            is None
+        )
+    finally:
+        plant.kill()
+        ecu.kill()
