@@ -726,6 +726,26 @@ def load_params(path: str | Path | None = None) -> EcuParams:
     return params_from_dict(data, source)
 
 
+def _keys(data: dict[str, Any]) -> set[str]:
+    """The ``section.key`` names a parsed calibration sets."""
+    return {
+        f"{section}.{key}"
+        for section, table in data.items()
+        if isinstance(table, dict)
+        for key in table
+    }
+
+
+def keys_left_at_bundled_values(path: str | Path) -> tuple[str, ...]:
+    """The ``section.key`` names the bundled calibration sets and the file at ``path``
+    (already loaded by :func:`load_params`) does not, sorted: those keep the bundled 40 t
+    truck's values, which on another truck is a silent error worth a line at start."""
+    bundled = tomllib.loads(
+        (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
+    )
+    return tuple(sorted(_keys(bundled) - _keys(tomllib.loads(_read_text(path)))))
+
+
 #: the adaptation values a truck's ECU keeps between drives (``ecu run --adaptation``), per
 #: table: the shaft compliance λ and the engine inertia, each with the std it is known to
 ADAPTATION_KEYS: Final = {

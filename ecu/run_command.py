@@ -192,9 +192,19 @@ def build_shell(
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
-    from ecu.params import load_params
+    from ecu.params import keys_left_at_bundled_values, load_params
 
     params = load_params(ecu_config)
+    if ecu_config is not None:
+        left = keys_left_at_bundled_values(ecu_config)
+        if left:
+            shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
+            print(
+                f"ecu: calibration: {ecu_config} leaves {len(left)} keys at the bundled "
+                f"40 t truck's values: {shown}",
+                file=sys.stderr,
+                flush=True,
+            )
     if adaptation is not None:
         params, line = start_adaptation(params, adaptation)
         print(f"ecu: adaptation: {line}", file=sys.stderr, flush=True)

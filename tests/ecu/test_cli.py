@@ -474,3 +474,41 @@ def test_a_j1939_name_in_hex_is_taken() -> None:
 
     assert j1939_name("0x1000FF000000005A").value == 0x1000FF000000005A
     assert j1939_name("5a").identity_number == 0x5A
+
+
+def test_run_names_the_keys_a_calibration_file_leaves_at_the_bundled_truck(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A vehicle's calibration that omits a key runs on the bundled 40 t truck's value for
+    it: the ECU says so at start, once, and a complete copy starts without the line."""
+    from importlib import resources
+
+    bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
+    full = tmp_path / "full.toml"
+    full.write_text(bundled.replace("vehicle_mass_kg = 40000.0", "vehicle_mass_kg = 18000.0"))
+    partial = tmp_path / "partial.toml"
+    partial.write_text("[driveline]\nvehicle_mass_kg = 18000.0\n")
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01", "--ecu-config"]
+
+    assert main([*argv, str(full)]) == 0
+    assert "calibration" not in capsys.readouterr().err
+    assert main([*argv, str(partial)]) == 0
+    lines = [x for x in capsys.readouterr().err.splitlines() if "calibration" in x]
+    assert len(lines) == 1
+    assert lines[0].startswith(f"ecu: calibration: {partial} leaves ")
+    assert "keys at the bundled 40 t truck's values: baseline." in lines[0]
+    assert lines[0].endswith(" more") and "vehicle_mass_kg" not in lines[0]
+
+
+def test_the_keys_left_out_are_every_bundled_key_the_file_does_not_set(tmp_path: Path) -> None:
+    from importlib import resources
+
+    from ecu.params import keys_left_at_bundled_values
+
+    bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
+    path = tmp_path / "c.toml"
+    path.write_text(bundled.replace("final_drive_ratio = 3.08\n", ""))
+    assert keys_left_at_bundled_values(path) == ("driveline.final_drive_ratio",)
+    path.write_text('[ecu]\ncontroller = "baseline"\n')
+    left = keys_left_at_bundled_values(path)
+    assert "ecu.controller" not in left and {"ecu.period_s", "driveline.gear_ratios"} <= set(left)
