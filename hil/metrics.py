@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +59,18 @@ _DELAY_DIGITS = 9  # contact delays in ECU cycles, rounded to this many decimals
 def finite_or_none(value: float) -> float | None:
     """``value``, or None where it is not finite (a JSON figure: NaN and inf are not JSON)."""
     return value if math.isfinite(value) else None
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` (dicts, lists, tuples, numbers) with every float that is not finite as None
+    and every dict key a string: what ``--json`` lines print (null, not NaN or Infinity)."""
+    if isinstance(value, float):
+        return finite_or_none(value)
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    return value
 
 
 def first_mode_period_s(truck: TruckParams, gear: int) -> float:

@@ -49,6 +49,7 @@ from hil.closed_loop import ECU_VARIANTS, acceptance_cases, ecu_variant, run_clo
 from hil.metrics import (
     contacts,
     finite_or_none,
+    jsonable,
     manoeuvre_metrics,
     observer_errors,
     size_errors_after_reversals,
@@ -224,16 +225,5 @@ def run(args: argparse.Namespace) -> int:
     print_table(result)
     if getattr(args, "json", False):
         # a contact never flagged is inf, a figure not computable NaN: neither is JSON
-        print(json.dumps(_jsonable(result), allow_nan=False, default=lambda v: None))
+        print(json.dumps(jsonable(result), allow_nan=False, default=lambda v: None))
     return 0
-
-
-def _jsonable(value: Any) -> Any:
-    """``value`` with every float that is not finite as None (null in the JSON line)."""
-    if isinstance(value, float):
-        return finite_or_none(value)
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    return value

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from typing import Any
 
 from dbc.arguments import non_negative_int, whole_number
 from hil.bench.full import DEFAULT_IMG, DEFAULT_PAGE, BenchConfig, default_workers, run_full_bench
+from hil.metrics import jsonable
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -57,16 +57,6 @@ def add_subparser(subparsers: Any) -> None:
         func=run,
         **{f"_default_{name}": p.get_default(name) for name in FULL_ONLY},
     )
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def _quick(args: argparse.Namespace) -> int:
@@ -123,5 +113,5 @@ def run(args: argparse.Namespace) -> int:
     if summary["failed_runs"]:
         print(f"hil bench: {len(summary['failed_runs'])} runs failed (listed on the page)")
     if args.json:
-        print(json.dumps(_jsonable(summary), sort_keys=True))
+        print(json.dumps(jsonable(summary), sort_keys=True))
     return 1 if summary["failed_runs"] else 0

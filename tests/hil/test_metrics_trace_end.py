@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -36,3 +37,13 @@ def test_whole_window_keeps_the_samples_whose_window_fits(n: int, margin: int) -
     lo = kept - n // 2
     assert lo.min() == margin and lo.max() + n == samples - margin
     assert np.all(np.diff(kept) == 1)
+
+
+def test_json_figures_that_are_not_finite_are_null_at_every_depth() -> None:
+    import json
+
+    from hil.metrics import jsonable
+
+    value = {"a": math.inf, 3: [1.5, -math.inf, (math.nan, 2)], "n": None, "i": 7}
+    text = json.dumps(jsonable(value), allow_nan=False)
+    assert json.loads(text) == {"a": None, "3": [1.5, None, [None, 2]], "n": None, "i": 7}
