@@ -332,8 +332,9 @@ def run_realtime(
         else:
             cycle += 1
             deadline = next_deadline
-        # the watchdog is fed only by cycles that met their deadline
-        healthy = shell.healthy and not overran and timing.last_lag_s < period
+        # the watchdog is fed only by cycles that met their deadline (a step that raises
+        # ends the loop: the process stops, and its watchdog with it)
+        healthy = not overran and timing.last_lag_s < period
         if watchdog is not None and notifier is not None and healthy and end >= next_watchdog:
             notifier.notify("WATCHDOG=1")
             next_watchdog = end + watchdog

@@ -350,8 +350,6 @@ class EcuShell:
         self._pending: list[can.Message] = []
         # an EndOfRun tick was run: the next tick is a new run's (lockstep --keep-running)
         self.run_ended = False
-        # the loop's health for the watchdog: False only if a step failed (it raised)
-        self.healthy = True
 
     # ------------------------------------------------------------ frames
     def ingest(self, msg: can.Message, time_s: float) -> None:
