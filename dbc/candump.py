@@ -109,7 +109,8 @@ def read_log(path: str | Path) -> list[can.Message]:
 
     A CandumpError names the file and the first bad line (``LOG line 12: payload 'ZZ' is
     not hex: ...``); a missing, unreadable or non-text file is one line too. Empty lines
-    are skipped. python-can's own reader fails on such lines with a bare unpack error,
+    are skipped; a last line without its end of line (a log cut mid-write) is an error.
+    python-can's own reader fails on such lines with a bare unpack error,
     and takes a 10-byte payload or an odd number of hex digits without complaint."""
     path = Path(path)
     try:
@@ -123,10 +124,18 @@ def read_log(path: str | Path) -> list[can.Message]:
     except OSError as exc:
         raise CandumpError(f"{path}: cannot read: {exc.strerror or exc}") from None
     out = []
-    for n, line in enumerate(text.splitlines(), start=1):
+    lines = text.splitlines()
+    for n, line in enumerate(lines, start=1):
         line = line.strip()
         if not line:
             continue
+        if n == len(lines) and not text.endswith(("\n", "\r")):
+            # candump ends every line; a last one without its end was cut mid-write (a
+            # recorder killed), and '1CFFF0F0#777A89' may be the first 3 bytes of 5
+            raise CandumpError(
+                f"{path} line {n}: the last line has no end of line, a log cut mid-write: "
+                f"{line[:60]!r}; delete that line to read the frames before it"
+            )
         out.append(_frame(line, f"{path} line {n}"))
     return out
 

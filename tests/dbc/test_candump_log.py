@@ -207,3 +207,17 @@ def test_an_unreadable_log_is_one_error(tmp_path: Path) -> None:
     ]:
         with pytest.raises(CandumpError, match=message):
             read_log(path)
+
+
+def test_a_log_cut_mid_line_names_its_last_line_and_a_whole_one_reads(tmp_path: Path) -> None:
+    """A recorder killed mid-write leaves '(t) vcan0 1CFFF0F0#777A89' of a 5-byte frame:
+    a frame of its own to any reader that does not look at the line's end."""
+    good = GOLDEN.read_text().splitlines()[:3]
+    log = tmp_path / "cut.log"
+    log.write_text("\n".join(good) + "\n" + good[0][:-4])
+    with pytest.raises(CandumpError, match=rf"^{re.escape(str(log))} line 4: the last line has "):
+        read_log(log)
+    log.write_text("\n".join(good) + "\n")
+    assert len(read_log(log)) == 3
+    log.write_text("\r\n".join(good) + "\r\n")  # a log passed through Windows
+    assert len(read_log(log)) == 3
