@@ -272,3 +272,52 @@ def test_without_a_writable_cache_the_kernels_still_compile(
 
     assert kalman._kernel("float64(float64)")(double) == ("compiled", "float64(float64)", double)
     assert calls == [True, False]
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_covariance_alone_resets_the_filter(bad: float) -> None:
+    """The state finite, P not (a variance gone to inf, a NaN covariance term): the filter
+    has diverged all the same and starts again from its initial covariance."""
+    f = _filter()
+    _run(f, 10)
+    f.kf.P[0, 1] = f.kf.P[1, 0] = bad
+    assert not f.check()
+    assert f.resets == 1 and not f.valid
+    assert np.array_equal(f.kf.P, np.eye(2))
+
+
+def test_a_state_whose_sum_overflows_is_a_divergence() -> None:
+    f = _filter()
+    f.kf.x[:] = 1e308  # each finite, their sum is not
+    assert not f.check()
+    assert f.resets == 1
+
+
+def test_after_a_reset_one_outlier_is_gated_again() -> None:
+    """The consecutive-reject count starts over at a reset: outliers before it do not make
+    the first one after it a "persistent change" to follow."""
+    g = FilterGuards(recovery_cycles=3, max_consecutive_rejects=3)
+    f = _filter(g)
+    _run(f, 50)
+    for _ in range(g.max_consecutive_rejects - 1):
+        f.predict(PHI, GAMMA, 0.0, Q)
+        assert not f.update(np.array([5.0]), H, R)
+    f.reset()  # P back to the identity: a reading of 5 is still beyond the gate
+    f.predict(PHI, GAMMA, 0.0, Q)
+    assert not f.update(np.array([5.0]), H, R)
+    assert f.kf.x[0] == 0.0
+
+
+def test_a_distrusted_filter_needs_the_full_recovery_time_again() -> None:
+    """Distrusted while recovering from a reset (two of three sane updates done): valid
+    only after three more, not after the one that completes the old count."""
+    f = _filter()
+    _run(f, 10)
+    f.reset()
+    _run(f, 2)
+    assert not f.valid
+    f.distrust()
+    _run(f, 2)
+    assert not f.valid
+    _run(f, 1)
+    assert f.valid
