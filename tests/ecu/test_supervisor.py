@@ -142,3 +142,23 @@ def test_power_up_is_pass_through_then_upgrades() -> None:
 def test_pass_through_is_not_a_preferred_mode() -> None:
     with pytest.raises(ValueError):
         Supervisor(M.PASS_THROUGH, R)
+
+
+def test_recovery_needs_consecutive_good_cycles() -> None:
+    """A loss in the middle of the recovery time starts the count again: R - 1 good
+    cycles, one lost, R - 1 good again is still PASS_THROUGH (likewise BASELINE ->
+    OBSERVER with the observer)."""
+    sup = Supervisor(M.OBSERVER, R)
+    for _ in range(R - 1):
+        assert sup.step(*EVENTS["all_good"]) == M.PASS_THROUGH
+    assert sup.step(*EVENTS["baseline_inputs_lost"]) == M.PASS_THROUGH
+    for _ in range(R - 1):
+        assert sup.step(*EVENTS["all_good"]) == M.PASS_THROUGH
+    assert sup.step(*EVENTS["all_good"]) == M.BASELINE
+    sup = _in_state(M.BASELINE)
+    for _ in range(R - 1):
+        assert sup.step(*EVENTS["all_good"]) == M.BASELINE
+    assert sup.step(*EVENTS["observer_invalid"]) == M.BASELINE
+    for _ in range(R - 1):
+        assert sup.step(*EVENTS["all_good"]) == M.BASELINE
+    assert sup.step(*EVENTS["all_good"]) == M.OBSERVER
