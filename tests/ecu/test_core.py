@@ -379,6 +379,33 @@ def test_a_controller_nan_moves_the_request_towards_the_engaged_clutch(
     assert [o.clutch_request_nm for o in after] == sorted(o.clutch_request_nm for o in after)
 
 
+def test_the_envelope_limits_a_controllers_request_and_says_so(
+    recorded: list[EcuInputs],
+) -> None:
+    """A controller asking far above the request: raised by the rate limit only, flagged
+    REQUEST_LIMITED; asking for the request it has: no flag; asking below 0 Nm: down at
+    the rate limit to 0 Nm, never below, flagged every cycle."""
+    ecu = Ecu(PARAMS)
+    outs = [ecu.step(row, j) for j, row in enumerate(recorded[:60])]
+    assert ecu._active is not None and outs[-1].request_mode == RequestMode.ACTIVE
+    before = outs[-1].clutch_request_nm
+    assert before + RATE_STEP < MAX_NM
+    ecu._active.step = lambda _inputs: MAX_NM  # type: ignore[method-assign]
+    up = ecu.step(recorded[60], 60)
+    assert up.clutch_request_nm == before + RATE_STEP
+    assert Fault.REQUEST_LIMITED in up.faults
+    held = up.clutch_request_nm
+    ecu._active.step = lambda _inputs: held  # type: ignore[method-assign]
+    same = ecu.step(recorded[61], 61)
+    assert same.clutch_request_nm == held and Fault.REQUEST_LIMITED not in same.faults
+    ecu._active.step = lambda _inputs: -500.0  # type: ignore[method-assign]
+    down = [ecu.step(row, 62 + j) for j, row in enumerate(recorded[62:82])]
+    reqs = [o.clutch_request_nm for o in down]
+    assert all(Fault.REQUEST_LIMITED in o.faults for o in down)
+    assert min(reqs) == 0.0 and reqs[-1] == 0.0
+    assert reqs[0] == max(0.0, held - RATE_STEP)
+
+
 def test_all_inputs_missing_is_safe_pass_through() -> None:
     ecu = Ecu(PARAMS)
     outs = [ecu.step(EcuInputs(), j) for j in range(50)]
