@@ -175,6 +175,11 @@ def test_counter_faults_debounce_over_five_frames_then_invalidate() -> None:
     t += 0.01
     decoder.update(REQ_ID, _request(702.0, counter), t)  # one good frame: score 4 again
     assert decoder.read(ClutchTorqueRequestRecord, t).clutch_torque_req_nm.value == 702.0
+    counter = (counter + 2) % 15
+    t += 0.01
+    decoder.update(REQ_ID, _request(703.0, counter), t)  # one jump more: 5, invalid again
+    record = decoder.read(ClutchTorqueRequestRecord, t)
+    _assert_missing(record.clutch_torque_req_nm, SignalStatus.COUNTER_FAULT)
 
 
 def test_wheel_speed_counter_is_checked_too() -> None:
@@ -264,3 +269,40 @@ def test_eec1_create_then_stale_then_back() -> None:
     assert not decoder.read(Eec1Record, 1.0).engine_speed_rpm.valid
     decoder.update_message(m, 1.0)
     assert decoder.read(Eec1Record, 1.0).engine_speed_rpm.value == 3.0
+
+
+def test_a_short_fields_indicator_codes() -> None:
+    """4-bit fields: all ones (0xF) is not available, the rest beyond the range out of
+    range; 2-bit states: 3 not available, 2 error."""
+    db = load_database()
+    hi_res = db.message("EEC1").signal("ActualEngineTorqueHiRes_pct")
+    assert hi_res.length == 4 and hi_res.raw_max == 7
+    assert hi_res.invalid_status(0xF) is SignalStatus.NOT_AVAILABLE
+    assert hi_res.invalid_status(0xE) is SignalStatus.OUT_OF_RANGE
+    state = db.message("SimTruthDriveline").signal("TrueClutchSlipping")
+    assert state.length == 2 and state.raw_max == 1
+    assert state.invalid_status(3) is SignalStatus.NOT_AVAILABLE
+    assert state.invalid_status(2) is SignalStatus.ERROR
+    # as the decoder sees it: EEC1's first byte 0xFF carries the hi-res torque's 0xF
+    decoder = ecu_decoder()
+    decoder.update(EEC1_ID, _eec1_bytes(0x2000), 0.0)
+    _assert_missing(
+        decoder.read(Eec1Record, 0.0).actual_engine_torque_hi_res_pct, SignalStatus.NOT_AVAILABLE
+    )
+
+
+def test_a_time_that_is_not_a_number_reads_stale_not_fresh() -> None:
+    decoder = ecu_decoder()
+    decoder.update(EEC1_ID, _eec1_bytes(0x2000), 0.0)
+    assert decoder.health("EEC1", 0.0).fresh
+    health = decoder.health("EEC1", float("nan"))
+    assert health.status is SignalStatus.STALE and not health.fresh
+    _assert_missing(decoder.read(Eec1Record, float("nan")).engine_speed_rpm, SignalStatus.STALE)
+
+
+def test_as_sent_clips_to_the_signals_range_like_the_encoder() -> None:
+    sig = load_database().message("EEC1").signal("EngineSpeed_rpm")
+    top = sig.raw_max * sig.scale + sig.offset
+    assert sig.as_sent(1e9) == top
+    assert sig.as_sent(-50.0) == sig.raw_min * sig.scale + sig.offset
+    assert sig.as_sent(1000.06) == pytest.approx(1000.0, abs=sig.scale / 2)
