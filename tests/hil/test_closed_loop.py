@@ -36,6 +36,7 @@ from hil.closed_loop import (
 )
 from hil.metrics import (
     ManoeuvreMetrics,
+    contacts,
     manoeuvre_metrics,
     observer_errors,
     size_errors_after_reversals,
@@ -623,6 +624,32 @@ def test_size_observer_learns_a_gap_it_was_not_told() -> None:
     assert len(errs) >= 5
     assert errs[4] <= 0.05
     assert max(errs[4:]) <= 0.08
+
+
+def test_the_learned_size_is_used_from_the_second_reversal_on() -> None:
+    """+50 % gaps, the ECU told the nominal: the controllers cross on the nominal half-gap
+    until the size observer has seen ``valid_after_reversals`` (2) reversals, then on its
+    estimate, which ends within 5 % of the truck's. (That the estimate converges is not
+    enough: an estimate never declared valid is never used.)"""
+    assert load_params().size_observer.valid_after_reversals == 2
+    run = run_closed_loop(
+        load_scenario("load_reversals"), "observer", truck=load_truck("worn_backlash")
+    )
+    e = run.ecu
+    t = e["ecu_t_s"]
+    valid = e["ecu_size_valid"] > 0
+    t_contacts = [tc for tc, _, _ in contacts(run)]
+    nominal = load_params().driveline.fd_half_gap_rad
+    before = t < t_contacts[1]
+    assert not np.any(valid[before])
+    assert np.all(e["ecu_half_gap_rad"][before] == nominal)
+    first = float(t[int(np.argmax(valid))])
+    assert t_contacts[1] <= first < t_contacts[2]
+    assert np.all(valid[t >= first])
+    used = t >= first
+    assert np.array_equal(e["ecu_half_gap_rad"][used], e["ecu_half_gap_estimate_rad"][used])
+    assert e["ecu_half_gap_rad"][-1] == pytest.approx(e["true_half_gap_rad"][-1], rel=0.05)
+    assert e["true_half_gap_rad"][-1] > 1.4 * nominal
 
 
 def test_baseline_calibration_is_the_documented_procedure() -> None:
