@@ -438,3 +438,23 @@ def test_each_locked_step_counts_towards_the_settled_upstream_noise() -> None:
     obs.step(w, w, 1e-4, 1e-4, w * n_tot + 20.0, 1e-2, 200.0, 600.0, 9.16, 40000.0, 0.0065)
     assert not obs.locked
     assert obs._settle_left == before == settle
+
+
+def test_a_filter_diverged_in_its_update_restarts_from_the_measured_speeds() -> None:
+    """The speeds jump from 10 to 25 rad/s and stay there (a state the filter cannot
+    follow): the update diverges and resets. The reset state is this cycle's measurement,
+    on the contact flank, not the state the observer was started with 10 rad/s ago."""
+    p = load_params()
+    obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
+    alpha = 0.0065
+    obs.initialise(10.0, 10.0, 10.0, 1, alpha)
+    n_tot = 2.01 * 3.08
+    for w in [10.0] * 30 + [25.0] * 30:
+        obs.step(w, w, 1e-4, 1e-4, w * n_tot, 1e-2, 500.0, 3600.0, 2.01, 40000.0, alpha)
+        if obs.ekf.resets:
+            break
+    assert obs.ekf.resets == 1 and not obs.valid
+    assert "filter reset" in obs.events
+    x = obs.ekf.kf.x
+    assert (x[0], x[1], x[WU]) == (25.0, 25.0, 25.0)
+    assert obs.mode == 1 and x[ANGLE] == pytest.approx(alpha)
