@@ -321,3 +321,22 @@ def test_a_distrusted_filter_needs_the_full_recovery_time_again() -> None:
     assert not f.valid
     _run(f, 1)
     assert f.valid
+
+
+def test_a_persistent_change_opens_the_gate_at_most_tenfold_per_update() -> None:
+    """The update that follows a persistent innovation inflates P by nis/gate, but by at
+    most kalman._MAX_INFLATION (10): a 1.0 step against a 0.01 noise is followed by part
+    of the way in that update, not all of it at once."""
+    g = FilterGuards(recovery_cycles=3, max_consecutive_rejects=3)
+    f = _filter(g)
+    _run(f, 50)
+    for _ in range(g.max_consecutive_rejects - 1):
+        f.predict(PHI, GAMMA, 0.0, Q)
+        assert not f.update(np.array([1.0]), H, R)
+    f.predict(PHI, GAMMA, 0.0, Q)
+    x0, p00 = float(f.kf.x[0]), float(f.kf.P[0, 0])
+    assert (1.0 - x0) ** 2 / (p00 + R[0, 0]) > 10.0 * f.gate(1)  # inflation capped here
+    assert f.update(np.array([1.0]), H, R)
+    gain = kalman._MAX_INFLATION * p00 / (kalman._MAX_INFLATION * p00 + R[0, 0])
+    assert f.kf.x[0] == pytest.approx(x0 + gain * (1.0 - x0), rel=1e-9)
+    assert f.kf.x[0] < 0.9
