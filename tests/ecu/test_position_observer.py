@@ -223,20 +223,22 @@ def test_adopting_a_compliance_keeps_the_shaft_torque_and_scales_the_twist() -> 
     assert obs.twist_rad == pytest.approx(twist, rel=1e-12)
 
 
-def test_half_the_overtravel_at_a_contact_winds_the_shaft() -> None:
+@pytest.mark.parametrize("side", [-1, 1])
+def test_half_the_overtravel_at_a_contact_winds_the_shaft(side: int) -> None:
     """The gap model ran 0.2 α̂ past the flank in the cycle the teeth met: the contact is
-    pinned at α̂ and half of that travel is the shaft's wind-up since the impact."""
+    pinned at α̂ and half of that travel is the shaft's wind-up since the impact (on
+    either flank)."""
     p = load_params()
     obs = BacklashPositionObserver(p, shared_driveline(p.driveline, p.period_s))
     alpha = 0.0065
-    obs.initialise(10.0, 10.0, 10.0, 1, alpha)
+    obs.initialise(10.0, 10.0, 10.0, -side, alpha)
     obs.mode = 0  # in the final-drive gap
     x = obs.ekf.kf.x
-    x[ANGLE], x[TWIST] = -1.2 * alpha, 0.0
+    x[ANGLE], x[TWIST] = side * 1.2 * alpha, 0.0
     obs._switch(alpha)
-    assert obs.mode == -1
-    assert x[ANGLE] == pytest.approx(-alpha)
-    assert x[TWIST] == pytest.approx(-0.1 * alpha)
+    assert obs.mode == side
+    assert x[ANGLE] == pytest.approx(side * alpha)
+    assert x[TWIST] == pytest.approx(side * 0.1 * alpha)
 
 
 @pytest.mark.parametrize(
