@@ -191,6 +191,17 @@ def test_gear_10_tip_outs_hand_back_on_the_drag(
         assert np.min(e["ecu_request_nm"][handback[2:]]) >= 100.0, label
 
 
+def test_the_cut_holds_its_measured_level_over_the_whole_matrix(
+    matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
+) -> None:
+    """The regression floor under the missed 60 % target: measured 56.1 % median and 23 %
+    worst (the gear 10 tip-outs) over the twelve acceptance cases."""
+    cuts = {label: _reduction(m) for label, m in matrix.items()}
+    assert len(cuts) == 12
+    assert float(np.median(list(cuts.values()))) >= 0.55
+    assert min(cuts.values()) >= 0.20, min(cuts, key=cuts.__getitem__)
+
+
 def test_observer_never_worse_than_baseline(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
 ) -> None:
@@ -203,7 +214,7 @@ def test_observer_never_worse_than_baseline(
     "the demand step, before a 10 ms ECU + 40 ms actuator can act, and on tip-out the "
     "clutch comes below the decaying engine torque in time only in the gear 13 gaps (the "
     "coast gap torque); elsewhere only the hand-back is the controller's (docs/ecu.md)",
-    strict=False,
+    strict=True,  # met one day, it fails as XPASS: drop the mark and the floor below
 )
 def test_target_pp_cut_60_percent_everywhere(
     matrix: dict[str, dict[str, tuple[ManoeuvreMetrics, ClosedLoopRun]]],
