@@ -12,6 +12,7 @@ import contextlib
 import json
 import math
 import os
+import resource
 import sys
 import time
 from dataclasses import asdict, replace
@@ -541,6 +542,9 @@ def _run(args: argparse.Namespace) -> int:
             "bus": choice.describe(),
             "stopped_by": stop.signal_name or _stopped_by(safe, claimer),
             "wall_s": round(time.monotonic() - started, 3),
+            # the process's peak resident set (Linux reports KiB): numpy, numba's compiled
+            # filters and python-can are most of it (bench/memory.py: flat over hours)
+            "max_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
             "last_cycle": shell.last_cycle,
             **timing.summary(),
             "bus_counters": asdict(bus.counters),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
@@ -512,3 +513,15 @@ def test_the_keys_left_out_are_every_bundled_key_the_file_does_not_set(tmp_path:
     path.write_text('[ecu]\ncontroller = "baseline"\n')
     left = keys_left_at_bundled_values(path)
     assert "ecu.controller" not in left and {"ecu.period_s", "driveline.gear_ratios"} <= set(left)
+
+
+def test_the_run_summary_gives_the_process_peak_resident_set(tmp_path: Path) -> None:
+    """A gateway PC's operator reads the ECU's memory from its summary: the peak resident
+    set in MiB, at least what the process holds now (numpy alone is tens of MiB)."""
+    summary = tmp_path / "summary.json"
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.02", "--summary", str(summary)]
+    assert main(argv) == 0
+    with open("/proc/self/statm") as f:
+        now_mib = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    peak = json.loads(summary.read_text())["max_rss_mib"]
+    assert isinstance(peak, float) and now_mib - 1.0 <= peak < 4096
