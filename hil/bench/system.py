@@ -1,4 +1,5 @@
-"""System figures: ECU step cost, decoder cost, plant speed, closed-loop speeds, bus load, jitter.
+"""System figures: ECU step cost, decoder cost, plant speed, closed-loop speeds, bus load,
+ECU memory, jitter.
 
 Each figure comes from the owning package's own measuring function when it
 exists (``ecu bench``, ``python -m dbc bench``/``busload``, ``plant-sim
@@ -130,6 +131,42 @@ def bus_load() -> Figure:
         f"vehicle bus <= {100 * rep.target_load:.0f} % (issue 3)",
         rep.vehicle_load <= rep.target_load,
         "`.venv/bin/truck-can busload` (dbc.busload.bus_load)",
+    )
+
+
+# ------------------------------------------------------------------ ECU memory
+#: simulated minutes the page's memory figure drives (about 40 s here); the bench script
+#: runs an hour by default and takes --minutes for days
+MEMORY_MINUTES = 30
+
+
+def ecu_memory(minutes: int = MEMORY_MINUTES) -> Figure:
+    """``bench/memory.py`` in a fresh process: growth over a long drive, and the peak."""
+    script = REPO_ROOT / "bench" / "memory.py"
+    out = subprocess.run(
+        [sys.executable, str(script), "--minutes", str(minutes), "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=REPO_ROOT,
+        timeout=900,
+    )
+    res: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    return Figure(
+        "ECU memory over a long drive",
+        {
+            "blocks_per_hour": float(res["blocks_per_hour"]),
+            "objects_per_hour": float(res["objects_per_hour"]),
+            "rss_mib_per_hour": float(res["rss_mib_per_hour"]),
+            "peak_rss_mib": float(res["max_rss_mib"]),
+            "simulated_min": int(res["minutes"]),
+        },
+        f"growth <= {res['target_blocks_per_hour']:g} allocator blocks and <= "
+        f"{res['target_rss_mib_per_hour']:g} MiB resident per hour of driving (this project)",
+        bool(res["ok"]),
+        f"`bench/memory.py --minutes {minutes}` (the ECU's shell fed a load_reversals "
+        f"drive lap after lap; growth from minute {res['warm_up_min']:g}, after a full "
+        "collection; the peak includes the recording's plant)",
     )
 
 
@@ -282,6 +319,7 @@ def system_figures(*, include_bus: bool = True) -> list[Figure]:
         _safe("CAN decoder cost per frame", "none set", decoder_cost),
         _safe("plant speed", ">= 50x real time", plant_speed),
         _safe("bus load", "<= 30 %", bus_load),
+        _safe("ECU memory over a long drive", "no growth per hour", ecu_memory),
     ]
     if include_bus:
         figs.append(

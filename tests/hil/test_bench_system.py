@@ -100,3 +100,42 @@ def test_a_slow_step_cost_page_says_how_many_plant_steps_the_step_costs() -> Non
     assert "350 % over the 100 µs target" in text
     assert "took 84.0 µs: the ECU step costs 5.36 plant steps" in text
     assert "plant steps" not in ecu_step([ecu])  # no plant figure: no ratio
+
+
+def test_the_memory_figure_reads_the_bench_scripts_json_line(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import json
+    import subprocess
+
+    from hil.bench import system
+
+    line = {
+        "minutes": 30,
+        "warm_up_min": 10.0,
+        "blocks_per_hour": 2500.0,
+        "objects_per_hour": 0.0,
+        "rss_mib_per_hour": 0.0,
+        "max_rss_mib": 218.7,
+        "target_blocks_per_hour": 2000,
+        "target_rss_mib_per_hour": 1.0,
+        "ok": False,
+    }
+    seen: list[list[str]] = []
+
+    def fake_run(argv: list[str], **_: object) -> subprocess.CompletedProcess[str]:
+        seen.append(argv)
+        return subprocess.CompletedProcess(argv, 0, "table\n" + json.dumps(line) + "\n", "")
+
+    monkeypatch.setattr(system.subprocess, "run", fake_run)
+    f = system.ecu_memory(30)
+    assert seen[0][1:] == [
+        str(system.REPO_ROOT / "bench" / "memory.py"),
+        "--minutes",
+        "30",
+        "--json",
+    ]
+    assert f.meets is False  # the script's verdict, not recomputed
+    assert f.values["blocks_per_hour"] == 2500.0 and f.values["peak_rss_mib"] == 218.7
+    assert f.target.startswith("growth <= 2000 allocator blocks and <= 1 MiB resident per hour")
+    assert "from minute 10" in f.source
