@@ -48,7 +48,7 @@ from dbc.candump import CandumpLog
 from dbc.codec import InputDecoder, load_database
 from dbc.errors import BusConfigError
 from dbc.j1939 import is_network_management
-from ecu.shell import is_sim_tick, parse_sim_tick
+from ecu.shell import parse_sim_tick
 from plant_sim.durations import MAX_DURATION_S, MIN_DURATION_S, duration_s
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -424,11 +424,11 @@ class Recorder(TickWatch):
 
     def _on_frame(self, msg: can.Message) -> None:
         self.log.record(msg)
-        if is_sim_tick(msg) and len(msg.data) >= 4:
-            self.last_tick_cycle = int.from_bytes(msg.data[:4], "little")
+        tick = parse_sim_tick(msg)  # None for any other frame
+        if tick is not None:
+            self.last_tick_cycle = tick.cycle
             self.last_tick_s = time.monotonic()
-            tick = parse_sim_tick(msg)
-            self.ended = self.ended or (tick is not None and tick.end_of_run)
+            self.ended = self.ended or tick.end_of_run
 
     def _on_error(self, exc: Exception) -> None:
         """The Notifier's receive failed: a closed broker connection is the bus lost (the
