@@ -153,3 +153,85 @@ def test_a_contender_during_the_claim_wait_ends_the_claim() -> None:
     times = iter([0.0, 0.05, 0.05, 0.05])
     bus = ClaimingBus(inner, AddressClaimer(OURS, 0x5A), lambda: next(times))
     assert bus.claim() is False and bus.lost is not None
+
+
+def test_a_malformed_claim_or_request_is_ignored_not_taken_for_a_contender() -> None:
+    """A short Address Claimed frame would read as a tiny NAME that beats ours: the claimer
+    must not give its address up to a frame that carries no NAME."""
+    claimer = AddressClaimer(OURS, 0x5A)
+    claimer.claim(0.0)
+    short_claim = can.Message(arbitration_id=0x18EEFF5A, data=b"\x01\x00\x00", is_extended_id=True)
+    assert claimer.on_frame(short_claim) == [] and claimer.lost is None
+    short_request = can.Message(arbitration_id=0x18EAFFF9, data=b"\x00\xee", is_extended_id=True)
+    assert claimer.on_frame(short_request) == [] and claimer.requests_answered == 0
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        can.Message(arbitration_id=0x19EEFF01, data=bytes(8)),  # data page 1: another PGN
+        can.Message(arbitration_id=0x1AEEFF01, data=bytes(8)),  # extended data page set
+        can.Message(arbitration_id=0x18EEFF01, is_remote_frame=True, dlc=8),
+        can.Message(arbitration_id=0x18EEFF01, is_error_frame=True, data=bytes(8)),
+    ],
+    ids=["data_page_1", "extended_data_page", "remote", "error"],
+)
+def test_only_data_page_0_data_frames_are_network_management(frame: can.Message) -> None:
+    assert not is_network_management(frame)
+    claimer = AddressClaimer(OURS, 0x01)
+    claimer.claim(0.0)
+    assert claimer.on_frame(frame) == [] and claimer.lost is None
+
+
+def test_each_contender_beaten_is_counted_for_the_summary() -> None:
+    claimer = AddressClaimer(OURS, 0x5A)
+    claimer.claim(0.0)
+    for identity in (0x5B, 0x5C):
+        claimer.on_frame(address_claimed_frame(J1939Name(identity, 0), 0x5A))
+    assert claimer.contentions == 2 and claimer.lost is None
+
+
+def test_frames_from_the_claim_wait_reach_the_loop_in_arrival_order() -> None:
+    first = can.Message(arbitration_id=0x0CF00400, data=b"\1" * 8)
+    second = can.Message(arbitration_id=0x18F00500, data=b"\2" * 8)
+    inner = _FakeBus([first, second])
+    ticks = iter(range(100))
+    bus = ClaimingBus(inner, AddressClaimer(OURS, 0x5A), lambda: 0.05 * next(ticks))
+    assert bus.claim()
+    assert bus.recv(0.0) is first and bus.recv(0.0) is second
+
+
+def test_the_claiming_bus_reports_the_lost_bus_too() -> None:
+    inner = _FakeBus([])
+    bus = ClaimingBus(inner, AddressClaimer(OURS, 0x5A), lambda: 0.0)
+    assert bus.lost is None
+    inner.lost = "the broker closed the connection (gone)"
+    assert bus.lost == "the broker closed the connection (gone)"
+
+
+def test_answering_network_management_does_not_stretch_the_loops_wait() -> None:
+    """The loop waits in recv until its deadline: a request answered on the way uses up
+    part of that wait, so the next inner recv waits only for what is left."""
+    data = can.Message(arbitration_id=0x0CF00400, data=b"\0" * 8)
+    inner = _FakeBus([request_frame(PGN_ADDRESS_CLAIMED, 0xFF, 0xF9), data])
+    asked: list[float | None] = []
+    original = inner.recv
+
+    def recv(timeout_s: float | None = 0.0) -> can.Message | None:
+        asked.append(timeout_s)
+        return original(timeout_s)
+
+    inner.recv = recv  # type: ignore[method-assign]
+    now = [10.0]
+    claimer = AddressClaimer(OURS, 0x5A)
+    claimer.claim(0.0)
+    bus = ClaimingBus(inner, claimer, lambda: now[0])
+    inner_send = inner.send
+
+    def send(msg: can.Message) -> bool:
+        now[0] += 0.004  # answering took 4 ms
+        return inner_send(msg)
+
+    inner.send = send  # type: ignore[method-assign]
+    assert bus.recv(0.01) is data
+    assert asked[0] == 0.01 and asked[1] == pytest.approx(0.006)
