@@ -146,6 +146,17 @@ class _FailingBus(can.BusABC):
         raise self._exc
 
 
+def _raised_while_handling(cause: OSError) -> can.CanOperationError:
+    """A driver's CanError raised inside its ``except OSError`` (implicit chaining)."""
+    try:
+        raise cause
+    except OSError:
+        try:
+            raise can.CanOperationError("Failed to transmit")
+        except can.CanOperationError as exc:
+            return exc
+
+
 @pytest.mark.parametrize(
     ("exc", "counter"),
     [
@@ -156,6 +167,9 @@ class _FailingBus(can.BusABC):
         (can.CanOperationError("Transmit buffer full"), "buffer_full"),
         (can.CanOperationError("Failed to transmit: Network is down", errno.ENETDOWN), "bus_off"),
         (can.CanOperationError("controller is bus-off"), "bus_off"),
+        (can.CanOperationError("virtual bus: queue full"), "buffer_full"),
+        (can.CanOperationError("controller went bus off"), "bus_off"),
+        (_raised_while_handling(OSError(errno.ENOBUFS, "No buffer space")), "buffer_full"),
         (can.CanOperationError("something else"), None),
         (ConnectionResetError("broker went away"), None),
     ],
@@ -203,6 +217,35 @@ def test_a_closed_broker_connection_is_lost_for_good_in_one_line() -> None:
     assert safe.send(msg) is False and safe.recv(5.0) is None  # at once: no 5 s wait
     assert safe.counters.send_failed == 1 and safe.counters.receive_failed == 1
     assert "lost='the broker closed the connection" in safe.report()
+    bus.shutdown()
+
+
+def test_frames_sent_and_received_are_counted() -> None:
+    with (
+        open_bus(BusChoice("virtual", "count-test", None, "t")) as tx,
+        open_bus(BusChoice("virtual", "count-test", None, "t")) as rx,
+    ):
+        sender, receiver = SafeBus(tx), SafeBus(rx)
+        msg = create_eec1(
+            driver_demand_torque_pct=0, actual_engine_torque_pct=0, engine_speed_rpm=0
+        )
+        assert sender.send(msg) and sender.send(msg)
+        assert receiver.recv(1.0) is not None and receiver.recv(1.0) is not None
+        assert receiver.recv(0.0) is None  # nothing more: not counted
+        assert sender.counters.sent == 2 and sender.counters.send_failed == 0
+        assert receiver.counters.received == 2
+        assert "sent=2" in sender.report() and "received=2" in receiver.report()
+
+
+def test_a_connection_closed_under_a_send_is_lost_for_good_too() -> None:
+    from can_remote.websocket import WebsocketClosed
+
+    bus = _FailingBus(WebsocketClosed(1006, "Socket closed unexpectedly"))
+    safe = SafeBus(bus)
+    msg = create_eec1(driver_demand_torque_pct=0, actual_engine_torque_pct=0, engine_speed_rpm=0)
+    assert safe.send(msg) is False
+    assert safe.lost is not None and "1006" in safe.lost
+    assert safe.recv(5.0) is None and safe.counters.receive_failed == 0  # not even asked
     bus.shutdown()
 
 
