@@ -427,3 +427,52 @@ def test_an_ecu_kept_running_answers_the_next_plant_run_as_a_fresh_ecu() -> None
     _run_of(kept, 40)
     assert kept.on_tick(create_sim_tick(cycle=39, end_of_run=True)) == ([], True)
     assert _run_of(kept, 30) == _run_of(build_shell(None, "observer"), 30)
+
+
+def test_a_reset_tick_drops_the_frames_buffered_before_it() -> None:
+    """SimTick Reset starts a new run: frames buffered in the run before belong to no
+    cycle of the new one, so the fresh decoder sees none of them."""
+    shell = build_shell(None, "observer")
+    for cycle in range(5):
+        for f in _sensor_frames(cycle, counter=cycle):
+            shell.buffer(f)
+        shell.on_tick(create_sim_tick(cycle=cycle))
+    for f in _sensor_frames(5, counter=5):
+        shell.buffer(f)
+    frames, _ = shell.on_tick(create_sim_tick(cycle=0, reset=True))
+    assert len(frames) == 2 and shell.last_cycle == 0
+    inputs = shell.parser.inputs(0.0)
+    assert inputs.engine_speed_rad_s is None and inputs.wheel_speed_left_rad_s is None
+
+
+def test_the_lockstep_buffer_is_bounded_and_keeps_the_newest_frames() -> None:
+    """Without ticks (a real-time plant, a plant gone) frames must not pile up forever."""
+    shell = build_shell(None, "observer")
+    old = create_eec1(
+        driver_demand_torque_pct=0.0, actual_engine_torque_pct=0.0, engine_speed_rpm=800.0
+    )
+    for _ in range(10_000):
+        shell.buffer(old)
+    newest = _sensor_frames(1)
+    for f in newest:
+        shell.buffer(f)
+    assert len(shell._pending) <= 4096
+    assert shell._pending[-len(newest) :] == newest
+    shell.on_tick(create_sim_tick(cycle=0))
+    assert shell.parser.inputs(0.0).engine_speed_rad_s == pytest.approx(1200.0 * RPM)
+
+
+@pytest.mark.parametrize(("high_resolution", "torque_nm"), [(True, 603.0), (False, 600.0)])
+def test_the_engine_torque_takes_the_eighths_of_a_percent_when_the_engine_sends_them(
+    high_resolution: bool, torque_nm: float
+) -> None:
+    """SPN 513 plus SPN 4154: 25.125 % of 2400 Nm is 603 Nm, where SPN 513 alone says 600."""
+    shell = build_shell(None, "observer", reference_torque_nm=2400.0)
+    eec1 = create_eec1(
+        driver_demand_torque_pct=50.0,
+        actual_engine_torque_pct=25.125,
+        engine_speed_rpm=1200.0,
+        high_resolution=high_resolution,
+    )
+    shell.ingest(eec1, 0.0)
+    assert shell.parser.inputs(0.0).engine_torque_nm == pytest.approx(torque_nm)
