@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import io
+import math
 import os
 import socket
 from pathlib import Path
 
 import pytest
 
-from dbc.codec import create_sim_tick
+from dbc.codec import Eec1Record, create_eec1, create_sim_tick
 from ecu.loop import (
     Histogram,
     LoopConfig,
@@ -19,6 +20,7 @@ from ecu.loop import (
     run_lockstep,
     run_realtime,
     set_realtime_priority,
+    watchdog_interval_s,
 )
 from ecu.run_command import build_shell
 
@@ -276,3 +278,87 @@ def test_a_lockstep_ecu_kept_running_serves_a_second_run_without_a_dead_plant_no
         "ecu: no SimTick for 30.0 s: stopping",
     ]
     assert log.getvalue().splitlines() == each * 2
+
+
+def _eec1(rpm: float):
+    return create_eec1(
+        driver_demand_torque_pct=10.0, actual_engine_torque_pct=10.0, engine_speed_rpm=rpm
+    )
+
+
+def test_lockstep_frames_belong_to_the_tick_that_follows_them(shell_factory):
+    """Frames are held until the next SimTick and read as that cycle's, however late in
+    the run: cycle 50's engine speed is a fresh sample at cycle 50."""
+    clock = FakeClock()
+    bus = FakeBus(clock)
+    bus.inbox = [create_sim_tick(cycle=k) for k in range(50)]
+    bus.inbox += [_eec1(1200.0), create_sim_tick(cycle=50, end_of_run=True)]
+    shell = shell_factory()
+    run_lockstep(bus, shell, LoopConfig(freeze_gc=False), StopFlag(), clock=clock)
+    assert shell.decoder.read(Eec1Record, 0.5).health.age_s == 0.0
+    assert shell.parser.inputs(0.5).engine_speed_rad_s == pytest.approx(1200.0 * math.pi / 30)
+
+
+class _TimedBus(FakeBus):
+    """Frames that arrive at given clock times while the loop waits in recv."""
+
+    def __init__(
+        self,
+        clock: FakeClock,
+        arrivals: list[tuple[float, object]],
+        work_s: dict[int, float] | None = None,
+    ) -> None:
+        super().__init__(clock, work_s)
+        self.arrivals = arrivals
+
+    def recv(self, timeout: float | None):
+        if self.arrivals and self.arrivals[0][0] <= self.clock.now + (timeout or 0.0):
+            t, msg = self.arrivals.pop(0)
+            self.clock.now = max(self.clock.now, t)
+            return msg
+        self.clock.now += max(timeout or 0.0, 0.0)
+        return None
+
+
+def test_realtime_frames_are_stamped_with_the_cycle_they_arrive_in(shell_factory):
+    """A frame arriving 5 ms into the wait for cycle 2's deadline is that cycle's sample
+    (age 0 at cycle 2), not one from the future or the past."""
+    clock = FakeClock()
+    bus = _TimedBus(clock, [(100.015, _eec1(1500.0))])
+    shell = shell_factory()
+    run_realtime(
+        bus,
+        shell,
+        LoopConfig(max_cycles=3, log_every_s=0, freeze_gc=False),
+        StopFlag(),
+        clock=clock,
+    )
+    assert shell.decoder.read(Eec1Record, 0.02).health.age_s == pytest.approx(0.0, abs=1e-12)
+    assert shell.decoder.read(Eec1Record, 0.03).health.age_s == pytest.approx(0.01)
+
+
+def test_the_watchdog_is_fed_at_half_its_timeout_and_only_for_this_process(monkeypatch):
+    monkeypatch.setenv("WATCHDOG_USEC", "40000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+    assert watchdog_interval_s() == pytest.approx(0.02)
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid() + 1))
+    assert watchdog_interval_s() is None  # another process's watchdog
+    monkeypatch.delenv("WATCHDOG_USEC")
+    assert watchdog_interval_s() is None
+
+
+def test_frames_queued_when_a_full_length_cycle_ends_are_the_next_cycles(shell_factory):
+    """Cycle 0's work takes the whole period (no overrun): the frame that came in during
+    it is drained at cycle 1's deadline and read as cycle 1's, not a cycle later."""
+    clock = FakeClock()
+    bus = _TimedBus(clock, [(100.005, _eec1(1500.0))], work_s={0: 0.01})
+    shell = shell_factory()
+    timing = run_realtime(
+        bus,
+        shell,
+        LoopConfig(max_cycles=3, log_every_s=0, freeze_gc=False),
+        StopFlag(),
+        clock=clock,
+    )
+    assert timing.overruns == 0
+    assert shell.decoder.read(Eec1Record, 0.02).health.age_s == pytest.approx(0.01)
