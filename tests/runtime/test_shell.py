@@ -476,3 +476,31 @@ def test_the_engine_torque_takes_the_eighths_of_a_percent_when_the_engine_sends_
     )
     shell.ingest(eec1, 0.0)
     assert shell.parser.inputs(0.0).engine_torque_nm == pytest.approx(torque_nm)
+
+
+def test_a_sim_tick_of_the_wrong_length_is_no_tick() -> None:
+    import can
+
+    tick = create_sim_tick(cycle=7)
+    short = can.Message(
+        arbitration_id=tick.arbitration_id, data=bytes(tick.data)[:-1], is_extended_id=True
+    )
+    assert parse_sim_tick(tick) is not None and parse_sim_tick(short) is None
+
+
+@pytest.mark.parametrize(("position", "side"), [(0.0065, 1), (0.0065 - 2e-5, 1), (0.006, 0)])
+def test_the_oracle_reads_contact_within_the_truths_resolution(position: float, side: int):
+    """SimTruthBacklash has 1e-5 rad steps: a position within 3e-5 rad of the flank is
+    contact for the bench oracle."""
+    oracle = build_shell(None, "oracle", bench=True)
+    oracle.ingest(
+        create_sim_truth_backlash(
+            final_drive_position_rad=position,
+            final_drive_half_gap_rad=0.0065,
+            gearbox_position_rad=0.0,
+            gearbox_half_gap_rad=0.01,
+        ),
+        0.0,
+    )
+    oracle.oracle.update(oracle.decoder, 0.0)
+    assert oracle.oracle.feed.contact_side == side
