@@ -42,6 +42,46 @@ def test_sensors_add_noise_and_quantise_to_the_configured_resolution() -> None:
     assert abs(left.mean() - plant.x[9]) < 1e-3
 
 
+@pytest.mark.parametrize("pulse_timing", [True, False], ids=["pulse_timing", "instantaneous"])
+def test_each_sensors_speed_noise_has_its_configured_std(pulse_timing: bool) -> None:
+    """Unquantised, each speed's noise std is its sensor's ``noise_std_rad_s``; with
+    pulse-timing sensors too (edge errors of std noise x window / sqrt 2 each), and the
+    two wheels' noise is independent."""
+    from plant_sim.params import SensorParams, SpeedSensorParams
+    from plant_sim.sensors import SensorModel
+
+    params = SensorParams(
+        engine=SpeedSensorParams(0.05, 0.0),
+        output_shaft=SpeedSensorParams(0.02, 0.0),
+        wheel=SpeedSensorParams(0.002, 0.0),
+        pulse_timing=pulse_timing,
+    )
+    model = SensorModel(params, seed=11)
+    samples = [
+        model.sample(
+            t_s=0.0,
+            engine_speed_rad_s=120.0,
+            output_shaft_speed_rad_s=60.0,
+            wheel_speed_rad_s=16.0,
+            engine_torque_nm=0.0,
+            demand_nm=0.0,
+            gear=10,
+            gear_ratio=2.01,
+        )
+        for _ in range(4000)
+    ]
+    eng = np.array([m.engine_speed_rad_s for m in samples]) - 120.0
+    out = np.array([m.output_shaft_speed_rad_s for m in samples]) - 60.0
+    left = np.array([m.wheel_speed_left_rad_s for m in samples]) - 16.0
+    right = np.array([m.wheel_speed_right_rad_s for m in samples]) - 16.0
+    assert np.std(eng) == pytest.approx(0.05, rel=0.05)
+    assert np.std(out) == pytest.approx(0.02, rel=0.05)
+    assert np.std(left) == pytest.approx(0.002, rel=0.05)
+    assert np.std(right) == pytest.approx(0.002, rel=0.05)
+    assert abs(np.corrcoef(left, right)[0, 1]) < 0.1
+    assert abs(np.mean(out)) < 0.002
+
+
 def _relative_odometry(truck: TruckParams, seconds: float) -> tuple[float, float]:
     """(sum of sampled relative speed x period, true relative angle travelled).
 
