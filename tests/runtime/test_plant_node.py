@@ -183,6 +183,7 @@ def test_frames_follow_the_documented_order_and_rates():
         node = PlantNode(scenario, scenario.build_plant(), raw, NodeConfig(), record_trace=False)
         names0 = [_name(f) for f in node.frames(0)]
         names1 = [_name(f) for f in node.frames(1)]
+        etc2_cycles = [k for k in range(2, 31) if "ETC2" in map(_name, node.frames(k))]
     assert names0 == [
         "EEC1",
         "ETC1",
@@ -194,6 +195,7 @@ def test_frames_follow_the_documented_order_and_rates():
         "SimTick",
     ]
     assert "ETC2" not in names1  # 100 ms message
+    assert etc2_cycles == [10, 20, 30]
     assert "CVW" not in names1  # 10 s message, the first at cycle 0
 
 
