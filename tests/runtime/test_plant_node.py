@@ -379,3 +379,50 @@ def test_a_late_answer_is_not_taken_for_the_next_cycles(skip: bool) -> None:
     assert answered == ([5] if skip else [5, 6])  # they held the last answer: 1004 Nm
     assert stats.reply_timeouts == len(answered)
     assert stats.late_replies == (0 if skip else 2)
+
+
+class _ScriptedBus:
+    """recv hands out a script of frames, then nothing (advancing a fake clock by the
+    timeout); send fails for the frames whose index is in ``fail``."""
+
+    def __init__(self, script: list[can.Message], fail: frozenset[int] = frozenset()) -> None:
+        self.script = list(script)
+        self.fail = fail
+        self.now = 0.0
+        self.sent = 0
+
+    def clock(self) -> float:
+        return self.now
+
+    def recv(self, timeout: float | None = 0.0) -> can.Message | None:
+        if self.script:
+            return self.script.pop(0)
+        self.now += timeout or 0.0
+        return None
+
+    def send(self, msg: can.Message) -> bool:
+        self.sent += 1
+        return self.sent - 1 not in self.fail
+
+
+def _scripted_node(bus: _ScriptedBus) -> PlantNode:
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.2)
+    return PlantNode(
+        scenario, scenario.build_plant(), bus, NodeConfig(), record_trace=False, clock=bus.clock
+    )
+
+
+def test_a_status_frame_alone_is_no_answer_the_request_must_come_first():
+    bus = _ScriptedBus([_STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05) == (False, 0)
+    bus = _ScriptedBus([_req(500.0), _STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05) == (True, 0)
+
+
+def test_frames_sent_and_failed_sends_are_counted():
+    bus = _ScriptedBus([], fail=frozenset({1, 3}))
+    node = _scripted_node(bus)
+    frames = node.frames(1)
+    node._send(frames)
+    assert node.stats.send_failed == 2
+    assert node.stats.frames_sent == len(frames) - 2
