@@ -86,6 +86,36 @@ def test_non_finite_inputs_give_no_sample() -> None:
     assert est.samples == 0 and math.isfinite(est.value_kgm2)
 
 
+def test_an_engine_half_again_as_heavy_as_nominal_is_learned_not_gated_out() -> None:
+    """2.5 sigma off the initial 20 % at the first samples: inside the 4 sigma gate."""
+    est = _estimator()
+    _flare(est, 1.5 * NOMINAL, 40)
+    assert est.rejects == 0
+    assert est.scale == pytest.approx(1.5, rel=0.03)
+
+
+def test_the_viscous_loss_at_the_mean_speed_is_taken_off_the_torque() -> None:
+    """A lossy engine (2 Nm per rad/s: 300 Nm at 150 rad/s) measured with its loss known."""
+    loss = 2.0
+    est = EngineInertiaEstimator(EngineInertiaParams(), NOMINAL, loss, NOISE, PERIOD)
+    w = 150.0
+    for k in range(40):
+        t_c = 300.0 + 10.0 * k
+        w_next = w + (1300.0 - t_c - loss * w) / 4.2 * PERIOD
+        # the loss stepped at the start speed, the estimator takes it at the mean speed
+        est.update(w_next, 1300.0 + loss * 0.5 * (w_next - w), t_c)
+        w = w_next
+    assert est.samples >= 35
+    assert est.scale == pytest.approx(4.2 / NOMINAL, rel=0.02)
+
+
+def test_a_clutch_that_carries_no_torque_gives_no_sample() -> None:
+    est = _estimator()
+    for k in range(5):
+        est.update(150.0 + 3.0 * k, 1300.0, 0.0)
+    assert est.samples == 0 and est.rejects == 0
+
+
 def _inputs() -> EcuInputs:
     return EcuInputs(
         engine_speed_rad_s=150.0,
