@@ -412,11 +412,17 @@ def _scripted_node(bus: _ScriptedBus) -> PlantNode:
     )
 
 
-def test_a_status_frame_alone_is_no_answer_the_request_must_come_first():
+def test_the_answer_is_a_request_then_a_status_taken_at_once_after_those_owed():
     bus = _ScriptedBus([_STATUS])
     assert _scripted_node(bus)._wait_reply(1, 0.05) == (False, 0)
     bus = _ScriptedBus([_req(500.0), _STATUS])
     assert _scripted_node(bus)._wait_reply(1, 0.05) == (True, 0)
+    assert bus.now == 0.0  # taken at once, not after the wait ran out
+    # one answer owed to a tick whose wait timed out: passed over, the next one is this
+    # cycle's
+    bus = _ScriptedBus([_req(400.0), _STATUS, _req(500.0), _STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05, owed=1) == (True, 1)
+    assert bus.now == 0.0
 
 
 def test_frames_sent_and_failed_sends_are_counted():
@@ -426,3 +432,21 @@ def test_frames_sent_and_failed_sends_are_counted():
     node._send(frames)
     assert node.stats.send_failed == 2
     assert node.stats.frames_sent == len(frames) - 2
+
+
+def test_the_wheel_speed_frames_alive_counter_advances_every_cycle():
+    """The ECU's decoder rejects a frozen alive counter (debounced): the plant's wheel
+    speeds would read stale after five cycles."""
+    from dbc.codec import WheelSpeedRecord, ecu_decoder
+
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    bus = _ScriptedBus([])
+    node = PlantNode(
+        scenario, scenario.build_plant(), bus, NodeConfig(), record_trace=False, clock=bus.clock
+    )
+    decoder = ecu_decoder()
+    for cycle in range(20):
+        for frame in node.frames(cycle):
+            decoder.update_message(frame, cycle * 0.01)
+    record = decoder.read(WheelSpeedRecord, 0.19)
+    assert record.health.fresh and record.wheel_speed_left_radps.value is not None
