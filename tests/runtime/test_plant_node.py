@@ -183,6 +183,7 @@ def test_frames_follow_the_documented_order_and_rates():
         node = PlantNode(scenario, scenario.build_plant(), raw, NodeConfig(), record_trace=False)
         names0 = [_name(f) for f in node.frames(0)]
         names1 = [_name(f) for f in node.frames(1)]
+        etc2_cycles = [k for k in range(2, 31) if "ETC2" in map(_name, node.frames(k))]
     assert names0 == [
         "EEC1",
         "ETC1",
@@ -194,6 +195,7 @@ def test_frames_follow_the_documented_order_and_rates():
         "SimTick",
     ]
     assert "ETC2" not in names1  # 100 ms message
+    assert etc2_cycles == [10, 20, 30]
     assert "CVW" not in names1  # 10 s message, the first at cycle 0
 
 
@@ -377,3 +379,74 @@ def test_a_late_answer_is_not_taken_for_the_next_cycles(skip: bool) -> None:
     assert answered == ([5] if skip else [5, 6])  # they held the last answer: 1004 Nm
     assert stats.reply_timeouts == len(answered)
     assert stats.late_replies == (0 if skip else 2)
+
+
+class _ScriptedBus:
+    """recv hands out a script of frames, then nothing (advancing a fake clock by the
+    timeout); send fails for the frames whose index is in ``fail``."""
+
+    def __init__(self, script: list[can.Message], fail: frozenset[int] = frozenset()) -> None:
+        self.script = list(script)
+        self.fail = fail
+        self.now = 0.0
+        self.sent = 0
+
+    def clock(self) -> float:
+        return self.now
+
+    def recv(self, timeout: float | None = 0.0) -> can.Message | None:
+        if self.script:
+            return self.script.pop(0)
+        self.now += timeout or 0.0
+        return None
+
+    def send(self, msg: can.Message) -> bool:
+        self.sent += 1
+        return self.sent - 1 not in self.fail
+
+
+def _scripted_node(bus: _ScriptedBus) -> PlantNode:
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.2)
+    return PlantNode(
+        scenario, scenario.build_plant(), bus, NodeConfig(), record_trace=False, clock=bus.clock
+    )
+
+
+def test_the_answer_is_a_request_then_a_status_taken_at_once_after_those_owed():
+    bus = _ScriptedBus([_STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05) == (False, 0)
+    bus = _ScriptedBus([_req(500.0), _STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05) == (True, 0)
+    assert bus.now == 0.0  # taken at once, not after the wait ran out
+    # one answer owed to a tick whose wait timed out: passed over, the next one is this
+    # cycle's
+    bus = _ScriptedBus([_req(400.0), _STATUS, _req(500.0), _STATUS])
+    assert _scripted_node(bus)._wait_reply(1, 0.05, owed=1) == (True, 1)
+    assert bus.now == 0.0
+
+
+def test_frames_sent_and_failed_sends_are_counted():
+    bus = _ScriptedBus([], fail=frozenset({1, 3}))
+    node = _scripted_node(bus)
+    frames = node.frames(1)
+    node._send(frames)
+    assert node.stats.send_failed == 2
+    assert node.stats.frames_sent == len(frames) - 2
+
+
+def test_the_wheel_speed_frames_alive_counter_advances_every_cycle():
+    """The ECU's decoder rejects a frozen alive counter (debounced): the plant's wheel
+    speeds would read stale after five cycles."""
+    from dbc.codec import WheelSpeedRecord, ecu_decoder
+
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    bus = _ScriptedBus([])
+    node = PlantNode(
+        scenario, scenario.build_plant(), bus, NodeConfig(), record_trace=False, clock=bus.clock
+    )
+    decoder = ecu_decoder()
+    for cycle in range(20):
+        for frame in node.frames(cycle):
+            decoder.update_message(frame, cycle * 0.01)
+    record = decoder.read(WheelSpeedRecord, 0.19)
+    assert record.health.fresh and record.wheel_speed_left_radps.value is not None

@@ -427,3 +427,80 @@ def test_an_ecu_kept_running_answers_the_next_plant_run_as_a_fresh_ecu() -> None
     _run_of(kept, 40)
     assert kept.on_tick(create_sim_tick(cycle=39, end_of_run=True)) == ([], True)
     assert _run_of(kept, 30) == _run_of(build_shell(None, "observer"), 30)
+
+
+def test_a_reset_tick_drops_the_frames_buffered_before_it() -> None:
+    """SimTick Reset starts a new run: frames buffered in the run before belong to no
+    cycle of the new one, so the fresh decoder sees none of them."""
+    shell = build_shell(None, "observer")
+    for cycle in range(5):
+        for f in _sensor_frames(cycle, counter=cycle):
+            shell.buffer(f)
+        shell.on_tick(create_sim_tick(cycle=cycle))
+    for f in _sensor_frames(5, counter=5):
+        shell.buffer(f)
+    frames, _ = shell.on_tick(create_sim_tick(cycle=0, reset=True))
+    assert len(frames) == 2 and shell.last_cycle == 0
+    inputs = shell.parser.inputs(0.0)
+    assert inputs.engine_speed_rad_s is None and inputs.wheel_speed_left_rad_s is None
+
+
+def test_the_lockstep_buffer_is_bounded_and_keeps_the_newest_frames() -> None:
+    """Without ticks (a real-time plant, a plant gone) frames must not pile up forever."""
+    shell = build_shell(None, "observer")
+    old = create_eec1(
+        driver_demand_torque_pct=0.0, actual_engine_torque_pct=0.0, engine_speed_rpm=800.0
+    )
+    for _ in range(10_000):
+        shell.buffer(old)
+    newest = _sensor_frames(1)
+    for f in newest:
+        shell.buffer(f)
+    assert len(shell._pending) <= 4096
+    assert shell._pending[-len(newest) :] == newest
+    shell.on_tick(create_sim_tick(cycle=0))
+    assert shell.parser.inputs(0.0).engine_speed_rad_s == pytest.approx(1200.0 * RPM)
+
+
+@pytest.mark.parametrize(("high_resolution", "torque_nm"), [(True, 603.0), (False, 600.0)])
+def test_the_engine_torque_takes_the_eighths_of_a_percent_when_the_engine_sends_them(
+    high_resolution: bool, torque_nm: float
+) -> None:
+    """SPN 513 plus SPN 4154: 25.125 % of 2400 Nm is 603 Nm, where SPN 513 alone says 600."""
+    shell = build_shell(None, "observer", reference_torque_nm=2400.0)
+    eec1 = create_eec1(
+        driver_demand_torque_pct=50.0,
+        actual_engine_torque_pct=25.125,
+        engine_speed_rpm=1200.0,
+        high_resolution=high_resolution,
+    )
+    shell.ingest(eec1, 0.0)
+    assert shell.parser.inputs(0.0).engine_torque_nm == pytest.approx(torque_nm)
+
+
+def test_a_sim_tick_of_the_wrong_length_is_no_tick() -> None:
+    import can
+
+    tick = create_sim_tick(cycle=7)
+    short = can.Message(
+        arbitration_id=tick.arbitration_id, data=bytes(tick.data)[:-1], is_extended_id=True
+    )
+    assert parse_sim_tick(tick) is not None and parse_sim_tick(short) is None
+
+
+@pytest.mark.parametrize(("position", "side"), [(0.0065, 1), (0.0065 - 2e-5, 1), (0.006, 0)])
+def test_the_oracle_reads_contact_within_the_truths_resolution(position: float, side: int):
+    """SimTruthBacklash has 1e-5 rad steps: a position within 3e-5 rad of the flank is
+    contact for the bench oracle."""
+    oracle = build_shell(None, "oracle", bench=True)
+    oracle.ingest(
+        create_sim_truth_backlash(
+            final_drive_position_rad=position,
+            final_drive_half_gap_rad=0.0065,
+            gearbox_position_rad=0.0,
+            gearbox_half_gap_rad=0.01,
+        ),
+        0.0,
+    )
+    oracle.oracle.update(oracle.decoder, 0.0)
+    assert oracle.oracle.feed.contact_side == side
