@@ -31,7 +31,8 @@ outputs. Definitions (units in the key names):
   least :data:`MIN_GAP_DEPTH_FRACTION` of the whole gap deep (a graze: the
   teeth unload to zero and touch again without measurably parting), |ECU
   contact flag time - true contact time| / ECU period, worst over the run;
-  within one cycle means <= 1.
+  within one cycle means <= 1. No flag of that side within :data:`CONTACT_SEARCH_S`
+  is inf, unless the run ends before that window does (then it is not judged).
 """
 
 from __future__ import annotations
@@ -180,8 +181,14 @@ def contacts(
     return out
 
 
+#: how far (s) from a true contact the ECU's contact flag is looked for; a contact closer
+#: than this to the run's end with no flag yet is not judged (the flag may be due after it)
+CONTACT_SEARCH_S = 0.2
+
+
 def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
-    """(RMS position error in crossings / whole gap, worst |contact delay| in ECU cycles)."""
+    """(RMS position error in crossings / whole gap, worst |contact delay| in ECU cycles;
+    inf when a contact has no flag within CONTACT_SEARCH_S of it)."""
     e = run.ecu
     in_gap = e["true_fd_mode"] == GAP
     est = e["ecu_position_rad"]
@@ -198,8 +205,10 @@ def observer_errors(run: ClosedLoopRun) -> tuple[float, float]:
     for t_c, s, _ in contacts(
         run, min_gap_s=run.ecu_period_s, min_depth_fraction=MIN_GAP_DEPTH_FRACTION
     ):
-        cands = [k for k in flags if side[k] == s and abs(t_e[k] - t_c) < 0.2]
+        cands = [k for k in flags if side[k] == s and abs(t_e[k] - t_c) < CONTACT_SEARCH_S]
         if not cands:
+            if t_c + CONTACT_SEARCH_S > t_e[-1]:
+                continue  # the run ended before the ECU's flag was due: not judged
             return rms, math.inf
         k = min(cands, key=lambda i: abs(t_e[i] - t_c))
         # both clocks run on the plant's step grid: round off the float noise, so a flag

@@ -214,3 +214,19 @@ def test_position_rms_is_a_fraction_of_the_whole_gap() -> None:
 def test_size_errors_are_magnitudes_after_each_contact() -> None:
     errs = size_errors_after_reversals(_run(_base()))
     assert errs == pytest.approx([0.1, 0.1])
+
+
+def _cut(t_end_s: float) -> ClosedLoopRun:
+    """The base run ended at ``t_end_s``, its drive contact (1.2 s) never flagged."""
+    cols = _base()
+    ecu = _ecu(_trace(cols), flag_drive_at_s=9.0)
+    ecu = {k: v[ecu["ecu_t_s"] < t_end_s - 1e-9] for k, v in ecu.items()}
+    cols = {k: v[cols["t_s"] < t_end_s - 1e-9] for k, v in cols.items()}
+    return ClosedLoopRun("synthetic", "observer", _trace(cols), ecu, ECU_DT, TRUCK)  # type: ignore[arg-type]
+
+
+def test_a_contact_the_run_ends_too_soon_after_to_judge_is_not_a_miss() -> None:
+    """Cut 90 ms after the contact, the ECU's flag may still be due (it is looked for
+    within 0.2 s): not judged, the bounce's delay stands. Cut 0.3 s after, it is a miss."""
+    assert observer_errors(_cut(1.29))[1] == 0.0
+    assert observer_errors(_cut(1.5))[1] == math.inf
