@@ -20,7 +20,8 @@ outputs. Definitions (units in the key names):
   (engine torque at the end of the window through the whole driveline,
   minus the load), acceleration from the wheel speed smoothed over 20 ms.
   The window ends 2 s after the change, or just before the demand's next
-  sign change if that comes first (a run with several reversals).
+  sign change if that comes first (a run with several reversals), or at the
+  run's end (a run cut short: its request is the engine torque there).
 * ``max_jerk_m_s3``: largest |da/dt| over ``window_s`` after the change (a
   smoothed over 50 ms), where the smoothing sees only computed accelerations (not
   the trace's first and last 20 ms, for which the wheel speed has no neighbours).
