@@ -1129,10 +1129,15 @@ def _figure(value: float | None, decimals: int) -> str:
     return "-" if value is None else f"{value:.{decimals}f}"
 
 
-def _print_result(result: RehearsalResult) -> None:
+def _print_result(result: RehearsalResult, pending: Path | None = None) -> None:
+    """The run's figures; ``pending``: where the run goes once its pair has finished
+    (``--compare``), named instead of its work folder, which is gone by then."""
     m = result.metrics
     loop = m.get("loop_timing", {})
-    print(f"wrote {result.out}/ ({result.frames_logged} frames in candump.log)")
+    if pending is None:
+        print(f"wrote {result.out}/ ({result.frames_logged} frames in candump.log)")
+    else:
+        print(f"recorded {result.frames_logged} frames; {pending}/ once both runs finish")
     c = m["control"]
     print(
         f"  time to contact {_figure(c['time_to_contact_s'], 3)} s, "
@@ -1171,7 +1176,7 @@ def _compare(args: Any) -> int:
         for controller in ("observer", "baseline"):
             print(f"--- {controller}")
             result = rehearse(_config(args, controller, out / controller), publish_run=False)
-            _print_result(result)  # (its work folder: the pair is moved in below)
+            _print_result(result, pending=out / controller)  # the pair is moved in below
             results[controller] = result.metrics
             finished.append((result.out, out / controller))
         for work, final in finished:

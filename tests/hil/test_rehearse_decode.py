@@ -74,8 +74,13 @@ def test_a_run_prints_its_figures_rounded_and_dashes_for_missing(
     }
     result = RehearsalResult(Path("out/x"), "virtual", {"control": control}, None, None, 4061)
     _print_result(result)
-    line = capsys.readouterr().out.splitlines()[1]
-    assert line == "  time to contact 0.058 s, impact 2.88 rad/s, p-p torque 2553 Nm, t90 - s"
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "wrote out/x/ (4061 frames in candump.log)"
+    assert lines[1] == "  time to contact 0.058 s, impact 2.88 rad/s, p-p torque 2553 Nm, t90 - s"
+    # a --compare run names where it goes, not its work folder (gone once the pair moves)
+    _print_result(result, pending=Path("out/demo/observer"))
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line == "recorded 4061 frames; out/demo/observer/ once both runs finish"
 
 
 def _like(msg: can.Message, data: bytes, arbitration_id: int | None = None) -> can.Message:

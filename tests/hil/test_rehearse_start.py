@@ -200,7 +200,7 @@ def test_a_comparison_replaces_its_pair_together_or_not_at_all(
         return rh.RehearsalResult(work, "bus", metrics, None, None, 0)
 
     monkeypatch.setattr(rh, "rehearse", fake_rehearse)
-    monkeypatch.setattr(rh, "_print_result", lambda result: None)
+    monkeypatch.setattr(rh, "_print_result", lambda result, pending=None: None)
     parser = argparse.ArgumentParser()
     rh.add_subparser(parser.add_subparsers())
     args = parser.parse_args(["demo", "--out", str(out), "--no-plots"])
