@@ -14,14 +14,32 @@ import pytest
 from ecu import spike_guard
 from ecu.core import Ecu
 from ecu.params import ConfigError, EcuParams, load_params, params_from_dict
-from ecu.position_observer import BacklashPositionObserver
+from ecu.position_observer import GAP, BacklashPositionObserver
 from ecu.signals import EcuInputs
+from hil.bench.runner import simulate
 from hil.bench.sample_faults import RMS_MARGIN
+from hil.bench.suite import scan_case
 from hil.closed_loop import ClosedLoopRun, acceptance_case, run_closed_loop
 from hil.metrics import observer_errors
+from plant_sim.plant import Plant
 
 PARAMS = load_params()
 GUARD_OFF = replace(PARAMS, position_observer=replace(PARAMS.position_observer, spike_guard=False))
+#: the ECU channels a user reads: the request, the position and its contact flag, the
+#: half-gap estimate (the size observer's) and the validity flags
+OUTPUTS = (
+    "ecu_request_nm",
+    "ecu_position_rad",
+    "ecu_contact_side",
+    "ecu_half_gap_estimate_rad",
+    "ecu_position_valid",
+    "ecu_size_valid",
+)
+
+
+def _same_outputs(a: ClosedLoopRun, b: ClosedLoopRun) -> list[str]:
+    """The channels of :data:`OUTPUTS` in which two runs differ at all."""
+    return [ch for ch in OUTPUTS if not np.array_equal(a.ecu[ch], b.ecu[ch], equal_nan=True)]
 
 
 def _spike(field: str, rad_s: float, at: int) -> Callable[[int, EcuInputs], EcuInputs]:
@@ -117,3 +135,51 @@ def test_the_guard_must_be_a_boolean() -> None:
     table = {"position_observer": {"spike_guard": "yes"}}
     with pytest.raises(ConfigError, match="spike_guard"):
         params_from_dict(table)
+
+
+@pytest.mark.parametrize(
+    ("kind", "gear", "truck", "level_nm", "mesh"),
+    [
+        # the final drive closes on the far flank with the output shaft 34σ off the model
+        ("tip_out", 9, "heavy_60t", 1500.0, "fd"),
+        # the gearbox mesh does, 26σ off
+        ("tip_out", 2, "default_40t", 1000.0, "gb"),
+    ],
+)
+def test_a_real_impact_on_the_far_flank_is_not_held(
+    kind: str, gear: int, truck: str, level_nm: float, mesh: str
+) -> None:
+    """A clean gear scan tip-out (bench/gear_scan.py) whose impact on the crossing's far
+    flank reads beyond INNOVATION_SIGMAS on the output shaft, in the cycle the observer
+    closes that mesh there: an impact is due there, so the guard lets the sample through
+    and the run is the guard-off run's bit for bit (contact flagged, position and
+    half-gap estimate on the same cycles). Held instead (the exemption dropped, or tested
+    on the flank the gap opened from), the final drive's case sets aside its impact and
+    moves the half-gap estimate 5 mrad, the gearbox's flags its contact a cycle off."""
+    case = scan_case(kind, gear, truck, level_nm, "observer")
+    seen: list[Ecu] = []
+    far_closings: list[int] = []
+    last: list[tuple[int, int, int, int]] = []
+
+    def probe(cycle: int, ecu: Ecu, plant: Plant) -> None:
+        if not seen:
+            seen.append(ecu)
+        pos = ecu.position
+        now = (pos.mode, pos.gb_mode, pos.fd_opened_from, pos.gb_opened_from)
+        if last:
+            fd, gb, fd_from, gb_from = last[0]
+            closed = (
+                fd == GAP and pos.mode == -fd_from
+                if mesh == "fd"
+                else gb == GAP and pos.gb_mode == -gb_from
+            )
+            y, var = pos.output_innovation
+            if closed and abs(y) > spike_guard.INNOVATION_SIGMAS * np.sqrt(var):
+                far_closings.append(cycle)
+        last[:] = [now]
+
+    guarded = simulate(case, after_step=probe)
+    assert far_closings, "the case no longer closes its far flank beyond the bound"
+    assert seen[0].spike_guard.holds == 0
+    unguarded = simulate(case, params=GUARD_OFF)
+    assert _same_outputs(guarded, unguarded) == []
