@@ -101,11 +101,18 @@ def test_a_real_departure_is_taken_back_the_next_cycle() -> None:
     """The clean gear 10 tip-out at 15 t: one output-shaft sample in its unloading is far
     enough off the model to be held, and the next sample shows the departure again, so
     the ECU goes back to the observer that took it. Its requests are those of the ECU
-    without the guard, bit for bit."""
+    without the guard, bit for bit, and so is the size observer's half-gap estimate: its
+    odometry takes the held cycle's terms of the observer taken back, not the held
+    copy's (dropped, the estimate moves 8 mrad at the next contact)."""
     guarded, ecu = _run("tip_out g10 15t", PARAMS, None)
     assert ecu.spike_guard.holds == 1 and ecu.spike_guard.reinstated == 1
     unguarded, _ = _run("tip_out g10 15t", GUARD_OFF, None)
-    for channel in ("ecu_request_nm", "ecu_position_rad", "ecu_half_gap_rad"):
+    for channel in (
+        "ecu_request_nm",
+        "ecu_position_rad",
+        "ecu_half_gap_rad",
+        "ecu_half_gap_estimate_rad",
+    ):
         assert np.array_equal(guarded.ecu[channel], unguarded.ecu[channel], equal_nan=True)
 
 
@@ -183,3 +190,24 @@ def test_a_real_impact_on_the_far_flank_is_not_held(
     assert seen[0].spike_guard.holds == 0
     unguarded = simulate(case, params=GUARD_OFF)
     assert _same_outputs(guarded, unguarded) == []
+
+
+def test_the_odometry_is_continuous_over_two_take_backs() -> None:
+    """The clean gear 7 tip-out at 40 t from 1000 Nm (bench/gear_scan.py): two output-shaft
+    samples of its unloading are held and each time the next one shows the departure
+    again. Each time the held cycle's odometry terms (the held samples' cycle means, 3-5
+    mrad here) are swapped for those of the observer taken back, so the half-gap
+    estimate reads as without the guard to a nanoradian; without the swap it is 12 mrad
+    off from the next contact on."""
+    case = scan_case("tip_out", 7, "default_40t", 1000.0, "observer")
+    seen: list[Ecu] = []
+    guarded = simulate(
+        case, after_step=lambda cycle, ecu, plant: seen.append(ecu) if not seen else None
+    )
+    guard = seen[0].spike_guard
+    assert guard.holds == 2 and guard.reinstated == 2
+    unguarded = simulate(case, params=GUARD_OFF)
+    for channel in ("ecu_half_gap_estimate_rad", "ecu_position_rad", "ecu_request_nm"):
+        assert np.allclose(
+            guarded.ecu[channel], unguarded.ecu[channel], rtol=0.0, atol=1e-9, equal_nan=True
+        ), channel
