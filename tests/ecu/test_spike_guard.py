@@ -211,3 +211,41 @@ def test_the_odometry_is_continuous_over_two_take_backs() -> None:
         assert np.allclose(
             guarded.ecu[channel], unguarded.ecu[channel], rtol=0.0, atol=1e-9, equal_nan=True
         ), channel
+
+
+def test_an_invalid_observer_is_not_held() -> None:
+    """The position observer distrusted the cycle before a +3 rad/s output-shaft spike in
+    the gear 10 tip-in's gap (what the ECU does at a crossing timeout's restart: invalid
+    until 30 sane updates). A held run of an invalid observer is invalid too, and the
+    guard discards it: the ECU goes on with the observer that stepped, so the run is the
+    guard-off run's bit for bit (position, contact flag, validity). Kept instead, the ECU
+    switches to the held copy mid-recovery: position and contact flag move in the spike's
+    cycle and the observer is flagged valid again on other cycles. (On a valid observer
+    the same spike is held: the first test.)"""
+    fault = _spike("output_shaft_speed_rad_s", 3.0, 104)
+
+    def run(params: EcuParams) -> tuple[ClosedLoopRun, Ecu]:
+        case = acceptance_case("tip_in g10 40t")
+        seen: list[Ecu] = []
+
+        def distrust_before_the_spike(cycle: int, ecu: Ecu, plant: Plant) -> None:
+            if not seen:
+                seen.append(ecu)
+            if cycle == 103:
+                ecu.position.ekf.distrust()
+
+        out = run_closed_loop(
+            case.scenario,
+            "observer",
+            params=params,
+            truck=case.truck,
+            fault=fault,
+            after_step=distrust_before_the_spike,
+        )
+        return out, seen[0]
+
+    guarded, ecu = run(PARAMS)
+    assert not guarded.ecu["ecu_position_valid"][104:110].any()
+    assert ecu.spike_guard.holds == 0
+    unguarded, _ = run(GUARD_OFF)
+    assert _same_outputs(guarded, unguarded) == []
