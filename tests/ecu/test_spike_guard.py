@@ -249,3 +249,15 @@ def test_an_invalid_observer_is_not_held() -> None:
     assert ecu.spike_guard.holds == 0
     unguarded, _ = run(GUARD_OFF)
     assert _same_outputs(guarded, unguarded) == []
+
+
+def test_an_engine_spike_held_for_its_unlock_is_not_taken_back_on_the_shaft() -> None:
+    """A -5 rad/s engine sample in the gear 4 tip-in's hand-back (cycle 120) unlocks the
+    model's clutch on one sample: held, with the output shaft on the model (its
+    innovation under 3σ). The next engine sample shows no run-away, so the spike stays
+    out. The output shaft's innovation the next cycle says nothing here: half of an
+    innovation that was noise is noise too, and without the 3σ condition on the one set
+    aside any next sample would read as the departure persisting and take the spike
+    back."""
+    _, ecu = _run("tip_in g4 40t", PARAMS, _spike("engine_speed_rad_s", -5.0, 120))
+    assert ecu.spike_guard.holds == 1 and ecu.spike_guard.reinstated == 0
