@@ -261,3 +261,28 @@ def test_an_engine_spike_held_for_its_unlock_is_not_taken_back_on_the_shaft() ->
     back."""
     _, ecu = _run("tip_in g4 40t", PARAMS, _spike("engine_speed_rad_s", -5.0, 120))
     assert ecu.spike_guard.holds == 1 and ecu.spike_guard.reinstated == 0
+
+
+def test_the_cycle_after_a_hold_copies_nothing() -> None:
+    """The guard does not chain: the cycle after a held one is decided on both observers
+    and nothing held in it, so its state is not copied either (the copy, a clone of the
+    observer there, ~0.2 ms, would be thrown away). The gear 4 tip-in's +3 rad/s
+    output-shaft spike in its unloading (cycle 106) is held; the cycle after it passes
+    the cheap test on the raw samples but copies nothing. (A copy there would change
+    nothing else: it is never stepped, and the next cycle's ``before_step`` forgets it.)"""
+    seen: list[tuple[int, int]] = []
+    case = acceptance_case("tip_in g4 40t")
+
+    def count(cycle: int, ecu: Ecu, plant: Plant) -> None:
+        seen.append((ecu.spike_guard.copies, ecu.spike_guard.holds))
+
+    run_closed_loop(
+        case.scenario,
+        "observer",
+        truck=case.truck,
+        fault=_spike("output_shaft_speed_rad_s", 3.0, 106),
+        after_step=count,
+    )
+    held = [k for k in range(1, len(seen)) if seen[k][1] > seen[k - 1][1]]
+    assert held == [106]
+    assert seen[107][0] == seen[106][0]
