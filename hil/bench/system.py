@@ -59,19 +59,21 @@ ECU_STEP_TARGET = "median <= 100 us, p99 <= 300 us (issue 4)"
 FRESH_PROCESSES = 3
 
 
-def _json_from_fresh_process(module: str, *args: str) -> dict[str, Any]:
-    """Run ``python -m module args --json`` with one BLAS thread; its last line, parsed."""
+def _json_from_fresh_process(module: str, *args: str, timeout_s: float = 600) -> dict[str, Any]:
+    """Run ``python -m module args --json`` (``module`` may be a script's path, run as
+    ``python path``) with one BLAS thread; its last line, parsed."""
     from ecu.run_command import SINGLE_THREAD_ENV
 
     env = {**os.environ, **SINGLE_THREAD_ENV}  # as `ecu run` / `plant-sim node` run
+    target = [module] if module.endswith(".py") else ["-m", module]
     out = subprocess.run(
-        [sys.executable, "-m", module, *args, "--json"],
+        [sys.executable, *target, *args, "--json"],
         capture_output=True,
         text=True,
         check=True,
         cwd=REPO_ROOT,
         env=env,
-        timeout=600,
+        timeout=timeout_s,
     )
     res: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
     return res
@@ -141,17 +143,10 @@ MEMORY_MINUTES = 30
 
 
 def ecu_memory(minutes: int = MEMORY_MINUTES) -> Figure:
-    """``bench/memory.py`` in a fresh process: growth over a long drive, and the peak."""
+    """``bench/memory.py`` in a fresh process with one BLAS thread, as ``ecu run`` runs:
+    growth over a long drive, and the peak."""
     script = REPO_ROOT / "bench" / "memory.py"
-    out = subprocess.run(
-        [sys.executable, str(script), "--minutes", str(minutes), "--json"],
-        capture_output=True,
-        text=True,
-        check=True,
-        cwd=REPO_ROOT,
-        timeout=900,
-    )
-    res: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    res = _json_from_fresh_process(str(script), "--minutes", str(minutes), timeout_s=900)
     return Figure(
         "ECU memory over a long drive",
         {

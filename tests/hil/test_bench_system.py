@@ -4,6 +4,7 @@ and the ECU step cost is aggregated over its processes."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -123,8 +124,9 @@ def test_the_memory_figure_reads_the_bench_scripts_json_line(
     }
     seen: list[list[str]] = []
 
-    def fake_run(argv: list[str], **_: object) -> subprocess.CompletedProcess[str]:
+    def fake_run(argv: list[str], **kw: Any) -> subprocess.CompletedProcess[str]:
         seen.append(argv)
+        assert kw["env"]["OPENBLAS_NUM_THREADS"] == "1"  # as ecu run runs
         return subprocess.CompletedProcess(argv, 0, "table\n" + json.dumps(line) + "\n", "")
 
     monkeypatch.setattr(system.subprocess, "run", fake_run)
