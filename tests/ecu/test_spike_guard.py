@@ -52,17 +52,29 @@ def _spike(field: str, rad_s: float, at: int) -> Callable[[int, EcuInputs], EcuI
 
 
 def _run(
-    label: str, params: EcuParams, fault: Callable[[int, EcuInputs], EcuInputs] | None
+    label: str,
+    params: EcuParams,
+    fault: Callable[[int, EcuInputs], EcuInputs] | None,
+    each_cycle: Callable[[int, Ecu], None] | None = None,
 ) -> tuple[ClosedLoopRun, Ecu]:
+    """The acceptance case in closed loop and its ECU; ``each_cycle(cycle, ecu)`` after
+    every ECU step."""
     case = acceptance_case(label)
     seen: list[Ecu] = []
+
+    def after_step(cycle: int, ecu: Ecu, plant: Plant) -> None:
+        if not seen:
+            seen.append(ecu)
+        if each_cycle is not None:
+            each_cycle(cycle, ecu)
+
     run = run_closed_loop(
         case.scenario,
         "observer",
         params=params,
         truck=case.truck,
         fault=fault,
-        after_step=lambda cycle, ecu, plant: seen.append(ecu) if not seen else None,
+        after_step=after_step,
     )
     return run, seen[0]
 
@@ -224,25 +236,12 @@ def test_an_invalid_observer_is_not_held() -> None:
     the same spike is held: the first test.)"""
     fault = _spike("output_shaft_speed_rad_s", 3.0, 104)
 
+    def distrust_before_the_spike(cycle: int, ecu: Ecu) -> None:
+        if cycle == 103:
+            ecu.position.ekf.distrust()
+
     def run(params: EcuParams) -> tuple[ClosedLoopRun, Ecu]:
-        case = acceptance_case("tip_in g10 40t")
-        seen: list[Ecu] = []
-
-        def distrust_before_the_spike(cycle: int, ecu: Ecu, plant: Plant) -> None:
-            if not seen:
-                seen.append(ecu)
-            if cycle == 103:
-                ecu.position.ekf.distrust()
-
-        out = run_closed_loop(
-            case.scenario,
-            "observer",
-            params=params,
-            truck=case.truck,
-            fault=fault,
-            after_step=distrust_before_the_spike,
-        )
-        return out, seen[0]
+        return _run("tip_in g10 40t", params, fault, distrust_before_the_spike)
 
     guarded, ecu = run(PARAMS)
     assert not guarded.ecu["ecu_position_valid"][104:110].any()
