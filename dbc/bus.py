@@ -34,6 +34,7 @@ from urllib.parse import urlparse
 import can
 
 from dbc.arguments import bitrate
+from dbc.children import guarded, popen_kwargs
 from dbc.errors import BrokerError, BusConfigError
 
 DEFAULT_REMOTE_PORT = 54701  # python-can-remote's default port
@@ -280,7 +281,11 @@ class Broker:
             "-p",
             str(self.port),
         ]
-        self._proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT)
+        # its own process group, ended with this process: a terminal's Ctrl-C reaches the
+        # command that started it, which stops its nodes before the broker (dbc.children)
+        self._proc = subprocess.Popen(
+            guarded(cmd), stdout=self._log, stderr=subprocess.STDOUT, **popen_kwargs()
+        )
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
             if self._proc.poll() is not None:

@@ -42,6 +42,7 @@ from typing import Any, TextIO
 
 import can
 
+from dbc.children import print_to_parent
 from ecu.shell import EcuShell, is_sim_tick, parse_sim_tick
 
 HISTOGRAM_BIN_S = 0.00005
@@ -416,6 +417,7 @@ def run_lockstep(
     return timing
 
 
-def print_summary(summary: dict[str, Any], stream: TextIO = sys.stdout) -> None:
-    """The final one-line JSON summary (last line of stdout)."""
-    print(json.dumps(summary, sort_keys=True), file=stream, flush=True)
+def print_summary(summary: dict[str, Any], stream: TextIO | None = None) -> bool:
+    """The final one-line JSON summary (last line of stdout); False when stdout's reader
+    has gone (:func:`dbc.children.print_to_parent`)."""
+    return print_to_parent(json.dumps(summary, sort_keys=True), stream)

@@ -568,7 +568,8 @@ def _run(args: argparse.Namespace) -> int:
         except EcuError as err:
             written = False
             print(f"ecu: error: {err}", file=log)
-    print_summary(summary)
+    if not print_summary(summary) and not args.summary:
+        print("ecu: stdout has no reader (its parent is gone): the summary is lost", file=log)
     if args.summary:
         try:
             args.summary.parent.mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,7 @@ import numpy as np
 from dbc.arguments import non_negative_int, positive_seconds, whole_number
 from dbc.bus import Broker, BusChoice, default_bus, open_bus
 from dbc.candump import CandumpLog
+from dbc.children import guarded, popen_kwargs
 from dbc.codec import InputDecoder, load_database
 from dbc.errors import BusConfigError
 from dbc.j1939 import is_network_management
@@ -102,14 +103,18 @@ class Node:
         if stderr_path is not None:
             stderr_path.parent.mkdir(parents=True, exist_ok=True)
             self._stderr = stderr_path.open("ab")
+        # its own process group, ended with this process (dbc.children): a terminal's
+        # Ctrl-C reaches only `hil`, which stops the plant, then the ECU (its final "no
+        # request" frame still reaches the bus and the recording), then the broker
         self.proc = subprocess.Popen(
-            cmd,
+            guarded(cmd),
             stdin=subprocess.PIPE if gated else None,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
             env=_child_env(),
             cwd=str(REPO_ROOT),
             text=True,
+            **popen_kwargs(),
         )
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()

@@ -134,6 +134,7 @@ def _node(args: argparse.Namespace) -> int:
     _pin_blas_threads()
 
     from dbc.bus import SafeBus, bus_choice_from_args, open_bus
+    from dbc.children import print_to_parent
     from dbc.errors import CanInterfaceError
 
     if args.fault_end_s <= args.fault_start_s and (args.drop or args.corrupt or args.delay):
@@ -226,7 +227,11 @@ def _node(args: argparse.Namespace) -> int:
             written.append("trace")
         except OutputError as err:
             failed.append(str(err))
-    print(json.dumps(summary, sort_keys=True), flush=True)  # on stdout whatever else fails
+    # on stdout whatever else fails (unless its reader, the parent, is gone)
+    if not print_to_parent(json.dumps(summary, sort_keys=True)) and not args.summary:
+        print(
+            "plant: stdout has no reader (its parent is gone): the summary is lost", file=sys.stderr
+        )
     if args.summary:
         try:
             write_text(args.summary, json.dumps(summary, indent=2, sort_keys=True) + "\n")
