@@ -738,6 +738,8 @@ def compute_metrics(
                     "cycles",
                     "replies",
                     "reply_timeouts",
+                    "late_replies",
+                    "ambiguous_replies",
                     "fallback_cycles",
                     "controlled_cycles",
                     "late_cycles",

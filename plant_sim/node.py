@@ -191,6 +191,10 @@ class NodeStats:
     # lockstep: answers that came after their cycle's wait timed out, and were decoded but
     # not taken as a later cycle's answer
     late_replies: int = 0
+    # lockstep: waits that got only late answers and took the last as their own. Without a
+    # cycle number in the answers that is right for an ECU that skipped ticks (it
+    # restarted) and one cycle behind for an ECU late twice in a row; each is noted
+    ambiguous_replies: int = 0
     frames_sent: int = 0
     send_failed: int = 0
     late_cycles: int = 0  # real time: started > 5 ms behind the deadline
@@ -369,7 +373,10 @@ class PlantNode:
         decoded (their requests are the freshest the actuator has until this cycle's), not
         taken as this cycle's. Returns (answered, late answers passed over). A wait that
         got late answers and then none takes the last of them as this cycle's: the ECU
-        skipped ticks (it restarted), it did not fall behind.
+        skipped ticks (it restarted), it did not fall behind. That is the one guess here:
+        an ECU late twice in a row gives the same frames (the answer to the tick before,
+        then nothing), and the plant then runs one cycle behind until a wait times out;
+        :attr:`NodeStats.ambiguous_replies` counts these waits and each is noted.
         """
         deadline = self.clock() + timeout_s
         got_request = False
@@ -378,6 +385,12 @@ class PlantNode:
             remaining = deadline - self.clock()
             if remaining <= 0.0:
                 if late and not got_request:
+                    self.stats.ambiguous_replies += 1
+                    self.note(
+                        f"cycle {cycle}: took an answer that may be cycle {cycle - 1}'s as "
+                        "this cycle's (the ECU skipped a tick, or it is late twice in a row "
+                        "and the plant now runs one cycle behind until a wait times out)"
+                    )
                     return True, late - 1
                 return got_request, late
             msg = self.bus.recv(remaining)

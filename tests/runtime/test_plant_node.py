@@ -339,20 +339,22 @@ _STATUS = create_backlash_ecu_status(
 )
 
 
-def _numbering_ecu(raw, stop: threading.Event, odd_cycle: int, skip: bool) -> None:
+def _numbering_ecu(
+    raw, stop: threading.Event, odd_cycle: int, skip: bool, late_s: float = 0.2, odd_n: int = 1
+) -> None:
     """A lockstep ECU that answers each tick once, in order, with 1000 + cycle Nm: late
-    (0.2 s: in the middle of the third 0.08 s wait) at ``odd_cycle``, or, with ``skip``,
-    not at all (as a restarted one)."""
+    (by ``late_s``; 0.2 s is in the middle of the third 0.08 s wait) at ``odd_cycle`` and
+    the ``odd_n`` - 1 cycles after it, or, with ``skip``, not at all (as a restarted one)."""
     counter, last = 0, -1
     while not stop.is_set():
         tick = parse_sim_tick(msg) if (msg := raw.recv(0.05)) is not None else None
         if tick is None or tick.cycle <= last:
             continue
         last = tick.cycle
-        if tick.cycle == odd_cycle:
+        if odd_cycle <= tick.cycle < odd_cycle + odd_n:
             if skip:
                 continue
-            time.sleep(0.2)
+            time.sleep(late_s)
         raw.send(_req(1000.0 + tick.cycle, counter=counter))
         raw.send(_STATUS)
         counter = (counter + 1) % 15
@@ -379,6 +381,34 @@ def test_a_late_answer_is_not_taken_for_the_next_cycles(skip: bool) -> None:
     assert answered == ([5] if skip else [5, 6])  # they held the last answer: 1004 Nm
     assert stats.reply_timeouts == len(answered)
     assert stats.late_replies == (0 if skip else 2)
+    assert stats.ambiguous_replies == (1 if skip else 0)  # the skipped tick's: a guess
+
+
+def test_an_answer_taken_on_a_guess_is_counted_and_said() -> None:
+    """An ECU late twice in a row (cycles 5 and 6, each answer 0.1 s after its tick, past
+    the 0.08 s wait) sends what an ECU that skipped tick 5 sends: cycle 5's answer in cycle
+    6's wait, then nothing. The plant takes it as cycle 6's and runs a cycle behind until
+    a wait times out; the answers carry no cycle number to tell, so the guess is counted
+    and said, not silent."""
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=0.3)
+    choice = _virtual_choice()
+    notes: list[str] = []
+    with open_bus(choice) as ecu_raw, open_bus(choice) as plant_raw:
+        stop = threading.Event()
+        args = (ecu_raw, stop, 5, False, 0.1, 2)
+        ecu = threading.Thread(target=_numbering_ecu, args=args, daemon=True)
+        ecu.start()
+        cfg = NodeConfig(reply_timeout_s=0.08)
+        node = PlantNode(
+            scenario, scenario.build_plant(), SafeBus(plant_raw), cfg, note=notes.append
+        )
+        stats = node.run()
+        stop.set()
+        ecu.join(timeout=5)
+    assert stats.ambiguous_replies >= 1
+    guesses = [n for n in notes if "may be cycle" in n]
+    assert len(guesses) == stats.ambiguous_replies
+    assert guesses[0].startswith("cycle 6: took an answer that may be cycle 5's as this cycle's")
 
 
 class _ScriptedBus:
