@@ -39,7 +39,6 @@ import argparse
 import gc
 import json
 import os
-import resource
 import sys
 import threading
 import time
@@ -53,7 +52,7 @@ from dbc.arguments import whole_number
 from dbc.bus import BusChoice, SafeBus, open_bus
 from dbc.codec import create_sim_tick
 from ecu.loop import LoopConfig, StopFlag, run_lockstep
-from ecu.run_command import build_shell
+from ecu.run_command import build_shell, peak_rss_mib
 from ecu.shell import is_sim_tick, parse_sim_tick
 from plant_sim.node import NodeConfig, PlantNode
 from plant_sim.scenario import load_scenario
@@ -153,7 +152,7 @@ def drive(
         "blocks_per_hour": round((last["blocks"] - first["blocks"]) / hours, 1),
         "objects_per_hour": round((last["objects"] - first["objects"]) / hours, 1),
         "rss_mib_per_hour": round((last["rss_mib"] - first["rss_mib"]) / hours, 3),
-        "max_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "max_rss_mib": round(peak_rss_mib(), 1),
     }
     out["target_blocks_per_hour"] = MAX_BLOCKS_PER_HOUR
     out["target_rss_mib_per_hour"] = MAX_RSS_MIB_PER_HOUR

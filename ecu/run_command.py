@@ -55,6 +55,21 @@ _reference_torque_number = number(
 )
 
 
+def peak_rss_mib() -> float:
+    """This process's peak resident set, MiB: ``VmHWM`` of /proc/self/status on Linux.
+
+    Not ``getrusage``'s ``ru_maxrss``: Linux keeps that across ``execve``, so a process
+    started by a bigger one (``ecu run`` under ``hil``, a bench under ``hil bench``) reads
+    its parent's peak at the fork when that is higher (measured: a child of a 425 MiB
+    parent read 426 MiB, its VmHWM 11 MiB). ``ru_maxrss`` (KiB on Linux) where there is
+    no /proc."""
+    with contextlib.suppress(OSError, IndexError, ValueError), open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def reference_torque(text: str) -> float:
     """--reference-torque-nm: a number within SPN 544's range and a truck engine's, the
     reason in the error."""
@@ -544,7 +559,7 @@ def _run(args: argparse.Namespace) -> int:
             "wall_s": round(time.monotonic() - started, 3),
             # the process's peak resident set (Linux reports KiB): numpy, numba's compiled
             # filters and python-can are most of it (bench/memory.py: flat over hours)
-            "max_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+            "max_rss_mib": round(peak_rss_mib(), 1),
             "last_cycle": shell.last_cycle,
             **timing.summary(),
             "bus_counters": asdict(bus.counters),
