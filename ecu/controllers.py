@@ -13,7 +13,7 @@ driver demand turns against the contact side by more than ``trigger_demand_nm``.
   ``coast_gap_torque_nm`` in a tip-out's gap while the clutch does not slip against
   the crossing, and at most ``high_gear_crossing_torque_nm`` in a tip-in's crossing in
   the high gears (total ratio up to ``high_gear_crossing_max_total_ratio``);
-  hand-back at contact: capacity = s·|engine torque| + K·|slip|, rate-limited (on the
+  hand-back at contact: capacity = s·|engine torque| + K·max(0, d·slip), rate-limited (on the
   coast side below gear 12 s·max(|engine torque|, |demand|): the drag it falls to),
   with s the share of the engine torque a locked clutch carries (both sides,
   see :attr:`ControlInputs.lock_share`), so the clutch locks with
@@ -90,7 +90,9 @@ class ClutchController(Protocol):
 
     def reset(self, side: int, request_nm: float) -> None: ...
 
-    def step(self, inp: ControlInputs) -> float: ...
+    def step(self, inp: ControlInputs) -> float:
+        """One cycle: the clutch capacity request, Nm at the clutch (>= 0)."""
+        ...
 
 
 def _engine_or_demand_nm(inp: ControlInputs) -> float:
@@ -160,6 +162,8 @@ class ObserverController:
         self.side = self.target
 
     def step(self, inp: ControlInputs) -> float:
+        """One cycle: the clutch capacity request, Nm at the clutch (>= 0; before the
+        supervisor's clip to [0, max clutch torque] and its rate limit)."""
         p = self.p
         if self.phase == Phase.CONTACT:
             if inp.contact_side != 0:
@@ -319,6 +323,8 @@ class BaselineController:
         self._last_nm = request_nm
 
     def step(self, inp: ControlInputs) -> float:
+        """One cycle: the clutch capacity request, Nm at the clutch (>= 0; before the
+        supervisor's clip and rate limit)."""
         c, p = self.c, self.p
         full = contact_capacity_nm(c, inp)
         if self.phase == Phase.CONTACT:

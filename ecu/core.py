@@ -112,6 +112,8 @@ class ClutchActuatorModel:
         self.capacity_nm = d.max_clutch_torque_nm
 
     def step(self, request_nm: float) -> float:
+        """One cycle: the ECU's request (Nm) into the dead time and lag; returns the
+        estimated capacity (Nm, also :attr:`capacity_nm`)."""
         if self._delay:
             delayed = self._delay[self._idx]
             self._delay[self._idx] = request_nm

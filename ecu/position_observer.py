@@ -448,6 +448,16 @@ class BacklashPositionObserver:
     ) -> None:
         """One cycle: clutch state, predict over the last cycle, update with the speeds.
 
+        Units and frames (positive = driving forward): ``w1`` the output-shaft speed / n_fd
+        and ``w2`` the mean driven-wheel speed, rad/s in the wheel frame, ``w1_var`` and
+        ``w2_var`` their measurement variances, (rad/s)²; ``engine_speed_rad_s`` at the
+        engine, ``engine_var`` its variance, (rad/s)²; ``engine_torque_nm`` the engine's
+        actual torque over the cycle (its mean, EEC1) and ``capacity_nm`` the clutch
+        capacity estimate over it (Nm at the engine, the capacity >= 0; slipping, the clutch
+        passes it with the slip's sign); ``gear_ratio`` the gearbox ratio n_gb;
+        ``mass_kg`` the vehicle mass in use; ``half_gap_wheel_rad`` the final-drive
+        half-gap α̂ in use, rad at the wheel side.
+
         ``*_fresh`` False: that sample was not received this cycle (the input monitor holds
         the last one) and is no measurement: its row is left out of the update, the
         odometry takes the model's cycle mean for it (:attr:`held_correction_rad`), and

@@ -277,6 +277,15 @@ class BacklashSizeObserver:
     ) -> None:
         """One cycle.
 
+        Units and frames (positive = driving forward): ``w1`` the output-shaft speed / n_fd
+        and ``w2`` the mean driven-wheel speed, rad/s in the wheel frame, ``w1_var`` and
+        ``w2_var`` their measurement variances, (rad/s)²; ``source_torque_nm`` the torque
+        at the gearbox input over the cycle (Nm: the engine's through a locked clutch,
+        ±capacity while it slips; the position observer's), ``locked`` whether its clutch
+        was locked; ``engine_torque_nm`` the engine's actual torque, Nm;
+        ``gear_ratio`` the gearbox ratio n_gb; ``mass_kg`` the vehicle mass in use;
+        ``position_twist_rad`` the position observer's lumped shaft twist on the nominal
+        model, rad at the wheel (positive carries drive torque).
         ``position_contact_side``: the position observer's mode (+1, -1, 0 gap);
         ``relative_angle_rad``: the ECU's odometry of θd = θ_os/n_fd - θ_w since
         the observers started (wheel frame); ``relative_angle_var`` its
