@@ -9,6 +9,7 @@ import pytest
 
 CORE = [
     "errors", "limits", "params", "model", "kalman", "position_observer", "size_observer",
+    "model_bank", "spike_guard", "inertia",
     "controllers", "supervisor", "signals", "evaluation", "core", "__init__",
 ]  # fmt: skip
 FORBIDDEN = {"can", "cantools", "time", "os", "plant_sim", "hil", "dbc", "random"}
