@@ -70,7 +70,7 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p = subparsers.add_parser(
         "run",
         help="run the ECU on a CAN bus (real time, or lockstep with plant-sim node)",
-        description="Run the ECU as a bus node: decode EEC1/ETC1/ETC2/WheelSpeedHiRes, step "
+        description="Run the ECU as a bus node: decode EEC1/ETC1/ETC2/CVW/WheelSpeedHiRes, step "
         "the pure core once per period, send ClutchTorqueRequest + BacklashEcuStatus. "
         "SIGINT/SIGTERM stop it cleanly after a final 'no request' frame.",
     )

@@ -3,7 +3,7 @@
 :class:`FrameFaultInjector` sits inside the plant node (``plant-sim node --drop ...``) and
 works on the frames that cross between plant and ECU:
 
-* outgoing sensor frames (EEC1, ETC1, ETC2, WheelSpeedHiRes): each is dropped with
+* outgoing sensor frames (EEC1, ETC1, ETC2, WheelSpeedHiRes, CVW): each is dropped with
   probability ``drop``, else corrupted (one payload bit flipped) with ``corrupt``, else
   delayed by ``delay_cycles`` cycles with ``delay``. Simulation frames (SimTruth*,
   SimTick) are never touched: lockstep and evaluation must keep working.

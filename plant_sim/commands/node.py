@@ -31,8 +31,9 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     p = subparsers.add_parser(
         "node",
         help="run a scenario as a bus node for the ECU (lockstep or real time)",
-        description="Send EEC1/ETC1/ETC2/WheelSpeedHiRes (+ SimTruth*, SimTick) every 10 ms "
-        "from the integrated plant and apply the ClutchTorqueRequest it receives; the "
+        description="Send EEC1/ETC1/WheelSpeedHiRes (+ SimTruth*, SimTick) every 10 ms, "
+        "ETC2 every 100 ms and CVW every 10 s from the integrated plant and apply the "
+        "ClutchTorqueRequest it receives; the "
         "simulated actuator falls back to fully engaged when requests stop or go invalid.",
     )
     p.add_argument("--scenario", default="tip_in_coast", help="bundled name or TOML file")
