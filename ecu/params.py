@@ -428,7 +428,7 @@ class ObserverControllerParams:
     # the gear 13 impact at 3.5 rad/s (docs/ecu.md, "High-gear tip-in crossing torque")
     high_gear_crossing_torque_nm: float = 30.0
     high_gear_crossing_max_total_ratio: float = 7.0
-    handback_slip_gain_nms_per_rad: float = 12.0  # capacity = engine torque + gain · slip
+    handback_slip_gain_nms_per_rad: float = 12.0  # capacity = lock share · torque + gain · slip
     handback_rate_wheel_nm_per_s: float = 120000.0  # drive-shaft torque rate at the wheel
     # drive side, where the total ratio is at most handback_rate_clutch_max_total_ratio
     # (gears 9 and up): and at most this at the clutch. There the wheel rate alone ramped
