@@ -191,13 +191,18 @@ class Plant:
     gear:
         Initial 1-based gear.
     speed_m_s:
-        Initial vehicle speed.
+        Initial vehicle speed, m/s (positive forward).
     demand_nm:
         Initial driver demand (engine torque, Nm); the plant starts in the
         steady motion this demand gives (shafts wound up, gaps in contact on
         the side the torque sign says).
     grade_percent:
         Road grade, positive uphill.
+    brake_nm:
+        Service brake torque at the wheels, Nm (>= 0, opposing the motion).
+    clutch_request_nm:
+        Initial clutch capacity request, Nm (None: fully closed, the truck's
+        ``clutch.max_torque_nm``).
     seed:
         Seed of the sensor-noise generator.
     """
