@@ -13,6 +13,7 @@ differ from the plant's truth. Conventions (same as the plant):
 from __future__ import annotations
 
 import math
+import sys
 import tomllib
 from dataclasses import MISSING, dataclass, field, fields, replace
 from importlib import resources
@@ -632,6 +633,18 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+def _float(where: str, value: float) -> float:
+    """A TOML number as a float. tomllib reads integers of any size (TOML's are 64-bit),
+    and one beyond a float's range (1e400 written out) is a ConfigError naming ``where``,
+    not an OverflowError: ``float(10**400)`` raises one."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(
+            f"{where} must be finite, got an integer beyond {sys.float_info.max:.1e}"
+        ) from None
+
+
 def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: str) -> T:
     """``base`` with the values of the ``[section]`` table of ``source`` (a file name)."""
     where = f"{source}: {section}"
@@ -646,14 +659,15 @@ def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: s
                 isinstance(v, int | float) and not isinstance(v, bool) for v in value
             ):
                 raise ConfigError(f"{where}.{key} must be a list of numbers")
-            value = tuple(float(v) for v in value)
+            value = tuple(_float(f"{where}.{key} values", v) for v in value)
         elif isinstance(current, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where}.{key} must be true or false, got {value!r}")
         elif isinstance(current, int | float):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ConfigError(f"{where}.{key} must be a number, got {value!r}")
-            if isinstance(current, int) and not float(value).is_integer():
+            number = _float(f"{where}.{key}", value)
+            if isinstance(current, int) and not number.is_integer():
                 raise ConfigError(f"{where}.{key} must be a whole number, got {value!r}")
             value = type(current)(value)
         elif isinstance(current, str) and not isinstance(value, str):
@@ -690,7 +704,7 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         p = top["period_s"]
         if isinstance(p, bool) or not isinstance(p, int | float):
             raise ConfigError(f"{source}: ecu.period_s must be a number")
-        top["period_s"] = float(p)
+        top["period_s"] = _float(f"{source}: ecu.period_s", p)
     try:
         return replace(base, **top, **sections)
     except ConfigError as err:

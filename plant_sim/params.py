@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import sys
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
@@ -363,6 +364,19 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+def toml_float(where: str, value: float) -> float:
+    """A TOML number as a float. tomllib reads integers of any size (TOML's are 64-bit),
+    and one beyond a float's range (1e400 written out) is a ConfigError naming ``where``,
+    not an OverflowError: ``float(10**400)`` raises one. (The ECU's loader has its own,
+    ecu.params._float: the two packages do not import each other.)"""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(
+            f"{where} must be finite, got an integer beyond {sys.float_info.max:.1e}"
+        ) from None
+
+
 def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: str) -> T:
     """Override fields of the dataclass instance ``base`` from the TOML table ``[section]``."""
     where = f"{source}: {section}"
@@ -377,7 +391,7 @@ def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: s
                 isinstance(v, bool) or not isinstance(v, int | float) for v in value
             ):
                 raise ConfigError(f"{where}.{key} must be a list of numbers, got {value!r}")
-            value = tuple(float(v) for v in value)
+            value = tuple(toml_float(f"{where}.{key} values", v) for v in value)
         elif isinstance(current, bool):
             if not isinstance(value, bool):
                 raise ConfigError(f"{where}.{key} must be true or false, got {value!r}")
@@ -387,7 +401,7 @@ def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: s
         elif isinstance(current, float):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise ConfigError(f"{where}.{key} must be a number, got {value!r}")
-            value = float(value)
+            value = toml_float(f"{where}.{key}", value)
         elif isinstance(current, str) and not isinstance(value, str):
             raise ConfigError(f"{where}.{key} must be a string, got {value!r}")
         changes[key] = value
@@ -428,7 +442,7 @@ def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams
                         raise ConfigError(
                             f"{source}: sensors.sample_period_s must be a number, got {sval!r}"
                         )
-                    sub[skey] = float(sval)
+                    sub[skey] = toml_float(f"{source}: sensors.sample_period_s", sval)
                 elif skey == "pulse_timing":
                     if not isinstance(sval, bool):
                         raise ConfigError(f"{source}: sensors.pulse_timing must be true or false")

@@ -39,7 +39,14 @@ from plant_sim.durations import (
     MIN_DURATION_WHY,
 )
 from plant_sim.errors import ConfigError, InitialSlipError
-from plant_sim.params import HALF_GAP_WHY, MAX_HALF_GAP_RAD, TruckParams, load_truck, read_named
+from plant_sim.params import (
+    HALF_GAP_WHY,
+    MAX_HALF_GAP_RAD,
+    TruckParams,
+    load_truck,
+    read_named,
+    toml_float,
+)
 from plant_sim.plant import Plant
 
 #: The same bound in plant steps (one hour at the default 1 ms), for trucks with a
@@ -246,7 +253,7 @@ class Scenario:
 def _number(src: str, key: str, value: Any, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(f"{src}: {key} must be a number, got {value!r}")
-    v = float(value)
+    v = toml_float(f"{src}: {key}", value)
     if v != v or v in (float("inf"), float("-inf")):
         raise ConfigError(f"{src}: {key} must be finite, got {value!r}")
     if positive and v <= 0.0:

@@ -426,3 +426,39 @@ def test_the_bounds_keep_what_has_a_meaning(tmp_path: Path) -> None:
     )
     p = load_params(path)
     assert p.baseline.slow_start_nm == 3600.0 and p.driveline.clutch_actuator_lag_s == 1.0
+
+
+HUGE = "1" + "0" * 400  # a TOML integer tomllib reads and no float holds
+
+
+@pytest.mark.parametrize(
+    ("text", "where"),
+    [
+        (f"[ecu]\nperiod_s = {HUGE}\n", "ecu.period_s"),
+        (f"[driveline]\nfinal_drive_ratio = {HUGE}\n", "driveline.final_drive_ratio"),
+        (f"[guards]\ndivergence_cycles = {HUGE}\n", "guards.divergence_cycles"),
+        (f"[driveline]\ngear_ratios = [3.0, {HUGE}]\n", "driveline.gear_ratios values"),
+    ],
+)
+def test_an_integer_beyond_a_float_is_a_one_line_error(
+    tmp_path: Path, text: str, where: str
+) -> None:
+    """tomllib reads integers of any size; float() of one beyond 1.8e308 raised an
+    OverflowError, a traceback from ecu run, ecu bench and hil rehearse."""
+    path = tmp_path / "ecu.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_params(path)
+    assert str(err.value) == f"{path}: {where} must be finite, got an integer beyond 1.8e+308"
+
+
+def test_an_adaptation_integer_beyond_a_float_is_a_one_line_error(tmp_path: Path) -> None:
+    """The adaptation file goes through the same loader: ecu run moves a broken one aside
+    on a ConfigError, and the OverflowError went past that as a traceback."""
+    path = tmp_path / "adaptation.toml"
+    path.write_text(f"[engine_inertia]\ninitial_scale = {HUGE}\n")
+    with pytest.raises(ConfigError) as err:
+        load_adaptation(load_params(), path)
+    assert str(err.value) == (
+        f"{path}: engine_inertia.initial_scale must be finite, got an integer beyond 1.8e+308"
+    )

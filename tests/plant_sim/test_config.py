@@ -61,6 +61,9 @@ def test_a_truck_file_without_a_name_is_named_by_its_file(tmp_path: Path) -> Non
     assert run_open_loop(replace(scenario, duration_s=0.01), truck).truck == "heavier"
 
 
+HUGE = "1" + "0" * 400  # a TOML integer tomllib reads and no float holds
+
+
 def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
     path = tmp_path / "inst.toml"
     path.write_text("[sensors]\npulse_timing = false\n")
@@ -108,6 +111,10 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
             "[gearbox]\nbacklash_half_gap_rad = 100.0\n",
             "gearbox.backlash_half_gap_rad must be <= 0.5 rad (29 degrees of free play",
         ),
+        # tomllib reads integers of any size: float() of one beyond 1.8e308 overflowed
+        (f"[vehicle]\nmass_kg = {HUGE}\n", ": vehicle.mass_kg must be finite, got an integer"),
+        (f"[gearbox]\nratios = [{HUGE}]\n", ": gearbox.ratios values must be finite, got an"),
+        (f"[sensors]\nsample_period_s = {HUGE}\n", ": sensors.sample_period_s must be finite"),
         (
             "[final_drive]\nbacklash_half_gap_rad = 0.6\n",
             "final_drive.backlash_half_gap_rad must be <= 0.5 rad",
@@ -197,6 +204,14 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
         (
             GOOD + "clutch_request_nm = [[0.0, 3600.0], [0.5, -3600.0]]\n",
             "clutch_request_nm[1] value must be >= 0, got -3600",
+        ),
+        (
+            f"duration_s = {HUGE}\ndemand_nm = [[0.0, 1.0]]\n",
+            "duration_s must be finite, got an integer beyond 1.8e+308",
+        ),
+        (
+            f"duration_s = 1.0\ndemand_nm = [[0.0, {HUGE}]]\n",
+            "demand_nm[0] value must be finite, got an integer beyond 1.8e+308",
         ),
     ],
 )
