@@ -364,6 +364,48 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+#: How far a truck file's number may lie from the built-in truck's (the default of each
+#: field, plant_sim/params.py): a factor of 1e6 either way, the span the ECU calibration
+#: has (ecu.params.MAGNITUDE_SPAN). No heavy truck is that far from another in any of
+#: these (inertias, stiffnesses, ratios, times, areas), and beyond it the plant's
+#: arithmetic failed mid-run instead of at load time: an engine inertia of 1e308 or a
+#: shaft stiffness of 1e-308 made the first step NaN (a ValueError in the sensors), a
+#: final drive of 1e308 an OverflowError, a dead time of 1e308 s an OverflowError, a
+#: sample period of 1e9 s a 7 TiB allocation. Every key at 1e-6 and 1e6 times its default
+#: builds and steps, or is refused by a tighter bound of its own (tests/plant_sim).
+MAGNITUDE_SPAN = 1e6
+
+
+def _check_magnitude(where: str, key: str, value: Any, shipped: Any) -> None:
+    """A ConfigError unless a number of a truck file (or each of a list) lies within
+    MAGNITUDE_SPAN of the built-in truck's; zero, where a field allows it, is "none"."""
+    if isinstance(value, bool) or isinstance(shipped, bool):
+        return
+    if isinstance(value, tuple):
+        shipped_numbers = [abs(v) for v in shipped if v != 0.0]
+        if not shipped_numbers:
+            return
+        lo, hi = min(shipped_numbers) / MAGNITUDE_SPAN, max(shipped_numbers) * MAGNITUDE_SPAN
+        for v in value:
+            if v != 0.0 and not lo <= abs(v) <= hi:
+                raise ConfigError(
+                    f"{where}.{key} values must be within [{lo:g}, {hi:g}] (1e-6 to 1e6 times "
+                    f"the built-in truck's; beyond it the plant's arithmetic overflows), "
+                    f"got {v!r}"
+                )
+        return
+    if not isinstance(value, int | float) or not isinstance(shipped, int | float):
+        return
+    if value == 0 or shipped == 0:
+        return
+    lo, hi = abs(shipped) / MAGNITUDE_SPAN, abs(shipped) * MAGNITUDE_SPAN
+    if not lo <= abs(value) <= hi:
+        raise ConfigError(
+            f"{where}.{key} must be within [{lo:g}, {hi:g}] (1e-6 to 1e6 times the built-in "
+            f"truck's {shipped:g}; beyond it the plant's arithmetic overflows), got {value!r}"
+        )
+
+
 def toml_float(where: str, value: float) -> float:
     """A TOML number as a float. tomllib reads integers of any size (TOML's are 64-bit),
     and one beyond a float's range (1e400 written out) is a ConfigError naming ``where``,
@@ -406,7 +448,7 @@ def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: s
             raise ConfigError(f"{where}.{key} must be a string, got {value!r}")
         changes[key] = value
     try:
-        return replace(base, **changes)  # type: ignore[type-var]
+        built = replace(base, **changes)  # type: ignore[type-var]
     except FieldError as err:
         # the parameter class names itself ("shaft"); the file's section says which one
         raise ConfigError(f"{where}.{err.key} {err.problem}") from None
@@ -414,6 +456,10 @@ def _build(cls: type[T], base: T, table: dict[str, Any], source: str, section: s
         raise ConfigError(f"{source}: {err}") from None
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{where}: {err}") from None
+    # after the fields' own checks, whose bounds are tighter and say more
+    for key, value in changes.items():
+        _check_magnitude(where, key, value, getattr(base, key))
+    return built
 
 
 def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams:
@@ -453,6 +499,13 @@ def truck_from_dict(data: dict[str, Any], source: str = "<dict>") -> TruckParams
                 changes["sensors"] = replace(sensors, **sub)
             except ConfigError as err:
                 raise ConfigError(f"{source}: {err}") from None
+            if "sample_period_s" in sub:
+                _check_magnitude(
+                    f"{source}: sensors",
+                    "sample_period_s",
+                    sub["sample_period_s"],
+                    sensors.sample_period_s,
+                )
         elif key in _SECTIONS:
             if not isinstance(value, dict):
                 raise ConfigError(f"{source}: [{key}] must be a table")

@@ -130,23 +130,94 @@ def test_a_huge_initial_speed_names_the_file_and_key_not_the_clutch(
 
 
 @pytest.mark.parametrize(
-    "text",
-    ["[propshaft]\nstiffness_nm_per_rad = 3e150\n", "[gearbox]\noutput_inertia_kgm2 = 6e-100\n"],
+    ("text", "message"),
+    [
+        (
+            "[propshaft]\nstiffness_nm_per_rad = 3e150\n",
+            "propshaft.stiffness_nm_per_rad must be within [0.3, 3e+11] (1e-6 to 1e6 times the "
+            "built-in truck's 300000; beyond it the plant's arithmetic overflows), got 3e+150",
+        ),
+        (
+            "[gearbox]\noutput_inertia_kgm2 = 6e-100\n",
+            "gearbox.output_inertia_kgm2 must be within [6e-07, 600000] (1e-6 to 1e6 times the "
+            "built-in truck's 0.6; beyond it the plant's arithmetic overflows), got 6e-100",
+        ),
+        # these passed every check and failed mid-run: a traceback from the sensors (NaN)
+        (
+            "[engine]\ninertia_kgm2 = 1e308\n",
+            "engine.inertia_kgm2 must be within [3.8e-06, 3.8e+06] (1e-6 to 1e6 times the "
+            "built-in truck's 3.8; beyond it the plant's arithmetic overflows), got 1e+308",
+        ),
+        (
+            "[driveshafts]\nstiffness_nm_per_rad = 1e-308\n",
+            "driveshafts.stiffness_nm_per_rad must be within [0.182, 1.82e+11] (1e-6 to 1e6 "
+            "times the built-in truck's 182000; beyond it the plant's arithmetic overflows), "
+            "got 1e-308",
+        ),
+        # an OverflowError building the plant, and one in the truck's own check
+        (
+            "[final_drive]\nratio = 1e308\n",
+            "final_drive.ratio must be within [3.08e-06, 3.08e+06] (1e-6 to 1e6 times the "
+            "built-in truck's 3.08; beyond it the plant's arithmetic overflows), got 1e+308",
+        ),
+        (
+            "[clutch]\nactuator_dead_time_s = 1e308\n",
+            "clutch.actuator_dead_time_s must be within [1e-08, 10000] (1e-6 to 1e6 times the "
+            "built-in truck's 0.01; beyond it the plant's arithmetic overflows), got 1e+308",
+        ),
+        # a 7 TiB allocation for the pulse-timing window
+        (
+            "[sensors]\nsample_period_s = 1e9\n",
+            "sensors.sample_period_s must be within [1e-08, 10000] (1e-6 to 1e6 times the "
+            "built-in truck's 0.01; beyond it the plant's arithmetic overflows), got 1000000000.0",
+        ),
+        (
+            "[gearbox]\nratios = [16.41, 1e300]\n",
+            "gearbox.ratios values must be within [8.1e-07, 1.641e+07] (1e-6 to 1e6 times the "
+            "built-in truck's; beyond it the plant's arithmetic overflows), got 1e+300",
+        ),
+    ],
 )
 @pytest.mark.parametrize("argv", [["run", "--no-plot", "--no-trace"], [*NODE]])
-def test_a_truck_whose_flow_overflows_is_one_line_before_the_run(
-    text: str, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+def test_a_truck_number_far_outside_a_trucks_range_is_one_line_before_the_run(
+    text: str, message: str, argv: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     path = tmp_path / "absurd.toml"
     path.write_text(text)
     assert main([*argv, "--truck", str(path)]) == 2
     out, err = capsys.readouterr()
-    assert err == (
-        "plant-sim: error: truck 'absurd' in gear 10: the driveline's flow over dt_s = "
-        "0.001 s overflows (not finite): a stiffness, damping or inertia many orders of "
-        "magnitude outside a truck's range\n"
+    assert err == f"plant-sim: error: {path}: {message}\n"
+    assert out == ""  # refused when the truck is loaded: no run, no "plant: ready"
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"propshaft": {"stiffness_nm_per_rad": 3e150, "damping_nms_per_rad": 300.0}},
+        {"gearbox": {"output_inertia_kgm2": 6e-100}},
+    ],
+)
+def test_a_truck_built_in_code_whose_flow_overflows_is_one_line_when_built(
+    change: dict[str, dict[str, float]],
+) -> None:
+    """A truck made in code (a Monte Carlo draw, a test) skips the file's span: the flow
+    check still refuses it when the plant is built, before a NaN step."""
+    from dataclasses import replace
+
+    from plant_sim.errors import ConfigError
+    from plant_sim.params import TruckParams
+    from plant_sim.scenario import load_scenario
+
+    base = TruckParams()
+    ((section, fields),) = change.items()
+    truck = replace(base, name="absurd", **{section: replace(getattr(base, section), **fields)})
+    with pytest.raises(ConfigError) as info:
+        load_scenario("tip_in_coast").build_plant(truck)
+    assert str(info.value) == (
+        "truck 'absurd' in gear 10: the driveline's flow over dt_s = 0.001 s overflows (not "
+        "finite): a stiffness, damping or inertia many orders of magnitude outside a truck's "
+        "range"
     )
-    assert out == ""  # refused when the plant is built: no run, no "plant: ready"
 
 
 @pytest.mark.parametrize(

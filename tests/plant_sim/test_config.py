@@ -324,3 +324,47 @@ def test_timeline_steps_and_ramps() -> None:
     assert sc.demand.at(0.999) == -150.0
     assert sc.demand.at(1.0) == 1500.0
     assert sc.demand.at(99.0) == 1500.0
+
+
+def test_every_truck_number_at_the_magnitude_bounds_builds_and_steps() -> None:
+    """The truck file's 1e-6..1e6 span is one the plant computes in: each number, alone,
+    at either end of it, builds a plant that steps to finite states, or is refused in one
+    line (a tighter bound of its own, a clutch that cannot hold the start)."""
+    import math
+    from dataclasses import fields
+
+    from plant_sim.params import MAGNITUDE_SPAN, truck_from_dict
+
+    base = TruckParams()
+    scenario = load_scenario("tip_in_coast")
+    names = ("engine", "clutch", "gearbox", "propshaft", "final_drive", "driveshafts")
+    sections = [(name, getattr(base, name)) for name in (*names, "vehicle", "simulation")]
+    sections += [(f"sensors.{s}", getattr(base.sensors, s)) for s in ("engine", "wheel")]
+    sections += [("sensors.output_shaft", base.sensors.output_shaft)]
+    built = 0
+    for section, obj in sections:
+        for f in fields(obj):
+            value = getattr(obj, f.name)
+            if isinstance(value, bool) or value == 0:
+                continue
+            for factor in (1.0 / MAGNITUDE_SPAN, MAGNITUDE_SPAN):
+                if isinstance(value, tuple):
+                    changed: Any = [v * factor for v in value]
+                elif isinstance(value, int):
+                    changed = max(1, int(value * factor))
+                else:
+                    changed = value * factor
+                doc: dict[str, Any] = {section: {f.name: changed}}
+                if section.startswith("sensors."):
+                    doc = {"sensors": {section.split(".")[1]: {f.name: changed}}}
+                try:
+                    plant = scenario.build_plant(truck_from_dict(doc, "t.toml"))
+                except ConfigError as err:
+                    assert "\n" not in str(err)
+                    continue
+                for _ in range(20):
+                    scenario.apply(plant)
+                    plant.step(plant.truck.clutch.max_torque_nm)
+                assert all(math.isfinite(v) for v in plant.x), (section, f.name, factor)
+                built += 1
+    assert built > 40
