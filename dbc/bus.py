@@ -152,9 +152,20 @@ def check_loopback(interface: str | None, channel: str | None) -> None:
     if interface == "udp_multicast":
         raise BusConfigError("udp_multicast leaves the host (default TTL); use remote or vcan")
     if interface == "remote":
-        host = urlparse(str(channel)).hostname if channel else None
-        if host not in _LOOPBACK_NAMES:
+        url = urlparse(str(channel)) if channel else None
+        if url is None or url.hostname not in _LOOPBACK_NAMES:
             raise BusConfigError(f"remote channel {channel!r} is not a loopback address")
+        try:
+            port = url.port
+        except ValueError:  # not a number, or beyond 65535
+            port = 0
+        if port is not None and not 1 <= port <= 65535:
+            # python-can-remote hands the URL to http.client, whose InvalidURL is no
+            # can.CanError (a traceback); 99999 read as a broker that is not running
+            raise BusConfigError(
+                f"remote channel {channel!r}: the port must be a number within 1-65535 "
+                "(ws://127.0.0.1:PORT/)"
+            )
 
 
 @contextlib.contextmanager

@@ -89,6 +89,24 @@ def test_frames_never_leave_the_host(interface: str, channel: str | None) -> Non
         pass
 
 
+@pytest.mark.parametrize("port", ["abc", "99999", "-1", "1.5"])
+def test_a_remote_port_that_is_no_port_is_one_line(port: str) -> None:
+    """python-can-remote hands the URL to http.client, whose InvalidURL ('nonnumeric port')
+    is no can.CanError: ecu run, plant-sim node, hil rehearse and the flood tool ended in
+    a traceback; a port beyond 65535 read as a broker that is not running."""
+    channel = f"ws://127.0.0.1:{port}/"
+    message = (
+        f"remote channel '{channel}': the port must be a number within 1-65535 "
+        "(ws://127.0.0.1:PORT/)"
+    )
+    with pytest.raises(BusConfigError) as err:
+        check_loopback("remote", channel)
+    assert str(err.value) == message
+    with pytest.raises(BusConfigError) as err, open_bus(BusChoice("remote", channel, None, "t")):
+        pass
+    assert str(err.value) == message
+
+
 def test_loopback_remote_and_local_interfaces_pass() -> None:
     for interface, channel in [
         ("remote", "ws://127.0.0.1:54701/"),
