@@ -111,6 +111,9 @@ class LoopTiming:
     interval_jitter: Histogram = field(default_factory=Histogram)
     work: Histogram = field(default_factory=Histogram)
     last_lag_s: float = 0.0
+    # lockstep: the last cycle of a run whose plant went silent without EndOfRun, when
+    # --idle-exit-s stopped the ECU on that silence (the plant died mid-run); else None
+    plant_silent_after: int | None = None
     _last_start_s: float | None = None
 
     def cycle_started(self, deadline_s: float, now_s: float) -> None:
@@ -378,6 +381,8 @@ def run_lockstep(
             silent = clock() - last_tick
             if config.idle_exit_s is not None and silent > config.idle_exit_s:
                 _log(log, f"no SimTick for {config.idle_exit_s} s: stopping")
+                if ticked:  # a run was under way: its plant died, not a quiet bus
+                    timing.plant_silent_after = shell.last_cycle
                 break
             if ticked and not warned and silent > SILENT_PLANT_NOTE_S:
                 _log(

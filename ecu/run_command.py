@@ -540,7 +540,7 @@ def _run(args: argparse.Namespace) -> int:
         summary: dict[str, Any] = {
             "node": "ecu",
             "bus": choice.describe(),
-            "stopped_by": stop.signal_name or _stopped_by(safe, claimer),
+            "stopped_by": stop.signal_name or _stopped_by(safe, claimer, timing),
             "wall_s": round(time.monotonic() - started, 3),
             # the process's peak resident set (Linux reports KiB): numpy, numba's compiled
             # filters and python-can are most of it (bench/memory.py: flat over hours)
@@ -579,6 +579,14 @@ def _run(args: argparse.Namespace) -> int:
     if bus.lost is not None:
         print(f"ecu: error: {_lost_line(bus, choice)}", file=log)
         return EXIT_ADDRESS_LOST if safe.lost is None else 2
+    if timing.plant_silent_after is not None:
+        print(
+            f"ecu: error: the plant stopped ticking after cycle {timing.plant_silent_after} "
+            f"without its EndOfRun (no SimTick for {args.idle_exit_s:g} s): the run did not "
+            "finish",
+            file=log,
+        )
+        return 2
     return 0 if written else 2
 
 
@@ -592,10 +600,12 @@ EXIT_ADDRESS_LOST = 3
 ECU_SOURCE_ADDRESS = load_database().message("ClutchTorqueRequest").frame_id & 0xFF
 
 
-def _stopped_by(bus: SafeBus, claimer: AddressClaimer) -> str:
+def _stopped_by(bus: SafeBus, claimer: AddressClaimer, timing: LoopTiming) -> str:
     if bus.lost is not None:
         return "bus lost"
-    return "address lost" if claimer.lost is not None else "end"
+    if claimer.lost is not None:
+        return "address lost"
+    return "plant silent" if timing.plant_silent_after is not None else "end"
 
 
 def _lost_line(bus: SafeBus | ClaimingBus, choice: Any) -> str:

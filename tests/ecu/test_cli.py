@@ -525,3 +525,46 @@ def test_the_run_summary_gives_the_process_peak_resident_set(tmp_path: Path) -> 
         now_mib = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     peak = json.loads(summary.read_text())["max_rss_mib"]
     assert isinstance(peak, float) and now_mib - 1.0 <= peak < 4096
+
+
+def test_a_lockstep_run_whose_plant_dies_ends_in_an_error_and_keeps_its_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ticks, then silence with no EndOfRun (the plant killed mid-run), and --idle-exit-s
+    stops the ECU: one error line naming the cycle and exit 2, the summary written with
+    stopped_by "plant silent". It said "stopped (end)" and exited 0, as after a whole run."""
+    import threading
+    import time
+
+    import can
+
+    from dbc.codec import create_sim_tick
+
+    channel = f"ecu-cli-dead-plant-{os.getpid()}"
+    summary = tmp_path / "ecu.json"
+    done = threading.Event()
+
+    def plant() -> None:  # a plant that ticks until answered twice, then dies
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            cycle, answers, deadline = 0, 0, time.monotonic() + 60.0
+            while answers < 4 and time.monotonic() < deadline and not done.is_set():
+                bus.send(create_sim_tick(cycle=cycle))
+                while bus.recv(0.05) is not None:
+                    answers += 1  # the request and the status frame
+                    if answers % 2 == 0:
+                        cycle += 1
+
+    sender = threading.Thread(target=plant, daemon=True)
+    sender.start()
+    argv = ["run", "--timing", "lockstep", "-i", "virtual", "-c", channel]
+    argv += ["--idle-exit-s", "0.5", "--no-address-claim", "--summary", str(summary)]
+    try:
+        code = main(argv)
+    finally:
+        done.set()
+        sender.join(10.0)
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2
+    assert err[-1].startswith("ecu: error: the plant stopped ticking after cycle ")
+    assert err[-1].endswith(" without its EndOfRun (no SimTick for 0.5 s): the run did not finish")
+    assert json.loads(summary.read_text())["stopped_by"] == "plant silent"

@@ -228,6 +228,21 @@ def test_a_lockstep_ecu_whose_plant_went_quiet_says_so_once(shell_factory):
         "(waiting; --idle-exit-s stops)",
         "ecu: no SimTick for 30.0 s: stopping",
     ]
+    assert timing.plant_silent_after == 1  # ecu run ends in an error on it, not "end"
+
+
+def test_an_idle_exit_with_no_run_under_way_is_no_silent_plant(shell_factory):
+    """--idle-exit-s on a bus no plant ever ticked, or after an EndOfRun (--keep-running):
+    a quiet bus, not a plant that died mid-run."""
+    clock = FakeClock()
+    config = LoopConfig(freeze_gc=False, idle_exit_s=30.0)
+    timing = run_lockstep(FakeBus(clock), shell_factory(), config, StopFlag(), clock=clock)
+    assert timing.cycles == 0 and timing.plant_silent_after is None
+    bus = FakeBus(clock)
+    bus.inbox = [create_sim_tick(cycle=k, end_of_run=k == 2) for k in range(3)]
+    config = LoopConfig(freeze_gc=False, exit_on_end_of_run=False, idle_exit_s=30.0)
+    timing = run_lockstep(bus, shell_factory(), config, StopFlag(), clock=clock)
+    assert timing.cycles == 3 and timing.plant_silent_after is None
 
 
 def test_a_lockstep_ecu_under_a_real_time_plant_says_so_once_and_answers_on(shell_factory):
