@@ -142,6 +142,12 @@ def check_truck(truck: TruckParams, period_s: float) -> int:
     return steps
 
 
+#: real time: the ECU's requests missing this long (or from the start) is said once in the
+#: log; the actuator's fallback engages the clutch and the run goes on (a stalled machine
+#: or a lossy bus leaves gaps of tens of ms, never a second)
+SILENT_ECU_NOTE_S = 1.0
+
+
 class ClutchActuator:
     """The actuator's own logic between the request stream and the plant (docstring above)."""
 
@@ -473,6 +479,7 @@ class PlantNode:
     def _run_realtime(self, should_stop: Callable[[], bool]) -> None:
         period = self.config.period_s
         deadline = self.clock()
+        silent = False  # the ECU's silence is said (once per silence)
         for cycle in range(self.cycles + 1):
             if should_stop() or self._bus_lost():
                 break
@@ -484,6 +491,7 @@ class PlantNode:
             if cycle > 0:
                 self.integrate(cycle - 1)
                 self.stats.cycles += 1
+                silent = self._note_silent_ecu(cycle - 1, silent)
             self._send(self.frames(cycle))
             deadline += period
             while (remaining := deadline - self.clock()) > 0.0:
@@ -496,6 +504,30 @@ class PlantNode:
                 # far behind (machine stalled): keep the phase, do not burst to catch up
                 deadline = self.clock()
         self._finish_trace()
+
+    def _note_silent_ecu(self, cycle: int, said: bool) -> bool:
+        """Real time: one note when the actuator has had no ClutchTorqueRequest for
+        SILENT_ECU_NOTE_S at ``cycle`` (a dead or absent ECU; in lockstep the missed
+        replies say it), and whether the ECU is silent now. The run goes on: the
+        actuator's fallback engages the clutch, as on the truck."""
+        period = self.config.period_s
+        age = self.actuator.request_age_s
+        never = math.isnan(age)
+        if (cycle * period if never else age) < SILENT_ECU_NOTE_S - 1e-9:
+            return False
+        if not said:
+            if never:
+                self.note(
+                    f"no ClutchTorqueRequest in the first {SILENT_ECU_NOTE_S:g} s: is an ECU "
+                    "running on this bus? (the actuator keeps the clutch engaged)"
+                )
+            else:
+                last = cycle - round(age / period)
+                self.note(
+                    f"no ClutchTorqueRequest for {SILENT_ECU_NOTE_S:g} s since cycle {last}: "
+                    "did the ECU stop? (the actuator engages the clutch; the run goes on)"
+                )
+        return True
 
     def _finish_trace(self) -> None:
         if self.trace_data is not None and self._row < self.trace_data.shape[0]:

@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Collection
 from dataclasses import replace
 from pathlib import Path
 
@@ -450,3 +451,81 @@ def test_the_wheel_speed_frames_alive_counter_advances_every_cycle():
             decoder.update_message(frame, cycle * 0.01)
     record = decoder.read(WheelSpeedRecord, 0.19)
     assert record.health.fresh and record.wheel_speed_left_radps.value is not None
+
+
+class _RealTimeEcuBus:
+    """A bus whose ECU answers each SimTick of the cycles in ``answered`` with a controlled
+    request; recv(timeout) with nothing queued advances the fake clock by the timeout."""
+
+    def __init__(self, answered: Collection[int]) -> None:
+        self.now = 100.0
+        self.answered = answered
+        self.queue: list[can.Message] = []
+        self.counter = 0
+
+    def clock(self) -> float:
+        return self.now
+
+    def send(self, msg: can.Message) -> bool:
+        tick = parse_sim_tick(msg)
+        if tick is not None and tick.cycle in self.answered:
+            self.queue.append(_req(500.0, counter=self.counter % 15))
+            self.counter += 1
+        return True
+
+    def recv(self, timeout: float | None = 0.0) -> can.Message | None:
+        if self.queue:
+            return self.queue.pop(0)
+        self.now += max(timeout or 0.0, 0.0)
+        return None
+
+
+@pytest.mark.parametrize(
+    ("answered", "notes"),
+    [
+        (range(0, 300), []),
+        (
+            range(0, 50),
+            [
+                "no ClutchTorqueRequest for 1 s since cycle 49: did the ECU stop? (the "
+                "actuator engages the clutch; the run goes on)"
+            ],
+        ),
+        (
+            range(0, 0),
+            [
+                "no ClutchTorqueRequest in the first 1 s: is an ECU running on this bus? (the "
+                "actuator keeps the clutch engaged)"
+            ],
+        ),
+        (  # silent twice: said twice
+            [*range(0, 20), *range(150, 170)],
+            [
+                "no ClutchTorqueRequest for 1 s since cycle 19: did the ECU stop? (the "
+                "actuator engages the clutch; the run goes on)",
+                "no ClutchTorqueRequest for 1 s since cycle 169: did the ECU stop? (the "
+                "actuator engages the clutch; the run goes on)",
+            ],
+        ),
+    ],
+)
+def test_a_real_time_plant_says_once_when_the_ecus_requests_stop(
+    answered: Collection[int], notes: list[str]
+) -> None:
+    """In real time the plant's actuator falls back and the run goes on; a killed ECU
+    was in nothing but the summary's fallback_cycles. A 0.5 s gap is no note."""
+    scenario = replace(load_scenario("tip_in_coast"), duration_s=3.0)
+    bus = _RealTimeEcuBus(answered)
+    said: list[str] = []
+    node = PlantNode(
+        scenario,
+        scenario.build_plant(),
+        bus,
+        NodeConfig(timing="realtime"),
+        record_trace=False,
+        clock=bus.clock,
+        note=said.append,
+    )
+    stats = node.run()
+    assert stats.cycles == 300
+    assert said == notes
