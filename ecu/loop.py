@@ -259,6 +259,23 @@ class LoopConfig:
 SILENT_PLANT_NOTE_S = 5.0
 
 
+#: real time: this long without a single frame received is said once (per silence)
+SILENT_BUS_NOTE_S = 5.0
+
+
+def _silent_bus_line(heard: int | None) -> str:
+    """The note of a real-time ECU that has received nothing for SILENT_BUS_NOTE_S."""
+    if heard is None:
+        return (
+            f"no frame received in the first {SILENT_BUS_NOTE_S:g} s: is the plant (or the "
+            "truck's bus) there? (no inputs: no request, the actuator keeps the clutch engaged)"
+        )
+    return (
+        f"no frame received for {SILENT_BUS_NOTE_S:g} s since cycle {heard}: is the plant "
+        "still running? (inputs stale: no request, the actuator engages the clutch)"
+    )
+
+
 def _log(stream: TextIO, text: str) -> None:
     print(f"ecu: {text}", file=stream, flush=True)
 
@@ -298,6 +315,8 @@ def run_realtime(
     start = clock()
     deadline = start
     next_log = start + config.log_every_s if config.log_every_s > 0 else float("inf")
+    heard: int | None = None  # the cycle of the last frame received (None: none yet)
+    said_silent = False
     while not stop.requested and not _bus_lost(bus):
         # wait for the deadline, draining frames as they arrive (stamped with this cycle)
         while True:
@@ -306,6 +325,7 @@ def run_realtime(
                 break
             msg = bus.recv(remaining)
             if msg is not None:
+                heard, said_silent = cycle, False
                 shell.ingest(msg, cycle * period)
             elif deadline - clock() > _SPIN_GUARD_S:
                 # recv gave up early (bus error): never spin, least of all at SCHED_FIFO
@@ -316,7 +336,11 @@ def run_realtime(
             break
         # drain whatever is still queued without waiting
         while (msg := bus.recv(0.0)) is not None:
+            heard, said_silent = cycle, False
             shell.ingest(msg, cycle * period)
+        if not said_silent and (cycle - (heard or 0)) * period >= SILENT_BUS_NOTE_S - 1e-9:
+            said_silent = True
+            _log(log, _silent_bus_line(heard))
         now = clock()
         timing.cycle_started(deadline, now)
         frames = shell.step(cycle, lag_s=timing.last_lag_s, overruns=timing.overruns)

@@ -377,3 +377,39 @@ def test_frames_queued_when_a_full_length_cycle_ends_are_the_next_cycles(shell_f
     )
     assert timing.overruns == 0
     assert shell.decoder.read(Eec1Record, 0.02).health.age_s == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(
+    ("arrivals", "lines"),
+    [
+        # a frame in each cycle to 200, then none (the plant killed): said once, 5 s on
+        (
+            [(100.0 + 0.01 * k + 0.001, "eec1") for k in range(200)],
+            [
+                "ecu: no frame received for 5 s since cycle 200: is the plant still running? "
+                "(inputs stale: no request, the actuator engages the clutch)"
+            ],
+        ),
+        # nothing ever: said once
+        (
+            [],
+            [
+                "ecu: no frame received in the first 5 s: is the plant (or the truck's bus) "
+                "there? (no inputs: no request, the actuator keeps the clutch engaged)"
+            ],
+        ),
+        # a frame every 4 s: never 5 s of silence
+        ([(100.0 + 4.0 * k + 0.001, "eec1") for k in range(3)], []),
+    ],
+)
+def test_a_real_time_ecu_that_hears_nothing_for_5_s_says_so_once(
+    shell_factory, arrivals: list[tuple[float, str]], lines: list[str]
+) -> None:
+    """A real-time ECU runs on in fallback when its inputs stop (as on the truck); a killed
+    plant showed only as 'mode fallback' in the status lines, which say no why."""
+    clock = FakeClock()
+    bus = _TimedBus(clock, [(t, _eec1(1200.0)) for t, _ in arrivals])
+    log = io.StringIO()
+    config = LoopConfig(max_cycles=1200, log_every_s=0, freeze_gc=False)
+    run_realtime(bus, shell_factory(), config, StopFlag(), clock=clock, log=log)
+    assert log.getvalue().splitlines() == lines
