@@ -48,7 +48,11 @@ from __future__ import annotations
 import argparse
 import json
 
+from dbc.arguments import whole_number
 from hil.bench.torque_report import ERRORS, gap_samples, study
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
 
 
 def _cycles(delay: float | None) -> str:
@@ -58,7 +62,7 @@ def _cycles(delay: float | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--errors", nargs="+", choices=list(ERRORS), default=list(ERRORS))
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
     ap.add_argument(
         "--gap-samples",

@@ -36,6 +36,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from dbc.arguments import non_negative_int, positive_int
+
 Segment = tuple[float, float, float]  # (start level, end level, duration x T)
 T90_LIMIT = 1.10
 CUT_TARGET = 0.60
@@ -174,12 +176,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("table", help="named shapes over the 12 acceptance manoeuvres")
-    t.add_argument("--delay-cycles", type=int, default=1)
+    t.add_argument("--delay-cycles", type=positive_int, default=1)
     s = sub.add_parser("search", help="random shapes for one manoeuvre")
     s.add_argument("--case", required=True, help='an acceptance label, e.g. "tip_out g10 40t"')
-    s.add_argument("--samples", type=int, default=80)
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--delay-cycles", type=int, default=1)
+    s.add_argument("--samples", type=positive_int, default=80)
+    s.add_argument("--seed", type=non_negative_int, default=1)
+    s.add_argument("--delay-cycles", type=positive_int, default=1)
     args = ap.parse_args()
     if args.delay_cycles < 0:
         ap.error("--delay-cycles must be >= 0")

@@ -33,6 +33,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dbc.arguments import whole_number
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
+
 if TYPE_CHECKING:
     from ecu.params import EcuParams
     from plant_sim.params import TruckParams
@@ -96,7 +101,7 @@ def _run(job: tuple[str, str, str, tuple[float, float]]) -> tuple[float, float, 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--variants", nargs="+", choices=list(HARDWARE), default=list(HARDWARE))
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     args = ap.parse_args(argv)
 
     from hil.closed_loop import acceptance_cases

@@ -157,13 +157,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from ecu.errors import ConfigError
+    from plant_sim.errors import PlantError
 
     try:
         sets = tuple(parse_set(text) for text in args.set)
         rows = scan(
             args.gears, args.trucks, args.levels, args.kinds, args.clutch_cap == "off", sets
         )
-    except (ValueError, ConfigError) as e:
+    except (ValueError, ConfigError, PlantError) as e:  # PlantError: a --trucks name
         ap.error(str(e))
     extra = "".join(f", {text}" for text in args.set)
     print(f"cut / t90 ratio, observer against baseline (clutch cap {args.clutch_cap}{extra})")

@@ -29,6 +29,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from dbc.arguments import non_negative_int, positive_int
 from ecu.params import EcuParams, load_params
 
 Shape = tuple[tuple[float, ...], tuple[float, ...]]  # (levels x F, durations x T)
@@ -147,8 +148,8 @@ def main() -> None:
     g = sub.add_parser("grid3")
     g.add_argument("--rate", type=float, help="supervisor rate limit, Nm a cycle (600)")
     s = sub.add_parser("search4")
-    s.add_argument("--samples", type=int, default=60)
-    s.add_argument("--seed", type=int, default=3)
+    s.add_argument("--samples", type=positive_int, default=60)
+    s.add_argument("--seed", type=non_negative_int, default=3)
     args = ap.parse_args()
     with ProcessPoolExecutor(2) as ex:
         if args.report == "grid3":

@@ -37,6 +37,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from dbc.arguments import positive_int
 from ecu.errors import ConfigError
 from ecu.params import EcuParams, load_params
 from hil.closed_loop import (
@@ -115,11 +116,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="report", required=True)
     s = sub.add_parser("seeds")
-    s.add_argument("--seeds", type=int, default=12)
+    s.add_argument("--seeds", type=positive_int, default=12)
     t = sub.add_parser("stiffness")
     t.add_argument("--factors", type=float, nargs="+", default=[0.9, 1.0, 1.1])
     m = sub.add_parser("matrix")
-    m.add_argument("--seeds", type=int, default=8)
+    m.add_argument("--seeds", type=positive_int, default=8)
     m.add_argument(
         "--variants",
         nargs="+",

@@ -35,6 +35,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from dbc.arguments import positive_int
 from ecu.errors import ConfigError
 from ecu.params import EcuParams, load_params
 from hil.closed_loop import ecu_variant, parse_bank_members, with_bank_members
@@ -136,7 +137,9 @@ def _windows() -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", type=int, default=3, help="fresh `ecu bench` processes per state")
+    ap.add_argument(
+        "--pairs", type=positive_int, default=3, help="fresh `ecu bench` processes per state"
+    )
     ap.add_argument("--members", default=None, help="K:J,... (default: the calibration's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)

@@ -33,6 +33,11 @@ import statistics
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from dbc.arguments import whole_number
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
+
 VARIANTS = ("nominal", "inertia_+10%", "inertia_-10%", "stiffness_+10%", "stiffness_-10%")
 SEEDS = (0, 1, 2)
 CAPACITY_FACTOR = 1.1
@@ -139,7 +144,7 @@ def _screen_report(workers: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     ap.add_argument("--screen", action="store_true", help="the odometry screen on clean runs")
     args = ap.parse_args(argv)
     if args.screen:

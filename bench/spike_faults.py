@@ -34,13 +34,17 @@ from __future__ import annotations
 import argparse
 import json
 
+from dbc.arguments import whole_number
 from hil.bench.sample_faults import FRAMES, SIGNALS, clean_holds, guard_counts, sweep
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     ap.add_argument("--drops", action="store_true", help="frames not received, not spikes")
     ap.add_argument(
         "--clean-holds",

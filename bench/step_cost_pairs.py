@@ -24,6 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from dbc.arguments import positive_int
+
 REPO = Path(__file__).resolve().parents[1]
 _CODE = (
     "import ecu, sys; assert ecu.__file__.startswith(sys.argv[1]), ecu.__file__; "
@@ -79,9 +81,16 @@ def pairs(against: str, n: int) -> dict[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--against", required=True, help="the earlier commit")
-    ap.add_argument("--pairs", type=int, default=10)
+    ap.add_argument("--pairs", type=positive_int, default=10)
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
     args = ap.parse_args()
+    known = subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "--verify", "--quiet", f"{args.against}^{{commit}}"],
+        capture_output=True,
+        check=False,
+    )
+    if known.returncode != 0:  # git worktree add would fail with a CalledProcessError
+        ap.error(f"--against {args.against!r}: no such commit in {REPO}")
     out = pairs(args.against, args.pairs)
     print(
         f"ecu step cost, {out['pairs']} interleaved fresh-process pairs against "

@@ -27,6 +27,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from dbc.arguments import positive_int
+
 
 def _wrapped(owner: Any, name: str, acc: dict[str, list[int]]) -> Callable[[], None]:
     """Wrap ``owner.name`` to add its time and calls into ``acc``; returns the undo."""
@@ -112,7 +114,7 @@ def measure(repeat: int = 3) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeat", type=int, default=3, help="replays (median)")
+    ap.add_argument("--repeat", type=positive_int, default=3, help="replays (median)")
     ap.add_argument("--json", action="store_true", help="one JSON object as the last line")
     args = ap.parse_args(argv)
     out = measure(args.repeat)

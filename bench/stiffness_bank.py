@@ -38,11 +38,15 @@ from typing import Any
 import numpy as np
 
 import ecu.core as core
+from dbc.arguments import whole_number
 from ecu.model import shared_driveline
 from ecu.params import EcuParams, load_params
 from ecu.position_observer import BacklashPositionObserver
 from hil.closed_loop import acceptance_cases, mismatched_ecu, run_closed_loop
 from hil.metrics import observer_errors
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
 
 MEMBERS = (0.9, 1.0, 1.1)
 FORGET = 0.95
@@ -147,7 +151,7 @@ def _one(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ecu-stiffness", type=float, nargs="+", default=[1.0, 1.1, 0.9])
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     ap.add_argument(
         "--score", choices=("all", "settled"), default="all", help="which cycles the bank scores"

@@ -61,3 +61,50 @@ def test_the_stiffness_bank_survives_the_spike_guards_deepcopy() -> None:
     spec.loader.exec_module(module)
     empty = module.Bank.__new__(module.Bank)
     assert copy.deepcopy(empty).__class__ is module.Bank
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        # ProcessPoolExecutor's ValueError traceback
+        (["engine_torque_error.py", "--workers", "0"], "argument --workers: must be a whole"),
+        (["faster_hardware.py", "--workers", "0"], "argument --workers: must be a whole"),
+        (["spike_faults.py", "--workers", "-1"], "argument --workers: must be a whole"),
+        (["output_shaft_bound.py", "--workers", "0"], "argument --workers: must be a whole"),
+        (["stiffness_bank.py", "--workers", "0"], "argument --workers: must be a whole"),
+        # no seeds ran nothing and exited 0; no pairs ran an experiment with none
+        (["long_runs.py", "seeds", "--seeds", "0"], "argument --seeds: must be a whole"),
+        (["model_bank.py", "--pairs", "0"], "argument --pairs: must be a whole number >= 1"),
+        (["step_split.py", "--repeat", "0"], "argument --repeat: must be a whole number >= 1"),
+        (["handback_shapes.py", "search4", "--samples", "0"], "argument --samples: must be"),
+        (
+            ["engine_torque_shapes.py", "search", "--case", "tip_in g4 40t", "--seed", "-1"],
+            "argument --seed: must be a whole number >= 0",
+        ),
+        # a StatisticsError and a CalledProcessError traceback
+        (["step_cost_pairs.py", "--against", "HEAD", "--pairs", "0"], "argument --pairs: must"),
+        (
+            ["step_cost_pairs.py", "--against", "no-such-commit"],
+            f"--against 'no-such-commit': no such commit in {REPO}",
+        ),
+        # the plant's ConfigError is no ecu ConfigError: a traceback
+        (["gear_scan.py", "--trucks", "nosuch"], "no bundled truck named 'nosuch'"),
+    ],
+)
+def test_a_bad_count_or_name_is_one_usage_line_before_any_run(
+    argv: list[str], message: str
+) -> None:
+    script, *args = argv
+    result = subprocess.run(
+        [sys.executable, str(REPO / "bench" / script), *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr, result.stderr
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"{script}") and message in last, last
+    assert result.stdout == ""
