@@ -115,6 +115,8 @@ def trace_lines(label: str, value: float, t0: float, t1: float) -> list[str]:
     line every 5 ms from ``t0`` to ``t1`` s (the columns of ``--trace``)."""
     from hil.closed_loop import acceptance_case, run_closed_loop
 
+    if not 0.0 < value <= 150.0:  # as the sweep's values
+        raise ValueError(f"--value: a coast gap torque must be within (0, 150] Nm, got {value:g}")
     case = acceptance_case(label)
     run = run_closed_loop(case.scenario, "observer", params=_params(value), truck=case.truck)
     tr, e = run.trace, run.ecu
@@ -175,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {key}")
         return 0
     try:
+        if args.trace is not None and not args.from_s <= args.to_s:
+            raise ValueError(
+                f"--from-s must not be after --to-s, got {args.from_s:g} > {args.to_s:g}"
+            )
         if args.trace is not None:
             print("\n".join(trace_lines(args.trace, args.value, args.from_s, args.to_s)))
             return 0

@@ -151,6 +151,14 @@ def main() -> None:
     s.add_argument("--samples", type=positive_int, default=60)
     s.add_argument("--seed", type=non_negative_int, default=3)
     args = ap.parse_args()
+    if args.report == "grid3" and args.rate is not None:
+        from ecu.errors import ConfigError
+
+        p = load_params()
+        try:  # a rate limit the calibration's checks refuse is an error before any run
+            replace(p, supervisor=replace(p.supervisor, rate_limit_nm_per_s=args.rate / p.period_s))
+        except ConfigError as e:
+            ap.error(f"--rate {args.rate:g} Nm a cycle: {e}")
     with ProcessPoolExecutor(2) as ex:
         if args.report == "grid3":
             grid3(ex, args.rate)

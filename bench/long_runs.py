@@ -139,6 +139,12 @@ def main() -> None:
         "_bank variants; 1.1:1,0.9:1 is the stiffness-only bank (default: the calibration's)",
     )
     args = ap.parse_args()
+    if args.report == "stiffness":
+        try:  # an ECU the loader's checks refuse is an error before any run
+            for f in args.factors:
+                mismatched_ecu(load_params(), stiffness=f)
+        except ConfigError as e:
+            ap.error(f"--factors {f:g}: {e}")
     with ProcessPoolExecutor(2) as ex:
         if args.report == "matrix":
             try:

@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trace", type=float, nargs=2, metavar=("T0", "T1"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.trace is not None and not args.trace[0] <= args.trace[1]:
+        ap.error(
+            f"--trace T0 T1: T0 must not be after T1, got {args.trace[0]:g} > {args.trace[1]:g}"
+        )
     keys = args.case or list(DEFAULT_CASES)
     result = {}
     for i, key in enumerate(keys):

@@ -108,6 +108,17 @@ class Bank:
         return getattr(self.members[self.sel][1], name)
 
 
+def _setting(text: str) -> tuple[str, float]:
+    """``SECTION.FIELD=VALUE`` as (path, value); a one-line error when malformed."""
+    path, eq, value = text.partition("=")
+    try:
+        if not eq or path.count(".") != 1:
+            raise ValueError
+        return path, float(value)
+    except ValueError:
+        raise ValueError(f"--set wants SECTION.FIELD=VALUE, got {text!r}") from None
+
+
 def with_settings(params: EcuParams, settings: tuple[tuple[str, float], ...]) -> EcuParams:
     for path, value in settings:
         section, name = path.split(".")
@@ -157,7 +168,19 @@ def main() -> None:
         "--score", choices=("all", "settled"), default="all", help="which cycles the bank scores"
     )
     args = ap.parse_args()
-    settings = tuple((k, float(v)) for k, v in (item.split("=", 1) for item in args.set))
+    from ecu.errors import ConfigError
+    from hil.bench.suite import apply_ecu_sets
+
+    try:  # every ECU it would run, an error before any run
+        settings = tuple(_setting(item) for item in args.set)
+        apply_ecu_sets(load_params(), settings)  # its names
+        for f in args.ecu_stiffness:
+            try:
+                with_settings(scaled(load_params(), f), settings)
+            except ConfigError as e:
+                raise ConfigError(f"--ecu-stiffness {f:g} with the --set values: {e}") from None
+    except (ValueError, ConfigError) as e:
+        ap.error(str(e))
     n = len(acceptance_cases(quick=True))
     jobs = [
         (f, b, i, settings, args.score == "settled")

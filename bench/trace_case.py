@@ -220,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not args.t0 <= args.t1:
             raise ValueError(f"--from must not be after --to, got {args.t0} > {args.t1}")
+        if not 0.0 < args.level <= 3000.0:  # the gear scan's levels (bench/gear_scan.py)
+            raise ValueError(f"--level must be within (0, 3000] Nm, got {args.level:g}")
         if args.case:
             from hil.bench.suite import suite_case
 

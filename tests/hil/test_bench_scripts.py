@@ -89,6 +89,30 @@ def test_the_stiffness_bank_survives_the_spike_guards_deepcopy() -> None:
         ),
         # the plant's ConfigError is no ecu ConfigError: a traceback
         (["gear_scan.py", "--trucks", "nosuch"], "no bundled truck named 'nosuch'"),
+        # the ECU's ConfigError from a worker process: a traceback
+        (
+            ["long_runs.py", "stiffness", "--factors", "-1"],
+            "--factors -1: driveline.propshaft_stiffness_nm_per_rad must be a finite number",
+        ),
+        (
+            ["stiffness_bank.py", "--ecu-stiffness", "0"],
+            "--ecu-stiffness 0 with the --set values: driveline.propshaft_stiffness_nm_per_rad",
+        ),
+        (["stiffness_bank.py", "--set", "bogus"], "--set wants SECTION.FIELD=VALUE, got 'bogus'"),
+        (
+            ["handback_shapes.py", "grid3", "--rate", "nan"],
+            "--rate nan Nm a cycle: supervisor.rate_limit_nm_per_s must be a finite number > 0",
+        ),
+        (
+            ["coast_gap_torque.py", "--trace", "tip_in g4 40t", "--value", "nan"],
+            "--value: a coast gap torque must be within (0, 150] Nm, got nan",
+        ),
+        # a window that ends before it starts printed nothing and exited 0
+        (
+            ["coast_gap_torque.py", "--trace", "tip_in g4 40t", "--from-s", "2", "--to-s", "1"],
+            "--from-s must not be after --to-s, got 2 > 1",
+        ),
+        (["road_load.py", "--trace", "2", "1"], "T0 must not be after T1, got 2 > 1"),
     ],
 )
 def test_a_bad_count_or_name_is_one_usage_line_before_any_run(
@@ -106,5 +130,5 @@ def test_a_bad_count_or_name_is_one_usage_line_before_any_run(
     assert result.returncode == 2, result.stderr
     assert "Traceback" not in result.stderr, result.stderr
     last = result.stderr.strip().splitlines()[-1]
-    assert last.startswith(f"{script}") and message in last, last
+    assert last.startswith(script.removesuffix(".py")) and message in last, last
     assert result.stdout == ""

@@ -103,6 +103,9 @@ def test_the_events_column_names_the_double_impact_located_in_one_cycle(
         (["--from", "0.3", "--to", "0.1"], "--from must not be after --to, got 0.3 > 0.1"),
         (["--truck", "no_such_truck"], "no_such_truck"),
         (["--case", "gears/no such situation/observer"], "no bench-suite case"),
+        # NaN reached the run: "cannot convert float NaN to integer", naming nothing
+        (["--level", "nan"], "--level must be within (0, 3000] Nm, got nan"),
+        (["--level", "-5"], "--level must be within (0, 3000] Nm, got -5"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(
