@@ -32,6 +32,7 @@ import can
 
 from dbc.candump import read_log
 from dbc.codec import J1939_ID_MASK, load_database
+from ecu.errors import ConfigError
 from ecu.shell import is_sim_tick, parse_sim_tick
 
 _DB = load_database()
@@ -314,6 +315,14 @@ def _replay_cmd(args: argparse.Namespace) -> int:
         )
     controller = args.controller or meta.get("controller")
     ecu_config = args.ecu_config or (Path(meta["ecu_config"]) if meta.get("ecu_config") else None)
-    report = replay_log(args.log, ecu_config=ecu_config, controller=controller)
+    try:
+        report = replay_log(args.log, ecu_config=ecu_config, controller=controller)
+    except ConfigError as err:
+        if args.ecu_config is not None or ecu_config is None:
+            raise
+        # the path came from the sidecar, not the command line: say where it was written
+        raise ConfigError(
+            f"{args.log.with_suffix('.json')}: ecu_config {str(ecu_config)!r}: {err}"
+        ) from None
     print(report.summary())
     return 0 if report.ok else 1

@@ -153,6 +153,13 @@ def test_the_golden_log_says_no_differences_and_exits_0(
         ("GOLDEN+garbage", None, r"bad\.log line \d+: not a candump -L frame line"),
         ("GOLDEN", "{not json", r"bad\.json: the log's sidecar is not readable JSON"),
         ("GOLDEN", "[1, 2]", r"bad\.json: the log's sidecar must be a JSON object"),
+        # a calibration the sidecar names: the line named the file alone, which the
+        # command line never mentioned
+        (
+            "GOLDEN",
+            '{"ecu_config": "gone/ecu.toml"}',
+            r"bad\.json: ecu_config 'gone/ecu\.toml': gone/ecu\.toml: cannot read: No such file",
+        ),
     ],
 )
 def test_a_malformed_log_or_sidecar_is_one_error_line(
