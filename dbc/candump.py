@@ -15,7 +15,9 @@ python-can#1487; cantools plot before cantools#630). Every reader here takes bot
 
 from __future__ import annotations
 
+import contextlib
 import re
+import stat
 from pathlib import Path
 from types import TracebackType
 
@@ -113,6 +115,10 @@ def read_log(path: str | Path) -> list[can.Message]:
     python-can's own reader fails on such lines with a bare unpack error,
     and takes a 10-byte payload or an odd number of hex digits without complaint."""
     path = Path(path)
+    with contextlib.suppress(OSError):  # a path that cannot be statted: the read names it
+        if stat.S_ISCHR(path.stat().st_mode) or stat.S_ISBLK(path.stat().st_mode):
+            # /dev/zero was read until memory ran out (a MemoryError traceback)
+            raise CandumpError(f"{path} is a device, not a candump log")
     try:
         text = path.read_text(encoding="utf-8")
     except IsADirectoryError:

@@ -711,13 +711,26 @@ def params_from_dict(data: dict[str, Any], source: str = "<dict>") -> EcuParams:
         raise ConfigError(f"{source}: {err}") from None
 
 
+#: The most a calibration or adaptation file may hold: the bundled one is 6 kB, and
+#: ``--ecu-config /dev/zero`` (or a log given by mistake) was read until memory ran out.
+MAX_TOML_BYTES: Final = 1 << 20
+
+
 def _read_text(path: str | Path) -> str:
-    """The text of a TOML file; a file that cannot be read or is not UTF-8 (TOML is) is a
-    ConfigError naming it."""
+    """The text of a TOML file (newlines read as text mode reads them); a file that cannot
+    be read, is larger than MAX_TOML_BYTES or is not UTF-8 (TOML is) is a ConfigError
+    naming it. A pipe (``--ecu-config <(...)``) is read like a file."""
     try:
-        return Path(path).read_text(encoding="utf-8")
+        with Path(path).open("rb") as fh:
+            data = fh.read(MAX_TOML_BYTES + 1)
     except OSError as err:
         raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+    if len(data) > MAX_TOML_BYTES:
+        raise ConfigError(  # the plant's loaders word it the same (plant_sim/params.py)
+            f"{path}: more than {MAX_TOML_BYTES >> 20} MiB: not a TOML file (a device, a log?)"
+        )
+    try:
+        return data.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n")
     except UnicodeDecodeError as err:
         raise ConfigError(  # the plant's loaders word it the same (plant_sim/params.py)
             f"{path}: not a UTF-8 text file (byte {err.object[err.start]:#04x} at offset "
@@ -729,15 +742,25 @@ def load_params(path: str | Path | None = None) -> EcuParams:
     """Load ECU parameters from a TOML file; ``None`` = the bundled ``ecu_default.toml``."""
     if path is None:
         text = (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
-        source = "ecu/data/ecu_default.toml"
-    else:
-        text = _read_text(path)
-        source = str(path)
+        return params_from_dict(
+            _parsed(text, "ecu/data/ecu_default.toml"), "ecu/data/ecu_default.toml"
+        )
+    return load_calibration(path)[0]
+
+
+def _parsed(text: str, source: str) -> dict[str, Any]:
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML: {err}") from None
-    return params_from_dict(data, source)
+
+
+def load_calibration(path: str | Path) -> tuple[EcuParams, tuple[str, ...]]:
+    """:func:`load_params` of the file at ``path`` and its
+    :func:`keys_left_at_bundled_values`, from one read of it: read twice, a pipe
+    (``--ecu-config <(...)``) was empty the second time, and every key read as left."""
+    data = _parsed(_read_text(path), str(path))
+    return params_from_dict(data, str(path)), _keys_left(data)
 
 
 def _keys(data: dict[str, Any]) -> set[str]:
@@ -754,10 +777,14 @@ def keys_left_at_bundled_values(path: str | Path) -> tuple[str, ...]:
     """The ``section.key`` names the bundled calibration sets and the file at ``path``
     (already loaded by :func:`load_params`) does not, sorted: those keep the bundled 40 t
     truck's values, which on another truck is a silent error worth a line at start."""
+    return _keys_left(tomllib.loads(_read_text(path)))
+
+
+def _keys_left(data: dict[str, Any]) -> tuple[str, ...]:
     bundled = tomllib.loads(
         (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
     )
-    return tuple(sorted(_keys(bundled) - _keys(tomllib.loads(_read_text(path)))))
+    return tuple(sorted(_keys(bundled) - _keys(data)))
 
 
 #: the adaptation values a truck's ECU keeps between drives (``ecu run --adaptation``), per

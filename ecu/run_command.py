@@ -193,11 +193,12 @@ def build_shell(
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
-    from ecu.params import keys_left_at_bundled_values, load_params
+    from ecu.params import load_calibration, load_params
 
-    params = load_params(ecu_config)
-    if ecu_config is not None:
-        left = keys_left_at_bundled_values(ecu_config)
+    if ecu_config is None:
+        params = load_params()
+    else:
+        params, left = load_calibration(ecu_config)
         if left:
             shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
             print(

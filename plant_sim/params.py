@@ -541,14 +541,26 @@ def load_truck(name_or_path: str | Path) -> TruckParams:
     return truck_from_dict(data, source)
 
 
+#: The most a truck or scenario file may hold: the bundled ones are 1-2 kB, and
+#: ``--truck /dev/zero`` (or a trace given by mistake) was read until memory ran out.
+MAX_TOML_BYTES = 1 << 20
+
+
 def read_named(kind: str, name_or_path: str | Path, bundled: Any) -> tuple[str, str]:
     """The text of a bundled file (``kind`` = "trucks" / "scenarios") or a path, and its name."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         try:
-            return path.read_text(encoding="utf-8"), str(path)
+            with path.open("rb") as fh:
+                data = fh.read(MAX_TOML_BYTES + 1)
         except OSError as err:
             raise ConfigError(f"{path}: cannot read: {err.strerror}") from None
+        if len(data) > MAX_TOML_BYTES:
+            raise ConfigError(
+                f"{path}: more than {MAX_TOML_BYTES >> 20} MiB: not a TOML file (a device, a log?)"
+            )
+        try:  # the newlines as text mode reads them
+            return data.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n"), str(path)
         except UnicodeDecodeError as err:
             raise ConfigError(
                 f"{path}: not a UTF-8 text file (byte {err.object[err.start]:#04x} at offset "

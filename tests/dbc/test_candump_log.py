@@ -204,6 +204,7 @@ def test_an_unreadable_log_is_one_error(tmp_path: Path) -> None:
         (tmp_path / "none.log", "no such candump log"),
         (tmp_path, "is a folder, not a candump log"),
         (tmp_path / "bin.log", "is not a text candump -L log"),
+        (Path("/dev/zero"), "^/dev/zero is a device, not a candump log$"),  # a MemoryError
     ]:
         with pytest.raises(CandumpError, match=message):
             read_log(path)

@@ -568,3 +568,33 @@ def test_a_lockstep_run_whose_plant_dies_ends_in_an_error_and_keeps_its_files(
     assert err[-1].startswith("ecu: error: the plant stopped ticking after cycle ")
     assert err[-1].endswith(" without its EndOfRun (no SimTick for 0.5 s): the run did not finish")
     assert json.loads(summary.read_text())["stopped_by"] == "plant silent"
+
+
+def test_a_calibration_from_a_pipe_is_read_once(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--ecu-config <(...)``: the shell hands over a pipe, /dev/fd/N. It was read again
+    for the keys the file leaves, found empty, and every bundled key was named as left."""
+    from importlib import resources
+
+    bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
+    read, write = os.pipe()
+    try:
+        os.write(write, bundled.replace("final_drive_ratio = 3.08\n", "").encode())
+        os.close(write)
+        argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+        assert main([*argv, "--ecu-config", f"/dev/fd/{read}"]) == 0
+    finally:
+        os.close(read)
+    lines = [x for x in capsys.readouterr().err.splitlines() if "calibration" in x]
+    assert lines == [
+        f"ecu: calibration: /dev/fd/{read} leaves 1 keys at the bundled 40 t truck's values: "
+        "driveline.final_drive_ratio"
+    ]
+
+
+def test_a_device_as_a_calibration_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """/dev/zero was read until memory ran out: a MemoryError traceback."""
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--ecu-config", "/dev/zero"]) == 2
+    assert capsys.readouterr().err == (
+        "ecu: error: /dev/zero: more than 1 MiB: not a TOML file (a device, a log?)\n"
+    )

@@ -139,6 +139,14 @@ def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message:
 
 
 @pytest.mark.parametrize("loader", [load_truck, load_scenario])
+def test_a_device_is_named_in_one_line(loader: Any) -> None:
+    """/dev/zero was read until memory ran out: a MemoryError traceback."""
+    with pytest.raises(ConfigError) as info:
+        loader("/dev/zero")
+    assert str(info.value) == "/dev/zero: more than 1 MiB: not a TOML file (a device, a log?)"
+
+
+@pytest.mark.parametrize("loader", [load_truck, load_scenario])
 def test_a_file_that_is_not_utf8_is_named_in_one_line(tmp_path: Path, loader: Any) -> None:
     path = tmp_path / "bin.toml"
     path.write_bytes(b"\xff\xfe")
