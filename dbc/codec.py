@@ -348,12 +348,17 @@ def load_database(path: str | Path = DBC_PATH) -> TruckDatabase:
         raise DbcError(f"cannot load {path}: {first}") from exc
     if not isinstance(db, cantools.database.can.Database):
         raise DbcError(f"{path} is not a CAN database")
-    messages = {m.name: _compile_message(m) for m in db.messages}
+    try:
+        messages = {m.name: _compile_message(m) for m in db.messages}
+    except DbcError as err:  # it names the message; the file is the caller's --dbc
+        raise DbcError(f"{path}: {err}") from None
     by_id: dict[int, MessageLayout] = {}
     for layout in messages.values():
         key = layout.frame_id & J1939_ID_MASK
         if key in by_id:
-            raise DbcError(f"{layout.name} and {by_id[key].name} share PGN and source address")
+            raise DbcError(
+                f"{path}: {layout.name} and {by_id[key].name} share PGN and source address"
+            )
         by_id[key] = layout
     return TruckDatabase(path=path, cantools_db=db, messages=messages, by_masked_id=by_id)
 

@@ -144,6 +144,21 @@ def test_a_dbc_path_that_is_not_a_database_is_one_line(tmp_path: Path) -> None:
     )
 
 
+def test_a_dbc_that_breaks_a_layout_rule_is_one_line_naming_the_file(tmp_path: Path) -> None:
+    """The rule's line named the message alone ("Foo: J1939 messages must use 29-bit
+    IDs"), not the --dbc file it is in."""
+    path = tmp_path / "eleven_bit.dbc"
+    path.write_text(
+        'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\nBO_ 100 Foo: 8 A\n'
+        ' SG_ Bar : 0|8@1+ (1,0) [0|255] "" A\n'
+    )
+    result = _run("busload", "--dbc", str(path))
+    assert result.returncode == 2
+    assert result.stderr == (
+        f"python -m dbc: error: {path}: Foo: J1939 messages must use 29-bit IDs\n"
+    )
+
+
 def test_the_library_refuses_a_zero_bitrate_and_empty_benches() -> None:
     from dbc.bench import run_bench
 
