@@ -320,6 +320,15 @@ def _check_options(args: argparse.Namespace) -> None:
                 f"--summary {args.summary}: is the --adaptation file; the summary would "
                 "replace what the drive learned"
             )
+    if args.ecu_config is not None:
+        # the summary would overwrite the calibration at the stop; as the adaptation file
+        # it was moved aside to .bad at the start (no adaptation file) and replaced
+        for option, path in (("--summary", args.summary), ("--adaptation", args.adaptation)):
+            if path is not None and _same_file(path, args.ecu_config):
+                raise ConfigError(
+                    f"{option} {path}: is the --ecu-config file; the run would replace the "
+                    "calibration"
+                )
 
 
 def _same_file(a: Path, b: Path) -> bool:

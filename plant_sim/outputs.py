@@ -8,6 +8,7 @@ line naming the path.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from dbc.files import file_refuses_writes, folder_refuses_files
@@ -48,6 +49,28 @@ def check_file(path: Path, option: str) -> None:
     problem = _creatable(path.parent)
     if problem is not None:
         raise OutputError(f"{option} {path}: {problem}")
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (one existing file, or the same absolute path)."""
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
+
+
+def check_distinct(outputs: list[tuple[str, Path | None]], inputs: list[tuple[str, Path]]) -> None:
+    """Raise OutputError if an output path (option, path) names another output's file or
+    an input's: the later write would replace the first file, or the input itself."""
+    given = [(option, path) for option, path in outputs if path is not None]
+    for i, (option, path) in enumerate(given):
+        for other, earlier in given[:i]:
+            if same_file(path, earlier):
+                raise OutputError(
+                    f"{option} {path}: is the {other} file; one would replace the other"
+                )
+        for other, source in inputs:
+            if same_file(path, source):
+                raise OutputError(f"{option} {path}: is the {other} file; the run would replace it")
 
 
 def make_parent(path: Path) -> None:

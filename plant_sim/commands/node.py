@@ -20,7 +20,7 @@ from plant_sim.commands import arguments as arg
 from plant_sim.durations import MAX_DURATION_S, MIN_DURATION_S
 from plant_sim.errors import OutputError, PlantError
 from plant_sim.node import NodeConfig, PlantNode, check_truck
-from plant_sim.outputs import check_file, write_text
+from plant_sim.outputs import check_distinct, check_file, write_text
 from plant_sim.params import load_truck
 from plant_sim.scenario import load_scenario
 
@@ -144,6 +144,15 @@ def _node(args: argparse.Namespace) -> int:
     for path, option in ((args.trace, "--trace"), (args.summary, "--summary")):
         if path is not None:  # before the run: a bad path must not cost the run
             check_file(path, option)
+    # the summary is written after the trace: on the same file it replaced the whole trace
+    check_distinct(
+        [("--trace", args.trace), ("--summary", args.summary)],
+        [
+            (option, Path(name))
+            for option, name in (("--scenario", args.scenario), ("--truck", args.truck))
+            if name and Path(name).is_file()
+        ],
+    )
     scenario = load_scenario(args.scenario)
     if args.duration_s:
         scenario = replace(scenario, duration_s=args.duration_s)

@@ -356,6 +356,24 @@ def test_run_with_the_summary_on_the_adaptation_file_is_refused(
     ]
 
 
+@pytest.mark.parametrize("option", ["--summary", "--adaptation"])
+def test_run_with_an_output_on_the_calibration_file_is_refused(
+    option: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--summary overwrote the calibration at the stop; --adaptation moved it aside to
+    .bad at the start (no adaptation file) and wrote the learned values in its place."""
+    calibration = tmp_path / "truck.toml"
+    calibration.write_text("[driveline]\nvehicle_mass_kg = 18000.0\n")
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--ecu-config", str(calibration), option, str(calibration)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: {option} {calibration}: is the --ecu-config file; the run would "
+        "replace the calibration"
+    ]
+    assert calibration.read_text() == "[driveline]\nvehicle_mass_kg = 18000.0\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["truck.toml"]
+
+
 def test_a_summary_that_fails_at_the_end_is_still_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -332,6 +332,26 @@ def test_node_checks_its_outputs_before_the_run(
     assert "plant: ready" not in capsys.readouterr().out  # the bus was never opened
 
 
+def test_node_refuses_an_output_on_another_outputs_or_an_inputs_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The summary is written after the trace: on one file it replaced the whole trace,
+    exit 0; on the truck file it replaced the truck."""
+    same = tmp_path / "run.csv"
+    line = _error([*NODE, "--trace", str(same), "--summary", str(same)], capsys)
+    assert line == (
+        f"plant-sim: error: --summary {same}: is the --trace file; one would replace the other"
+    )
+    truck = tmp_path / "mine.toml"
+    truck.write_text("[vehicle]\nmass_kg = 30000.0\n")
+    line = _error([*NODE, "--truck", str(truck), "--summary", str(truck)], capsys)
+    assert line == (
+        f"plant-sim: error: --summary {truck}: is the --truck file; the run would replace it"
+    )
+    assert truck.read_text() == "[vehicle]\nmass_kg = 30000.0\n"
+    assert "plant: ready" not in capsys.readouterr().out  # refused before the bus
+
+
 def test_node_write_failure_keeps_the_summary_on_stdout(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
