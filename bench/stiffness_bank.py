@@ -38,11 +38,15 @@ from typing import Any
 import numpy as np
 
 import ecu.core as core
+from dbc.arguments import whole_number
 from ecu.model import shared_driveline
 from ecu.params import EcuParams, load_params
 from ecu.position_observer import BacklashPositionObserver
 from hil.closed_loop import acceptance_cases, mismatched_ecu, run_closed_loop
 from hil.metrics import observer_errors
+
+#: --workers: as hil bench's (1-64 processes; 0 made ProcessPoolExecutor raise)
+WORKERS = whole_number(1, 64)
 
 MEMBERS = (0.9, 1.0, 1.1)
 FORGET = 0.95
@@ -104,6 +108,17 @@ class Bank:
         return getattr(self.members[self.sel][1], name)
 
 
+def _setting(text: str) -> tuple[str, float]:
+    """``SECTION.FIELD=VALUE`` as (path, value); a one-line error when malformed."""
+    path, eq, value = text.partition("=")
+    try:
+        if not eq or path.count(".") != 1:
+            raise ValueError
+        return path, float(value)
+    except ValueError:
+        raise ValueError(f"--set wants SECTION.FIELD=VALUE, got {text!r}") from None
+
+
 def with_settings(params: EcuParams, settings: tuple[tuple[str, float], ...]) -> EcuParams:
     for path, value in settings:
         section, name = path.split(".")
@@ -147,13 +162,25 @@ def _one(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ecu-stiffness", type=float, nargs="+", default=[1.0, 1.1, 0.9])
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=WORKERS, default=2, help="worker processes, 1-64")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
     ap.add_argument(
         "--score", choices=("all", "settled"), default="all", help="which cycles the bank scores"
     )
     args = ap.parse_args()
-    settings = tuple((k, float(v)) for k, v in (item.split("=", 1) for item in args.set))
+    from ecu.errors import ConfigError
+    from hil.bench.suite import apply_ecu_sets
+
+    try:  # every ECU it would run, an error before any run
+        settings = tuple(_setting(item) for item in args.set)
+        apply_ecu_sets(load_params(), settings)  # its names
+        for f in args.ecu_stiffness:
+            try:
+                with_settings(scaled(load_params(), f), settings)
+            except ConfigError as e:
+                raise ConfigError(f"--ecu-stiffness {f:g} with the --set values: {e}") from None
+    except (ValueError, ConfigError) as e:
+        ap.error(str(e))
     n = len(acceptance_cases(quick=True))
     jobs = [
         (f, b, i, settings, args.score == "settled")

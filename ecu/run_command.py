@@ -208,11 +208,12 @@ def build_shell(
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
-    from ecu.params import keys_left_at_bundled_values, load_params
+    from ecu.params import load_calibration, load_params
 
-    params = load_params(ecu_config)
-    if ecu_config is not None:
-        left = keys_left_at_bundled_values(ecu_config)
+    if ecu_config is None:
+        params = load_params()
+    else:
+        params, left = load_calibration(ecu_config)
         if left:
             shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
             print(
@@ -334,6 +335,15 @@ def _check_options(args: argparse.Namespace) -> None:
                 f"--summary {args.summary}: is the --adaptation file; the summary would "
                 "replace what the drive learned"
             )
+    if args.ecu_config is not None:
+        # the summary would overwrite the calibration at the stop; as the adaptation file
+        # it was moved aside to .bad at the start (no adaptation file) and replaced
+        for option, path in (("--summary", args.summary), ("--adaptation", args.adaptation)):
+            if path is not None and _same_file(path, args.ecu_config):
+                raise ConfigError(
+                    f"{option} {path}: is the --ecu-config file; the run would replace the "
+                    "calibration"
+                )
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -555,7 +565,7 @@ def _run(args: argparse.Namespace) -> int:
         summary: dict[str, Any] = {
             "node": "ecu",
             "bus": choice.describe(),
-            "stopped_by": stop.signal_name or _stopped_by(safe, claimer),
+            "stopped_by": stop.signal_name or _stopped_by(safe, claimer, timing),
             "wall_s": round(time.monotonic() - started, 3),
             # the process's peak resident set (Linux reports KiB): numpy, numba's compiled
             # filters and python-can are most of it (bench/memory.py: flat over hours)
@@ -595,6 +605,14 @@ def _run(args: argparse.Namespace) -> int:
     if bus.lost is not None:
         print(f"ecu: error: {_lost_line(bus, choice)}", file=log)
         return EXIT_ADDRESS_LOST if safe.lost is None else 2
+    if timing.plant_silent_after is not None:
+        print(
+            f"ecu: error: the plant stopped ticking after cycle {timing.plant_silent_after} "
+            f"without its EndOfRun (no SimTick for {args.idle_exit_s:g} s): the run did not "
+            "finish",
+            file=log,
+        )
+        return 2
     return 0 if written else 2
 
 
@@ -608,10 +626,12 @@ EXIT_ADDRESS_LOST = 3
 ECU_SOURCE_ADDRESS = load_database().message("ClutchTorqueRequest").frame_id & 0xFF
 
 
-def _stopped_by(bus: SafeBus, claimer: AddressClaimer) -> str:
+def _stopped_by(bus: SafeBus, claimer: AddressClaimer, timing: LoopTiming) -> str:
     if bus.lost is not None:
         return "bus lost"
-    return "address lost" if claimer.lost is not None else "end"
+    if claimer.lost is not None:
+        return "address lost"
+    return "plant silent" if timing.plant_silent_after is not None else "end"
 
 
 def _lost_line(bus: SafeBus | ClaimingBus, choice: Any) -> str:

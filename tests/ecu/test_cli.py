@@ -356,6 +356,24 @@ def test_run_with_the_summary_on_the_adaptation_file_is_refused(
     ]
 
 
+@pytest.mark.parametrize("option", ["--summary", "--adaptation"])
+def test_run_with_an_output_on_the_calibration_file_is_refused(
+    option: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """--summary overwrote the calibration at the stop; --adaptation moved it aside to
+    .bad at the start (no adaptation file) and wrote the learned values in its place."""
+    calibration = tmp_path / "truck.toml"
+    calibration.write_text("[driveline]\nvehicle_mass_kg = 18000.0\n")
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--ecu-config", str(calibration), option, str(calibration)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ecu: error: {option} {calibration}: is the --ecu-config file; the run would "
+        "replace the calibration"
+    ]
+    assert calibration.read_text() == "[driveline]\nvehicle_mass_kg = 18000.0\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["truck.toml"]
+
+
 def test_a_summary_that_fails_at_the_end_is_still_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -525,3 +543,76 @@ def test_the_run_summary_gives_the_process_peak_resident_set(tmp_path: Path) -> 
         now_mib = int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     peak = json.loads(summary.read_text())["max_rss_mib"]
     assert isinstance(peak, float) and now_mib - 1.0 <= peak < 4096
+
+
+def test_a_lockstep_run_whose_plant_dies_ends_in_an_error_and_keeps_its_files(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Ticks, then silence with no EndOfRun (the plant killed mid-run), and --idle-exit-s
+    stops the ECU: one error line naming the cycle and exit 2, the summary written with
+    stopped_by "plant silent". It said "stopped (end)" and exited 0, as after a whole run."""
+    import threading
+    import time
+
+    import can
+
+    from dbc.codec import create_sim_tick
+
+    channel = f"ecu-cli-dead-plant-{os.getpid()}"
+    summary = tmp_path / "ecu.json"
+    done = threading.Event()
+
+    def plant() -> None:  # a plant that ticks until answered twice, then dies
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            cycle, answers, deadline = 0, 0, time.monotonic() + 60.0
+            while answers < 4 and time.monotonic() < deadline and not done.is_set():
+                bus.send(create_sim_tick(cycle=cycle))
+                while bus.recv(0.05) is not None:
+                    answers += 1  # the request and the status frame
+                    if answers % 2 == 0:
+                        cycle += 1
+
+    sender = threading.Thread(target=plant, daemon=True)
+    sender.start()
+    argv = ["run", "--timing", "lockstep", "-i", "virtual", "-c", channel]
+    argv += ["--idle-exit-s", "0.5", "--no-address-claim", "--summary", str(summary)]
+    try:
+        code = main(argv)
+    finally:
+        done.set()
+        sender.join(10.0)
+    err = capsys.readouterr().err.splitlines()
+    assert code == 2
+    assert err[-1].startswith("ecu: error: the plant stopped ticking after cycle ")
+    assert err[-1].endswith(" without its EndOfRun (no SimTick for 0.5 s): the run did not finish")
+    assert json.loads(summary.read_text())["stopped_by"] == "plant silent"
+
+
+def test_a_calibration_from_a_pipe_is_read_once(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--ecu-config <(...)``: the shell hands over a pipe, /dev/fd/N. It was read again
+    for the keys the file leaves, found empty, and every bundled key was named as left."""
+    from importlib import resources
+
+    bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
+    read, write = os.pipe()
+    try:
+        os.write(write, bundled.replace("final_drive_ratio = 3.08\n", "").encode())
+        os.close(write)
+        argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+        assert main([*argv, "--ecu-config", f"/dev/fd/{read}"]) == 0
+    finally:
+        os.close(read)
+    lines = [x for x in capsys.readouterr().err.splitlines() if "calibration" in x]
+    assert lines == [
+        f"ecu: calibration: /dev/fd/{read} leaves 1 keys at the bundled 40 t truck's values: "
+        "driveline.final_drive_ratio"
+    ]
+
+
+def test_a_device_as_a_calibration_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    """/dev/zero was read until memory ran out: a MemoryError traceback."""
+    argv = ["run", "-i", "virtual", "-c", "x", "--duration-s", "0.01"]
+    assert main([*argv, "--ecu-config", "/dev/zero"]) == 2
+    assert capsys.readouterr().err == (
+        "ecu: error: /dev/zero: more than 1 MiB: not a TOML file (a device, a log?)\n"
+    )

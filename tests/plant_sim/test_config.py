@@ -61,6 +61,9 @@ def test_a_truck_file_without_a_name_is_named_by_its_file(tmp_path: Path) -> Non
     assert run_open_loop(replace(scenario, duration_s=0.01), truck).truck == "heavier"
 
 
+HUGE = "1" + "0" * 400  # a TOML integer tomllib reads and no float holds
+
+
 def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
     path = tmp_path / "inst.toml"
     path.write_text("[sensors]\npulse_timing = false\n")
@@ -108,6 +111,10 @@ def test_sensor_model_is_selectable_in_the_truck_file(tmp_path: Path) -> None:
             "[gearbox]\nbacklash_half_gap_rad = 100.0\n",
             "gearbox.backlash_half_gap_rad must be <= 0.5 rad (29 degrees of free play",
         ),
+        # tomllib reads integers of any size: float() of one beyond 1.8e308 overflowed
+        (f"[vehicle]\nmass_kg = {HUGE}\n", ": vehicle.mass_kg must be finite, got an integer"),
+        (f"[gearbox]\nratios = [{HUGE}]\n", ": gearbox.ratios values must be finite, got an"),
+        (f"[sensors]\nsample_period_s = {HUGE}\n", ": sensors.sample_period_s must be finite"),
         (
             "[final_drive]\nbacklash_half_gap_rad = 0.6\n",
             "final_drive.backlash_half_gap_rad must be <= 0.5 rad",
@@ -129,6 +136,14 @@ def test_bad_truck_files_give_one_clear_line(tmp_path: Path, text: str, message:
     # the section is named once, as the file spells it: not "vehicle: vehicle.mass_kg",
     # not "propshaft: shaft.stiffness_nm_per_rad"
     assert not re.search(r"(\w+): (\1|shaft|sensor)\.", str(info.value))
+
+
+@pytest.mark.parametrize("loader", [load_truck, load_scenario])
+def test_a_device_is_named_in_one_line(loader: Any) -> None:
+    """/dev/zero was read until memory ran out: a MemoryError traceback."""
+    with pytest.raises(ConfigError) as info:
+        loader("/dev/zero")
+    assert str(info.value) == "/dev/zero: more than 1 MiB: not a TOML file (a device, a log?)"
 
 
 @pytest.mark.parametrize("loader", [load_truck, load_scenario])
@@ -197,6 +212,14 @@ GOOD = "duration_s = 1.0\ndemand_nm = [[0.0, 1.0]]\n"
         (
             GOOD + "clutch_request_nm = [[0.0, 3600.0], [0.5, -3600.0]]\n",
             "clutch_request_nm[1] value must be >= 0, got -3600",
+        ),
+        (
+            f"duration_s = {HUGE}\ndemand_nm = [[0.0, 1.0]]\n",
+            "duration_s must be finite, got an integer beyond 1.8e+308",
+        ),
+        (
+            f"duration_s = 1.0\ndemand_nm = [[0.0, {HUGE}]]\n",
+            "demand_nm[0] value must be finite, got an integer beyond 1.8e+308",
         ),
     ],
 )
@@ -309,3 +332,47 @@ def test_timeline_steps_and_ramps() -> None:
     assert sc.demand.at(0.999) == -150.0
     assert sc.demand.at(1.0) == 1500.0
     assert sc.demand.at(99.0) == 1500.0
+
+
+def test_every_truck_number_at_the_magnitude_bounds_builds_and_steps() -> None:
+    """The truck file's 1e-6..1e6 span is one the plant computes in: each number, alone,
+    at either end of it, builds a plant that steps to finite states, or is refused in one
+    line (a tighter bound of its own, a clutch that cannot hold the start)."""
+    import math
+    from dataclasses import fields
+
+    from plant_sim.params import MAGNITUDE_SPAN, truck_from_dict
+
+    base = TruckParams()
+    scenario = load_scenario("tip_in_coast")
+    names = ("engine", "clutch", "gearbox", "propshaft", "final_drive", "driveshafts")
+    sections = [(name, getattr(base, name)) for name in (*names, "vehicle", "simulation")]
+    sections += [(f"sensors.{s}", getattr(base.sensors, s)) for s in ("engine", "wheel")]
+    sections += [("sensors.output_shaft", base.sensors.output_shaft)]
+    built = 0
+    for section, obj in sections:
+        for f in fields(obj):
+            value = getattr(obj, f.name)
+            if isinstance(value, bool) or value == 0:
+                continue
+            for factor in (1.0 / MAGNITUDE_SPAN, MAGNITUDE_SPAN):
+                if isinstance(value, tuple):
+                    changed: Any = [v * factor for v in value]
+                elif isinstance(value, int):
+                    changed = max(1, int(value * factor))
+                else:
+                    changed = value * factor
+                doc: dict[str, Any] = {section: {f.name: changed}}
+                if section.startswith("sensors."):
+                    doc = {"sensors": {section.split(".")[1]: {f.name: changed}}}
+                try:
+                    plant = scenario.build_plant(truck_from_dict(doc, "t.toml"))
+                except ConfigError as err:
+                    assert "\n" not in str(err)
+                    continue
+                for _ in range(20):
+                    scenario.apply(plant)
+                    plant.step(plant.truck.clutch.max_torque_nm)
+                assert all(math.isfinite(v) for v in plant.x), (section, f.name, factor)
+                built += 1
+    assert built > 40
