@@ -156,10 +156,20 @@ class SpikeGuard:
         (``before`` its state before the step, ``after`` after it)?"""
         if after.unconfirmed_one_sample_unlock and not before.unconfirmed_one_sample_unlock:
             return True
-        if before.mode == GAP and after.mode == -before.fd_opened_from:
+        fd_gap = before.mode == GAP
+        if fd_gap and after.mode == -before.fd_opened_from:
             return False  # the final drive closed on the crossing's far flank: an impact
-        if before.gb_mode == GAP and after.gb_mode == -before.gb_opened_from:
-            return False  # ... or the gearbox mesh did
+        if (
+            before.gb_mode == GAP
+            and after.gb_mode == -before.gb_opened_from
+            and not (fd_gap and after.mode == before.fd_opened_from)
+        ):
+            # ... or the gearbox mesh did. Not when the final drive closed back on the flank
+            # it opened from in that cycle: a gearbox impact drives the output shaft on
+            # towards the final drive's far flank, while one sample reading the output
+            # shaft behind (or ahead of) both its neighbours closes both meshes at once, on
+            # opposite sides (a -3 rad/s spike in a gear 10 tip-in's double gap)
+            return False
         y, var = after.output_innovation
         return abs(y) > INNOVATION_SIGMAS * math.sqrt(var)
 

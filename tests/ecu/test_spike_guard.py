@@ -7,6 +7,8 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import replace
+from types import SimpleNamespace
+from typing import cast
 
 import numpy as np
 import pytest
@@ -84,6 +86,9 @@ def _run(
     [
         # the sweep's worst: in the gap of both meshes, the output side a free inertia
         ("tip_in g10 40t", "output_shaft_speed_rad_s", 3.0, 0.45),
+        # the same low: taken, it closes the gearbox mesh on its far flank and the final
+        # drive back on the flank it opened from, in the same cycle
+        ("tip_in g10 40t", "output_shaft_speed_rad_s", -3.0, 0.15),
         # an engine sample that unlocks the model's clutch in a tip-out's unloading
         ("tip_out g10 40t", "engine_speed_rad_s", 5.0, 0.10),
         # an output-shaft sample that unlocks it in a gear 4 tip-in's unloading
@@ -107,6 +112,49 @@ def test_a_one_cycle_spike_in_a_crossing_is_held_and_stays_out(
     unguarded, ecu_off = _run(label, GUARD_OFF, _spike(field, rad_s, at))
     assert observer_errors(unguarded)[0] >= rms_off
     assert ecu_off.spike_guard.copies == 0
+
+
+def _observer(
+    fd: int, gb: int, fd_from: int = -1, gb_from: int = -1, sigmas: float = 0.0
+) -> BacklashPositionObserver:
+    """A stand-in for what :meth:`spike_guard.SpikeGuard.triggered` reads of an observer:
+    its meshes' sides, the flanks their gaps opened from and its output-shaft innovation
+    (``sigmas`` of a unit variance)."""
+    stub = SimpleNamespace(
+        mode=fd,
+        gb_mode=gb,
+        fd_opened_from=fd_from,
+        gb_opened_from=gb_from,
+        unconfirmed_one_sample_unlock=False,
+        output_innovation=(sigmas, 1.0),
+    )
+    return cast(BacklashPositionObserver, stub)
+
+
+@pytest.mark.parametrize(
+    ("fd", "gb", "held"),
+    [
+        (1, 1, False),  # both meshes closed on the far flank: an impact is due there
+        (1, GAP, False),  # the final drive did
+        (GAP, 1, False),  # the gearbox mesh did, the final drive still in its gap
+        (-1, 1, True),  # ... and the final drive closed back on its near flank: a spike
+        (-1, -1, True),  # both closed back: no far flank closed
+        (GAP, GAP, True),
+    ],
+    ids=["both far", "fd far", "gb far", "gb far, fd near", "both near", "no closing"],
+)
+def test_the_far_flank_exemption(fd: int, gb: int, held: bool) -> None:
+    """Both meshes in their gaps, opened from the coast flank (a tip-in), and an
+    output-shaft innovation beyond INNOVATION_SIGMAS: held unless the step closed a mesh
+    on the crossing's far flank, and the gearbox's far flank counts only when the final
+    drive did not close back on the flank it opened from in the same cycle. Under the
+    bound nothing is held, whatever the meshes did."""
+    before = _observer(GAP, GAP)
+    big = spike_guard.INNOVATION_SIGMAS + 1.0
+    after = _observer(fd, gb, sigmas=-big)
+    assert spike_guard.SpikeGuard.triggered(before, after) is held
+    small = _observer(fd, gb, sigmas=-(spike_guard.INNOVATION_SIGMAS - 1.0))
+    assert spike_guard.SpikeGuard.triggered(before, small) is False
 
 
 def test_a_real_departure_is_taken_back_the_next_cycle() -> None:
