@@ -18,7 +18,10 @@ this cycle's sample would make it act on one sample's evidence (:meth:`SpikeGuar
 * or the output-shaft innovation is beyond :data:`INNOVATION_SIGMAS` (a real impact reads
   10-20σ; the 3 rad/s spikes of bench/spike_faults.py 40σ), unless the observer closed
   its final drive or its gearbox mesh on the crossing's far flank in that cycle (an
-  impact is due there: held, a real one started the hand-back a cycle late),
+  impact is due there: held, a real one started the hand-back a cycle late); the
+  gearbox mesh's exemption does not stand when the final drive closed back on the flank
+  it opened from in that cycle (one output-shaft sample behind both neighbours closes
+  both meshes at once, on opposite sides),
 
 the cycle is run a second time from the state before it, on a copy, with that cycle's
 engine and output-shaft samples held (not received: the observer's own rule for a lost
