@@ -91,6 +91,12 @@ def add_subparser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser
     )
     p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: the bundled calibration)")
     p.add_argument(
+        "--complete-calibration",
+        action="store_true",
+        help="vehicle builds: refuse an --ecu-config that leaves any key at the bundled 40 t "
+        "bench truck's value (and a run without --ecu-config)",
+    )
+    p.add_argument(
         "--controller",
         choices=CONTROLLER_CHOICES,
         help="override the configured controller; 'oracle' reads SimTruth (needs --bench)",
@@ -200,11 +206,14 @@ def build_shell(
     bench: bool = False,
     warm_up: bool = False,
     adaptation: Path | None = None,
+    complete: bool = False,
 ) -> EcuShell:
     """The shell around a fresh core; ``controller='oracle'`` only with ``bench=True``.
 
     ``warm_up`` builds the core's lazily cached matrices now (real time needs it; lockstep
-    and replay do not care how long a step takes)."""
+    and replay do not care how long a step takes). A calibration that leaves keys at the
+    bundled 40 t truck's values is named in one line at start, or refused (ConfigError)
+    with ``complete`` (``--complete-calibration``, the vehicle unit's)."""
     from ecu.core import Ecu
     from ecu.errors import ConfigError
     from ecu.evaluation import Evaluation, OracleFeed
@@ -214,8 +223,14 @@ def build_shell(
         params = load_params()
     else:
         params, left = load_calibration(ecu_config)
+        shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
+        if left and complete:
+            raise ConfigError(
+                f"{ecu_config}: leaves {len(left)} keys at the bundled 40 t truck's values "
+                f"({shown}); --complete-calibration takes only a calibration that sets every "
+                "key (start from a copy of ecu/data/ecu_default.toml)"
+            )
         if left:
-            shown = ", ".join(left[:4]) + (f" and {len(left) - 4} more" if len(left) > 4 else "")
             print(
                 f"ecu: calibration: {ecu_config} leaves {len(left)} keys at the bundled "
                 f"40 t truck's values: {shown}",
@@ -313,6 +328,11 @@ def _check_options(args: argparse.Namespace) -> None:
     ConfigError naming the option."""
     from ecu.errors import ConfigError
 
+    if args.complete_calibration and args.ecu_config is None:
+        raise ConfigError(
+            "--complete-calibration needs --ecu-config: the bundled calibration is the 40 t "
+            "bench truck's, not a vehicle's"
+        )
     if args.timing == "lockstep" and args.duration_s is not None:
         raise ConfigError(
             "--duration-s is for --timing realtime: lockstep ends on the plant's EndOfRun "
@@ -500,6 +520,7 @@ def _run(args: argparse.Namespace) -> int:
         bench=args.bench,
         warm_up=args.timing == "realtime",
         adaptation=args.adaptation,
+        complete=args.complete_calibration,
     )
     period = shell.period_s
     if args.timing == "lockstep" and abs(period - LOCKSTEP_TICK_S) > 1e-12:

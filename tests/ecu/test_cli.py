@@ -519,6 +519,47 @@ def test_run_names_the_keys_a_calibration_file_leaves_at_the_bundled_truck(
     assert lines[0].endswith(" more") and "vehicle_mass_kg" not in lines[0]
 
 
+def test_complete_calibration_refuses_a_file_that_leaves_keys_at_the_bundled_truck(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The vehicle unit's --complete-calibration: a file that leaves a key out stops the ECU
+    at start with one line naming the keys, before the bus is opened and before the
+    adaptation file is looked at; a complete copy runs; the flag without --ecu-config (the
+    bundled bench truck) is refused too."""
+    from importlib import resources
+
+    import can
+
+    bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
+    partial = tmp_path / "partial.toml"
+    partial.write_text(bundled.replace("final_drive_ratio = 3.08\n", ""))
+    full = tmp_path / "full.toml"
+    full.write_text(bundled)
+    adaptation = tmp_path / "adaptation.toml"
+    adaptation.write_text("not toml")  # a broken one is moved aside at a start
+    channel = f"ecu-cli-complete-{os.getpid()}"
+    argv = ["run", "-i", "virtual", "-c", channel, "--duration-s", "0.01"]
+    argv += ["--complete-calibration", "--adaptation", str(adaptation)]
+
+    with can.Bus(interface="virtual", channel=channel) as listener:
+        assert main([*argv, "--ecu-config", str(partial)]) == 2
+        assert listener.recv(0.2) is None  # not even an address claim
+    assert capsys.readouterr().err == (
+        f"ecu: error: {partial}: leaves 1 keys at the bundled 40 t truck's values "
+        "(driveline.final_drive_ratio); --complete-calibration takes only a calibration "
+        "that sets every key (start from a copy of ecu/data/ecu_default.toml)\n"
+    )
+    assert adaptation.read_text() == "not toml"
+    assert main([*argv, "--ecu-config", str(full)]) == 0
+    err = capsys.readouterr().err
+    assert "ecu: calibration:" not in err and "error" not in err
+    assert main(argv) == 2
+    assert capsys.readouterr().err == (
+        "ecu: error: --complete-calibration needs --ecu-config: the bundled calibration is "
+        "the 40 t bench truck's, not a vehicle's\n"
+    )
+
+
 def test_the_keys_left_out_are_every_bundled_key_the_file_does_not_set(tmp_path: Path) -> None:
     from importlib import resources
 

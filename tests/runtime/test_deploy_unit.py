@@ -35,8 +35,8 @@ def test_the_start_limit_is_in_the_unit_section() -> None:
 
 def test_exec_start_is_an_ecu_run_command_line_matching_the_unit() -> None:
     """ExecStart parses as `ecu run` (so the service does not fail on a usage error), asks
-    for the real-time priority the unit grants, and keeps its adaptation file in the
-    unit's StateDirectory."""
+    for the real-time priority the unit grants, keeps its adaptation file in the unit's
+    StateDirectory and refuses an incomplete calibration."""
     service = _unit()["Service"]
     argv = shlex.split(service["ExecStart"].replace("\\\n", " "))
     assert argv[0] == "/opt/backlash-ecu/.venv/bin/ecu"
@@ -47,4 +47,6 @@ def test_exec_start_is_an_ecu_run_command_line_matching_the_unit() -> None:
     assert args.mlock and service["LimitMEMLOCK"] == "infinity"
     state = Path("/var/lib") / service["StateDirectory"]
     assert args.adaptation is not None and args.adaptation.parent == state
+    # a vehicle's calibration is complete: none of its keys falls back to the bench truck's
+    assert args.ecu_config is not None and args.complete_calibration
     assert service["RestartPreventExitStatus"] == "3"
