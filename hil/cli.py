@@ -11,10 +11,10 @@ from types import FrameType
 
 from dbc.errors import CanInterfaceError
 from ecu.errors import EcuError
-from hil import bench, rehearse, replay
+from hil import bench, rehearse, replay, rerun
 from plant_sim.errors import PlantError
 
-SUBCOMMANDS = [rehearse, replay, bench]
+SUBCOMMANDS = [rehearse, replay, rerun, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

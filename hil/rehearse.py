@@ -575,34 +575,51 @@ ECU_CSV_COLUMNS = (
 )
 
 
-def ecu_table(decoded: DecodedLog, period_s: float = 0.01) -> dict[str, np.ndarray]:
-    """Per-cycle columns (wheel-side angles, as on the bus)."""
-    rows = []
-    for cycle, req, st, tr in zip(
-        decoded.cycles, decoded.request, decoded.status, decoded.truth, strict=True
-    ):
-        rows.append(
-            (
-                cycle,
-                cycle * period_s,
-                req["ClutchTorqueReq_Nm"],
-                req["ClutchTorqueReqMode"],
-                st["ControllerMode"],
-                st["ContactSide"],
-                st["BacklashPosition_rad"],
-                st["BacklashHalfGap_rad"],
-                st["PositionEstimateValid"],
-                st["SizeEstimateValid"],
-                st["InputFault"],
-                st["ObserverFault"],
-                st["OverrunCount"],
-                st["Lag_ms"],
-                tr.get("TrueFinalDrivePosition_rad", math.nan),
-                tr.get("TrueFinalDriveHalfGap_rad", math.nan),
-            )
-        )
+def ecu_row(
+    cycle: int,
+    period_s: float,
+    request: dict[str, float],
+    status: dict[str, float],
+    truth: dict[str, float],
+) -> tuple[float, ...]:
+    """One cycle's :data:`ECU_CSV_COLUMNS` from its decoded ClutchTorqueRequest,
+    BacklashEcuStatus and SimTruthBacklash (empty: no truth, NaN)."""
+    return (
+        cycle,
+        cycle * period_s,
+        request["ClutchTorqueReq_Nm"],
+        request["ClutchTorqueReqMode"],
+        status["ControllerMode"],
+        status["ContactSide"],
+        status["BacklashPosition_rad"],
+        status["BacklashHalfGap_rad"],
+        status["PositionEstimateValid"],
+        status["SizeEstimateValid"],
+        status["InputFault"],
+        status["ObserverFault"],
+        status["OverrunCount"],
+        status["Lag_ms"],
+        truth.get("TrueFinalDrivePosition_rad", math.nan),
+        truth.get("TrueFinalDriveHalfGap_rad", math.nan),
+    )
+
+
+def ecu_columns(rows: Sequence[tuple[float, ...]]) -> dict[str, np.ndarray]:
+    """Rows of :func:`ecu_row` as named columns."""
     arr = np.array(rows, dtype=float).reshape(-1, len(ECU_CSV_COLUMNS))
     return {name: arr[:, i] for i, name in enumerate(ECU_CSV_COLUMNS)}
+
+
+def ecu_table(decoded: DecodedLog, period_s: float = 0.01) -> dict[str, np.ndarray]:
+    """Per-cycle columns (wheel-side angles, as on the bus)."""
+    return ecu_columns(
+        [
+            ecu_row(cycle, period_s, req, st, tr)
+            for cycle, req, st, tr in zip(
+                decoded.cycles, decoded.request, decoded.status, decoded.truth, strict=True
+            )
+        ]
+    )
 
 
 def write_csv(table: dict[str, np.ndarray], path: Path) -> Path:

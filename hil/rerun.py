@@ -1,0 +1,380 @@
+"""`hil rerun LOG --out DIR`: the ECU run again offline on any recorded bus log.
+
+``hil replay`` checks a lockstep rehearsal byte for byte: every ECU frame there answers a
+SimTick. A truck's recording (``candump -L can0``, with the ECU on the bus or not) or a
+rehearsal in real-time timing has no tick to say which frames each ECU cycle saw, so this
+command rebuilds the cycles from the log's time stamps and runs a fresh ECU (its shell
+and core, as ``ecu run`` builds them, any ``--ecu-config`` and ``--controller``) on them:
+
+- where the log holds the recorded ECU's ClutchTorqueRequest frames, the re-run steps at
+  each of them, on the input frames logged before it: the frames the recorded ECU had
+  when it sent that request. The cycle number goes up by one a request, and by the
+  deadlines skipped where the status's OverrunCount says the recorded ECU overran. Frames
+  logged between the recorded ECU's deadline and its request (its step's fraction of a
+  millisecond) count in that cycle, one cycle early;
+- without them, every period on the log's clock, half a period after the log's first
+  input frame and every period from there (halfway between the arrivals of a frame sent
+  every period, so a little jitter in the stamps moves no frame across a cycle), as a
+  freshly started ``ecu run --timing realtime`` would have stepped;
+- a lockstep log's SimTicks give the cycles exactly, as ``ecu run --timing lockstep``
+  takes them (``hil replay`` is the byte-for-byte check of such a log).
+
+Each cycle's frames are stamped with the cycle's time (cycle x period), as the real-time
+loop stamps them, so staleness reads as it did on the bus. The ECU's own frames and the
+J1939 network-management frames are not inputs. The re-run starts cold: a recorded ECU
+that had been running (its learned shafts, its observers settled) differs at first.
+
+Written to ``DIR``: ``ecu_outputs.csv`` (one row per cycle, the columns of a rehearsal's
+file: the re-run ECU's request and status, wheel-side angles in rad, the truth from
+SimTruthBacklash frames where the log has them) and ``summary.json`` (keys:
+:data:`SUMMARY_KEYS`). It prints where the re-run ECU and the recorded one differ: the
+cycles whose controller mode differs, the request's and the position estimate's largest
+differences and the first cycle that differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import can
+import numpy as np
+
+from dbc.candump import read_log
+from dbc.codec import J1939_ID_MASK, load_database
+from dbc.j1939 import is_network_management
+from ecu.shell import is_sim_tick, parse_sim_tick
+from hil.rehearse import _decode, ecu_columns, ecu_row, write_csv
+
+_DB = load_database()
+_REQUEST_KEY: Final = _DB.message("ClutchTorqueRequest").frame_id & J1939_ID_MASK
+_STATUS_KEY: Final = _DB.message("BacklashEcuStatus").frame_id & J1939_ID_MASK
+_TRUTH_KEY: Final = _DB.message("SimTruthBacklash").frame_id & J1939_ID_MASK
+
+#: how the cycles were rebuilt (``summary.json``'s ``steps``)
+STEPS_RECORDED_ECU: Final = "recorded ECU"
+STEPS_LOG_CLOCK: Final = "log clock"
+STEPS_SIM_TICKS: Final = "SimTicks"
+
+#: ``summary.json``: the log, how its cycles were rebuilt, the cycles run, the input
+#: frames fed, the calibration and controller, and the comparison with the recorded ECU
+#: (None where the log holds none): cycles compared, cycles whose controller mode or
+#: request mode differs, the request's largest |difference| (Nm, cycles where both ask
+#: for one), the position estimate's (mrad at the wheel, cycles where both call it valid),
+#: the first cycle that differs in any of them
+SUMMARY_KEYS: Final = (
+    "log",
+    "steps",
+    "cycles",
+    "input_frames",
+    "ecu_config",
+    "controller",
+    "compared_cycles",
+    "mode_differs_cycles",
+    "request_max_diff_nm",
+    "position_max_diff_mrad",
+    "first_differing_cycle",
+)
+
+
+def _key(msg: can.Message) -> int:
+    return msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
+
+
+@dataclass
+class _Recorded:
+    """The recorded ECU's request and status of one cycle (decoded), when the log has them."""
+
+    request: dict[str, float]
+    status: dict[str, float] | None = None
+
+
+@dataclass
+class RerunResult:
+    """The re-run's outputs, one row per cycle, and how they compare with the recorded ECU."""
+
+    steps: str
+    table: dict[str, np.ndarray]
+    input_frames: int
+    recorded: list[_Recorded | None] = field(default_factory=list)
+
+    def comparison(self) -> dict[str, Any]:
+        """The comparison keys of :data:`SUMMARY_KEYS` (None where nothing was recorded)."""
+        t = self.table
+        compared = mode_differs = 0
+        req_diff = pos_diff = 0.0
+        first: int | None = None
+        for i, rec in enumerate(self.recorded):
+            if rec is None or rec.status is None:
+                continue
+            compared += 1
+            mode = bool(
+                rec.status["ControllerMode"] != t["controller_mode"][i]
+                or rec.request["ClutchTorqueReqMode"] != t["request_mode"][i]
+            )
+            # the request where both asked for one, the position where both called it valid
+            both_req = rec.request["ClutchTorqueReqMode"] == 1 and t["request_mode"][i] == 1
+            dreq = (
+                float(abs(rec.request["ClutchTorqueReq_Nm"] - t["request_nm"][i]))
+                if both_req
+                else 0.0
+            )
+            both = rec.status["PositionEstimateValid"] == 1 and t["position_valid"][i] == 1
+            dpos = (
+                float(abs(rec.status["BacklashPosition_rad"] - t["position_rad"][i]))
+                if both
+                else 0.0
+            )
+            mode_differs += int(mode)
+            req_diff, pos_diff = max(req_diff, dreq), max(pos_diff, dpos)
+            if first is None and (mode or dreq != 0.0 or dpos != 0.0):
+                first = int(t["cycle"][i])
+        if not compared:
+            return {k: None for k in SUMMARY_KEYS[6:]}
+        return {
+            "compared_cycles": compared,
+            "mode_differs_cycles": mode_differs,
+            "request_max_diff_nm": round(req_diff, 3),
+            "position_max_diff_mrad": round(pos_diff * 1e3, 4),
+            "first_differing_cycle": first,
+        }
+
+
+def _split(messages: Sequence[can.Message]) -> tuple[list[can.Message], list[can.Message], bool]:
+    """(input frames, the recorded ECU's request and status frames, lockstep SimTicks seen)."""
+    inputs: list[can.Message] = []
+    ecu: list[can.Message] = []
+    lockstep = False
+    for msg in messages:
+        if is_network_management(msg):
+            continue
+        key = _key(msg)
+        if key in (_REQUEST_KEY, _STATUS_KEY):
+            ecu.append(msg)
+        elif is_sim_tick(msg):
+            tick = parse_sim_tick(msg)
+            lockstep = lockstep or (tick is not None and tick.lockstep)
+            inputs.append(msg)  # the cycle boundaries of a lockstep log (else skipped)
+        else:
+            inputs.append(msg)
+    return inputs, ecu, lockstep
+
+
+def rerun_messages(
+    messages: Sequence[can.Message],
+    *,
+    ecu_config: Path | None = None,
+    controller: str | None = None,
+    source: str = "the log",
+) -> RerunResult:
+    """Run a fresh ECU on a log's input frames (module docstring); a RuntimeError naming
+    ``source`` when it holds no input frame."""
+    from ecu.run_command import build_shell
+
+    inputs, ecu_frames, lockstep = _split(messages)
+    if not any(not is_sim_tick(m) for m in inputs):
+        raise RuntimeError(
+            f"{source}: no input frames (EEC1, ETC1, ETC2, CVW, WheelSpeedHiRes): nothing "
+            "for the ECU to run on"
+        )
+    shell = build_shell(ecu_config, controller, bench=controller == "oracle")
+    period = shell.period_s
+    rows: list[tuple[float, ...]] = []
+    recorded: list[_Recorded | None] = []
+    truth: dict[str, float] = {}
+
+    def note_truth(msg: can.Message) -> None:
+        nonlocal truth
+        if _key(msg) == _TRUTH_KEY and len(msg.data) == 8:
+            truth = _decode("SimTruthBacklash", msg.data)
+
+    def row(cycle: int, frames: list[can.Message]) -> tuple[float, ...]:
+        request = _decode("ClutchTorqueRequest", frames[0].data)
+        return ecu_row(cycle, period, request, _decode("BacklashEcuStatus", frames[1].data), truth)
+
+    if lockstep:
+        steps = STEPS_SIM_TICKS
+        answers = _lockstep_answers(messages)
+        for msg in inputs:
+            if not is_sim_tick(msg):
+                note_truth(msg)
+                shell.buffer(msg)
+                continue
+            frames, _end = shell.on_tick(msg)
+            if frames and shell.last_cycle is not None:
+                rows.append(row(shell.last_cycle, frames))
+                recorded.append(answers.get(shell.last_cycle))
+    else:
+        # in time order (a log merged from several receivers may not be; ties keep theirs)
+        feed = sorted((m for m in inputs if not is_sim_tick(m)), key=lambda m: m.timestamp)
+        ecu_frames = sorted(ecu_frames, key=lambda m: m.timestamp)
+        # each ECU step sends a request and its status; a request alone is the final "no
+        # request" frame of a stop (or a log cut between the two), not a step
+        statuses = _status_after(ecu_frames)
+        requests = [m for m in ecu_frames if id(m) in statuses]
+        if requests:
+            steps = STEPS_RECORDED_ECU
+            instants = [m.timestamp for m in requests]
+            pairs = [
+                _Recorded(
+                    _decode("ClutchTorqueRequest", m.data),
+                    _decode("BacklashEcuStatus", statuses[id(m)].data),
+                )
+                for m in requests
+            ]
+            cycles = _recorded_cycles(instants, pairs, period)
+        else:
+            steps = STEPS_LOG_CLOCK
+            t0, t_end = feed[0].timestamp, feed[-1].timestamp
+            # halfway between the arrivals of a frame sent every period: a little jitter in
+            # the log's stamps does not move a frame across a cycle
+            instants = [t0 + (k + 0.5) * period for k in range(int((t_end - t0) / period) + 1)]
+            cycles = list(range(len(instants)))
+        j = 0
+        for n, (instant, cycle) in enumerate(zip(instants, cycles, strict=True)):
+            while j < len(feed) and feed[j].timestamp < instant:
+                note_truth(feed[j])
+                shell.ingest(feed[j], cycle * period)
+                j += 1
+            frames = shell.step(cycle, lag_s=0.0, overruns=0)
+            rows.append(row(cycle, frames))
+            recorded.append(pairs[n] if requests else None)
+    n_inputs = sum(1 for m in inputs if not is_sim_tick(m))
+    return RerunResult(steps, ecu_columns(rows), n_inputs, recorded)
+
+
+def _recorded_cycles(
+    instants: Sequence[float], pairs: Sequence[_Recorded], period: float
+) -> list[int]:
+    """The recorded ECU's cycle numbers, from 0: one more per request, and where its
+    status says it overran (OverrunCount went up) the deadlines it skipped, from the gap
+    to the request before. A late stamp alone (the recorder's, the bus's jitter) is no
+    skipped cycle: the real-time loop skips deadlines only when a step overruns."""
+    cycles = [0]
+    for n in range(1, len(instants)):
+        skipped = 0
+        before = pairs[n - 1].status or {}
+        now = pairs[n].status or {}
+        if now.get("OverrunCount", 0.0) > before.get("OverrunCount", 0.0):
+            skipped = max(0, round((instants[n] - instants[n - 1]) / period) - 1)
+        cycles.append(cycles[-1] + 1 + skipped)
+    return cycles
+
+
+def _status_after(ecu_frames: Sequence[can.Message]) -> dict[int, can.Message]:
+    """Each recorded request's status frame (the status the ECU sent right after it, before
+    its next request), by the request's ``id``."""
+    out: dict[int, can.Message] = {}
+    last: can.Message | None = None
+    for msg in ecu_frames:
+        if _key(msg) == _REQUEST_KEY:
+            last = msg if len(msg.data) == 4 else None
+        elif last is not None and len(msg.data) == 7:
+            out[id(last)] = msg
+            last = None
+    return out
+
+
+def _lockstep_answers(messages: Sequence[can.Message]) -> dict[int, _Recorded]:
+    """A lockstep log's recorded ECU frames by the cycle of the SimTick they answer."""
+    out: dict[int, _Recorded] = {}
+    cycle: int | None = None
+    for msg in messages:
+        if is_sim_tick(msg):
+            tick = parse_sim_tick(msg)
+            cycle = tick.cycle if tick is not None else cycle
+            continue
+        key = _key(msg)
+        if cycle is None or key not in (_REQUEST_KEY, _STATUS_KEY):
+            continue
+        if key == _REQUEST_KEY and len(msg.data) == 4 and cycle not in out:
+            out[cycle] = _Recorded(_decode("ClutchTorqueRequest", msg.data))
+        elif key == _STATUS_KEY and len(msg.data) == 7 and cycle in out:
+            rec = out[cycle]
+            if rec.status is None:
+                rec.status = _decode("BacklashEcuStatus", msg.data)
+    return out
+
+
+def rerun_log(
+    path: Path,
+    out: Path,
+    *,
+    ecu_config: Path | None = None,
+    controller: str | None = None,
+) -> tuple[RerunResult, dict[str, Any]]:
+    """Re-run the ECU on the log at ``path``; write ``out``/ecu_outputs.csv and
+    ``out``/summary.json. Returns (the result, the summary)."""
+    if out.exists() and not out.is_dir():
+        raise RuntimeError(f"--out {out}: not a directory")
+    result = rerun_messages(
+        read_log(path), ecu_config=ecu_config, controller=controller, source=str(path)
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(result.table, out / "ecu_outputs.csv")
+    summary: dict[str, Any] = {
+        "log": str(path),
+        "steps": result.steps,
+        "cycles": len(result.table["cycle"]),
+        "input_frames": result.input_frames,
+        "ecu_config": str(ecu_config) if ecu_config else None,
+        "controller": controller,
+        **result.comparison(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return result, summary
+
+
+def describe(summary: dict[str, Any]) -> list[str]:
+    """The lines ``hil rerun`` prints."""
+    where = {
+        STEPS_RECORDED_ECU: "at the recorded ECU's requests",
+        STEPS_LOG_CLOCK: "every period on the log's clock (no ECU frames in it)",
+        STEPS_SIM_TICKS: "on the log's SimTicks",
+    }[summary["steps"]]
+    lines = [f"re-ran {summary['cycles']} cycles {where}, on {summary['input_frames']} frames"]
+    if summary["compared_cycles"] is None:
+        lines.append("nothing to compare: the log holds no frames of a recorded ECU")
+    else:
+        first = summary["first_differing_cycle"]
+        lines.append(
+            f"against the recorded ECU over {summary['compared_cycles']} cycles: controller "
+            f"mode differs in {summary['mode_differs_cycles']}, request by at most "
+            f"{summary['request_max_diff_nm']:g} Nm, position estimate by at most "
+            f"{summary['position_max_diff_mrad']:g} mrad; "
+            + ("no cycle differs" if first is None else f"first difference at cycle {first}")
+        )
+    return lines
+
+
+def add_subparser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "rerun",
+        help="re-run the ECU offline on any recorded bus log (a truck's, a real-time "
+        "rehearsal's) and write its outputs",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("log", type=Path, help="candump -L log")
+    p.add_argument("--out", type=Path, required=True, help="folder for the outputs")
+    p.add_argument("--ecu-config", type=Path, help="ECU TOML (default: the bundled one)")
+    p.add_argument(
+        "--controller",
+        choices=("observer", "baseline", "oracle"),
+        help="override the configured controller (oracle: only on a log with SimTruth)",
+    )
+    p.set_defaults(func=_rerun_cmd)
+
+
+def _rerun_cmd(args: argparse.Namespace) -> int:
+    _result, summary = rerun_log(
+        args.log, args.out, ecu_config=args.ecu_config, controller=args.controller
+    )
+    for line in describe(summary):
+        print(line)
+    print(f"wrote {args.out / 'ecu_outputs.csv'} and {args.out / 'summary.json'}")
+    return 0
