@@ -150,7 +150,8 @@ def replay_messages(
             if tick is not None and not tick.lockstep:
                 raise RealTimeLogError(
                     "recorded in real-time timing (its SimTicks say so): only lockstep logs "
-                    "tie every ECU frame to a SimTick (record with --timing lockstep)"
+                    "tie every ECU frame to a SimTick (record with --timing lockstep; "
+                    "`hil rerun` re-runs any log)"
                 )
             report.missing_in_log += len(expected)
             expected = []
@@ -311,7 +312,8 @@ def _replay_cmd(args: argparse.Namespace) -> int:
     if meta.get("timing", "lockstep") != "lockstep":
         raise RuntimeError(
             f"{args.log} was recorded in {meta['timing']} timing: only lockstep logs tie "
-            "every ECU frame to a SimTick (record with --timing lockstep)"
+            "every ECU frame to a SimTick (record with --timing lockstep; `hil rerun` "
+            "re-runs any log)"
         )
     controller = args.controller or meta.get("controller")
     ecu_config = args.ecu_config or (Path(meta["ecu_config"]) if meta.get("ecu_config") else None)

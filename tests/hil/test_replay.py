@@ -96,7 +96,8 @@ def test_replay_refuses_a_real_time_log_by_its_ticks_without_a_sidecar(
     assert main(["replay", str(log)]) == 2
     assert capsys.readouterr().err == (
         f"hil: error: {log}: recorded in real-time timing (its SimTicks say so): only "
-        "lockstep logs tie every ECU frame to a SimTick (record with --timing lockstep)\n"
+        "lockstep logs tie every ECU frame to a SimTick (record with --timing lockstep; "
+        "`hil rerun` re-runs any log)\n"
     )
 
 
