@@ -26,16 +26,19 @@ that had been running (its learned shafts, its observers settled) differs at fir
 
 Written to ``DIR``: ``ecu_outputs.csv`` (one row per cycle, the columns of a rehearsal's
 file: the re-run ECU's request and status, wheel-side angles in rad, the truth from
-SimTruthBacklash frames where the log has them) and ``summary.json`` (keys:
-:data:`SUMMARY_KEYS`). It prints where the re-run ECU and the recorded one differ: the
-cycles whose controller mode differs, the request's and the position estimate's largest
-differences and the first cycle that differs.
+SimTruthBacklash frames where the log has them; then :data:`RECORDED_COLUMNS`, the
+recorded ECU's), ``summary.json`` (keys: :data:`SUMMARY_KEYS`) and ``plots.png`` (the
+re-run against the recorded ECU: position, request, mode; ``--no-plot`` skips it). It
+prints where the re-run ECU and the recorded one differ: the cycles whose controller or
+request mode differs, the request's and the position estimate's largest differences and
+the first cycle that differs.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,6 +84,16 @@ SUMMARY_KEYS: Final = (
 )
 
 
+#: the recorded ECU's columns after the rehearsal's in ``ecu_outputs.csv`` (NaN where the
+#: log holds no recorded ECU frames for that cycle)
+RECORDED_COLUMNS: Final = (
+    "recorded_request_nm",
+    "recorded_request_mode",
+    "recorded_controller_mode",
+    "recorded_position_rad",
+)
+
+
 def _key(msg: can.Message) -> int:
     return msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
 
@@ -101,6 +114,27 @@ class RerunResult:
     table: dict[str, np.ndarray]
     input_frames: int
     recorded: list[_Recorded | None] = field(default_factory=list)
+
+    def recorded_columns(self) -> dict[str, np.ndarray]:
+        """The recorded ECU's request (Nm), request mode, controller mode and position
+        estimate (rad at the wheel) of each re-run cycle, NaN where the log holds none
+        (or the recorded position was not valid)."""
+        nan = math.nan
+        rows = [
+            (nan, nan, nan, nan)
+            if rec is None or rec.status is None
+            else (
+                rec.request["ClutchTorqueReq_Nm"],
+                rec.request["ClutchTorqueReqMode"],
+                rec.status["ControllerMode"],
+                rec.status["BacklashPosition_rad"]
+                if rec.status["PositionEstimateValid"] == 1
+                else nan,
+            )
+            for rec in self.recorded
+        ]
+        arr = np.array(rows, dtype=float).reshape(-1, len(RECORDED_COLUMNS))
+        return {name: arr[:, i] for i, name in enumerate(RECORDED_COLUMNS)}
 
     def comparison(self) -> dict[str, Any]:
         """The comparison keys of :data:`SUMMARY_KEYS` (None where nothing was recorded)."""
@@ -306,16 +340,20 @@ def rerun_log(
     *,
     ecu_config: Path | None = None,
     controller: str | None = None,
+    plots: bool = True,
 ) -> tuple[RerunResult, dict[str, Any]]:
-    """Re-run the ECU on the log at ``path``; write ``out``/ecu_outputs.csv and
-    ``out``/summary.json. Returns (the result, the summary)."""
+    """Re-run the ECU on the log at ``path``; write ``out``/ecu_outputs.csv,
+    ``out``/summary.json and (``plots``) ``out``/plots.png. Returns (the result, the
+    summary)."""
     if out.exists() and not out.is_dir():
         raise RuntimeError(f"--out {out}: not a directory")
     result = rerun_messages(
         read_log(path), ecu_config=ecu_config, controller=controller, source=str(path)
     )
     out.mkdir(parents=True, exist_ok=True)
-    write_csv(result.table, out / "ecu_outputs.csv")
+    write_csv({**result.table, **result.recorded_columns()}, out / "ecu_outputs.csv")
+    if plots:
+        plot_rerun(result, out / "plots.png", title=f"hil rerun {path.name}")
     summary: dict[str, Any] = {
         "log": str(path),
         "steps": result.steps,
@@ -327,6 +365,56 @@ def rerun_log(
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return result, summary
+
+
+def plot_rerun(result: RerunResult, path: Path, title: str = "") -> Path:
+    """Three panels per cycle, the re-run ECU against the recorded one (and the truth where
+    the log has SimTruthBacklash): the position estimate and half gap at the wheel, the
+    clutch request, the controller mode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t, rec = result.table, result.recorded_columns()
+    ts = t["t_s"]
+    fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
+    if np.isfinite(t["true_position_rad"]).any():
+        ax[0].plot(ts, t["true_position_rad"] * 1e3, "k", lw=1, label="true position")
+    ax[0].step(
+        ts,
+        np.where(t["position_valid"] == 1, t["position_rad"], np.nan) * 1e3,
+        where="post",
+        label="re-run: position",
+    )
+    ax[0].step(ts, t["half_gap_rad"] * 1e3, where="post", label="re-run: half gap")
+    ax[0].step(
+        ts, rec["recorded_position_rad"] * 1e3, ":", where="post", label="recorded ECU: position"
+    )
+    ax[0].set_ylabel("final-drive backlash\nat wheel [mrad]")
+    ax[1].step(
+        ts,
+        np.where(t["request_mode"] == 1, t["request_nm"], np.nan),
+        where="post",
+        label="re-run: clutch request (controlled)",
+    )
+    recorded_request = np.where(
+        rec["recorded_request_mode"] == 1, rec["recorded_request_nm"], np.nan
+    )
+    ax[1].step(ts, recorded_request, ":", where="post", label="recorded ECU: request")
+    ax[1].set_ylabel("torque [Nm]")
+    ax[2].step(ts, t["controller_mode"], where="post", label="re-run (0 pt,1 ct,2 cr,3 fb)")
+    ax[2].step(ts, rec["recorded_controller_mode"] + 0.05, ":", where="post", label="recorded ECU")
+    ax[2].set_ylabel("controller mode")
+    ax[2].set_xlabel(f"time [s] ({result.steps})")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def describe(summary: dict[str, Any]) -> list[str]:
@@ -367,14 +455,20 @@ def add_subparser(subparsers: Any) -> None:
         choices=("observer", "baseline", "oracle"),
         help="override the configured controller (oracle: only on a log with SimTruth)",
     )
+    p.add_argument("--no-plot", action="store_true", help="skip plots.png")
     p.set_defaults(func=_rerun_cmd)
 
 
 def _rerun_cmd(args: argparse.Namespace) -> int:
     _result, summary = rerun_log(
-        args.log, args.out, ecu_config=args.ecu_config, controller=args.controller
+        args.log,
+        args.out,
+        ecu_config=args.ecu_config,
+        controller=args.controller,
+        plots=not args.no_plot,
     )
     for line in describe(summary):
         print(line)
-    print(f"wrote {args.out / 'ecu_outputs.csv'} and {args.out / 'summary.json'}")
+    names = ["ecu_outputs.csv", "summary.json", *([] if args.no_plot else ["plots.png"])]
+    print(f"wrote {', '.join(str(args.out / n) for n in names)}")
     return 0

@@ -15,6 +15,7 @@ from dbc.codec import J1939_ID_MASK, load_database
 from ecu.shell import is_sim_tick, parse_sim_tick
 from hil.cli import main
 from hil.rerun import (
+    RECORDED_COLUMNS,
     STEPS_LOG_CLOCK,
     STEPS_RECORDED_ECU,
     STEPS_SIM_TICKS,
@@ -168,8 +169,13 @@ def test_the_command_writes_the_outputs_and_the_summary(
     assert lines[1].endswith("no cycle differs")
     summary = json.loads((out / "summary.json").read_text())
     assert tuple(summary) == SUMMARY_KEYS and summary["cycles"] == 201
-    header = (out / "ecu_outputs.csv").read_text().splitlines()[0]
+    header, first = (out / "ecu_outputs.csv").read_text().splitlines()[:2]
     assert header.startswith("cycle,t_s,request_nm,")
+    assert header.endswith(",".join(RECORDED_COLUMNS))
+    # the golden run's first cycle: the re-run's request frame and the recorded one alike
+    cells = dict(zip(header.split(","), first.split(","), strict=True))
+    assert cells["request_mode"] == cells["recorded_request_mode"] == "0"
+    assert (out / "plots.png").stat().st_size > 10_000
 
 
 def test_an_out_that_is_a_file_and_a_broken_log_are_one_line(
