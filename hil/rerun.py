@@ -98,12 +98,26 @@ def _key(msg: can.Message) -> int:
     return msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
 
 
-@dataclass
-class _Recorded:
-    """The recorded ECU's request and status of one cycle (decoded), when the log has them."""
+#: a recorded ECU cycle, as :func:`_recorded` packs it: the request (Nm) and request mode,
+#: the controller mode, the position estimate (rad at the wheel), whether it was valid and
+#: the overrun count (NaN everywhere: no recorded frames for that cycle)
+_REQ, _REQ_MODE, _MODE, _POS, _POS_VALID, _OVERRUNS = range(6)
+_NOT_RECORDED: Final = (math.nan,) * 6
 
-    request: dict[str, float]
-    status: dict[str, float] | None = None
+
+def _recorded(request: bytes | bytearray, status: bytes | bytearray) -> tuple[float, ...]:
+    """One recorded cycle from its request and status payloads (six floats, not the decoded
+    dicts: a truck's hour of log is 360 000 cycles)."""
+    req = _decode("ClutchTorqueRequest", request)
+    st = _decode("BacklashEcuStatus", status)
+    return (
+        req["ClutchTorqueReq_Nm"],
+        req["ClutchTorqueReqMode"],
+        st["ControllerMode"],
+        st["BacklashPosition_rad"],
+        st["PositionEstimateValid"],
+        st["OverrunCount"],
+    )
 
 
 @dataclass
@@ -113,68 +127,39 @@ class RerunResult:
     steps: str
     table: dict[str, np.ndarray]
     input_frames: int
-    recorded: list[_Recorded | None] = field(default_factory=list)
+    #: one row per re-run cycle (:func:`_recorded`'s columns; NaN: nothing recorded)
+    recorded: np.ndarray = field(default_factory=lambda: np.empty((0, 6)))
 
     def recorded_columns(self) -> dict[str, np.ndarray]:
         """The recorded ECU's request (Nm), request mode, controller mode and position
         estimate (rad at the wheel) of each re-run cycle, NaN where the log holds none
         (or the recorded position was not valid)."""
-        nan = math.nan
-        rows = [
-            (nan, nan, nan, nan)
-            if rec is None or rec.status is None
-            else (
-                rec.request["ClutchTorqueReq_Nm"],
-                rec.request["ClutchTorqueReqMode"],
-                rec.status["ControllerMode"],
-                rec.status["BacklashPosition_rad"]
-                if rec.status["PositionEstimateValid"] == 1
-                else nan,
-            )
-            for rec in self.recorded
-        ]
-        arr = np.array(rows, dtype=float).reshape(-1, len(RECORDED_COLUMNS))
-        return {name: arr[:, i] for i, name in enumerate(RECORDED_COLUMNS)}
+        r = self.recorded
+        position = np.where(r[:, _POS_VALID] == 1, r[:, _POS], np.nan)
+        columns = (r[:, _REQ], r[:, _REQ_MODE], r[:, _MODE], position)
+        return dict(zip(RECORDED_COLUMNS, columns, strict=True))
 
     def comparison(self) -> dict[str, Any]:
         """The comparison keys of :data:`SUMMARY_KEYS` (None where nothing was recorded)."""
-        t = self.table
-        compared = mode_differs = 0
-        req_diff = pos_diff = 0.0
-        first: int | None = None
-        for i, rec in enumerate(self.recorded):
-            if rec is None or rec.status is None:
-                continue
-            compared += 1
-            mode = bool(
-                rec.status["ControllerMode"] != t["controller_mode"][i]
-                or rec.request["ClutchTorqueReqMode"] != t["request_mode"][i]
-            )
-            # the request where both asked for one, the position where both called it valid
-            both_req = rec.request["ClutchTorqueReqMode"] == 1 and t["request_mode"][i] == 1
-            dreq = (
-                float(abs(rec.request["ClutchTorqueReq_Nm"] - t["request_nm"][i]))
-                if both_req
-                else 0.0
-            )
-            both = rec.status["PositionEstimateValid"] == 1 and t["position_valid"][i] == 1
-            dpos = (
-                float(abs(rec.status["BacklashPosition_rad"] - t["position_rad"][i]))
-                if both
-                else 0.0
-            )
-            mode_differs += int(mode)
-            req_diff, pos_diff = max(req_diff, dreq), max(pos_diff, dpos)
-            if first is None and (mode or dreq != 0.0 or dpos != 0.0):
-                first = int(t["cycle"][i])
-        if not compared:
+        t, r = self.table, self.recorded
+        seen = np.isfinite(r[:, _MODE])
+        if not seen.any():
             return {k: None for k in SUMMARY_KEYS[6:]}
+        mode = seen & (
+            (r[:, _MODE] != t["controller_mode"]) | (r[:, _REQ_MODE] != t["request_mode"])
+        )
+        # the request where both asked for one, the position where both called it valid
+        both_req = seen & (r[:, _REQ_MODE] == 1) & (t["request_mode"] == 1)
+        dreq = np.where(both_req, np.abs(r[:, _REQ] - t["request_nm"]), 0.0)
+        both = seen & (r[:, _POS_VALID] == 1) & (t["position_valid"] == 1)
+        dpos = np.where(both, np.abs(r[:, _POS] - t["position_rad"]), 0.0)
+        differs = np.flatnonzero(mode | (dreq != 0.0) | (dpos != 0.0))
         return {
-            "compared_cycles": compared,
-            "mode_differs_cycles": mode_differs,
-            "request_max_diff_nm": round(req_diff, 3),
-            "position_max_diff_mrad": round(pos_diff * 1e3, 4),
-            "first_differing_cycle": first,
+            "compared_cycles": int(seen.sum()),
+            "mode_differs_cycles": int(mode.sum()),
+            "request_max_diff_nm": round(float(np.nanmax(dreq)), 3),
+            "position_max_diff_mrad": round(float(np.nanmax(dpos)) * 1e3, 4),
+            "first_differing_cycle": int(t["cycle"][differs[0]]) if differs.size else None,
         }
 
 
@@ -218,7 +203,7 @@ def rerun_messages(
     shell = build_shell(ecu_config, controller, bench=controller == "oracle")
     period = shell.period_s
     rows: list[tuple[float, ...]] = []
-    recorded: list[_Recorded | None] = []
+    recorded: list[tuple[float, ...]] = []
     truth: dict[str, float] = {}
 
     def note_truth(msg: can.Message) -> None:
@@ -241,7 +226,7 @@ def rerun_messages(
             frames, _end = shell.on_tick(msg)
             if frames and shell.last_cycle is not None:
                 rows.append(row(shell.last_cycle, frames))
-                recorded.append(answers.get(shell.last_cycle))
+                recorded.append(answers.get(shell.last_cycle, _NOT_RECORDED))
     else:
         # in time order (a log merged from several receivers may not be; ties keep theirs)
         feed = sorted((m for m in inputs if not is_sim_tick(m)), key=lambda m: m.timestamp)
@@ -253,14 +238,8 @@ def rerun_messages(
         if requests:
             steps = STEPS_RECORDED_ECU
             instants = [m.timestamp for m in requests]
-            pairs = [
-                _Recorded(
-                    _decode("ClutchTorqueRequest", m.data),
-                    _decode("BacklashEcuStatus", statuses[id(m)].data),
-                )
-                for m in requests
-            ]
-            cycles = _recorded_cycles(instants, pairs, period)
+            pairs = [_recorded(m.data, statuses[id(m)].data) for m in requests]
+            cycles = _recorded_cycles(instants, [p[_OVERRUNS] for p in pairs], period)
         else:
             steps = STEPS_LOG_CLOCK
             t0, t_end = feed[0].timestamp, feed[-1].timestamp
@@ -276,13 +255,13 @@ def rerun_messages(
                 j += 1
             frames = shell.step(cycle, lag_s=0.0, overruns=0)
             rows.append(row(cycle, frames))
-            recorded.append(pairs[n] if requests else None)
+            recorded.append(pairs[n] if requests else _NOT_RECORDED)
     n_inputs = sum(1 for m in inputs if not is_sim_tick(m))
-    return RerunResult(steps, ecu_columns(rows), n_inputs, recorded)
+    return RerunResult(steps, ecu_columns(rows), n_inputs, np.array(recorded).reshape(-1, 6))
 
 
 def _recorded_cycles(
-    instants: Sequence[float], pairs: Sequence[_Recorded], period: float
+    instants: Sequence[float], overruns: Sequence[float], period: float
 ) -> list[int]:
     """The recorded ECU's cycle numbers, from 0: one more per request, and where its
     status says it overran (OverrunCount went up) the deadlines it skipped, from the gap
@@ -291,9 +270,7 @@ def _recorded_cycles(
     cycles = [0]
     for n in range(1, len(instants)):
         skipped = 0
-        before = pairs[n - 1].status or {}
-        now = pairs[n].status or {}
-        if now.get("OverrunCount", 0.0) > before.get("OverrunCount", 0.0):
+        if overruns[n] > overruns[n - 1]:
             skipped = max(0, round((instants[n] - instants[n - 1]) / period) - 1)
         cycles.append(cycles[-1] + 1 + skipped)
     return cycles
@@ -313,9 +290,11 @@ def _status_after(ecu_frames: Sequence[can.Message]) -> dict[int, can.Message]:
     return out
 
 
-def _lockstep_answers(messages: Sequence[can.Message]) -> dict[int, _Recorded]:
-    """A lockstep log's recorded ECU frames by the cycle of the SimTick they answer."""
-    out: dict[int, _Recorded] = {}
+def _lockstep_answers(messages: Sequence[can.Message]) -> dict[int, tuple[float, ...]]:
+    """A lockstep log's recorded ECU cycles (:func:`_recorded`) by the cycle of the SimTick
+    they answer: the first request and the first status after that tick."""
+    requests: dict[int, bytes | bytearray] = {}
+    out: dict[int, tuple[float, ...]] = {}
     cycle: int | None = None
     for msg in messages:
         if is_sim_tick(msg):
@@ -325,12 +304,10 @@ def _lockstep_answers(messages: Sequence[can.Message]) -> dict[int, _Recorded]:
         key = _key(msg)
         if cycle is None or key not in (_REQUEST_KEY, _STATUS_KEY):
             continue
-        if key == _REQUEST_KEY and len(msg.data) == 4 and cycle not in out:
-            out[cycle] = _Recorded(_decode("ClutchTorqueRequest", msg.data))
-        elif key == _STATUS_KEY and len(msg.data) == 7 and cycle in out:
-            rec = out[cycle]
-            if rec.status is None:
-                rec.status = _decode("BacklashEcuStatus", msg.data)
+        if key == _REQUEST_KEY and len(msg.data) == 4:
+            requests.setdefault(cycle, msg.data)
+        elif len(msg.data) == 7 and cycle in requests and cycle not in out:
+            out[cycle] = _recorded(requests[cycle], msg.data)
     return out
 
 
