@@ -347,6 +347,8 @@ class EcuShell:
         self.counter = 0
         self.last_cycle: int | None = None
         self.last_outputs: EcuOutputs | None = None
+        #: the decoded inputs the last step ran on (offline tools read them: hil rerun)
+        self.last_inputs: EcuInputs | None = None
         self._pending: list[can.Message] = []
         # an EndOfRun tick was run: the next tick is a new run's (lockstep --keep-running)
         self.run_ended = False
@@ -410,6 +412,7 @@ class EcuShell:
         outputs = self.core.step(inputs, cycle)
         self.last_cycle = cycle
         self.last_outputs = outputs
+        self.last_inputs = inputs
         request, status = pack_outputs(
             outputs,
             counter=self.counter,

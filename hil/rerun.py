@@ -26,9 +26,10 @@ that had been running (its learned shafts, its observers settled) differs at fir
 
 Written to ``DIR``: ``ecu_outputs.csv`` (one row per cycle, the columns of a rehearsal's
 file: the re-run ECU's request and status, wheel-side angles in rad, the truth from
-SimTruthBacklash frames where the log has them; then :data:`RECORDED_COLUMNS`, the
-recorded ECU's), ``summary.json`` (keys: :data:`SUMMARY_KEYS`) and ``plots.png`` (the
-re-run against the recorded ECU: position, request, mode; ``--no-plot`` skips it). It
+SimTruthBacklash frames where the log has them; then :data:`INPUT_COLUMNS`, what it
+stepped on, and :data:`RECORDED_COLUMNS`, the recorded ECU's), ``summary.json`` (keys:
+:data:`SUMMARY_KEYS`) and ``plots.png`` (the speeds it saw, then the re-run against the
+recorded ECU: position, request, mode; ``--no-plot`` skips it). It
 prints where the re-run ECU and the recorded one differ: the cycles whose controller or
 request mode differs, the request's and the position estimate's largest differences and
 the first cycle that differs.
@@ -51,6 +52,7 @@ from dbc.candump import read_log
 from dbc.codec import J1939_ID_MASK, load_database
 from dbc.j1939 import is_network_management
 from ecu.shell import is_sim_tick, parse_sim_tick
+from ecu.signals import EcuInputs
 from hil.rehearse import _decode, ecu_columns, ecu_row, write_csv
 
 _DB = load_database()
@@ -94,6 +96,32 @@ RECORDED_COLUMNS: Final = (
 )
 
 
+#: the inputs the re-run ECU stepped on, in ``ecu_outputs.csv`` after the rehearsal's
+#: columns (SI, as the ECU decoded them: engine and gearbox output-shaft speed, the mean of
+#: the two wheel speeds, the engine's actual torque, the gear; NaN: missing or stale)
+INPUT_COLUMNS: Final = (
+    "input_engine_speed_rad_s",
+    "input_output_shaft_speed_rad_s",
+    "input_wheel_speed_rad_s",
+    "input_engine_torque_nm",
+    "input_gear",
+)
+
+
+def _input_row(inputs: EcuInputs | None) -> tuple[float, ...]:
+    if inputs is None:
+        return (math.nan,) * len(INPUT_COLUMNS)
+    left, right = inputs.wheel_speed_left_rad_s, inputs.wheel_speed_right_rad_s
+    values = (
+        inputs.engine_speed_rad_s,
+        inputs.output_shaft_speed_rad_s,
+        None if left is None or right is None else 0.5 * (left + right),
+        inputs.engine_torque_nm,
+        inputs.gear,
+    )
+    return tuple(math.nan if v is None else v for v in values)
+
+
 def _key(msg: can.Message) -> int:
     return msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
 
@@ -129,6 +157,14 @@ class RerunResult:
     input_frames: int
     #: one row per re-run cycle (:func:`_recorded`'s columns; NaN: nothing recorded)
     recorded: np.ndarray = field(default_factory=lambda: np.empty((0, 6)))
+    #: one row per re-run cycle (:data:`INPUT_COLUMNS`)
+    inputs: np.ndarray = field(default_factory=lambda: np.empty((0, len(INPUT_COLUMNS))))
+    #: the ECU's final-drive ratio (the plot's output-shaft speed at the wheel)
+    final_drive_ratio: float = 1.0
+
+    def input_columns(self) -> dict[str, np.ndarray]:
+        """The inputs each re-run cycle stepped on, by :data:`INPUT_COLUMNS` name."""
+        return {name: self.inputs[:, i] for i, name in enumerate(INPUT_COLUMNS)}
 
     def recorded_columns(self) -> dict[str, np.ndarray]:
         """The recorded ECU's request (Nm), request mode, controller mode and position
@@ -204,6 +240,7 @@ def rerun_messages(
     period = shell.period_s
     rows: list[tuple[float, ...]] = []
     recorded: list[tuple[float, ...]] = []
+    seen: list[tuple[float, ...]] = []
     truth: dict[str, float] = {}
 
     def note_truth(msg: can.Message) -> None:
@@ -212,6 +249,7 @@ def rerun_messages(
             truth = _decode("SimTruthBacklash", msg.data)
 
     def row(cycle: int, frames: list[can.Message]) -> tuple[float, ...]:
+        seen.append(_input_row(shell.last_inputs))
         request = _decode("ClutchTorqueRequest", frames[0].data)
         return ecu_row(cycle, period, request, _decode("BacklashEcuStatus", frames[1].data), truth)
 
@@ -257,7 +295,14 @@ def rerun_messages(
             rows.append(row(cycle, frames))
             recorded.append(pairs[n] if requests else _NOT_RECORDED)
     n_inputs = sum(1 for m in inputs if not is_sim_tick(m))
-    return RerunResult(steps, ecu_columns(rows), n_inputs, np.array(recorded).reshape(-1, 6))
+    return RerunResult(
+        steps,
+        ecu_columns(rows),
+        n_inputs,
+        np.array(recorded).reshape(-1, 6),
+        np.array(seen, dtype=float).reshape(-1, len(INPUT_COLUMNS)),
+        shell.final_drive_ratio,
+    )
 
 
 def _recorded_cycles(
@@ -328,7 +373,8 @@ def rerun_log(
         read_log(path), ecu_config=ecu_config, controller=controller, source=str(path)
     )
     out.mkdir(parents=True, exist_ok=True)
-    write_csv({**result.table, **result.recorded_columns()}, out / "ecu_outputs.csv")
+    columns = {**result.table, **result.input_columns(), **result.recorded_columns()}
+    write_csv(columns, out / "ecu_outputs.csv")
     if plots:
         plot_rerun(result, out / "plots.png", title=f"hil rerun {path.name}")
     summary: dict[str, Any] = {
@@ -345,17 +391,27 @@ def rerun_log(
 
 
 def plot_rerun(result: RerunResult, path: Path, title: str = "") -> Path:
-    """Three panels per cycle, the re-run ECU against the recorded one (and the truth where
-    the log has SimTruthBacklash): the position estimate and half gap at the wheel, the
-    clutch request, the controller mode."""
+    """Four panels per cycle: the speeds the re-run ECU stepped on (output shaft at the
+    wheel, wheels); then the re-run ECU against the recorded one (and the truth where the
+    log has SimTruthBacklash): the position estimate and half gap at the wheel, the clutch
+    request with the engine torque it saw, the controller mode."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t, rec = result.table, result.recorded_columns()
+    t, rec, seen = result.table, result.recorded_columns(), result.input_columns()
     ts = t["t_s"]
-    fig, ax = plt.subplots(3, 1, figsize=(10, 9), sharex=True)
+    fig, all_ax = plt.subplots(4, 1, figsize=(10, 12), sharex=True)
+    speeds, ax = all_ax[0], all_ax[1:]
+    speeds.step(
+        ts,
+        seen["input_output_shaft_speed_rad_s"] / result.final_drive_ratio,
+        where="post",
+        label="output shaft / n_fd",
+    )
+    speeds.step(ts, seen["input_wheel_speed_rad_s"], where="post", label="wheels (mean)")
+    speeds.set_ylabel("speed the ECU saw\nat wheel [rad/s]")
     if np.isfinite(t["true_position_rad"]).any():
         ax[0].plot(ts, t["true_position_rad"] * 1e3, "k", lw=1, label="true position")
     ax[0].step(
@@ -379,12 +435,13 @@ def plot_rerun(result: RerunResult, path: Path, title: str = "") -> Path:
         rec["recorded_request_mode"] == 1, rec["recorded_request_nm"], np.nan
     )
     ax[1].step(ts, recorded_request, ":", where="post", label="recorded ECU: request")
+    ax[1].step(ts, seen["input_engine_torque_nm"], where="post", label="engine torque (EEC1)")
     ax[1].set_ylabel("torque [Nm]")
     ax[2].step(ts, t["controller_mode"], where="post", label="re-run (0 pt,1 ct,2 cr,3 fb)")
     ax[2].step(ts, rec["recorded_controller_mode"] + 0.05, ":", where="post", label="recorded ECU")
     ax[2].set_ylabel("controller mode")
     ax[2].set_xlabel(f"time [s] ({result.steps})")
-    for a in ax:
+    for a in all_ax:
         a.grid(True, alpha=0.3)
         a.legend(loc="best", fontsize=7)
     fig.suptitle(title)

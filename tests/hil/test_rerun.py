@@ -15,6 +15,7 @@ from dbc.codec import J1939_ID_MASK, load_database
 from ecu.shell import is_sim_tick, parse_sim_tick
 from hil.cli import main
 from hil.rerun import (
+    INPUT_COLUMNS,
     RECORDED_COLUMNS,
     STEPS_LOG_CLOCK,
     STEPS_RECORDED_ECU,
@@ -85,7 +86,13 @@ def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
 
 
 def test_a_lockstep_log_reruns_as_its_recorded_ecu_ran(golden: list[can.Message]) -> None:
+    """... and gives the inputs it stepped on: the golden run's gear 10, its output shaft
+    turning n_fd times the wheels (but in the gap's few cycles)."""
     result = rerun_messages(golden)
+    seen = result.input_columns()
+    assert set(seen["input_gear"][1:]) == {10.0}
+    ratio = seen["input_output_shaft_speed_rad_s"][1:] / seen["input_wheel_speed_rad_s"][1:]
+    assert abs(np.median(ratio) / result.final_drive_ratio - 1.0) < 0.002
     c = result.comparison()
     assert c["compared_cycles"] == len(result.table["cycle"]) == 201
     assert (c["mode_differs_cycles"], c["first_differing_cycle"]) == (0, None)
@@ -171,7 +178,7 @@ def test_the_command_writes_the_outputs_and_the_summary(
     assert tuple(summary) == SUMMARY_KEYS and summary["cycles"] == 201
     header, first = (out / "ecu_outputs.csv").read_text().splitlines()[:2]
     assert header.startswith("cycle,t_s,request_nm,")
-    assert header.endswith(",".join(RECORDED_COLUMNS))
+    assert header.endswith(",".join((*INPUT_COLUMNS, *RECORDED_COLUMNS)))
     # the golden run's first cycle: the re-run's request frame and the recorded one alike
     cells = dict(zip(header.split(","), first.split(","), strict=True))
     assert cells["request_mode"] == cells["recorded_request_mode"] == "0"
