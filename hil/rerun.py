@@ -122,6 +122,11 @@ def _input_row(inputs: EcuInputs | None) -> tuple[float, ...]:
     return tuple(math.nan if v is None else v for v in values)
 
 
+#: the longest stretch re-run on a log's own clock (no recorded ECU): a day of cycles
+#: (8.6 million, ~10 GB), and a log whose stamps jump (two clocks) is no drive
+MAX_CLOCK_SPAN_S: Final = 24 * 3600.0
+
+
 def _key(msg: can.Message) -> int:
     return msg.arbitration_id & J1939_ID_MASK if msg.is_extended_id else -1
 
@@ -281,6 +286,12 @@ def rerun_messages(
         else:
             steps = STEPS_LOG_CLOCK
             t0, t_end = feed[0].timestamp, feed[-1].timestamp
+            if t_end - t0 > MAX_CLOCK_SPAN_S:
+                raise RuntimeError(
+                    f"{source}: its frames span {t_end - t0:.0f} s, more than "
+                    f"{MAX_CLOCK_SPAN_S / 3600:g} h of ECU cycles on the log's clock (time "
+                    "stamps from two clocks? several drives?): cut it into drives"
+                )
             # halfway between the arrivals of a frame sent every period: a little jitter in
             # the log's stamps does not move a frame across a cycle
             instants = [t0 + (k + 0.5) * period for k in range(int((t_end - t0) / period) + 1)]
@@ -311,7 +322,8 @@ def _recorded_cycles(
     """The recorded ECU's cycle numbers, from 0: one more per request, and where its
     status says it overran (OverrunCount went up) the deadlines it skipped, from the gap
     to the request before. A late stamp alone (the recorder's, the bus's jitter) is no
-    skipped cycle: the real-time loop skips deadlines only when a step overruns."""
+    skipped cycle: the real-time loop skips deadlines only when a step overruns. (The count
+    saturates at 250: skips after the 250th overrun read as one cycle each.)"""
     cycles = [0]
     for n in range(1, len(instants)):
         skipped = 0

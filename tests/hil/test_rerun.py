@@ -166,6 +166,15 @@ def test_a_log_of_the_ecu_alone_is_one_error(golden: list[can.Message]) -> None:
         rerun_messages([m for m in golden if _is_ecu(m)], source="x.log")
 
 
+def test_a_log_whose_stamps_jump_by_years_is_one_error(golden: list[can.Message]) -> None:
+    """Stamps from two clocks (a recorder restarted on epoch time): on the log's own clock
+    that would be billions of cycles, so it is refused before any is run."""
+    log = _as_real_time(golden, ecu=False)
+    log[-1] = can.Message(**{**_fields(log[-1]), "timestamp": 1.8e9})
+    with pytest.raises(RuntimeError, match=r"^x.log: its frames span 1800000000 s, more than 24 h"):
+        rerun_messages(log, source="x.log")
+
+
 def test_the_command_writes_the_outputs_and_the_summary(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
