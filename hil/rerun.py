@@ -241,6 +241,11 @@ def rerun_messages(
             f"{source}: no input frames (EEC1, ETC1, ETC2, CVW, WheelSpeedHiRes): nothing "
             "for the ECU to run on"
         )
+    if controller == "oracle" and not any(_key(m) == _TRUTH_KEY for m in inputs):
+        raise RuntimeError(
+            f"{source}: no SimTruthBacklash frames, which the oracle controller reads (a "
+            "bench log's plant sends them; on a truck's log use observer or baseline)"
+        )
     shell = build_shell(ecu_config, controller, bench=controller == "oracle")
     period = shell.period_s
     rows: list[tuple[float, ...]] = []

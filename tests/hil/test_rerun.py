@@ -166,6 +166,16 @@ def test_a_log_of_the_ecu_alone_is_one_error(golden: list[can.Message]) -> None:
         rerun_messages([m for m in golden if _is_ecu(m)], source="x.log")
 
 
+def test_the_oracle_on_a_log_without_the_truth_is_one_error(golden: list[can.Message]) -> None:
+    """The oracle controller reads the plant's SimTruthBacklash frames; a truck's log has
+    none, and the oracle run on it was a run of something else, silently."""
+    truth = _DB.message("SimTruthBacklash").frame_id & J1939_ID_MASK
+    log = [m for m in _as_real_time(golden) if m.arbitration_id & J1939_ID_MASK != truth]
+    with pytest.raises(RuntimeError, match=r"^x.log: no SimTruthBacklash frames, which the"):
+        rerun_messages(log, controller="oracle", source="x.log")
+    assert rerun_messages(_as_real_time(golden), controller="oracle").steps == STEPS_RECORDED_ECU
+
+
 def test_a_log_whose_stamps_jump_by_years_is_one_error(golden: list[can.Message]) -> None:
     """Stamps from two clocks (a recorder restarted on epoch time): on the log's own clock
     that would be billions of cycles, so it is refused before any is run."""
