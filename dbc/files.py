@@ -6,7 +6,8 @@ a write that fails at the end (``/proc``, ``/sys``, an immutable file, a root-sq
 NFS share). These probes ask the kernel: a temporary file made and removed in the
 folder, or the existing file opened for appending (nothing written). Used by the
 output checks of the plant and hil (``plant_sim.outputs``) and of the ECU
-(``ecu.run_command``), which must not import each other.
+(``ecu.run_command``), which must not import each other; so is :func:`same_file`, their
+check that an output does not land on another output or an input.
 """
 
 from __future__ import annotations
@@ -41,3 +42,10 @@ def file_refuses_writes(path: Path) -> str | None:
         return f"is not writable ({err.strerror or err})"
     os.close(handle)
     return None
+
+
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file (one existing file, or the same absolute path)."""
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()

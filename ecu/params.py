@@ -756,9 +756,10 @@ def _parsed(text: str, source: str) -> dict[str, Any]:
 
 
 def load_calibration(path: str | Path) -> tuple[EcuParams, tuple[str, ...]]:
-    """:func:`load_params` of the file at ``path`` and its
-    :func:`keys_left_at_bundled_values`, from one read of it: read twice, a pipe
-    (``--ecu-config <(...)``) was empty the second time, and every key read as left."""
+    """:func:`load_params` of the file at ``path`` and the ``section.key`` names the
+    bundled calibration sets and the file does not (sorted), from one read of it: read
+    twice, a pipe (``--ecu-config <(...)``) was empty the second time, and every key read
+    as left."""
     data = _parsed(_read_text(path), str(path))
     return params_from_dict(data, str(path)), _keys_left(data)
 
@@ -773,14 +774,10 @@ def _keys(data: dict[str, Any]) -> set[str]:
     }
 
 
-def keys_left_at_bundled_values(path: str | Path) -> tuple[str, ...]:
-    """The ``section.key`` names the bundled calibration sets and the file at ``path``
-    (already loaded by :func:`load_params`) does not, sorted: those keep the bundled 40 t
-    truck's values, which on another truck is a silent error worth a line at start."""
-    return _keys_left(tomllib.loads(_read_text(path)))
-
-
 def _keys_left(data: dict[str, Any]) -> tuple[str, ...]:
+    """The ``section.key`` names the bundled calibration sets and a parsed calibration does
+    not, sorted: those keep the bundled 40 t truck's values, which on another truck is a
+    silent error worth a line at start (or a refusal, ``--complete-calibration``)."""
     bundled = tomllib.loads(
         (resources.files("ecu") / "data" / "ecu_default.toml").read_text(encoding="utf-8")
     )

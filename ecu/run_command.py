@@ -22,7 +22,7 @@ from typing import Any
 from dbc.arguments import number, whole_number
 from dbc.bus import SafeBus, add_bus_arguments, bus_choice_from_args, open_bus
 from dbc.codec import load_database
-from dbc.files import file_refuses_writes, folder_refuses_files
+from dbc.files import file_refuses_writes, folder_refuses_files, same_file
 from dbc.j1939 import AddressClaimer, ClaimingBus, J1939Name
 from ecu.errors import EcuError
 from ecu.loop import (
@@ -350,7 +350,7 @@ def _check_options(args: argparse.Namespace) -> None:
                 )
     if args.summary is not None:
         check_output_file("--summary", args.summary, "a summary file")
-        if args.adaptation is not None and _same_file(args.summary, args.adaptation):
+        if args.adaptation is not None and same_file(args.summary, args.adaptation):
             raise ConfigError(
                 f"--summary {args.summary}: is the --adaptation file; the summary would "
                 "replace what the drive learned"
@@ -359,18 +359,11 @@ def _check_options(args: argparse.Namespace) -> None:
         # the summary would overwrite the calibration at the stop; as the adaptation file
         # it was moved aside to .bad at the start (no adaptation file) and replaced
         for option, path in (("--summary", args.summary), ("--adaptation", args.adaptation)):
-            if path is not None and _same_file(path, args.ecu_config):
+            if path is not None and same_file(path, args.ecu_config):
                 raise ConfigError(
                     f"{option} {path}: is the --ecu-config file; the run would replace the "
                     "calibration"
                 )
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether two paths name one file (the same absolute path, or one existing file)."""
-    if a.exists() and b.exists():
-        return os.path.samefile(a, b)
-    return a.resolve() == b.resolve()
 
 
 def _free_bad_name(path: Path) -> Path:

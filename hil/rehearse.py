@@ -499,7 +499,7 @@ REJECT_REASONS = {
 }
 
 
-def _decode(name: str, data: bytes | bytearray) -> dict[str, float]:
+def decode_payload(name: str, data: bytes | bytearray) -> dict[str, float]:
     """Raw-level decode: physical values, NaN where J1939 says not-available/error."""
     layout = _DB.message(name)
     word = int.from_bytes(data, "little")
@@ -530,18 +530,18 @@ def decode_log(messages: Sequence[can.Message]) -> DecodedLog:
             continue
         out.counts[name] = out.counts.get(name, 0) + 1
         if name == "SimTick":
-            cycle = int(_decode(name, msg.data)["SimTickCycle"])
+            cycle = int(decode_payload(name, msg.data)["SimTickCycle"])
             current = {}
         elif name == "SimTruthBacklash":
-            truth = _decode(name, msg.data)
+            truth = decode_payload(name, msg.data)
         elif name == "ClutchTorqueRequest":
-            req = _decode(name, msg.data)
+            req = decode_payload(name, msg.data)
             current["request"] = req
             out.final_request = req
         elif name == "BacklashEcuStatus" and "request" in current and cycle >= 0:
             out.cycles.append(cycle)
             out.request.append(current.pop("request"))
-            out.status.append(_decode(name, msg.data))
+            out.status.append(decode_payload(name, msg.data))
             out.truth.append(dict(truth))
     c = decoder.counters
     if claims:

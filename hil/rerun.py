@@ -53,7 +53,7 @@ from dbc.codec import J1939_ID_MASK, load_database
 from dbc.j1939 import is_network_management
 from ecu.shell import is_sim_tick, parse_sim_tick
 from ecu.signals import EcuInputs
-from hil.rehearse import _decode, ecu_columns, ecu_row, write_csv
+from hil.rehearse import decode_payload, ecu_columns, ecu_row, write_csv
 
 _DB = load_database()
 _REQUEST_KEY: Final = _DB.message("ClutchTorqueRequest").frame_id & J1939_ID_MASK
@@ -141,8 +141,8 @@ _NOT_RECORDED: Final = (math.nan,) * 6
 def _recorded(request: bytes | bytearray, status: bytes | bytearray) -> tuple[float, ...]:
     """One recorded cycle from its request and status payloads (six floats, not the decoded
     dicts: a truck's hour of log is 360 000 cycles)."""
-    req = _decode("ClutchTorqueRequest", request)
-    st = _decode("BacklashEcuStatus", status)
+    req = decode_payload("ClutchTorqueRequest", request)
+    st = decode_payload("BacklashEcuStatus", status)
     return (
         req["ClutchTorqueReq_Nm"],
         req["ClutchTorqueReqMode"],
@@ -204,24 +204,28 @@ class RerunResult:
         }
 
 
-def _split(messages: Sequence[can.Message]) -> tuple[list[can.Message], list[can.Message], bool]:
-    """(input frames, the recorded ECU's request and status frames, lockstep SimTicks seen)."""
-    inputs: list[can.Message] = []
+def _split(
+    messages: Sequence[can.Message],
+) -> tuple[list[can.Message], list[can.Message], list[can.Message], bool]:
+    """(the input frames with the SimTicks among them, the input frames alone, the recorded
+    ECU's request and status frames, whether a SimTick says lockstep)."""
+    stream: list[can.Message] = []
+    feed: list[can.Message] = []
     ecu: list[can.Message] = []
     lockstep = False
     for msg in messages:
         if is_network_management(msg):
             continue
-        key = _key(msg)
-        if key in (_REQUEST_KEY, _STATUS_KEY):
+        if _key(msg) in (_REQUEST_KEY, _STATUS_KEY):
             ecu.append(msg)
-        elif is_sim_tick(msg):
+            continue
+        stream.append(msg)  # a lockstep log's SimTicks are its cycle boundaries
+        if is_sim_tick(msg):
             tick = parse_sim_tick(msg)
             lockstep = lockstep or (tick is not None and tick.lockstep)
-            inputs.append(msg)  # the cycle boundaries of a lockstep log (else skipped)
         else:
-            inputs.append(msg)
-    return inputs, ecu, lockstep
+            feed.append(msg)
+    return stream, feed, ecu, lockstep
 
 
 def rerun_messages(
@@ -235,13 +239,13 @@ def rerun_messages(
     ``source`` when it holds no input frame."""
     from ecu.run_command import build_shell
 
-    inputs, ecu_frames, lockstep = _split(messages)
-    if not any(not is_sim_tick(m) for m in inputs):
+    stream, feed, ecu_frames, lockstep = _split(messages)
+    if not feed:
         raise RuntimeError(
             f"{source}: no input frames (EEC1, ETC1, ETC2, CVW, WheelSpeedHiRes): nothing "
             "for the ECU to run on"
         )
-    if controller == "oracle" and not any(_key(m) == _TRUTH_KEY for m in inputs):
+    if controller == "oracle" and not any(_key(m) == _TRUTH_KEY for m in feed):
         raise RuntimeError(
             f"{source}: no SimTruthBacklash frames, which the oracle controller reads (a "
             "bench log's plant sends them; on a truck's log use observer or baseline)"
@@ -256,17 +260,19 @@ def rerun_messages(
     def note_truth(msg: can.Message) -> None:
         nonlocal truth
         if _key(msg) == _TRUTH_KEY and len(msg.data) == 8:
-            truth = _decode("SimTruthBacklash", msg.data)
+            truth = decode_payload("SimTruthBacklash", msg.data)
 
     def row(cycle: int, frames: list[can.Message]) -> tuple[float, ...]:
         seen.append(_input_row(shell.last_inputs))
-        request = _decode("ClutchTorqueRequest", frames[0].data)
-        return ecu_row(cycle, period, request, _decode("BacklashEcuStatus", frames[1].data), truth)
+        request = decode_payload("ClutchTorqueRequest", frames[0].data)
+        return ecu_row(
+            cycle, period, request, decode_payload("BacklashEcuStatus", frames[1].data), truth
+        )
 
     if lockstep:
         steps = STEPS_SIM_TICKS
         answers = _lockstep_answers(messages)
-        for msg in inputs:
+        for msg in stream:
             if not is_sim_tick(msg):
                 note_truth(msg)
                 shell.buffer(msg)
@@ -277,7 +283,7 @@ def rerun_messages(
                 recorded.append(answers.get(shell.last_cycle, _NOT_RECORDED))
     else:
         # in time order (a log merged from several receivers may not be; ties keep theirs)
-        feed = sorted((m for m in inputs if not is_sim_tick(m)), key=lambda m: m.timestamp)
+        feed = sorted(feed, key=lambda m: m.timestamp)
         ecu_frames = sorted(ecu_frames, key=lambda m: m.timestamp)
         # each ECU step sends a request and its status; a request alone is the final "no
         # request" frame of a stop (or a log cut between the two), not a step
@@ -301,20 +307,20 @@ def rerun_messages(
             # the log's stamps does not move a frame across a cycle
             instants = [t0 + (k + 0.5) * period for k in range(int((t_end - t0) / period) + 1)]
             cycles = list(range(len(instants)))
+            pairs = [_NOT_RECORDED] * len(instants)
         j = 0
-        for n, (instant, cycle) in enumerate(zip(instants, cycles, strict=True)):
+        for instant, cycle, pair in zip(instants, cycles, pairs, strict=True):
             while j < len(feed) and feed[j].timestamp < instant:
                 note_truth(feed[j])
                 shell.ingest(feed[j], cycle * period)
                 j += 1
             frames = shell.step(cycle, lag_s=0.0, overruns=0)
             rows.append(row(cycle, frames))
-            recorded.append(pairs[n] if requests else _NOT_RECORDED)
-    n_inputs = sum(1 for m in inputs if not is_sim_tick(m))
+            recorded.append(pair)
     return RerunResult(
         steps,
         ecu_columns(rows),
-        n_inputs,
+        len(feed),
         np.array(recorded).reshape(-1, 6),
         np.array(seen, dtype=float).reshape(-1, len(INPUT_COLUMNS)),
         shell.final_drive_ratio,

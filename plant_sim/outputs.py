@@ -8,10 +8,9 @@ line naming the path.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-from dbc.files import file_refuses_writes, folder_refuses_files
+from dbc.files import file_refuses_writes, folder_refuses_files, same_file
 from plant_sim.errors import OutputError
 
 
@@ -49,13 +48,6 @@ def check_file(path: Path, option: str) -> None:
     problem = _creatable(path.parent)
     if problem is not None:
         raise OutputError(f"{option} {path}: {problem}")
-
-
-def same_file(a: Path, b: Path) -> bool:
-    """Whether two paths name one file (one existing file, or the same absolute path)."""
-    if a.exists() and b.exists():
-        return os.path.samefile(a, b)
-    return a.resolve() == b.resolve()
 
 
 def check_distinct(outputs: list[tuple[str, Path | None]], inputs: list[tuple[str, Path]]) -> None:

@@ -563,14 +563,14 @@ def test_complete_calibration_refuses_a_file_that_leaves_keys_at_the_bundled_tru
 def test_the_keys_left_out_are_every_bundled_key_the_file_does_not_set(tmp_path: Path) -> None:
     from importlib import resources
 
-    from ecu.params import keys_left_at_bundled_values
+    from ecu.params import load_calibration
 
     bundled = (resources.files("ecu") / "data" / "ecu_default.toml").read_text()
     path = tmp_path / "c.toml"
     path.write_text(bundled.replace("final_drive_ratio = 3.08\n", ""))
-    assert keys_left_at_bundled_values(path) == ("driveline.final_drive_ratio",)
+    assert load_calibration(path)[1] == ("driveline.final_drive_ratio",)
     path.write_text('[ecu]\ncontroller = "baseline"\n')
-    left = keys_left_at_bundled_values(path)
+    left = load_calibration(path)[1]
     assert "ecu.controller" not in left and {"ecu.period_s", "driveline.gear_ratios"} <= set(left)
 
 
